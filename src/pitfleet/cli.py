@@ -1,0 +1,210 @@
+"""``pitfleet`` command line: parse, call, print. Every user error is one line on stderr and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pitfleet.errors import PitfleetError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line naming the fix."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _test_set(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--test-set must be an integer 1..12, got {text!r}") from None
+    if not 1 <= value <= 12:
+        raise argparse.ArgumentTypeError(f"--test-set must be 1..12, got {value}")
+    return value
+
+
+def _grade_histogram(mine) -> list[tuple[str, int]]:
+    grades = mine.grid.grades_pct()[:2]  # N and E moves count each neighbouring pair once
+    values = np.abs(grades[np.isfinite(grades)])
+    edges = [0, 2, 4, 6, 8, 10, 12, np.inf]
+    counts, _ = np.histogram(values, bins=edges)
+    labels = [f"{lo:g}-{hi:g}%" if np.isfinite(hi) else f">{lo:g}%" for lo, hi in itertools.pairwise(edges)]
+    return list(zip(labels, (int(c) for c in counts), strict=True))
+
+
+def cmd_mine_show(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from pitfleet.mine import Terrain, ascii_map, resolve_mine
+    from pitfleet.mine.grid import ROAD
+
+    mine = resolve_mine(args.mine, args.test_set)
+    console = Console()
+    grid = mine.grid
+    console.print(f"[bold]{mine.name}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
+                  + (f"  - {mine.description}" if mine.description else ""))
+    console.print(ascii_map(mine), markup=False, highlight=False)
+
+    sites = Table(title="Sites")
+    for column in ("symbol", "name", "kind", "row", "col", "elevation m", "details"):
+        sites.add_column(column)
+    for s in mine.loaders:
+        rate = f"{s.pass_time_s:g} s/pass" if s.pass_time_s is not None else f"{s.dig_rate_tph:g} t/h"
+        details = f"{s.material}, {s.bucket_t:g} t bucket, {rate}, {s.bays} bay(s), spot {s.spot_time_s:g} s"
+        sites.add_row(s.symbol, s.name, "loader", *_where(mine, s.cell), details)
+    for s in mine.dumps:
+        limit = f", {s.throughput_tph:g} t/h max" if s.throughput_tph else ""
+        sites.add_row(s.symbol, s.name, s.kind, *_where(mine, s.cell), f"{s.dump_time_s:g} s, {s.bays} bay(s){limit}")
+    for s in mine.fuel_bays:
+        sites.add_row(s.symbol, s.name, "fuel bay", *_where(mine, s.cell), f"{s.refuel_rate_lpm:g} L/min")
+    if mine.depot:
+        sites.add_row(mine.depot.symbol, mine.depot.name, "depot", *_where(mine, mine.depot.cell), "")
+    console.print(sites)
+
+    fleet = Table(title=f"Fleet: {mine.n_trucks} trucks")
+    for column in ("type", "count", "payload t", "empty t", "power kW", "max km/h", "max grade %", "tank L"):
+        fleet.add_column(column)
+    for entry in mine.fleet:
+        t = mine.truck_type(entry.truck_type)
+        fleet.add_row(t.name, str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
+                      f"{t.max_speed_kmh:g}", f"{t.max_grade_pct:g}", f"{t.fuel_tank_l:g}")
+    console.print(fleet)
+
+    road = grid.kind == ROAD
+    terrain = Table(title="Road cells by terrain")
+    terrain.add_column("terrain")
+    terrain.add_column("cells")
+    for t in Terrain:
+        terrain.add_row(t.name.lower(), str(int(np.sum(road & (grid.terrain == int(t))))))
+    terrain.add_row("single lane", str(int(np.sum(road & (grid.lanes == 1)))))
+    terrain.add_row("obstacles", str(int(np.sum(grid.kind == 1))))
+    console.print(terrain)
+
+    grades = Table(title="Grade histogram (neighbouring road cells)")
+    grades.add_column("|grade|")
+    grades.add_column("moves")
+    for label, count in _grade_histogram(mine):
+        grades.add_row(label, str(count))
+    console.print(grades)
+    e = mine.events
+    console.print(
+        f"events: truck MTBF {e.truck_mtbf_h:g} h / MTTR {e.truck_mttr_h:g} h, shovel MTBF {e.shovel_mtbf_h:g} h / "
+        f"MTTR {e.shovel_mttr_h:g} h, closures {e.closure_rate_per_h:g}/h for {e.closure_duration_min:g} min, "
+        f"service-time CV {e.service_time_cv:g} (0 = off)",
+        markup=False, highlight=False,
+    )
+    return 0
+
+
+def _where(mine, cell: tuple[int, int]) -> tuple[str, str, str]:
+    return str(cell[0]), str(cell[1]), f"{mine.grid.elevation_m[cell]:.1f}"
+
+
+def cmd_mine_validate(args: argparse.Namespace) -> int:
+    from pitfleet.mine import load_mine
+
+    mine = load_mine(args.file)
+    print(f"{args.file}: valid mine {mine.name!r}: {mine.grid.shape[0]} x {mine.grid.shape[1]} cells, "
+          f"{len(mine.loaders)} loaders, {len(mine.dumps)} dumps, {mine.n_trucks} trucks")
+    return 0
+
+
+def cmd_mine_render(args: argparse.Namespace) -> int:
+    from pitfleet.mine import render_png, resolve_mine
+
+    mine = resolve_mine(args.mine, args.test_set)
+    out = _output_path(args.output, ".png")
+    render_png(mine, out)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_mine_export(args: argparse.Namespace) -> int:
+    from pitfleet.mine import preset, save_mine
+    from pitfleet.mine.presets import DIFFICULTIES
+
+    if args.preset not in DIFFICULTIES:
+        raise PitfleetError(f"preset: unknown preset {args.preset!r}; use one of {', '.join(DIFFICULTIES)}")
+    out = _output_path(args.output, ".toml")
+    if out.exists() and not args.force:
+        raise PitfleetError(f"-o: {out} already exists; choose another path or pass --force to overwrite it")
+    save_mine(preset(args.preset, args.test_set), out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _output_path(text: str, suffix: str) -> Path:
+    out = Path(text)
+    if out.is_dir():
+        raise PitfleetError(f"-o: {out} is a folder; give a file path ending in {suffix}")
+    if out.suffix.lower() != suffix:
+        raise PitfleetError(f"-o: {out} should end in {suffix}")
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``pitfleet`` command."""
+    parser = _Parser(prog="pitfleet", description="Haul-truck dispatch and routing for open-pit mines.")
+    parser.add_argument("--version", action="version", version=f"pitfleet {_version()}")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    mine = commands.add_parser("mine", help="show, validate, render and export mines")
+    mine_commands = mine.add_subparsers(dest="mine_command", required=True, parser_class=_Parser)
+    mine_help = "a preset (simple, moderate, difficult) or a mine file (.toml)"
+
+    show = mine_commands.add_parser("show", help="ASCII map and summary of a mine")
+    show.add_argument("mine", help=mine_help)
+    show.add_argument("--test-set", type=_test_set, default=None, help="preset test set 1..12 (default 1)")
+    show.set_defaults(handler=cmd_mine_show)
+
+    check = mine_commands.add_parser("validate", help="check a mine file")
+    check.add_argument("file", help="mine file (.toml)")
+    check.set_defaults(handler=cmd_mine_validate)
+
+    render = mine_commands.add_parser("render", help="draw a mine to a PNG")
+    render.add_argument("mine", help=mine_help)
+    render.add_argument("--test-set", type=_test_set, default=None, help="preset test set 1..12 (default 1)")
+    render.add_argument("-o", "--output", required=True, help="PNG file to write")
+    render.set_defaults(handler=cmd_mine_render)
+
+    export = mine_commands.add_parser("export", help="write a preset as an editable mine file")
+    export.add_argument("preset", help="simple, moderate or difficult")
+    export.add_argument("--test-set", type=_test_set, default=1, help="test set 1..12 (default 1)")
+    export.add_argument("-o", "--output", required=True, help="mine file to write (.toml)")
+    export.add_argument("--force", action="store_true", help="overwrite an existing file")
+    export.set_defaults(handler=cmd_mine_export)
+    return parser
+
+
+def _version() -> str:
+    from pitfleet import __version__
+
+    return __version__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``pitfleet`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except PitfleetError as err:
+        print(f"pitfleet: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("pitfleet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,512 @@
+"""Mine files: TOML with the map as ASCII art and optional terrain and elevation layers.
+
+``load_mine`` reads and validates; ``save_mine`` writes atomically; the two round-trip exactly. The format is
+documented in ``docs/mines.md``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import os
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pitfleet.errors import MineError
+from pitfleet.mine.grid import (
+    BLOCKED,
+    NO_TERRAIN,
+    OBSTACLE,
+    ROAD,
+    TERRAIN_CHARS,
+    Grid,
+    Terrain,
+)
+from pitfleet.mine.model import Events, Mine
+from pitfleet.mine.sites import DUMP_KINDS, MATERIALS, Depot, DumpPoint, FuelBay, LoadingPoint
+from pitfleet.mine.trucks import FleetEntry, TruckType
+
+MAP_CHARS = {"#": (BLOCKED, 0), "*": (OBSTACLE, 0), ".": (ROAD, 2), ":": (ROAD, 1)}
+"""map character -> (cell kind, lanes); any letter or digit marks a site (a two-lane road cell)"""
+MAP_LEGEND = "# blocked, * obstacle, . road, : single-lane road, or a site symbol (a letter or digit)"
+TERRAIN_FROM_CHAR = {char: int(terrain) for terrain, char in TERRAIN_CHARS.items()}
+NO_TERRAIN_CHAR = "-"
+
+_REQUIRED = object()
+
+
+class _Table:
+    """A TOML table being read: typed fields with their dotted path, and a check for unknown keys."""
+
+    def __init__(self, data: Any, path: str) -> None:
+        if not isinstance(data, dict):
+            raise MineError(path, f"expected a table, got {type(data).__name__}", f"write it as [{path}]")
+        self.data = data
+        self.path = path
+        self.used: set[str] = set()
+
+    def field(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any = _REQUIRED) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise MineError(self.field(key), "is missing", f"add {key} = ... to [{self.path}]")
+            return default
+        value = self.data[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, bool) and bool not in kinds:
+            raise MineError(self.field(key), f"expected {_kind_name(kinds)}, got {value!r}")
+        if not isinstance(value, kinds):
+            raise MineError(self.field(key), f"expected {_kind_name(kinds)}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise MineError(self.field(key), f"must be a finite number, got {value!r}")
+        return value
+
+    def number(self, key: str, default: Any = _REQUIRED, *, positive: bool = False, minimum: float | None = None):
+        value = self.get(key, float, default)
+        if value is None:
+            return None
+        if positive and value <= 0:
+            raise MineError(self.field(key), f"must be positive, got {value:g}", "give a value above 0")
+        if minimum is not None and value < minimum:
+            raise MineError(self.field(key), f"must be at least {minimum:g}, got {value:g}")
+        return value
+
+    def integer(self, key: str, default: Any = _REQUIRED, *, minimum: int = 1) -> int:
+        value = self.get(key, int, default)
+        if value < minimum:
+            raise MineError(self.field(key), f"must be at least {minimum}, got {value}", "give a whole number")
+        return int(value)
+
+    def finish(self) -> None:
+        unknown = [key for key in self.data if key not in self.used]
+        if unknown:
+            key = unknown[0]
+            close = difflib.get_close_matches(key, sorted(self.used), n=1)
+            hint = f"did you mean {close[0]}?" if close else f"known fields: {', '.join(sorted(self.used))}"
+            raise MineError(self.field(key), "unknown field", hint)
+
+
+def _kind_name(kinds: tuple[type, ...]) -> str:
+    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false", list: "a list"}
+    return " or ".join(names.get(k, k.__name__) for k in kinds)
+
+
+def _table_list(root: _Table, key: str, required: bool) -> list[_Table]:
+    raw = root.get(key, list, _REQUIRED if required else [])
+    if required and not raw:
+        raise MineError(key, "is empty", f"add at least one [[{key}]] table")
+    return [_Table(item, f"{key}[{i}]") for i, item in enumerate(raw)]
+
+
+# --- map layers ----------------------------------------------------------------------------------------
+def _rows(text: str, field: str) -> list[str]:
+    lines = [line.rstrip("\r") for line in text.split("\n")]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    while lines and not lines[0].strip():
+        lines.pop(0)
+    lines = [line.strip() for line in lines]
+    if not lines:
+        raise MineError(field, "is empty", "draw the map, one character per cell, one line per row")
+    width = len(lines[0])
+    for i, line in enumerate(lines):
+        if len(line) != width:
+            raise MineError(
+                field, f"row {i} has {len(line)} cells but row 0 has {width}", "make every row the same width"
+            )
+    return lines
+
+
+def _parse_map(text: str) -> tuple[np.ndarray, np.ndarray, dict[str, tuple[int, int]]]:
+    rows = _rows(text, "map.cells")
+    kind = np.zeros((len(rows), len(rows[0])), dtype=np.int8)
+    lanes = np.zeros(kind.shape, dtype=np.int8)
+    symbols: dict[str, tuple[int, int]] = {}
+    for r, line in enumerate(rows):
+        for c, char in enumerate(line):
+            if char in MAP_CHARS:
+                kind[r, c], lanes[r, c] = MAP_CHARS[char]
+            elif char.isascii() and char.isalnum():
+                if char in symbols:
+                    raise MineError(
+                        "map.cells",
+                        f"site symbol {char!r} appears at row {symbols[char][0]}, column {symbols[char][1]} "
+                        f"and again at row {r}, column {c}",
+                        "give each site its own symbol",
+                    )
+                symbols[char] = (r, c)
+                kind[r, c], lanes[r, c] = ROAD, 2
+            else:
+                raise MineError("map.cells", f"row {r}, column {c}: unknown character {char!r}", f"use {MAP_LEGEND}")
+    return kind, lanes, symbols
+
+
+def _parse_terrain(text: str | None, kind: np.ndarray) -> np.ndarray:
+    terrain = np.full(kind.shape, NO_TERRAIN, dtype=np.int8)
+    if text is None:
+        terrain[kind == ROAD] = int(Terrain.NORMAL)
+        return terrain
+    rows = _rows(text, "map.terrain")
+    if (len(rows), len(rows[0])) != kind.shape:
+        raise MineError(
+            "map.terrain",
+            f"is {len(rows)} x {len(rows[0])} cells but map.cells is {kind.shape[0]} x {kind.shape[1]}",
+            "draw the terrain layer with the same rows and columns as the map",
+        )
+    for r, line in enumerate(rows):
+        for c, char in enumerate(line):
+            if char == NO_TERRAIN_CHAR:
+                if kind[r, c] == ROAD:
+                    raise MineError(
+                        "map.terrain",
+                        f"row {r}, column {c} is a road cell but has no terrain ('-')",
+                        "give road cells r (road), n (normal), h (hill) or m (mud)",
+                    )
+            elif char in TERRAIN_FROM_CHAR:
+                if kind[r, c] == ROAD:
+                    terrain[r, c] = TERRAIN_FROM_CHAR[char]
+            else:
+                raise MineError(
+                    "map.terrain",
+                    f"row {r}, column {c}: unknown terrain {char!r}",
+                    "use r (road), n (normal), h (hill), m (mud), or - off the road",
+                )
+    return terrain
+
+
+def _parse_elevation(text: str | None, shape: tuple[int, int]) -> np.ndarray:
+    if text is None:
+        return np.zeros(shape)
+    lines = [line for line in text.strip().split("\n") if line.strip()]
+    if len(lines) != shape[0]:
+        raise MineError(
+            "map.elevation_m", f"has {len(lines)} rows but map.cells has {shape[0]}", "give one line per map row"
+        )
+    out = np.zeros(shape)
+    for r, line in enumerate(lines):
+        items = line.split()
+        if len(items) != shape[1]:
+            raise MineError(
+                "map.elevation_m",
+                f"row {r} has {len(items)} values but map.cells has {shape[1]} columns",
+                "give one number per cell, separated by spaces",
+            )
+        for c, item in enumerate(items):
+            try:
+                value = float(item)
+            except ValueError:
+                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a number") from None
+            if not math.isfinite(value):
+                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a finite number")
+            out[r, c] = value
+    return out
+
+
+# --- whole mine -----------------------------------------------------------------------------------------
+def mine_from_dict(data: dict[str, Any]) -> Mine:
+    """Build a Mine from the parsed TOML of a mine file (not yet validated as a whole; see ``validate``).
+
+    Raises:
+        MineError: naming the first field that is missing, mistyped, out of range or unknown.
+    """
+    root = _Table(data, "")
+    header = _Table(root.get("mine", dict), "mine")
+    name = header.get("name", str)
+    description = header.get("description", str, "")
+    cell_size = header.number("cell_size_m", positive=True)
+    header.finish()
+
+    layers = _Table(root.get("map", dict), "map")
+    kind, lanes, symbols = _parse_map(layers.get("cells", str))
+    terrain = _parse_terrain(layers.get("terrain", str, None), kind)
+    elevation = _parse_elevation(layers.get("elevation_m", str, None), kind.shape)
+    layers.finish()
+    grid = Grid(kind=kind, terrain=terrain, elevation_m=elevation, lanes=lanes, cell_size_m=cell_size)
+
+    placed: set[str] = set()
+
+    def site_cell(table: _Table) -> tuple[str, tuple[int, int]]:
+        symbol = table.get("symbol", str)
+        if len(symbol) != 1 or not (symbol.isascii() and symbol.isalnum()):
+            raise MineError(table.field("symbol"), f"{symbol!r} is not one letter or digit", "use e.g. A or 3")
+        if symbol in placed:
+            raise MineError(table.field("symbol"), f"{symbol!r} is used by another site", "give each site its own")
+        if symbol not in symbols:
+            raise MineError(table.field("symbol"), f"{symbol!r} is not on the map", f"put {symbol} on a road cell")
+        placed.add(symbol)
+        return symbol, symbols[symbol]
+
+    loaders = []
+    for t in _table_list(root, "loaders", required=True):
+        symbol, cell = site_cell(t)
+        material = t.get("material", str)
+        if material not in MATERIALS:
+            raise MineError(t.field("material"), f"unknown material {material!r}", "use ore or waste")
+        pass_time = t.number("pass_time_s", None, positive=True)
+        dig_rate = t.number("dig_rate_tph", None, positive=True)
+        if (pass_time is None) == (dig_rate is None):
+            raise MineError(t.path, "needs exactly one of pass_time_s and dig_rate_tph", "give one, not both")
+        loaders.append(
+            LoadingPoint(
+                symbol=symbol, name=t.get("name", str, f"Loader {symbol}"), cell=cell, material=material,
+                bucket_t=t.number("bucket_t", positive=True), pass_time_s=pass_time, dig_rate_tph=dig_rate,
+                bays=t.integer("bays", 1), spot_time_s=t.number("spot_time_s", 30.0, minimum=0.0),
+            )
+        )
+        t.finish()
+
+    dumps = []
+    for t in _table_list(root, "dumps", required=True):
+        symbol, cell = site_cell(t)
+        dump_kind = t.get("kind", str)
+        if dump_kind not in DUMP_KINDS:
+            raise MineError(t.field("kind"), f"unknown dump kind {dump_kind!r}", "use crusher, stockpile or waste_dump")
+        dumps.append(
+            DumpPoint(
+                symbol=symbol, name=t.get("name", str, f"Dump {symbol}"), cell=cell, kind=dump_kind,
+                dump_time_s=t.number("dump_time_s", 60.0, positive=True), bays=t.integer("bays", 1),
+                throughput_tph=t.number("throughput_tph", None, positive=True),
+            )
+        )
+        t.finish()
+
+    fuel_bays = []
+    for t in _table_list(root, "fuel_bays", required=False):
+        symbol, cell = site_cell(t)
+        fuel_bays.append(
+            FuelBay(
+                symbol=symbol, name=t.get("name", str, f"Fuel bay {symbol}"), cell=cell,
+                bays=t.integer("bays", 1), refuel_rate_lpm=t.number("refuel_rate_lpm", 500.0, positive=True),
+                setup_time_s=t.number("setup_time_s", 120.0, minimum=0.0),
+            )
+        )
+        t.finish()
+
+    depot = None
+    if "depot" in root.data:
+        t = _Table(root.get("depot", dict), "depot")
+        symbol, cell = site_cell(t)
+        depot = Depot(symbol=symbol, name=t.get("name", str, "Depot"), cell=cell)
+        t.finish()
+
+    unused = sorted(set(symbols) - placed)
+    if unused:
+        r, c = symbols[unused[0]]
+        raise MineError(
+            "map.cells",
+            f"symbol {unused[0]!r} at row {r}, column {c} is not declared as a site",
+            "add a site table with this symbol, or draw the cell as . road",
+        )
+
+    truck_types = []
+    for t in _table_list(root, "truck_types", required=True):
+        efficiency = t.number("efficiency", 0.85, positive=True)
+        if efficiency > 1.0:
+            raise MineError(t.field("efficiency"), f"must be at most 1, got {efficiency:g}", "use e.g. 0.85")
+        threshold = t.number("refuel_threshold_pct", 20.0, minimum=0.0)
+        if threshold >= 100.0:
+            raise MineError(t.field("refuel_threshold_pct"), f"must be below 100, got {threshold:g}")
+        truck_types.append(
+            TruckType(
+                name=t.get("name", str), payload_t=t.number("payload_t", positive=True),
+                empty_mass_t=t.number("empty_mass_t", positive=True), power_kw=t.number("power_kw", positive=True),
+                max_speed_kmh=t.number("max_speed_kmh", positive=True),
+                max_grade_pct=t.number("max_grade_pct", positive=True),
+                fuel_tank_l=t.number("fuel_tank_l", positive=True),
+                idle_burn_lph=t.number("idle_burn_lph", minimum=0.0), efficiency=efficiency,
+                retarder_kw=t.number("retarder_kw", 0.0, minimum=0.0),
+                bsfc_g_per_kwh=t.number("bsfc_g_per_kwh", 210.0, positive=True),
+                refuel_threshold_pct=threshold,
+            )
+        )
+        t.finish()
+    names = [truck.name for truck in truck_types]
+    for i, truck_name in enumerate(names):
+        if names.index(truck_name) != i:
+            raise MineError(f"truck_types[{i}].name", f"{truck_name!r} is defined twice", "rename one of them")
+
+    fleet = []
+    for t in _table_list(root, "fleet", required=True):
+        type_name = t.get("truck_type", str)
+        if type_name not in names:
+            close = difflib.get_close_matches(type_name, names, n=1)
+            hint = f"did you mean {close[0]}?" if close else f"define it in [[truck_types]] (known: {', '.join(names)})"
+            raise MineError(t.field("truck_type"), f"unknown truck type {type_name!r}", hint)
+        fleet.append(FleetEntry(type_name, t.integer("count", minimum=1)))
+        t.finish()
+
+    events = Events()
+    if "events" in root.data:
+        t = _Table(root.get("events", dict), "events")
+        events = Events(
+            **{key: t.number(key, getattr(events, key), minimum=0.0) for key in Events.__dataclass_fields__}
+        )
+        t.finish()
+    root.finish()
+    return Mine(
+        name=name, grid=grid, loaders=tuple(loaders), dumps=tuple(dumps), fuel_bays=tuple(fuel_bays),
+        depot=depot, truck_types=tuple(truck_types), fleet=tuple(fleet), events=events, description=description,
+    )
+
+
+def _drop_none(table: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in table.items() if value is not None}
+
+
+def mine_to_dict(mine: Mine) -> dict[str, Any]:
+    """The TOML document of a mine, as nested dicts (inverse of ``mine_from_dict``)."""
+    grid = mine.grid
+    char_of = {value: char for char, value in MAP_CHARS.items()}
+    chars = np.empty(grid.shape, dtype="<U1")
+    for r in range(grid.shape[0]):
+        for c in range(grid.shape[1]):
+            kind = int(grid.kind[r, c])
+            chars[r, c] = char_of[(kind, int(grid.lanes[r, c]) if kind == ROAD else 0)]
+    for site in mine.sites:
+        chars[site.cell] = site.symbol
+    terrain_chars = np.full(grid.shape, NO_TERRAIN_CHAR, dtype="<U1")
+    for terrain, char in TERRAIN_CHARS.items():
+        terrain_chars[grid.terrain == int(terrain)] = char
+    layers: dict[str, Any] = {
+        "cells": "\n".join("".join(row) for row in chars) + "\n",
+        "terrain": "\n".join("".join(row) for row in terrain_chars) + "\n",
+    }
+    if np.any(grid.elevation_m != 0):
+        layers["elevation_m"] = "\n".join(" ".join(repr(float(v)) for v in row) for row in grid.elevation_m) + "\n"
+    doc: dict[str, Any] = {
+        "mine": {"name": mine.name, "description": mine.description, "cell_size_m": grid.cell_size_m},
+        "map": layers,
+        "loaders": [
+            _drop_none({
+                "symbol": s.symbol, "name": s.name, "material": s.material, "bucket_t": s.bucket_t,
+                "pass_time_s": s.pass_time_s, "dig_rate_tph": s.dig_rate_tph, "bays": s.bays,
+                "spot_time_s": s.spot_time_s,
+            })
+            for s in mine.loaders
+        ],
+        "dumps": [
+            _drop_none({
+                "symbol": s.symbol, "name": s.name, "kind": s.kind, "dump_time_s": s.dump_time_s, "bays": s.bays,
+                "throughput_tph": s.throughput_tph,
+            })
+            for s in mine.dumps
+        ],
+    }
+    if mine.fuel_bays:
+        doc["fuel_bays"] = [
+            {"symbol": s.symbol, "name": s.name, "bays": s.bays, "refuel_rate_lpm": s.refuel_rate_lpm,
+             "setup_time_s": s.setup_time_s}
+            for s in mine.fuel_bays
+        ]
+    if mine.depot is not None:
+        doc["depot"] = {"symbol": mine.depot.symbol, "name": mine.depot.name}
+    doc["truck_types"] = [dict(vars(t)) for t in mine.truck_types]
+    doc["fleet"] = [{"truck_type": e.truck_type, "count": e.count} for e in mine.fleet]
+    doc["events"] = dict(vars(mine.events))
+    return doc
+
+
+_HEADER = """\
+# pitfleet mine file (format: docs/mines.md)
+# map.cells: # blocked, * obstacle, . road (two-way), : single-lane road, letters/digits mark sites.
+# map.terrain: r road, n normal, h hill, m mud, - off the road. map.elevation_m: metres, one row per line.
+"""
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        if "\n" in value and '"""' not in value and "\\" not in value:
+            return '"""\n' + value + '"""'
+        return json.dumps(value, ensure_ascii=False)
+    raise TypeError(f"cannot write {type(value).__name__} to a mine file")
+
+
+def _toml_table(header: str, table: dict[str, Any]) -> str:
+    lines = [header]
+    lines += [f"{key} = {_toml_value(value)}" for key, value in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def dumps_mine(mine: Mine) -> str:
+    """The mine as the text of a mine file: a fixed layout, one table per section, the map drawn as ASCII."""
+    parts = [_HEADER]
+    for key, value in mine_to_dict(mine).items():
+        if isinstance(value, list):
+            parts += [_toml_table(f"[[{key}]]", item) for item in value]
+        else:
+            parts.append(_toml_table(f"[{key}]", value))
+    return "\n".join(parts)
+
+
+def loads_mine(text: str, source: str = "<string>") -> Mine:
+    """Parse and validate the text of a mine file.
+
+    Args:
+        text: TOML text.
+        source: name of the file, for messages.
+
+    Raises:
+        MineError: the first problem found, naming the field and the fix.
+    """
+    from pitfleet.mine.validate import validate
+
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise MineError(source, f"is not valid TOML ({err})", "fix the syntax at that line") from None
+    mine = mine_from_dict(data)
+    validate(mine)
+    return mine
+
+
+def load_mine(path: str | os.PathLike[str]) -> Mine:
+    """Read and validate a mine file.
+
+    Raises:
+        MineError: the file is missing, unreadable, or describes an invalid mine.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MineError(str(path), "no such file", "give the path of a .toml mine file or a preset name") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise MineError(str(path), f"cannot be read ({err})") from None
+    return loads_mine(text, source=path.name)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write a text file atomically: a temporary file in the same folder, then a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_mine(mine: Mine, path: str | os.PathLike[str]) -> None:
+    """Write a mine file atomically; ``load_mine`` gives back an equal Mine."""
+    atomic_write_text(path, dumps_mine(mine))

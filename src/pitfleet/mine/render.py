@@ -1,0 +1,121 @@
+"""Views of a mine: ASCII art for terminals and a PNG with terrain colours, obstacles, contours and sites."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pitfleet.mine.grid import BLOCKED, OBSTACLE, ROAD, Terrain
+from pitfleet.mine.model import Mine
+from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
+
+TERRAIN_COLOURS = {
+    Terrain.ROAD: (0.80, 0.80, 0.78),
+    Terrain.NORMAL: (0.86, 0.74, 0.55),
+    Terrain.HILL: (0.80, 0.52, 0.25),
+    Terrain.MUD: (0.45, 0.33, 0.22),
+}
+BLOCKED_COLOUR = (0.22, 0.24, 0.26)
+OBSTACLE_COLOUR = (0.05, 0.05, 0.05)
+
+
+def ascii_map(mine: Mine, markers: dict[tuple[int, int], str] | None = None) -> str:
+    """The map as text, one character per cell, sites by symbol.
+
+    Args:
+        mine: the mine.
+        markers: optional extra characters drawn over cells (trucks, routes), keyed by (row, col).
+    """
+    chars = np.full(mine.grid.shape, "#", dtype="<U1")
+    chars[mine.grid.kind == OBSTACLE] = "*"
+    chars[(mine.grid.kind == ROAD) & (mine.grid.lanes == 2)] = "."
+    chars[(mine.grid.kind == ROAD) & (mine.grid.lanes == 1)] = ":"
+    for site in mine.sites:
+        chars[site.cell] = site.symbol
+    for cell, char in (markers or {}).items():
+        chars[cell] = char
+    return "\n".join("".join(row) for row in chars)
+
+
+def terrain_image(mine: Mine) -> np.ndarray:
+    """RGB image of the grid, shape (rows, cols, 3), floats in [0, 1]."""
+    grid = mine.grid
+    image = np.zeros((*grid.shape, 3))
+    image[grid.kind == BLOCKED] = BLOCKED_COLOUR
+    image[grid.kind == OBSTACLE] = OBSTACLE_COLOUR
+    for terrain, colour in TERRAIN_COLOURS.items():
+        image[(grid.kind == ROAD) & (grid.terrain == int(terrain))] = colour
+    return image
+
+
+def render_png(
+    mine: Mine,
+    path: str | os.PathLike[str],
+    *,
+    title: str | None = None,
+    trucks: Sequence[tuple[float, float, str]] = (),
+    truck_colours: dict[str, str] | None = None,
+) -> Path:
+    """Draw the mine to a PNG: terrain colours, obstacles, single-lane cells, elevation contours and sites.
+
+    Args:
+        mine: the mine.
+        path: where to write the PNG (written atomically).
+        title: heading; defaults to the mine's name.
+        trucks: optional (row, col, state) points drawn as trucks (the simulator passes them).
+        truck_colours: colour of each truck state.
+
+    Returns:
+        The path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    grid = mine.grid
+    rows, cols = grid.shape
+    fig, ax = plt.subplots(figsize=(max(6.0, cols * 0.28), max(4.5, rows * 0.28 + 1.2)), dpi=110)
+    ax.imshow(terrain_image(mine), interpolation="nearest")
+    if np.ptp(grid.elevation_m) > 0:
+        levels = np.linspace(grid.elevation_m.min(), grid.elevation_m.max(), 8)[1:-1]
+        contours = ax.contour(grid.elevation_m, levels=levels, colors="white", linewidths=0.5, alpha=0.6)
+        ax.clabel(contours, fontsize=6, fmt="%.0f m")
+    single = np.argwhere((grid.kind == ROAD) & (grid.lanes == 1))
+    if len(single):
+        ax.scatter(single[:, 1], single[:, 0], s=4, c="white", marker="o", linewidths=0)
+    styles = {LoadingPoint: ("^", "#1f77b4"), DumpPoint: ("s", "#d62728"), FuelBay: ("D", "#2ca02c")}
+    for site in mine.sites:
+        marker, colour = styles.get(type(site), ("*", "#9467bd"))
+        r, c = site.cell
+        ax.scatter([c], [r], s=110, marker=marker, c=colour, edgecolors="black", linewidths=0.8, zorder=3)
+        ax.annotate(site.symbol, (c, r), xytext=(5, 5), textcoords="offset points", fontsize=8, weight="bold")
+    colours = truck_colours or {}
+    for r, c, state in trucks:
+        ax.scatter([c], [r], s=40, marker="o", c=colours.get(state, "yellow"), edgecolors="black", zorder=4)
+    handles = [Patch(color=colour, label=terrain.name.lower()) for terrain, colour in TERRAIN_COLOURS.items()]
+    handles += [Patch(color=OBSTACLE_COLOUR, label="obstacle"), Patch(color=BLOCKED_COLOUR, label="blocked")]
+    handles += [
+        Line2D([], [], marker="^", ls="", color="#1f77b4", label="loading point"),
+        Line2D([], [], marker="s", ls="", color="#d62728", label="dump point"),
+        Line2D([], [], marker="D", ls="", color="#2ca02c", label="fuel bay"),
+        Line2D([], [], marker="*", ls="", color="#9467bd", label="depot"),
+        Line2D([], [], marker="o", ls="", color="white", markeredgecolor="grey", label="single lane"),
+    ]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=6, fontsize=7, frameon=False)
+    ax.set_title(title or mine.name)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,303 @@
+"""Time-weighted routing on the compiled road graph: shortest paths and k distinct alternative routes.
+
+Costs are per (truck type, loaded or empty), so grade limits and load-dependent speeds shape every route.
+Shortest paths use ``scipy.sparse.csgraph.dijkstra``; alternatives come from Yen's loopless k-shortest-paths
+algorithm, keeping only routes distinct from every faster one kept (two routes are distinct when they share
+at most ``MAX_SHARED_FRACTION`` of the shorter route's cells).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from pitfleet.errors import RouteError
+from pitfleet.mine.grid import Grid
+from pitfleet.mine.model import Mine
+from pitfleet.mine.physics import MoveCosts, move_costs
+from pitfleet.mine.roadgraph import RoadGraph, compile_road_graph
+from pitfleet.mine.trucks import TruckType
+
+MAX_SHARED_FRACTION = 0.8
+"""two routes are alternatives only if they share at most this fraction of the shorter one's cells"""
+MAX_CANDIDATES = 40
+"""Yen's algorithm stops after generating this many loopless paths, distinct or not"""
+
+
+@dataclass(frozen=True)
+class Route:
+    """A drivable route between two nodes for one truck type and load.
+
+    Attributes:
+        edges: directed edge indices of the road graph, in order.
+        cells: (n, 2) cells from origin to destination, both included.
+        move_time_s: (n - 1,) seconds of each move.
+        time_s: total travel time, seconds.
+        length_m: total slope length, metres.
+        fuel_l: fuel burnt, litres.
+    """
+
+    edges: tuple[int, ...]
+    cells: np.ndarray
+    move_time_s: np.ndarray
+    time_s: float
+    length_m: float
+    fuel_l: float
+
+    def shared_fraction(self, other: Route) -> float:
+        """Fraction of the shorter route's cells that the other route also uses."""
+        mine = {(int(r), int(c)) for r, c in self.cells}
+        theirs = {(int(r), int(c)) for r, c in other.cells}
+        return len(mine & theirs) / min(len(mine), len(theirs))
+
+
+@dataclass(frozen=True)
+class _EdgeCosts:
+    time_s: np.ndarray
+    fuel_l: np.ndarray
+    length_m: np.ndarray
+
+
+class Router:
+    """Routes between sites (or any graph nodes) of one mine, cached per truck type, load and closures.
+
+    Args:
+        mine: the mine; its grid is compiled into a road graph once.
+    """
+
+    def __init__(self, mine: Mine) -> None:
+        self.mine = mine
+        self.grid: Grid = mine.grid
+        self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
+        self._move_costs: dict[tuple[str, bool], MoveCosts] = {}
+        self._edge_costs: dict[tuple[str, bool], _EdgeCosts] = {}
+        self._routes: dict[tuple, list[Route]] = {}
+        graph = self.graph
+        # Flat indices into the (4, rows, cols) move arrays for every move of every directed edge.
+        flat: list[np.ndarray] = []
+        starts: list[int] = []
+        rows, cols = self.grid.shape
+        total = 0
+        for edge in range(len(graph.edge_segment)):
+            cells = graph.edge_cells(edge)[:-1]
+            dirs = graph.edge_directions(edge)
+            starts.append(total)
+            flat.append(dirs * rows * cols + cells[:, 0] * cols + cells[:, 1])
+            total += len(dirs)
+        self._move_index = np.concatenate(flat) if flat else np.zeros(0, dtype=np.int64)
+        self._edge_starts = np.array(starts, dtype=np.int64)
+        segment_of_cell: dict[tuple[int, int], list[int]] = {}
+        for seg in graph.segments:
+            for r, c in seg.cells:
+                segment_of_cell.setdefault((int(r), int(c)), []).append(seg.index)
+        self._segments_of_cell = segment_of_cell
+        incident: list[list[int]] = [[] for _ in range(graph.n_nodes)]
+        for edge, (a, b) in enumerate(zip(graph.edge_from, graph.edge_to, strict=True)):
+            incident[int(a)].append(edge)
+            incident[int(b)].append(edge)
+        self._incident = [np.array(edges, dtype=np.int64) for edges in incident]
+
+    # --- costs -----------------------------------------------------------------------------------------
+    def move_costs(self, truck: TruckType, loaded: bool) -> MoveCosts:
+        """Per-cell move costs for a truck type and load (cached)."""
+        key = (truck.name, loaded)
+        if key not in self._move_costs:
+            self._move_costs[key] = move_costs(self.grid, truck, loaded)
+        return self._move_costs[key]
+
+    def edge_costs(self, truck: TruckType, loaded: bool) -> _EdgeCosts:
+        """Time, fuel and length of every directed edge for a truck type and load (inf if not drivable)."""
+        key = (truck.name, loaded)
+        if key not in self._edge_costs:
+            moves = self.move_costs(truck, loaded)
+            if len(self._edge_starts) == 0:
+                empty = np.zeros(0)
+                self._edge_costs[key] = _EdgeCosts(empty, empty, empty)
+            else:
+                sums = [
+                    np.add.reduceat(layer.reshape(-1)[self._move_index], self._edge_starts)
+                    for layer in (moves.time_s, moves.fuel_l, moves.length_m)
+                ]
+                self._edge_costs[key] = _EdgeCosts(*sums)
+        return self._edge_costs[key]
+
+    def closed_edges(self, closed_cells: Iterable[tuple[int, int]]) -> np.ndarray:
+        """Boolean mask over directed edges that pass through any of the closed cells."""
+        closed = np.zeros(len(self.graph.edge_segment), dtype=bool)
+        for cell in closed_cells:
+            for seg in self._segments_of_cell.get((int(cell[0]), int(cell[1])), []):
+                closed[2 * seg : 2 * seg + 2] = True
+        return closed
+
+    # --- shortest paths --------------------------------------------------------------------------------
+    def _matrix(self, weights: np.ndarray, active: np.ndarray) -> tuple[csr_matrix, np.ndarray, np.ndarray]:
+        """CSR matrix of the active, drivable edges; returns it with the chosen edges and their (from, to) keys.
+
+        Parallel segments between one pair of nodes: the fastest stays in the matrix.
+        """
+        graph = self.graph
+        n = graph.n_nodes
+        idx = np.flatnonzero(active & np.isfinite(weights))
+        key = graph.edge_from[idx] * n + graph.edge_to[idx]
+        order = np.lexsort((weights[idx], key))
+        idx, key = idx[order], key[order]
+        first = np.ones(len(idx), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        chosen, chosen_key = idx[first], key[first]
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(graph.edge_from[chosen], minlength=n), out=indptr[1:])
+        # Zero-cost edges would vanish from a sparse matrix; the floor keeps them as edges.
+        data = np.maximum(weights[chosen], 1e-9)
+        matrix = csr_matrix((data, graph.edge_to[chosen], indptr), shape=(n, n))
+        return matrix, chosen, chosen_key
+
+    def _shortest(
+        self, weights: np.ndarray, active: np.ndarray, source: int, target: int
+    ) -> tuple[float, list[int]] | None:
+        matrix, chosen, chosen_key = self._matrix(weights, active)
+        dist, pred = dijkstra(matrix, directed=True, indices=source, return_predecessors=True)
+        if not np.isfinite(dist[target]):
+            return None
+        nodes = [target]
+        while nodes[-1] != source:
+            nodes.append(int(pred[nodes[-1]]))
+        nodes.reverse()
+        path = np.asarray(nodes, dtype=np.int64)
+        keys = path[:-1] * self.graph.n_nodes + path[1:]
+        edges = chosen[np.searchsorted(chosen_key, keys)]
+        return float(weights[edges].sum()), [int(e) for e in edges]
+
+    def travel_times_s(
+        self, truck: TruckType, loaded: bool, closed_cells: Iterable[tuple[int, int]] = ()
+    ) -> np.ndarray:
+        """Shortest travel time between every pair of nodes, seconds (inf if unreachable), (n_nodes, n_nodes)."""
+        costs = self.edge_costs(truck, loaded)
+        active = ~self.closed_edges(closed_cells)
+        matrix, _, _ = self._matrix(costs.time_s, active)
+        return dijkstra(matrix, directed=True)
+
+    # --- k alternative routes ----------------------------------------------------------------------------
+    def node(self, place: str | int | tuple[int, int]) -> int:
+        """Node index of a site symbol, a node index, or a node cell."""
+        if isinstance(place, str):
+            return self.graph.node_at(self.mine.site(place).cell)
+        if isinstance(place, tuple):
+            node = self.graph.node_at(place)
+            if node < 0:
+                raise RouteError(f"cell {place} is not a node of the road graph (a junction, dead end or site)")
+            return node
+        return int(place)
+
+    def routes(
+        self,
+        origin: str | int | tuple[int, int],
+        destination: str | int | tuple[int, int],
+        truck: TruckType,
+        loaded: bool,
+        k: int = 3,
+        closed_cells: Iterable[tuple[int, int]] = (),
+    ) -> list[Route]:
+        """Up to ``k`` distinct routes from origin to destination, fastest first.
+
+        Args:
+            origin: a site symbol, a node index or a node cell.
+            destination: likewise.
+            truck: the truck type (its grade limit and speeds set costs).
+            loaded: whether the truck is loaded.
+            k: how many alternatives at most.
+            closed_cells: cells that are closed to traffic.
+
+        Returns:
+            Routes ordered by travel time; empty if the destination cannot be reached.
+        """
+        source, target = self.node(origin), self.node(destination)
+        closed = frozenset((int(r), int(c)) for r, c in closed_cells)
+        key = (source, target, truck.name, loaded, k, closed)
+        if key not in self._routes:
+            self._routes[key] = self._compute_routes(source, target, truck, loaded, k, closed)
+        return self._routes[key]
+
+    def shortest_route(
+        self,
+        origin: str | int | tuple[int, int],
+        destination: str | int | tuple[int, int],
+        truck: TruckType,
+        loaded: bool,
+        closed_cells: Iterable[tuple[int, int]] = (),
+    ) -> Route:
+        """The fastest route, or RouteError naming the places and truck type if there is none."""
+        found = self.routes(origin, destination, truck, loaded, k=1, closed_cells=closed_cells)
+        if not found:
+            state = "loaded" if loaded else "empty"
+            raise RouteError(f"no route from {origin} to {destination} for a {state} {truck.name} truck")
+        return found[0]
+
+    def _make_route(self, edges: list[int], truck: TruckType, loaded: bool) -> Route:
+        costs = self.edge_costs(truck, loaded)
+        moves = self.move_costs(truck, loaded)
+        graph = self.graph
+        if not edges:
+            raise ValueError("empty route")
+        cells = np.concatenate([graph.edge_cells(e)[:-1] for e in edges] + [graph.edge_cells(edges[-1])[-1:]])
+        dirs = np.concatenate([graph.edge_directions(e) for e in edges])
+        move_time = moves.time_s[dirs, cells[:-1, 0], cells[:-1, 1]]
+        return Route(
+            edges=tuple(edges),
+            cells=cells,
+            move_time_s=move_time,
+            time_s=float(costs.time_s[edges].sum()),
+            length_m=float(costs.length_m[edges].sum()),
+            fuel_l=float(costs.fuel_l[edges].sum()),
+        )
+
+    def _compute_routes(
+        self, source: int, target: int, truck: TruckType, loaded: bool, k: int, closed: frozenset
+    ) -> list[Route]:
+        if source == target:
+            return []
+        graph = self.graph
+        weights = self.edge_costs(truck, loaded).time_s
+        base = ~self.closed_edges(closed)
+        first = self._shortest(weights, base, source, target)
+        if first is None:
+            return []
+        accepted_paths: list[list[int]] = [first[1]]
+        kept = [self._make_route(first[1], truck, loaded)]
+        candidates: list[tuple[float, tuple[int, ...]]] = []
+        seen = {tuple(first[1])}
+        generated = 1
+        while len(kept) < k and generated < MAX_CANDIDATES:
+            last = accepted_paths[-1]
+            last_nodes = [int(graph.edge_from[e]) for e in last] + [target]
+            for i in range(len(last)):
+                root = last[:i]
+                spur_node = last_nodes[i]
+                active = base.copy()
+                for path in accepted_paths:
+                    if path[:i] == root and len(path) > i:
+                        # Yen: forbid the next edge of every kept path sharing this root, and its twin.
+                        active[path[i]] = False
+                for node in last_nodes[:i]:
+                    active[self._incident[node]] = False
+                spur = self._shortest(weights, active, spur_node, target)
+                if spur is None:
+                    continue
+                path = tuple(root + spur[1])
+                if path in seen:
+                    continue
+                seen.add(path)
+                heapq.heappush(candidates, (float(weights[list(path)].sum()), path))
+            if not candidates:
+                break
+            _, best_path = heapq.heappop(candidates)
+            generated += 1
+            accepted_paths.append(list(best_path))
+            route = self._make_route(list(best_path), truck, loaded)
+            if all(route.shared_fraction(other) <= MAX_SHARED_FRACTION for other in kept):
+                kept.append(route)
+        return kept

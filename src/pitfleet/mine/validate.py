@@ -1,0 +1,175 @@
+"""Whole-mine validation: every problem is reported as one MineError naming the field and the fix."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pitfleet.errors import MineError
+from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
+from pitfleet.mine.model import Mine
+from pitfleet.mine.routing import Router
+from pitfleet.mine.sites import DUMP_KINDS
+
+_POSITIVE_TRUCK_FIELDS = (
+    "payload_t", "empty_mass_t", "power_kw", "max_speed_kmh", "max_grade_pct", "fuel_tank_l", "bsfc_g_per_kwh",
+)
+
+
+def _site_field(mine: Mine, symbol: str) -> str:
+    for group in ("loaders", "dumps", "fuel_bays"):
+        for i, site in enumerate(getattr(mine, group)):
+            if site.symbol == symbol:
+                return f"{group}[{i}]"
+    return "depot"
+
+
+def _check_values(mine: Mine) -> None:
+    grid = mine.grid
+    if not grid.cell_size_m > 0:
+        raise MineError("mine.cell_size_m", f"must be positive, got {grid.cell_size_m:g}", "give metres per cell")
+    shapes = {grid.kind.shape, grid.terrain.shape, grid.elevation_m.shape, grid.lanes.shape}
+    if len(shapes) != 1 or grid.kind.ndim != 2:
+        raise MineError("map", f"layers have different shapes {sorted(shapes)}", "give every layer the map's shape")
+    if not np.all(np.isfinite(grid.elevation_m)):
+        raise MineError("map.elevation_m", "holds a value that is not a finite number", "give metres per cell")
+    road = grid.road
+    if np.any(road & ((grid.terrain < 0) | (grid.terrain > 3))):
+        r, c = np.argwhere(road & ((grid.terrain < 0) | (grid.terrain > 3)))[0]
+        raise MineError("map.terrain", f"road cell at row {r}, column {c} has no terrain", "give r, n, h or m")
+    if np.any(road & ~np.isin(grid.lanes, (1, 2))):
+        r, c = np.argwhere(road & ~np.isin(grid.lanes, (1, 2)))[0]
+        raise MineError("map.cells", f"road cell at row {r}, column {c} has no lane count", "use . or :")
+    if not mine.loaders:
+        raise MineError("loaders", "is empty", "add at least one [[loaders]] table")
+    if not mine.dumps:
+        raise MineError("dumps", "is empty", "add at least one [[dumps]] table")
+    symbols = [site.symbol for site in mine.sites]
+    for symbol in symbols:
+        if symbols.count(symbol) > 1:
+            raise MineError(_site_field(mine, symbol), f"symbol {symbol!r} is used twice", "give each site its own")
+    cells = [site.cell for site in mine.sites]
+    for site in mine.sites:
+        field = _site_field(mine, site.symbol)
+        r, c = site.cell
+        if not grid.inside(r, c):
+            raise MineError(field, f"cell ({r}, {c}) is outside the {grid.shape[0]} x {grid.shape[1]} map")
+        if grid.kind[r, c] != ROAD:
+            raise MineError(field, f"{site.name} at row {r}, column {c} is off the road", "place it on a road cell")
+        if grid.lanes[r, c] != 2:
+            raise MineError(field, f"{site.name} at row {r}, column {c} is on a single-lane cell", "give it 2 lanes")
+        if cells.count(site.cell) > 1:
+            raise MineError(field, f"shares row {r}, column {c} with another site", "give each site its own cell")
+        if not grid.road_neighbours(r, c):
+            raise MineError(
+                field, f"{site.name} at row {r}, column {c} has no road next to it", "connect it with road cells"
+            )
+    for i, loader in enumerate(mine.loaders):
+        if loader.bucket_t <= 0 or loader.bays < 1 or loader.spot_time_s < 0:
+            raise MineError(f"loaders[{i}]", "bucket_t and bays must be positive", "fix the capacities")
+        if (loader.pass_time_s is None) == (loader.dig_rate_tph is None):
+            raise MineError(f"loaders[{i}]", "needs exactly one of pass_time_s and dig_rate_tph", "give one")
+        if (loader.pass_time_s or 1.0) <= 0 or (loader.dig_rate_tph or 1.0) <= 0:
+            raise MineError(f"loaders[{i}]", "pass_time_s or dig_rate_tph must be positive")
+    for i, dump in enumerate(mine.dumps):
+        if dump.kind not in DUMP_KINDS:
+            raise MineError(
+                f"dumps[{i}].kind", f"unknown dump kind {dump.kind!r}", "use crusher, stockpile or waste_dump"
+            )
+        if dump.bays < 1 or dump.dump_time_s <= 0 or (dump.throughput_tph is not None and dump.throughput_tph <= 0):
+            raise MineError(f"dumps[{i}]", "bays, dump_time_s and throughput_tph must be positive", "fix them")
+    for i, bay in enumerate(mine.fuel_bays):
+        if bay.bays < 1 or bay.refuel_rate_lpm <= 0:
+            raise MineError(f"fuel_bays[{i}]", "bays and refuel_rate_lpm must be positive", "fix them")
+    names = [truck.name for truck in mine.truck_types]
+    for i, truck in enumerate(mine.truck_types):
+        for key in _POSITIVE_TRUCK_FIELDS:
+            if not getattr(truck, key) > 0:
+                raise MineError(f"truck_types[{i}].{key}", f"must be positive, got {getattr(truck, key):g}")
+        if not 0 < truck.efficiency <= 1:
+            raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {truck.efficiency:g}")
+        if names.count(truck.name) > 1:
+            raise MineError(f"truck_types[{i}].name", f"{truck.name!r} is defined twice", "rename one of them")
+    if not mine.fleet or mine.n_trucks < 1:
+        raise MineError("fleet", "has no trucks", "add [[fleet]] with truck_type and count >= 1")
+    for i, entry in enumerate(mine.fleet):
+        if entry.truck_type not in names:
+            raise MineError(f"fleet[{i}].truck_type", f"unknown truck type {entry.truck_type!r}", "define it")
+        if entry.count < 1:
+            raise MineError(f"fleet[{i}].count", f"must be at least 1, got {entry.count}")
+    events = mine.events
+    for key, value in vars(events).items():
+        if not (np.isfinite(value) and value >= 0):
+            raise MineError(f"events.{key}", f"must be zero or positive, got {value:g}")
+    for part in ("truck", "shovel"):
+        if getattr(events, f"{part}_mtbf_h") > 0 and getattr(events, f"{part}_mttr_h") <= 0:
+            raise MineError(f"events.{part}_mttr_h", "must be positive when breakdowns are on", "give repair hours")
+    if events.closure_rate_per_h > 0 and events.closure_duration_min <= 0:
+        raise MineError("events.closure_duration_min", "must be positive when closures are on", "give minutes")
+
+
+def _check_grades(mine: Mine) -> None:
+    limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
+    grades = mine.grid.grades_pct()
+    steep = np.abs(np.nan_to_num(grades)) > limit + 1e-9
+    if np.any(steep):
+        d, r, c = (int(v) for v in np.argwhere(steep)[0])
+        r2, c2 = r + DIRECTIONS[d][0], c + DIRECTIONS[d][1]
+        raise MineError(
+            "map.elevation_m",
+            f"the move {DIRECTION_NAMES[d]} from row {r}, column {c} to row {r2}, column {c2} has a "
+            f"{abs(grades[d, r, c]):.1f}% grade, steeper than any truck in the fleet may drive ({limit:g}%)",
+            "lower the elevation difference, block one of the cells, or add a truck type with a higher max_grade_pct",
+        )
+
+
+def _check_routes(mine: Mine, router: Router) -> None:
+    graph = router.graph
+    for truck in mine.used_truck_types():
+        loaded = router.travel_times_s(truck, loaded=True)
+        empty = router.travel_times_s(truck, loaded=False)
+        hint = f"connect them by road or ease the grades ({truck.name} may drive at most {truck.max_grade_pct:g}%)"
+        for i, loader in enumerate(mine.loaders):
+            node = graph.node_at(loader.cell)
+            targets = [graph.node_at(d.cell) for d in mine.dumps if d.material == loader.material]
+            if not targets:
+                raise MineError(
+                    f"loaders[{i}].material",
+                    f"{loader.name} loads {loader.material} but no dump accepts {loader.material}",
+                    "add a crusher or stockpile (ore) or a waste_dump (waste)",
+                )
+            if not np.any(np.isfinite(loaded[node, targets])):
+                raise MineError(
+                    f"loaders[{i}]",
+                    f"{loader.name} has no route for a loaded {truck.name} truck to any {loader.material} dump",
+                    hint,
+                )
+            if not np.any(np.isfinite(empty[targets, node])):
+                raise MineError(
+                    f"loaders[{i}]",
+                    f"no {loader.material} dump has a route back to {loader.name} for an empty {truck.name} truck",
+                    hint,
+                )
+        if mine.fuel_bays:
+            bays = [graph.node_at(b.cell) for b in mine.fuel_bays]
+            for group in ("loaders", "dumps"):
+                for i, site in enumerate(getattr(mine, group)):
+                    node = graph.node_at(site.cell)
+                    if not np.any(np.isfinite(empty[node, bays])) or not np.any(np.isfinite(empty[bays, node])):
+                        raise MineError(
+                            f"{group}[{i}]",
+                            f"{site.name} has no route to and from any fuel bay for an empty {truck.name} truck",
+                            hint,
+                        )
+
+
+def validate(mine: Mine, router: Router | None = None) -> Router:
+    """Check a mine as a whole; return its router so callers need not compile the road graph twice.
+
+    Raises:
+        MineError: the first problem found, naming the field and the fix.
+    """
+    _check_values(mine)
+    _check_grades(mine)
+    router = router or Router(mine)
+    _check_routes(mine, router)
+    return router
