@@ -72,7 +72,7 @@ SPECS: dict[str, PresetSpec] = {
     "simple": PresetSpec(
         lattice=(5, 7), spacing=4, cell_size_m=25.0, ore_loaders=2, waste_loaders=1,
         dump_kinds=("crusher", "waste_dump"), fuel_bays=1, fleet=(("class_140t", 6),), loop_probability=0.35,
-        terrain_weights=(0.85, 0.15, 0.0), max_grade_pct=4.0, hill_threshold_pct=3.0, bumps=0, obstacles=2,
+        terrain_weights=(0.85, 0.15, 0.0), max_grade_pct=4.0, hill_threshold_pct=3.7, bumps=0, obstacles=2,
         single_lane_probability=0.0, truck_spread=0.03, events=Events(service_time_cv=0.05),
     ),
     "moderate": PresetSpec(

@@ -96,9 +96,11 @@ def render_png(
         ax.scatter([c], [r], s=110, marker=marker, c=colour, edgecolors="black", linewidths=0.8, zorder=3)
         ax.annotate(site.symbol, (c, r), xytext=(5, 5), textcoords="offset points", fontsize=8, weight="bold")
     colours = truck_colours or {}
-    for r, c, state in trucks:
-        ax.scatter([c], [r], s=40, marker="o", c=colours.get(state, "yellow"), edgecolors="black", zorder=4)
-    handles = [Patch(color=colour, label=terrain.name.lower()) for terrain, colour in TERRAIN_COLOURS.items()]
+    for truck_r, truck_c, state in trucks:
+        ax.scatter([truck_c], [truck_r], s=40, marker="o", c=colours.get(state, "yellow"), edgecolors="black", zorder=4)
+    handles: list[Patch | Line2D] = [
+        Patch(color=colour, label=terrain.name.lower()) for terrain, colour in TERRAIN_COLOURS.items()
+    ]
     handles += [Patch(color=OBSTACLE_COLOUR, label="obstacle"), Patch(color=BLOCKED_COLOUR, label="blocked")]
     handles += [
         Line2D([], [], marker="^", ls="", color="#1f77b4", label="loading point"),

@@ -23,7 +23,7 @@ class Segment:
         node_a: node index at the first cell.
         node_b: node index at the last cell.
         directions: (n - 1,) int array, the direction index of each move from node_a towards node_b.
-        lanes: 1 if any interior cell is single-lane (traffic one way at a time), else 2.
+        lanes: 1 if any of its cells is single-lane (traffic one way at a time), else 2.
     """
 
     index: int
@@ -127,8 +127,7 @@ def compile_road_graph(grid: Grid, site_cells: list[tuple[int, int]]) -> RoadGra
         if a == b and len(cells) > 2:
             return  # a loop back to the same node never shortens a route
         cell_array = np.array(cells, dtype=np.int64)
-        interior = cell_array[1:-1]
-        lanes = 2 if len(interior) == 0 else int(min(2, grid.lanes[interior[:, 0], interior[:, 1]].min()))
+        lanes = int(min(2, grid.lanes[cell_array[:, 0], cell_array[:, 1]].min()))
         segments.append(
             Segment(len(segments), cell_array, a, b, np.array(dirs, dtype=np.int64), max(1, lanes))
         )

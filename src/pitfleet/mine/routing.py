@@ -280,18 +280,18 @@ class Router:
                 active = base.copy()
                 for path in accepted_paths:
                     if path[:i] == root and len(path) > i:
-                        # Yen: forbid the next edge of every kept path sharing this root, and its twin.
+                        # Yen: forbid the next edge of every path already taken that shares this root.
                         active[path[i]] = False
                 for node in last_nodes[:i]:
                     active[self._incident[node]] = False
                 spur = self._shortest(weights, active, spur_node, target)
                 if spur is None:
                     continue
-                path = tuple(root + spur[1])
-                if path in seen:
+                candidate = tuple(root + spur[1])
+                if candidate in seen:
                     continue
-                seen.add(path)
-                heapq.heappush(candidates, (float(weights[list(path)].sum()), path))
+                seen.add(candidate)
+                heapq.heappush(candidates, (float(weights[list(candidate)].sum()), candidate))
             if not candidates:
                 break
             _, best_path = heapq.heappop(candidates)
