@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from pitfleet.errors import PitfleetError
+from pitfleet.errors import PitfleetError, one_line
 
 EXIT_USAGE = 2
 
@@ -49,15 +50,17 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     from pitfleet.mine.grid import ROAD
 
     mine = resolve_mine(args.mine, args.test_set)
-    console = Console()
+    # Piped output has no terminal width; do not fold tables at rich's default of 80 columns.
+    console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160)
     grid = mine.grid
     console.print(f"[bold]{mine.name}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
                   + (f"  - {mine.description}" if mine.description else ""))
-    console.print(ascii_map(mine), markup=False, highlight=False)
+    console.file.flush()
+    print(ascii_map(mine), flush=True)  # the map is printed as is: one character per cell, never folded
 
     sites = Table(title="Sites")
     for column in ("symbol", "name", "kind", "row", "col", "elevation m", "details"):
-        sites.add_column(column)
+        sites.add_column(column, overflow="fold")
     for s in mine.loaders:
         rate = f"{s.pass_time_s:g} s/pass" if s.pass_time_s is not None else f"{s.dig_rate_tph:g} t/h"
         details = f"{s.material}, {s.bucket_t:g} t bucket, {rate}, {s.bays} bay(s), spot {s.spot_time_s:g} s"
@@ -72,8 +75,9 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     console.print(sites)
 
     fleet = Table(title=f"Fleet: {mine.n_trucks} trucks")
-    for column in ("type", "count", "payload t", "empty t", "power kW", "max km/h", "max grade %", "tank L"):
-        fleet.add_column(column)
+    fleet.add_column("type", no_wrap=True, min_width=max(len(e.truck_type) for e in mine.fleet))
+    for column in ("count", "payload t", "empty t", "power kW", "max km/h", "max grade %", "tank L"):
+        fleet.add_column(column, overflow="fold")
     for entry in mine.fleet:
         t = mine.truck_type(entry.truck_type)
         fleet.add_row(t.name, str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
@@ -145,6 +149,11 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
 
 def _output_path(text: str, suffix: str) -> Path:
     out = Path(text)
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise PitfleetError(f"-o: {parent} is a file, not a folder; give a path inside a folder")
+            break
     if out.is_dir():
         raise PitfleetError(f"-o: {out} is a folder; give a file path ending in {suffix}")
     if out.suffix.lower() != suffix:
@@ -199,7 +208,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args))
     except PitfleetError as err:
-        print(f"pitfleet: error: {err}", file=sys.stderr)
+        print(f"pitfleet: error: {one_line(str(err))}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as err:  # a path the user gave cannot be read or written
+        where = f": {err.filename}" if err.filename else ""
+        print(f"pitfleet: error: {err.strerror or err}{where}; check the path and its folder", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("pitfleet: interrupted", file=sys.stderr)

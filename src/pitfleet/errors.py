@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 
+def one_line(text: str) -> str:
+    """The text with line breaks written as \\n, so an error message is always one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
 class PitfleetError(Exception):
     """Base class of errors caused by user input; the CLI prints them as one line and exits non-zero."""
 
@@ -23,8 +28,13 @@ class MineError(PitfleetError, ValueError):
         message = f"{field}: {problem}"
         if fix:
             message += f"; {fix}"
-        super().__init__(message)
+        # Names from a user's file can hold line breaks; the message must stay one line.
+        super().__init__(one_line(message))
 
 
 class RouteError(PitfleetError, ValueError):
     """No route exists between two places for a truck type."""
+
+
+class ConfigError(PitfleetError, ValueError):
+    """A setting (a flag, a config field) has a value that cannot be used."""

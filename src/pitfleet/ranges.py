@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import re
+
 from pitfleet.errors import PitfleetError
+
+MAX_VALUES = 100_000
+"""a range expands to at most this many integers"""
+_ITEM = re.compile(r"([0-9]+)(?:-([0-9]+))?", re.ASCII)
 
 
 def parse_range(text: str, *, name: str = "range", low: int | None = None, high: int | None = None) -> list[int]:
@@ -25,15 +31,21 @@ def parse_range(text: str, *, name: str = "range", low: int | None = None, high:
     if not text or not str(text).strip() or any(not item for item in items):
         raise PitfleetError(f"{name}: empty item in {text!r}; write e.g. 1-12 or 0,3,7")
     for item in items:
-        start_text, sep, end_text = item.partition("-")
-        try:
-            start = int(start_text)
-            end = int(end_text) if sep else start
-        except ValueError:
-            raise PitfleetError(f"{name}: {item!r} is not an integer or span; write e.g. 1-12 or 0,3,7") from None
+        match = _ITEM.fullmatch(item.replace(" ", ""))
+        if match is None:
+            raise PitfleetError(f"{name}: {item!r} is not an integer or span; write e.g. 1-12 or 0,3,7")
+        start = int(match.group(1))
+        end = int(match.group(2)) if match.group(2) is not None else start
         if end < start:
             raise PitfleetError(f"{name}: span {item!r} runs backwards; write {end}-{start}")
+        # Check bounds before expanding, so a huge span cannot exhaust memory.
+        if high is not None and end > high:
+            raise PitfleetError(f"{name}: {end} is above the largest allowed value {high}")
+        if end - start >= MAX_VALUES:
+            raise PitfleetError(f"{name}: span {item!r} has more than {MAX_VALUES} values")
         values.update(range(start, end + 1))
+        if len(values) > MAX_VALUES:
+            raise PitfleetError(f"{name}: more than {MAX_VALUES} values")
     ordered = sorted(values)
     if low is not None and ordered[0] < low:
         raise PitfleetError(f"{name}: {ordered[0]} is below the smallest allowed value {low}")

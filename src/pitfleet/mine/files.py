@@ -50,6 +50,10 @@ class _Table:
         self.path = path
         self.used: set[str] = set()
 
+    def where(self) -> str:
+        name, _, index = self.path.partition("[")
+        return f"the [[{name}]] table number {int(index[:-1]) + 1}" if index else f"[{self.path}]"
+
     def field(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
 
@@ -57,7 +61,14 @@ class _Table:
         self.used.add(key)
         if key not in self.data:
             if default is _REQUIRED:
-                raise MineError(self.field(key), "is missing", f"add {key} = ... to [{self.path}]")
+                stray = [k for k in self.data if k not in self.used]
+                close = difflib.get_close_matches(key, stray, n=1)
+                if close:  # a typo of a required field reads better as the typo than as a missing field
+                    raise MineError(self.field(close[0]), "unknown field", f"did you mean {key}?")
+                if not self.path:
+                    fix = f"add a [{key}] table" if kind is dict else f"add [[{key}]] tables"
+                    raise MineError(key, "is missing", fix)
+                raise MineError(self.field(key), "is missing", f"add {key} = ... to {self.where()}")
             return default
         value = self.data[key]
         kinds = kind if isinstance(kind, tuple) else (kind,)
@@ -84,7 +95,8 @@ class _Table:
     def integer(self, key: str, default: Any = _REQUIRED, *, minimum: int = 1) -> int:
         value = self.get(key, int, default)
         if value < minimum:
-            raise MineError(self.field(key), f"must be at least {minimum}, got {value}", "give a whole number")
+            raise MineError(self.field(key), f"must be at least {minimum}, got {value}",
+                            f"give a whole number of {minimum} or more")
         return int(value)
 
     def finish(self) -> None:
@@ -254,8 +266,12 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
             raise MineError(t.field("material"), f"unknown material {material!r}", "use ore or waste")
         pass_time = t.number("pass_time_s", None, positive=True)
         dig_rate = t.number("dig_rate_tph", None, positive=True)
-        if (pass_time is None) == (dig_rate is None):
-            raise MineError(t.path, "needs exactly one of pass_time_s and dig_rate_tph", "give one, not both")
+        if pass_time is not None and dig_rate is not None:
+            raise MineError(t.path, "gives both pass_time_s and dig_rate_tph", "keep one of them")
+        if pass_time is None and dig_rate is None:
+            raise MineError(
+                t.path, "needs pass_time_s or dig_rate_tph", "give seconds per bucket pass or tonnes per hour"
+            )
         loaders.append(
             LoadingPoint(
                 symbol=symbol, name=t.get("name", str, f"Loader {symbol}"), cell=cell, material=material,
@@ -345,6 +361,7 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         fleet.append(FleetEntry(type_name, t.integer("count", minimum=1)))
         t.finish()
 
+    root.used.update({"fuel_bays", "depot", "events"})  # optional tables: known even when absent
     events = Events()
     if "events" in root.data:
         t = _Table(root.get("events", dict), "events")
@@ -485,7 +502,7 @@ def load_mine(path: str | os.PathLike[str]) -> Mine:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise MineError(str(path), "no such file", "give the path of a .toml mine file or a preset name") from None
+        raise MineError(str(path), "no such file", "give the path of a .toml mine file") from None
     except (OSError, UnicodeDecodeError) as err:
         raise MineError(str(path), f"cannot be read ({err})") from None
     return loads_mine(text, source=path.name)
@@ -501,6 +518,10 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
             handle.write(text)
             handle.flush()
             os.fsync(handle.fileno())
+        # mkstemp creates the file private (0600); give it the permissions of any file the user creates.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

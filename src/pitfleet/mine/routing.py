@@ -76,7 +76,7 @@ class Router:
         self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
         self._move_costs: dict[tuple[str, bool], MoveCosts] = {}
         self._edge_costs: dict[tuple[str, bool], _EdgeCosts] = {}
-        self._routes: dict[tuple, list[Route]] = {}
+        self._routes: dict[tuple, tuple[int, list[Route]]] = {}
         graph = self.graph
         # Flat indices into the (4, rows, cols) move arrays for every move of every directed edge.
         flat: list[np.ndarray] = []
@@ -125,6 +125,10 @@ class Router:
                 ]
                 self._edge_costs[key] = _EdgeCosts(*sums)
         return self._edge_costs[key]
+
+    def segments_at(self, cell: tuple[int, int]) -> list[int]:
+        """Indices of the segments that contain a cell (several for a node cell, one for any other road cell)."""
+        return list(self._segments_of_cell.get((int(cell[0]), int(cell[1])), []))
 
     def closed_edges(self, closed_cells: Iterable[tuple[int, int]]) -> np.ndarray:
         """Boolean mask over directed edges that pass through any of the closed cells."""
@@ -217,10 +221,13 @@ class Router:
         """
         source, target = self.node(origin), self.node(destination)
         closed = frozenset((int(r), int(c)) for r, c in closed_cells)
-        key = (source, target, truck.name, loaded, k, closed)
-        if key not in self._routes:
-            self._routes[key] = self._compute_routes(source, target, truck, loaded, k, closed)
-        return self._routes[key]
+        key = (source, target, truck.name, loaded, closed)
+        cached = self._routes.get(key)
+        # A list computed for a larger k starts with the answer for a smaller one (Yen's order is fixed).
+        if cached is None or (cached[0] < k and len(cached[1]) == cached[0]):
+            cached = (k, self._compute_routes(source, target, truck, loaded, k, closed))
+            self._routes[key] = cached
+        return cached[1][:k]
 
     def shortest_route(
         self,

@@ -1,0 +1,338 @@
+"""End to end ``pitfleet mine ...``: in-process through ``main`` and as a real process for exit codes and stderr."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pitfleet.cli import main
+from pitfleet.mine import Terrain, ascii_map, dumps_mine, load_mine, preset
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def bug(reason: str):
+    return pytest.mark.xfail(reason=f"BUG: {reason}", strict=True)
+
+
+def run_main(argv: Sequence[str], capsys) -> tuple[int, str, str]:
+    """Call ``main`` in-process; argparse errors leave through SystemExit, so catch that too."""
+    try:
+        code = main(list(argv))
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_cli(*args: str, cwd: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "pitfleet.cli", *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=180, check=False,
+    )
+
+
+def assert_one_line_error(err: str, *phrases: str) -> None:
+    assert "Traceback" not in err, err
+    lines = err.strip("\n").split("\n")
+    assert len(lines) == 1, err
+    assert lines[0].startswith("pitfleet"), err
+    assert ": error: " in lines[0], err
+    for phrase in phrases:
+        assert phrase in lines[0], err
+
+
+def broken_mine_text() -> str:
+    text = dumps_mine(preset("simple", 1))
+    assert text.count("payload_t = 137.0") == 1
+    return text.replace("payload_t = 137.0", "payload_t = -5.0")
+
+
+@pytest.fixture
+def workdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A scratch folder as the current directory, with a good and a broken mine file, a folder and a plain file."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "160")  # rich tables at a fixed, roomy width
+    (tmp_path / "good.toml").write_text(dumps_mine(preset("simple", 1)), encoding="utf-8")
+    (tmp_path / "broken.toml").write_text(broken_mine_text(), encoding="utf-8")
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "out.toml").mkdir()  # a folder whose name looks like a mine file
+    (tmp_path / "afile.txt").write_text("not a folder\n", encoding="utf-8")
+    return tmp_path
+
+
+# --- mine show ---------------------------------------------------------------------------------------------
+def test_show_preset_prints_map_and_tables(workdir, capsys):
+    code, out, err = run_main(["mine", "show", "moderate", "--test-set", "2"], capsys)
+    assert (code, err) == (0, "")
+    mine = preset("moderate", 2)
+    rows, cols = mine.grid.shape
+    assert f"{mine.name}  {rows} x {cols} cells of 25 m" in out
+    lines = out.splitlines()
+    assert ascii_map(mine).splitlines() == lines[lines.index(ascii_map(mine).splitlines()[0]):][:rows]
+    for title in ("Sites", f"Fleet: {mine.n_trucks} trucks", "Road cells by terrain", "Grade histogram", "events:"):
+        assert title in out
+    for site in mine.sites:
+        assert re.search(rf"│ {site.symbol}\s+│ {re.escape(site.name)}\s+│", out), site
+    for entry in mine.fleet:
+        assert re.search(rf"│ {entry.truck_type}\s+│ {entry.count}\s+│", out), entry
+    road = mine.grid.kind == 2
+    for terrain in Terrain:
+        cells = int(np.sum(road & (mine.grid.terrain == int(terrain))))
+        assert re.search(rf"│ {terrain.name.lower()}\s+│ {cells}\s+│", out), terrain
+
+
+def test_show_defaults_to_test_set_1(workdir, capsys):
+    default = run_main(["mine", "show", "simple"], capsys)
+    first = run_main(["mine", "show", "simple", "--test-set", "1"], capsys)
+    assert default == first
+    assert default[0] == 0 and "simple-1" in default[1]
+
+
+def test_show_mine_file(workdir, capsys):
+    code, out, err = run_main(["mine", "show", "good.toml"], capsys)
+    assert (code, err) == (0, "")
+    mine = preset("simple", 1)
+    for row in ascii_map(mine).splitlines():
+        assert row in out.splitlines()
+    assert f"Fleet: {mine.n_trucks} trucks" in out
+
+
+def test_show_names_truck_types_at_80_columns(workdir, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")
+    code, out, _ = run_main(["mine", "show", "moderate", "--test-set", "2"], capsys)
+    assert code == 0
+    for entry in preset("moderate", 2).fleet:
+        assert entry.truck_type in out
+
+
+WIDE_WIDTH = 120
+WIDE_MINE = f'''\
+[mine]
+name = "wide"
+cell_size_m = 20.0
+
+[map]
+cells = """
+{"#" * WIDE_WIDTH}
+#A{"." * (WIDE_WIDTH - 4)}P#
+{"#" * WIDE_WIDTH}
+"""
+
+[[loaders]]
+symbol = "A"
+material = "ore"
+bucket_t = 30.0
+pass_time_s = 30.0
+
+[[dumps]]
+symbol = "P"
+kind = "crusher"
+
+[[truck_types]]
+name = "class_90t"
+payload_t = 90.7
+empty_mass_t = 72.5
+power_kw = 758.0
+max_speed_kmh = 67.0
+max_grade_pct = 15.0
+fuel_tank_l = 1136.0
+idle_burn_lph = 18.0
+
+[[fleet]]
+truck_type = "class_90t"
+count = 1
+'''
+
+
+def test_show_keeps_wide_map_rows_whole_when_piped(tmp_path):
+    (tmp_path / "wide.toml").write_text(WIDE_MINE, encoding="utf-8")
+    env = {key: value for key, value in os.environ.items() if key not in ("COLUMNS", "LINES")}
+    result = run_cli("mine", "show", "wide.toml", cwd=tmp_path, env=env)
+    assert result.returncode == 0, result.stderr
+    mine = load_mine(tmp_path / "wide.toml")
+    for row in ascii_map(mine).splitlines():
+        assert row in result.stdout.splitlines()
+
+
+# --- mine validate -----------------------------------------------------------------------------------------
+def test_validate_good_file(workdir, capsys):
+    code, out, err = run_main(["mine", "validate", "good.toml"], capsys)
+    assert (code, err) == (0, "")
+    assert out.startswith("good.toml: valid mine 'simple-1': 19 x 27 cells, 3 loaders, 2 dumps, 6 trucks")
+
+
+def test_validate_broken_file(workdir, capsys):
+    code, out, err = run_main(["mine", "validate", "broken.toml"], capsys)
+    assert code == 2
+    assert out == ""
+    assert_one_line_error(err, "truck_types[0].payload_t", "must be positive, got -5")
+
+
+def test_validate_broken_file_subprocess(workdir):
+    result = run_cli("mine", "validate", "broken.toml", cwd=workdir)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    assert_one_line_error(result.stderr, "truck_types[0].payload_t", "must be positive")
+
+
+def test_validate_good_file_subprocess(workdir):
+    result = run_cli("mine", "validate", "good.toml", cwd=workdir)
+    assert (result.returncode, result.stderr) == (0, "")
+    assert "valid mine 'simple-1'" in result.stdout
+
+
+# --- mine render -------------------------------------------------------------------------------------------
+def test_render_preset_writes_png(workdir, capsys):
+    code, out, err = run_main(["mine", "render", "moderate", "-o", "tmp/x.png"], capsys)
+    assert (code, err) == (0, "")
+    png = workdir / "tmp" / "x.png"
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    assert png.stat().st_size > 1000
+    assert out.strip() == "wrote tmp/x.png"
+    assert sorted(p.name for p in png.parent.iterdir()) == ["x.png"]  # no temporary file left behind
+
+
+def test_render_mine_file_writes_png(workdir, capsys):
+    code, _, err = run_main(["mine", "render", "good.toml", "--output", "good.png"], capsys)
+    assert (code, err) == (0, "")
+    assert (workdir / "good.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
+# --- mine export -------------------------------------------------------------------------------------------
+def test_export_round_trips_preset(workdir, capsys):
+    code, out, err = run_main(["mine", "export", "simple", "--test-set", "3", "-o", "tmp/m.toml"], capsys)
+    assert (code, err) == (0, "")
+    assert out.strip() == "wrote tmp/m.toml"
+    assert load_mine(workdir / "tmp" / "m.toml") == preset("simple", 3)
+
+
+def test_export_refuses_to_overwrite_without_force(workdir, capsys):
+    target = workdir / "m.toml"
+    target.write_text("# precious\n", encoding="utf-8")
+    code, out, err = run_main(["mine", "export", "simple", "-o", "m.toml"], capsys)
+    assert code == 2
+    assert out == ""
+    assert_one_line_error(err, "-o", "already exists", "--force")
+    assert target.read_text(encoding="utf-8") == "# precious\n"
+
+    code, _, err = run_main(["mine", "export", "simple", "--test-set", "3", "-o", "m.toml", "--force"], capsys)
+    assert (code, err) == (0, "")
+    assert load_mine(target) == preset("simple", 3)
+
+
+def test_export_overwrite_subprocess(workdir):
+    first = run_cli("mine", "export", "difficult", "-o", "d.toml", cwd=workdir)
+    assert (first.returncode, first.stderr) == (0, "")
+    again = run_cli("mine", "export", "difficult", "--test-set", "2", "-o", "d.toml", cwd=workdir)
+    assert again.returncode == 2
+    assert_one_line_error(again.stderr, "already exists", "--force")
+    assert load_mine(workdir / "d.toml") == preset("difficult", 1)
+    forced = run_cli("mine", "export", "difficult", "--test-set", "2", "-o", "d.toml", "--force", cwd=workdir)
+    assert (forced.returncode, forced.stderr) == (0, "")
+    assert load_mine(workdir / "d.toml") == preset("difficult", 2)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX file modes")
+def test_export_file_mode_follows_umask(workdir, capsys):
+    old = os.umask(0o022)
+    try:
+        code, _, err = run_main(["mine", "export", "simple", "-o", "shared.toml"], capsys)
+    finally:
+        os.umask(old)
+    assert (code, err) == (0, "")
+    assert (workdir / "shared.toml").stat().st_mode & 0o777 == 0o644
+
+
+# --- user errors: exit 2 and one line on stderr ------------------------------------------------------------
+USER_ERRORS = [
+    pytest.param(["mine", "show", "moderate", "--test-set", "13"], ("--test-set", "1..12, got 13"), id="test-set-13"),
+    pytest.param(["mine", "show", "moderate", "--test-set", "abc"], ("--test-set", "got 'abc'"), id="test-set-abc"),
+    pytest.param(["mine", "show", "moderate", "--test-set", "0"], ("--test-set", "1..12, got 0"), id="test-set-0"),
+    pytest.param(["mine", "export", "simple", "--test-set", "13", "-o", "x.toml"], ("--test-set", "1..12"),
+                 id="export-test-set-13"),
+    pytest.param(["mine", "render", "simple", "--test-set", "2.5", "-o", "x.png"], ("--test-set", "'2.5'"),
+                 id="render-test-set-decimal"),
+    pytest.param(["mine", "show", "nope"], ("'nope' is neither a preset nor a mine file", "simple, moderate"),
+                 id="show-unknown-preset"),
+    pytest.param(["mine", "render", "nope", "-o", "x.png"], ("'nope' is neither a preset",), id="render-unknown"),
+    pytest.param(["mine", "export", "nope", "-o", "x.toml"], ("preset", "unknown preset 'nope'"),
+                 id="export-unknown-preset"),
+    pytest.param(["mine", "export", "good.toml", "-o", "x.toml"], ("unknown preset 'good.toml'",),
+                 id="export-mine-file"),
+    pytest.param(["mine", "show", "missing.toml"], ("'missing.toml' is neither",), id="show-missing-file"),
+    pytest.param(["mine", "validate", "missing.toml"], ("missing.toml: no such file",), id="validate-missing-file"),
+    pytest.param(["mine", "validate", "folder"], ("folder: cannot be read",), id="validate-folder"),
+    pytest.param(["mine", "show", "broken.toml"], ("truck_types[0].payload_t",), id="show-broken-file"),
+    pytest.param(["mine", "show", "good.toml", "--test-set", "2"], ("--test-set", "applies to presets only"),
+                 id="show-test-set-with-file"),
+    pytest.param(["mine", "render", "good.toml", "--test-set", "2", "-o", "x.png"],
+                 ("--test-set", "applies to presets only"), id="render-test-set-with-file"),
+    pytest.param(["mine", "show", "--bogus", "simple"], ("unrecognized arguments: --bogus",), id="wrong-flag"),
+    pytest.param(["mine", "validate", "good.toml", "--test-set", "2"], ("unrecognized arguments: --test-set",),
+                 id="validate-has-no-test-set"),
+    pytest.param(["mine", "export", "simple"], ("-o/--output",), id="export-without-output"),
+    pytest.param(["mine", "frobnicate"], ("invalid choice: 'frobnicate'",), id="unknown-subcommand"),
+    pytest.param(["mine"], ("mine_command",), id="no-subcommand"),
+    pytest.param([], ("command",), id="no-command"),
+    pytest.param(["mine", "render", "simple", "-o", "x.txt"], ("-o", "should end in .png"), id="render-not-png"),
+    pytest.param(["mine", "export", "simple", "-o", "x.png"], ("-o", "should end in .toml"), id="export-not-toml"),
+    pytest.param(["mine", "export", "simple", "-o", "out.toml"], ("-o", "is a folder"), id="export-to-folder"),
+    pytest.param(
+        ["mine", "export", "simple", "-o", "afile.txt/m.toml"], ("-o",), id="export-under-a-file",
+    ),
+    pytest.param(
+        ["mine", "render", "simple", "-o", "afile.txt/x.png"], ("-o",), id="render-under-a-file",
+    ),
+]
+
+
+@pytest.mark.parametrize(("argv", "phrases"), USER_ERRORS)
+def test_user_error_exits_2_with_one_line(workdir, capsys, argv: list[str], phrases: tuple[str, ...]):
+    code, out, err = run_main(argv, capsys)
+    assert code == 2, err
+    assert out == ""
+    assert_one_line_error(err, *phrases)
+
+
+@pytest.mark.parametrize("name", ["simple", "missing.toml"])
+def test_validate_hint_does_not_offer_presets(workdir, capsys, name: str):
+    code, _, err = run_main(["mine", "validate", name], capsys)
+    assert code == 2
+    assert_one_line_error(err, name)
+    assert "preset" not in err, err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        pytest.param(["mine", "show", "moderate", "--test-set", "13"], id="test-set-13"),
+        pytest.param(["mine", "show", "moderate", "--test-set", "abc"], id="test-set-abc"),
+        pytest.param(["mine", "show", "nope"], id="unknown-preset"),
+        pytest.param(["mine", "show", "nonexistent.toml"], id="nonexistent-file"),
+        pytest.param(["mine", "show", "good.toml", "--test-set", "2"], id="test-set-with-file"),
+        pytest.param(["mine", "render", "simple", "--wrong-flag", "-o", "x.png"], id="wrong-flag"),
+        pytest.param(
+            ["mine", "export", "simple", "-o", "afile.txt/m.toml"], id="export-under-a-file",
+        ),
+    ],
+)
+def test_user_error_subprocess(workdir, argv: list[str]):
+    result = run_cli(*argv, cwd=workdir)
+    assert result.returncode == 2, result.stderr
+    assert result.stdout == ""
+    assert_one_line_error(result.stderr)
+
+
+def test_version_and_help(capsys):
+    code, out, _ = run_main(["--version"], capsys)
+    assert code == 0 and out.startswith("pitfleet ")
+    code, out, _ = run_main(["mine", "export", "--help"], capsys)
+    assert code == 0 and "--force" in out
