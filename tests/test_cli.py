@@ -74,7 +74,7 @@ def test_show_preset_prints_map_and_tables(workdir, capsys):
     assert (code, err) == (0, "")
     mine = preset("moderate", 2)
     rows, cols = mine.grid.shape
-    assert f"{mine.name}  {rows} x {cols} cells of 25 m" in out
+    assert f"{mine.name}  {rows} x {cols} cells of {mine.grid.cell_size_m:g} m" in out
     lines = out.splitlines()
     assert ascii_map(mine).splitlines() == lines[lines.index(ascii_map(mine).splitlines()[0]):][:rows]
     for title in ("Sites", f"Fleet: {mine.n_trucks} trucks", "Road cells by terrain", "Grade histogram", "events:"):

@@ -297,15 +297,18 @@ PRESET_CASES = [
                  "did you mean class_140t?", id="preset-fleet-type-typo"),
     pytest.param([("service_time_cv = 0.05", "service_time_cv = -0.05")], "events.service_time_cv",
                  "must be at least 0", id="preset-negative-cv"),
-    pytest.param([("#.............###.Z...###.#", "#.............###.....###.#")], "depot.symbol",
-                 "'Z' is not on the map", id="preset-depot-erased-from-map"),
+    pytest.param("erase-depot", "depot.symbol", "'Z' is not on the map", id="preset-depot-erased-from-map"),
     pytest.param([("bays = 3", "bays = -3")], "dumps[1].bays", "must be at least 1, got -3", id="preset-dump-bays"),
 ]
 
 
 @pytest.mark.parametrize(("edits", "field", "phrase"), PRESET_CASES)
 def test_broken_preset_text(edits: list[Edit], field: str, phrase: str):
-    text = edit(dumps_mine(preset("simple", 1)), edits)
+    mine = preset("simple", 1)
+    if edits == "erase-depot":  # the depot's map row, whatever the frozen layout puts there
+        row = dumps_mine(mine).split('cells = """\n')[1].splitlines()[mine.depot.cell[0]]
+        edits = [(row, row.replace("Z", "."))]
+    text = edit(dumps_mine(mine), edits)
     with pytest.raises(MineError) as info:
         loads_mine(text)
     assert_one_line_error(info.value, field, phrase)

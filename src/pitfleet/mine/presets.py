@@ -70,13 +70,13 @@ class PresetSpec:
 
 SPECS: dict[str, PresetSpec] = {
     "simple": PresetSpec(
-        lattice=(5, 7), spacing=4, cell_size_m=25.0, ore_loaders=2, waste_loaders=1,
+        lattice=(5, 7), spacing=4, cell_size_m=50.0, ore_loaders=2, waste_loaders=1,
         dump_kinds=("crusher", "waste_dump"), fuel_bays=1, fleet=(("class_140t", 6),), loop_probability=0.35,
         terrain_weights=(0.85, 0.15, 0.0), max_grade_pct=4.0, hill_threshold_pct=3.7, bumps=0, obstacles=2,
         single_lane_probability=0.0, truck_spread=0.03, events=Events(service_time_cv=0.05),
     ),
     "moderate": PresetSpec(
-        lattice=(6, 9), spacing=4, cell_size_m=25.0, ore_loaders=3, waste_loaders=1,
+        lattice=(6, 9), spacing=4, cell_size_m=50.0, ore_loaders=3, waste_loaders=1,
         dump_kinds=("crusher", "stockpile", "waste_dump"), fuel_bays=1,
         fleet=(("class_90t", 6), ("class_140t", 4)), loop_probability=0.3, terrain_weights=(0.35, 0.55, 0.1),
         max_grade_pct=8.0, hill_threshold_pct=5.0, bumps=2, obstacles=6, single_lane_probability=0.1,
@@ -84,7 +84,7 @@ SPECS: dict[str, PresetSpec] = {
         events=Events(truck_mtbf_h=60.0, truck_mttr_h=1.0, shovel_mtbf_h=80.0, shovel_mttr_h=1.0, service_time_cv=0.1),
     ),
     "difficult": PresetSpec(
-        lattice=(7, 10), spacing=4, cell_size_m=25.0, ore_loaders=4, waste_loaders=2,
+        lattice=(7, 10), spacing=4, cell_size_m=50.0, ore_loaders=4, waste_loaders=2,
         dump_kinds=("crusher", "stockpile", "waste_dump", "waste_dump"), fuel_bays=2,
         fleet=(("class_90t", 6), ("class_140t", 6), ("class_220t", 4)), loop_probability=0.25,
         terrain_weights=(0.15, 0.5, 0.35), max_grade_pct=13.0, hill_threshold_pct=7.0, bumps=3, obstacles=14,
