@@ -353,3 +353,46 @@ def test_load_mine_reads_valid_file(tmp_path):
     path = tmp_path / "tiny.toml"
     path.write_text(TINY, encoding="utf-8")
     assert load_mine(path) == loads_mine(TINY)
+
+
+def test_examples_validate():
+    from pathlib import Path
+
+    from pitfleet.mine import load_mine
+
+    root = Path(__file__).resolve().parents[2] / "examples"
+    files = sorted(root.glob("*.toml"))
+    assert len(files) >= 2
+    for path in files:
+        mine = load_mine(path)
+        assert loads_mine(dumps_mine(mine)) == mine
+    big = load_mine(root / "mid-size-pit.toml")
+    assert big.n_trucks >= 30 and len(big.loaders) >= 4
+    assert sum(d.material == "ore" for d in big.dumps) >= 2
+
+
+def test_unreachable_depot_is_rejected():
+    # Obstacles on both sides leave the depot on a two-cell island of road.
+    text = TINY.replace("#W..D..Q#", "#W*D.*.Q#")
+    with pytest.raises(MineError) as info:
+        loads_mine(text)
+    assert_one_line_error(info.value, "depot", "has no route to any loader")
+
+
+def test_misspelt_site_table_is_named_before_the_map_check():
+    text = dumps_mine(preset("simple", 1)).replace("[depot]", "[depo]")
+    with pytest.raises(MineError) as info:
+        loads_mine(text)
+    assert_one_line_error(info.value, "depo", "unknown field")
+    assert "did you mean depot?" in str(info.value)
+
+
+def test_dig_rate_loader_needs_no_bucket():
+    text = dumps_mine(preset("simple", 1))
+    start = text.index("[[loaders]]")
+    block_end = text.index("\n\n", start)
+    block = text[start:block_end]
+    lines = [line for line in block.splitlines() if not line.startswith(("bucket_t", "pass_time_s"))]
+    mine = loads_mine(text[:start] + "\n".join([*lines, "dig_rate_tph = 2000.0"]) + text[block_end:])
+    assert mine.loaders[0].bucket_t is None
+    assert mine.loaders[0].load_time_s(180.0) == pytest.approx(324.0)

@@ -17,42 +17,42 @@ ALL = [(d, t) for d in DIFFICULTIES for t in range(1, 13)]
 # The generator is frozen (sets 1-6 train, 7-12 evaluate): a change here invalidates published results.
 # If you change the generator on purpose, bump GENERATOR_VERSION and regenerate these digests.
 DIGESTS = {
-    ("simple", 1): "08715a19d0cc4720",
-    ("simple", 2): "dfd1449f7186c02f",
-    ("simple", 3): "81ee9129263a3417",
-    ("simple", 4): "b38dac36edf86a3a",
-    ("simple", 5): "2ed67e91686cbae7",
-    ("simple", 6): "dbd2bfc2f004c93d",
-    ("simple", 7): "f40b591198746887",
-    ("simple", 8): "120d02953e79e0e9",
-    ("simple", 9): "847f234f0fac2935",
-    ("simple", 10): "a4752358371eb2b5",
-    ("simple", 11): "55e42b1240fe0d73",
-    ("simple", 12): "eda517b41630a3c8",
-    ("moderate", 1): "1c7d647ef78dc6ee",
-    ("moderate", 2): "c667a8d851c1fcc0",
-    ("moderate", 3): "9b094049a27d593e",
-    ("moderate", 4): "9943d3a7010e08d9",
-    ("moderate", 5): "4ff1748f5f9cc2c6",
-    ("moderate", 6): "8da0021c49965b0b",
-    ("moderate", 7): "66ea71893958221d",
-    ("moderate", 8): "f6b138c7fe5edb40",
-    ("moderate", 9): "4fcba94ddf855154",
-    ("moderate", 10): "1d567c0a5bb881b4",
-    ("moderate", 11): "6eae66cac80be5a6",
-    ("moderate", 12): "ffec0e7e91c4b0ab",
-    ("difficult", 1): "86b994787950aaaa",
-    ("difficult", 2): "2de5bb658669936b",
-    ("difficult", 3): "2b78c1cb475d474d",
-    ("difficult", 4): "f1b98aef31d8783c",
-    ("difficult", 5): "ef85014ef179f2b7",
-    ("difficult", 6): "e39f01bc6f36b337",
-    ("difficult", 7): "8972b4dbfa55c42e",
-    ("difficult", 8): "f9c40289da33a0da",
-    ("difficult", 9): "7a4743e86ff66b17",
-    ("difficult", 10): "d305ee81c83cd5ad",
-    ("difficult", 11): "026fca62a142a235",
-    ("difficult", 12): "997992aaa7e060ad",
+    ("simple", 1): "ae4ec35a328e4ab3",
+    ("simple", 2): "6b4db6e9d3effb0e",
+    ("simple", 3): "5fda52117f883855",
+    ("simple", 4): "c0658daa9e0fa6d1",
+    ("simple", 5): "568d0d1b602dc4ef",
+    ("simple", 6): "84c4379cd0b43b97",
+    ("simple", 7): "f2792d6d5f10c010",
+    ("simple", 8): "f0c264b18512af21",
+    ("simple", 9): "6aa775cc6adad22c",
+    ("simple", 10): "e33f25d1f88e4d48",
+    ("simple", 11): "c2d3a42b49d5b44f",
+    ("simple", 12): "e90de7907f893abd",
+    ("moderate", 1): "8e61f173a7efe98b",
+    ("moderate", 2): "6aa7267df3646c1f",
+    ("moderate", 3): "dc9f3884830a977e",
+    ("moderate", 4): "bf09d8368d8a05e2",
+    ("moderate", 5): "7af55de537440f8e",
+    ("moderate", 6): "099ea084d7f73ae2",
+    ("moderate", 7): "31fa111d6be31fca",
+    ("moderate", 8): "6d75adcd1bcf2ce2",
+    ("moderate", 9): "0769ee85e58284a3",
+    ("moderate", 10): "4721f3aa95646804",
+    ("moderate", 11): "f068383b5b740fc4",
+    ("moderate", 12): "35368699d3afb9dc",
+    ("difficult", 1): "69526503fe09231d",
+    ("difficult", 2): "158ae7a1fedccf9a",
+    ("difficult", 3): "6dcb286efa9e7a39",
+    ("difficult", 4): "9a85354bffe343db",
+    ("difficult", 5): "96518fd3d41b297f",
+    ("difficult", 6): "10c9cba4a6d3f885",
+    ("difficult", 7): "4b9288248ba7ebdf",
+    ("difficult", 8): "9971937ba3e62610",
+    ("difficult", 9): "980ab09ede2a47c8",
+    ("difficult", 10): "4118d34a4b9db460",
+    ("difficult", 11): "fc01b873db71faa2",
+    ("difficult", 12): "5197378446539397",
 }
 
 
@@ -131,6 +131,15 @@ def test_every_loader_reaches_a_matching_dump_for_every_truck_type():
             for loader in mine.loaders:
                 dumps = [router.node(d.symbol) for d in mine.dumps if d.material == loader.material]
                 assert np.isfinite(times[router.node(loader.symbol), dumps]).any()
+
+
+def test_obstacles_never_strand_road():
+    from pitfleet.mine.presets import _connected
+
+    for difficulty, test_set in ALL:
+        grid = preset(difficulty, test_set).grid
+        road = [(int(r), int(c)) for r, c in np.argwhere(grid.road)]
+        assert _connected(grid.road, road), (difficulty, test_set)
 
 
 def test_hill_cells_sit_on_slopes():

@@ -38,6 +38,7 @@ TERRAIN_FROM_CHAR = {char: int(terrain) for terrain, char in TERRAIN_CHARS.items
 NO_TERRAIN_CHAR = "-"
 
 _REQUIRED = object()
+TOP_LEVEL_TABLES = ("mine", "map", "loaders", "dumps", "fuel_bays", "depot", "truck_types", "fleet", "events")
 
 
 class _Table:
@@ -232,6 +233,10 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         MineError: naming the first field that is missing, mistyped, out of range or unknown.
     """
     root = _Table(data, "")
+    # A misspelt table name is reported as such, before anything that depends on the table is checked.
+    root.used.update(TOP_LEVEL_TABLES)
+    root.finish()
+    root.used.clear()
     header = _Table(root.get("mine", dict), "mine")
     name = header.get("name", str)
     description = header.get("description", str, "")
@@ -266,6 +271,13 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
             raise MineError(t.field("material"), f"unknown material {material!r}", "use ore or waste")
         pass_time = t.number("pass_time_s", None, positive=True)
         dig_rate = t.number("dig_rate_tph", None, positive=True)
+        bucket = t.number("bucket_t", None, positive=True)
+        loader_name = t.get("name", str, f"Loader {symbol}")
+        bays = t.integer("bays", 1)
+        spot = t.number("spot_time_s", 30.0, minimum=0.0)
+        t.finish()  # a misspelt field (bucket = 40) is reported before the checks that depend on it
+        if pass_time is not None and bucket is None:
+            raise MineError(t.field("bucket_t"), "is missing", "give tonnes per bucket pass (pass_time_s needs it)")
         if pass_time is not None and dig_rate is not None:
             raise MineError(t.path, "gives both pass_time_s and dig_rate_tph", "keep one of them")
         if pass_time is None and dig_rate is None:
@@ -274,12 +286,10 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
             )
         loaders.append(
             LoadingPoint(
-                symbol=symbol, name=t.get("name", str, f"Loader {symbol}"), cell=cell, material=material,
-                bucket_t=t.number("bucket_t", positive=True), pass_time_s=pass_time, dig_rate_tph=dig_rate,
-                bays=t.integer("bays", 1), spot_time_s=t.number("spot_time_s", 30.0, minimum=0.0),
+                symbol=symbol, name=loader_name, cell=cell, material=material, bucket_t=bucket, pass_time_s=pass_time,
+                dig_rate_tph=dig_rate, bays=bays, spot_time_s=spot,
             )
         )
-        t.finish()
 
     dumps = []
     for t in _table_list(root, "dumps", required=True):

@@ -225,7 +225,7 @@ def _trucks(spec: PresetSpec, rng: np.random.Generator) -> tuple[TruckType, ...]
                     "max_speed_kmh": round(truck.max_speed_kmh, 1),
                     "power_kw": round(truck.power_kw, 0),
                     "payload_t": round(truck.payload_t, 1),
-                    "retarder_kw": round(truck.retarder_kw, 0),
+                    "retarder_kw": round(1.5 * truck.power_kw, 0),  # the retarder scales with the drive
                 }
             )
         )
@@ -255,7 +255,8 @@ def _generate(difficulty: str, test_set: int, attempt: int) -> Mine:
     service_cells = _pick_sites(others, spec.fuel_bays + 1, loader_cells + dump_cells, gap)
     site_cells = loader_cells + dump_cells + service_cells
 
-    # Obstacles go on corridor cells away from sites, and only where every site stays reachable.
+    # Obstacles go on corridor cells away from sites, and only where all the road stays one network (an
+    # obstacle forces a detour; it never strands road or sites).
     degree = np.zeros(kind.shape, dtype=int)
     degree[1:, :] += road[:-1, :]
     degree[:-1, :] += road[1:, :]
@@ -273,7 +274,7 @@ def _generate(difficulty: str, test_set: int, attempt: int) -> Mine:
         cell = candidates[int(i)]
         trial = road.copy()
         trial[cell] = False
-        if _connected(trial, site_cells):
+        if _connected(trial, [(int(r), int(c)) for r, c in np.argwhere(trial)]):
             road = trial
             kind[cell] = OBSTACLE
             lanes[cell] = 0

@@ -96,8 +96,14 @@ def render_png(
         ax.scatter([c], [r], s=110, marker=marker, c=colour, edgecolors="black", linewidths=0.8, zorder=3)
         ax.annotate(site.symbol, (c, r), xytext=(5, 5), textcoords="offset points", fontsize=8, weight="bold")
     colours = truck_colours or {}
+    # Trucks sharing a cell are fanned out a little so each stays visible.
+    seen: dict[tuple[float, float], int] = {}
     for truck_r, truck_c, state in trucks:
-        ax.scatter([truck_c], [truck_r], s=40, marker="o", c=colours.get(state, "yellow"), edgecolors="black", zorder=4)
+        k = seen.get((truck_r, truck_c), 0)
+        seen[(truck_r, truck_c)] = k + 1
+        dx, dy = 0.22 * np.cos(k * 2.4) * (k > 0), 0.22 * np.sin(k * 2.4) * (k > 0)
+        ax.scatter([truck_c + dx], [truck_r + dy], s=28, marker="o", c=colours.get(state, "yellow"),
+                   edgecolors="black", linewidths=0.5, zorder=4)
     handles: list[Patch | Line2D] = [
         Patch(color=colour, label=terrain.name.lower()) for terrain, colour in TERRAIN_COLOURS.items()
     ]
@@ -109,6 +115,9 @@ def render_png(
         Line2D([], [], marker="*", ls="", color="#9467bd", label="depot"),
         Line2D([], [], marker="o", ls="", color="white", markeredgecolor="grey", label="single lane"),
     ]
+    present = list(dict.fromkeys(state for _, _, state in trucks))
+    handles += [Line2D([], [], marker="o", ls="", color=colours.get(state, "yellow"), markeredgecolor="black",
+                       label=f"truck: {state}") for state in present]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=6, fontsize=7, frameon=False)
     ax.set_title(title or mine.name)
     ax.set_xticks([])

@@ -19,7 +19,7 @@ class LoadingPoint:
         name: a readable name.
         cell: (row, col) of its cell.
         material: ``ore`` or ``waste``.
-        bucket_t: tonnes per bucket pass.
+        bucket_t: tonnes per bucket pass (needed with ``pass_time_s``).
         pass_time_s: seconds per pass (give this or ``dig_rate_tph``).
         dig_rate_tph: loading rate, tonnes per hour (give this or ``pass_time_s``).
         bays: trucks that can be loaded at once.
@@ -30,7 +30,7 @@ class LoadingPoint:
     name: str
     cell: tuple[int, int]
     material: str
-    bucket_t: float
+    bucket_t: float | None = None
     pass_time_s: float | None = None
     dig_rate_tph: float | None = None
     bays: int = 1
@@ -39,6 +39,7 @@ class LoadingPoint:
     def load_time_s(self, payload_t: float) -> float:
         """Seconds to fill a truck of ``payload_t`` (whole bucket passes, or tonnes over the dig rate)."""
         if self.pass_time_s is not None:
+            assert self.bucket_t is not None
             return math.ceil(payload_t / self.bucket_t - 1e-9) * self.pass_time_s
         assert self.dig_rate_tph is not None
         return payload_t / self.dig_rate_tph * 3600.0

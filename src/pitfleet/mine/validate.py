@@ -8,7 +8,7 @@ from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
-from pitfleet.mine.sites import DUMP_KINDS
+from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
 
 _POSITIVE_TRUCK_FIELDS = (
     "payload_t", "empty_mass_t", "power_kw", "max_speed_kmh", "max_grade_pct", "fuel_tank_l", "bsfc_g_per_kwh",
@@ -64,8 +64,10 @@ def _check_values(mine: Mine) -> None:
                 field, f"{site.name} at row {r}, column {c} has no road next to it", "connect it with road cells"
             )
     for i, loader in enumerate(mine.loaders):
-        if loader.bucket_t <= 0 or loader.bays < 1 or loader.spot_time_s < 0:
+        if (loader.bucket_t is not None and loader.bucket_t <= 0) or loader.bays < 1 or loader.spot_time_s < 0:
             raise MineError(f"loaders[{i}]", "bucket_t and bays must be positive", "fix the capacities")
+        if loader.pass_time_s is not None and loader.bucket_t is None:
+            raise MineError(f"loaders[{i}].bucket_t", "is missing", "pass_time_s needs tonnes per bucket pass")
         if (loader.pass_time_s is None) == (loader.dig_rate_tph is None):
             raise MineError(f"loaders[{i}]", "needs exactly one of pass_time_s and dig_rate_tph", "give one")
         if (loader.pass_time_s or 1.0) <= 0 or (loader.dig_rate_tph or 1.0) <= 0:
@@ -149,6 +151,14 @@ def _check_routes(mine: Mine, router: Router) -> None:
                     f"no {loader.material} dump has a route back to {loader.name} for an empty {truck.name} truck",
                     hint,
                 )
+        loader_nodes = [graph.node_at(loader.cell) for loader in mine.loaders]
+        services: list[tuple[str, int, FuelBay | Depot]] = [("fuel_bays", i, b) for i, b in enumerate(mine.fuel_bays)]
+        services += [("depot", -1, mine.depot)] if mine.depot else []
+        for group, i, site in services:
+            node = graph.node_at(site.cell)
+            field = group if i < 0 else f"{group}[{i}]"
+            if not np.any(np.isfinite(empty[node, loader_nodes])):
+                raise MineError(field, f"{site.name} has no route to any loader for an empty {truck.name} truck", hint)
         if mine.fuel_bays:
             bays = [graph.node_at(b.cell) for b in mine.fuel_bays]
             for group in ("loaders", "dumps"):
