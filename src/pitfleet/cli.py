@@ -161,6 +161,130 @@ def _output_path(text: str, suffix: str) -> Path:
     return out
 
 
+def _positive_float(flag: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
+        if not (value > 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{flag} must be positive, got {text}")
+        return value
+
+    return parse
+
+
+def _positive_int(flag: str, minimum: int = 1):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{flag} must be at least {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be 0 or more, got {value}")
+    return value
+
+
+def _kpi_rows(result) -> list[tuple[str, str, str]]:
+    r = result
+    return [
+        ("tons_delivered", f"{r.tons_delivered:,.0f}", "t"),
+        ("ore_tons", f"{r.ore_tons:,.0f}", "t"),
+        ("waste_tons", f"{r.waste_tons:,.0f}", "t"),
+        ("cycles", f"{r.cycles}", "loads dumped"),
+        ("wait_load_min", f"{r.wait_load_min:,.1f}", "truck-min queued at loaders"),
+        ("wait_dump_min", f"{r.wait_dump_min:,.1f}", "truck-min queued at dumps"),
+        ("wait_fuel_min", f"{r.wait_fuel_min:,.1f}", "truck-min queued at fuel bays"),
+        ("wait_congestion_min", f"{r.wait_congestion_min:,.1f}", "truck-min delayed on roads"),
+        ("wait_min_per_cycle", f"{r.wait_min_per_cycle:.2f}", "min"),
+        *[(f"cycle_min.{k}", f"{v:.2f}", "min per cycle") for k, v in r.cycle_min.items()],
+        ("truck_utilisation", f"{r.truck_utilisation:.1%}", "of truck time"),
+        ("truck_availability", f"{r.truck_availability:.1%}", "of truck time"),
+        ("match_factor_static", f"{r.match_factor_static:.2f}", "trucks x load time / (loaders x cycle)"),
+        ("match_factor_observed", f"{r.match_factor_observed:.2f}", "same, from the shift"),
+        ("fuel_l", f"{r.fuel_l:,.0f}", "L"),
+        ("litres_per_ton", f"{r.litres_per_ton:.3f}", "L/t"),
+        ("co2_kg_per_ton", f"{r.co2_kg_per_ton:.3f}", "kg/t"),
+        ("distance_km", f"{r.distance_km:,.1f}", "km"),
+        ("truck_breakdowns", f"{r.truck_breakdowns}", ""),
+        ("shovel_breakdowns", f"{r.shovel_breakdowns}", ""),
+        ("road_closures", f"{r.road_closures}", ""),
+        ("refuels", f"{r.refuels}", ""),
+        ("deadlocks_resolved", f"{r.deadlocks_resolved}", ""),
+    ]
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.mine import resolve_mine
+    from pitfleet.mine.files import atomic_write_text
+    from pitfleet.sim import SimConfig, simulate
+    from pitfleet.sim.render import ASCII_LEGEND, render_shift_png, save_trace, shift_ascii
+
+    render = _output_path(args.render, ".png") if args.render else None
+    json_path = _output_path(args.json, ".json") if args.json else None
+    trace = _output_path(args.trace, ".npz") if args.trace else None
+    mine = resolve_mine(args.mine, args.test_set)
+    if args.trucks is not None:
+        mine = mine.with_fleet_size(args.trucks)
+    if args.spawn == "depot" and mine.depot is None:
+        raise PitfleetError(f"--spawn: {mine.name} has no depot; use --spawn random or add a [depot] table")
+    dispatcher = make_dispatcher(args.policy)
+    interval = args.trace_interval if trace else 0.0
+    config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval)
+    engines: list = []
+    result = simulate(mine, dispatcher, config, engine_out=engines)
+    engine = engines[0]
+
+    console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 120)
+    table = Table(title=f"{mine.name}: {result.trucks} trucks, {result.hours:g} h, policy {result.policy}, "
+                        f"seed {result.seed}")
+    table.add_column("KPI (json key)")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for key, value, unit in _kpi_rows(result):
+        table.add_row(key, value, unit)
+    console.print(table)
+    sites = Table(title="Sites")
+    for column in ("site", "arrivals", "loads", "dumps", "shovel utilisation", "shovel idle min"):
+        sites.add_column(column, justify="right")
+    for symbol, arrivals in result.arrivals_by_site.items():
+        util = result.shovel_utilisation.get(symbol)
+        idle = result.shovel_idle_min.get(symbol)
+        sites.add_row(symbol, str(arrivals), str(result.loads_by_site.get(symbol, "")),
+                      str(result.dumps_by_site.get(symbol, "")), "" if util is None else f"{util:.1%}",
+                      "" if idle is None else f"{idle:.0f}")
+    console.print(sites)
+    if args.ascii:
+        print(shift_ascii(engine))
+        print(ASCII_LEGEND)
+    if json_path:
+        atomic_write_text(json_path, result.to_json() + "\n")
+        print(f"wrote {json_path}")
+    if render:
+        render_shift_png(engine, render)
+        print(f"wrote {render}")
+    if trace:
+        save_trace(engine, trace)
+        print(f"wrote {trace}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``pitfleet`` command."""
     parser = _Parser(prog="pitfleet", description="Haul-truck dispatch and routing for open-pit mines.")
@@ -192,6 +316,27 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("-o", "--output", required=True, help="mine file to write (.toml)")
     export.add_argument("--force", action="store_true", help="overwrite an existing file")
     export.set_defaults(handler=cmd_mine_export)
+
+    from pitfleet.dispatch import dispatcher_names
+
+    sim = commands.add_parser("simulate", help="simulate a shift and print its KPIs")
+    sim.add_argument("--mine", required=True, help=mine_help)
+    sim.add_argument("--test-set", type=_test_set, default=None, help="preset test set 1..12 (default 1)")
+    sim.add_argument("--policy", default="greedy", help=f"dispatcher: {', '.join(dispatcher_names())} "
+                     "(default greedy; nearest is an alias)")
+    sim.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    sim.add_argument("--trucks", type=_positive_int("--trucks"), default=None,
+                     help="rescale the fleet to N trucks keeping its mix of types")
+    sim.add_argument("--seed", type=_seed, default=0, help="seed of every random source (default 0)")
+    sim.add_argument("--spawn", choices=("random", "depot"), default="random",
+                     help="trucks start on random road cells (default) or at the depot")
+    sim.add_argument("--json", default=None, help="write the KPIs to this JSON file")
+    sim.add_argument("--render", default=None, help="draw the end of the shift to this PNG")
+    sim.add_argument("--ascii", action="store_true", help="print the end of the shift as an ASCII map")
+    sim.add_argument("--trace", default=None, help="record every truck's cell and state to this .npz")
+    sim.add_argument("--trace-interval", type=_positive_float("--trace-interval"), default=60.0,
+                     help="seconds between trace samples (default 60)")
+    sim.set_defaults(handler=cmd_simulate)
     return parser
 
 

@@ -1,0 +1,56 @@
+"""The dispatcher protocol and the registry that makes dispatchers selectable by name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from pitfleet.errors import ConfigError
+from pitfleet.sim.state import Decision
+from pitfleet.sim.view import SimView
+
+
+@runtime_checkable
+class Dispatcher(Protocol):
+    """Anything that decides where free trucks go.
+
+    ``reset`` is called once per shift with the shift's policy generator (so a seeded shift is reproducible);
+    ``decide`` gets the read-only view and the indices of the trucks that must decide now, and returns a
+    Decision for each of them.
+    """
+
+    name: str
+
+    def reset(self, rng: np.random.Generator) -> None: ...
+
+    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]: ...
+
+
+_REGISTRY: dict[str, Callable[[], Dispatcher]] = {}
+_ALIASES: dict[str, str] = {}
+
+
+def register(name: str, factory: Callable[[], Dispatcher], aliases: Sequence[str] = ()) -> None:
+    """Make a dispatcher selectable by name (and aliases)."""
+    _REGISTRY[name] = factory
+    for alias in aliases:
+        _ALIASES[alias] = name
+
+
+def dispatcher_names() -> list[str]:
+    """Registered dispatcher names (aliases excluded)."""
+    return sorted(_REGISTRY)
+
+
+def make_dispatcher(name: str) -> Dispatcher:
+    """A new dispatcher by name or alias.
+
+    Raises:
+        ConfigError: the name is unknown (the message lists the known ones).
+    """
+    key = _ALIASES.get(name, name)
+    if key not in _REGISTRY:
+        raise ConfigError(f"--policy: unknown dispatcher {name!r}; choose one of {', '.join(dispatcher_names())}")
+    return _REGISTRY[key]()

@@ -1,0 +1,15 @@
+"""The shift: event-driven engine, truck states, site queues, congestion, random events and KPIs.
+
+Nothing here imports torch or the environment.
+"""
+
+from pitfleet.sim.engine import Engine, Truck
+from pitfleet.sim.kpis import ShiftResult, shift_result
+from pitfleet.sim.shift import simulate
+from pitfleet.sim.state import STATE_NAMES, WAIT, Decision, SimConfig, TruckState
+from pitfleet.sim.view import SimView, SiteInfo, TruckInfo
+
+__all__ = [
+    "STATE_NAMES", "WAIT", "Decision", "Engine", "ShiftResult", "SimConfig", "SimView", "SiteInfo", "Truck",
+    "TruckInfo", "TruckState", "shift_result", "simulate",
+]

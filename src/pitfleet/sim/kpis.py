@@ -1,0 +1,192 @@
+"""Key performance indicators of a shift, as a typed result that serialises to JSON.
+
+Key names are documented in docs/simulation.md; they are stable (reports and result files use them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from pitfleet.mine.physics import CO2_KG_PER_L
+from pitfleet.sim.engine import Engine
+from pitfleet.sim.state import TruckState
+
+
+@dataclass(frozen=True)
+class ShiftResult:
+    """KPIs of one simulated shift. Times in minutes unless the name says otherwise."""
+
+    mine: str
+    policy: str
+    seed: int
+    hours: float
+    trucks: int
+    tons_delivered: float
+    ore_tons: float
+    waste_tons: float
+    cycles: int
+    """completed haul cycles (loads dumped)"""
+    loads_by_site: dict[str, int]
+    dumps_by_site: dict[str, int]
+    arrivals_by_site: dict[str, int]
+    """every arrival at a site, counted as in the paper"""
+    wait_load_min: float
+    wait_dump_min: float
+    wait_fuel_min: float
+    wait_congestion_min: float
+    wait_total_min: float
+    wait_min_per_cycle: float
+    cycle_min: dict[str, float]
+    """mean minutes per cycle: queue, spot, load, haul, dump, return"""
+    truck_utilisation: float
+    """share of truck time spent driving (less congestion delay), spotting, loading or dumping"""
+    truck_availability: float
+    """share of truck time not broken down"""
+    shovel_utilisation: dict[str, float]
+    shovel_idle_min: dict[str, float]
+    match_factor_static: float
+    match_factor_observed: float
+    fuel_l: float
+    litres_per_ton: float
+    co2_kg_per_ton: float
+    distance_km: float
+    truck_breakdowns: int
+    shovel_breakdowns: int
+    road_closures: int
+    refuels: int
+    ran_dry: int
+    deadlocks_resolved: int
+    events: int
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Plain dict of every KPI (JSON-ready)."""
+        return asdict(self)
+
+    def to_json(self) -> str:
+        """JSON text of every KPI, NaN written as null."""
+        return json.dumps(_clean(self.to_dict()), indent=2, sort_keys=False)
+
+
+def _clean(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    return value
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("nan")
+
+
+def static_match_factor(engine: Engine) -> float:
+    """Match factor from nominal figures: trucks x loading time / (loaders x truck cycle time).
+
+    Loading time is spot plus load at each loader; the cycle adds the fastest loaded haul to the nearest dump of
+    the loader's material, the dump time and the empty return, averaged over loaders and the fleet's trucks.
+    """
+    mine = engine.mine
+    loading, cycle = [], []
+    for truck in engine.trucks:
+        loaded_times = engine.router.travel_times_s(truck.kind, True)
+        empty_times = engine.router.travel_times_s(truck.kind, False)
+        for loader in mine.loaders:
+            a = engine.sites[loader.symbol].node
+            best = math.inf
+            for dump in mine.dumps:
+                if dump.material != loader.material:
+                    continue
+                b = engine.sites[dump.symbol].node
+                best = min(best, loaded_times[a, b] + dump.dump_time_s + empty_times[b, a])
+            load = loader.spot_time_s + loader.load_time_s(truck.kind.payload_t)
+            loading.append(load)
+            cycle.append(load + best)
+    return _ratio(len(engine.trucks) * float(np.mean(loading)), len(mine.loaders) * float(np.mean(cycle)))
+
+
+def shift_result(engine: Engine, policy: str) -> ShiftResult:
+    """Compute the KPIs of a finished (or stopped) shift."""
+    mine = engine.mine
+    trucks = engine.trucks
+    seconds = np.sum([t.time_in_state for t in trucks], axis=0)  # (n_states,)
+    minutes = seconds / 60.0
+    congestion_s = sum(t.congestion_s for t in trucks)
+    dumps = {d.symbol: engine.sites[d.symbol].services for d in mine.dumps}
+    loads = {s.symbol: engine.sites[s.symbol].services for s in mine.loaders}
+    arrivals = {symbol: q.arrivals for symbol, q in engine.sites.items()}
+    ore = sum(engine.sites[d.symbol].tons for d in mine.dumps if d.material == "ore")
+    waste = sum(engine.sites[d.symbol].tons for d in mine.dumps if d.material == "waste")
+    tons = ore + waste
+    cycles = sum(dumps.values())
+    state = TruckState
+    wait_load = minutes[state.QUEUE_LOAD]
+    wait_dump = minutes[state.QUEUE_DUMP]
+    wait_fuel = minutes[state.QUEUE_FUEL]
+    wait_congestion = congestion_s / 60.0
+    wait_total = wait_load + wait_dump + wait_fuel + wait_congestion
+    cycle_parts = {
+        "queue": wait_load + wait_dump,
+        "spot": minutes[state.SPOT],
+        "load": minutes[state.LOAD],
+        "haul": minutes[state.TRAVEL_LOADED],
+        "dump": minutes[state.DUMP],
+        "return": minutes[state.TRAVEL_EMPTY],
+    }
+    total_s = len(trucks) * engine.end_s
+    productive = (seconds[state.TRAVEL_EMPTY] + seconds[state.TRAVEL_LOADED] - congestion_s + seconds[state.SPOT]
+                  + seconds[state.LOAD] + seconds[state.DUMP])
+    shovel_util, shovel_idle = {}, {}
+    for loader in mine.loaders:
+        queue = engine.sites[loader.symbol]
+        busy = min(queue.busy_s, engine.end_s)
+        shovel_util[loader.symbol] = busy / engine.end_s
+        shovel_idle[loader.symbol] = max(0.0, engine.end_s - busy - queue.broken_s) / 60.0
+    n_loads = sum(loads.values())
+    observed_loading = _ratio(seconds[state.SPOT] + seconds[state.LOAD], n_loads)
+    cycle_states = [state.TRAVEL_EMPTY, state.QUEUE_LOAD, state.SPOT, state.LOAD, state.TRAVEL_LOADED,
+                    state.QUEUE_DUMP, state.DUMP]
+    observed_cycle = _ratio(float(sum(seconds[s] for s in cycle_states)), cycles)
+    fuel = sum(t.fuel_used_l for t in trucks)
+    return ShiftResult(
+        mine=mine.name,
+        policy=policy,
+        seed=engine.config.seed,
+        hours=engine.config.hours,
+        trucks=len(trucks),
+        tons_delivered=tons,
+        ore_tons=ore,
+        waste_tons=waste,
+        cycles=cycles,
+        loads_by_site=loads,
+        dumps_by_site=dumps,
+        arrivals_by_site=arrivals,
+        wait_load_min=float(wait_load),
+        wait_dump_min=float(wait_dump),
+        wait_fuel_min=float(wait_fuel),
+        wait_congestion_min=float(wait_congestion),
+        wait_total_min=float(wait_total),
+        wait_min_per_cycle=float(_ratio(wait_total, cycles)),
+        cycle_min={k: float(_ratio(v, cycles)) for k, v in cycle_parts.items()},
+        truck_utilisation=float(productive / total_s),
+        truck_availability=float(1.0 - seconds[state.BROKEN] / total_s),
+        shovel_utilisation=shovel_util,
+        shovel_idle_min=shovel_idle,
+        match_factor_static=static_match_factor(engine),
+        match_factor_observed=float(_ratio(len(trucks) * observed_loading, len(mine.loaders) * observed_cycle)),
+        fuel_l=float(fuel),
+        litres_per_ton=float(_ratio(fuel, tons)),
+        co2_kg_per_ton=float(_ratio(fuel * CO2_KG_PER_L, tons)),
+        distance_km=float(sum(t.distance_m for t in trucks) / 1000.0),
+        truck_breakdowns=sum(t.breakdowns for t in trucks),
+        shovel_breakdowns=sum(q.breakdowns for q in engine.sites.values()),
+        road_closures=engine.closures,
+        refuels=engine.refuels,
+        ran_dry=sum(t.ran_dry for t in trucks),
+        deadlocks_resolved=engine.deadlocks_resolved,
+        events=engine.events_processed,
+    )

@@ -1,0 +1,83 @@
+"""Truck states, decisions and the settings of a simulated shift."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from pitfleet.errors import ConfigError
+
+
+class TruckState(IntEnum):
+    """What a truck is doing; every truck is in exactly one state at any time."""
+
+    IDLE = 0
+    """waiting for a decision, or holding after a wait decision"""
+    TRAVEL_EMPTY = 1
+    QUEUE_LOAD = 2
+    SPOT = 3
+    LOAD = 4
+    TRAVEL_LOADED = 5
+    QUEUE_DUMP = 6
+    DUMP = 7
+    QUEUE_FUEL = 8
+    REFUEL = 9
+    BROKEN = 10
+
+
+STATE_NAMES = tuple(state.name.lower() for state in TruckState)
+PRODUCTIVE_STATES = (TruckState.TRAVEL_EMPTY, TruckState.SPOT, TruckState.LOAD, TruckState.TRAVEL_LOADED,
+                     TruckState.DUMP)
+"""states that count towards truck utilisation (congestion delays inside travel are subtracted)"""
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Where a truck goes next: a site (by symbol) and which of its alternative routes (0 = fastest).
+
+    ``site=None`` means wait: the truck holds where it is for ``SimConfig.wait_s`` and decides again.
+    """
+
+    site: str | None
+    route: int = 0
+
+
+WAIT = Decision(None)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings of a simulated shift.
+
+    Attributes:
+        hours: shift length, hours.
+        seed: seeds every random source (spawn, service times, breakdowns, closures, policy).
+        spawn: ``random`` road cells (the paper's setting) or the ``depot``.
+        k_routes: alternative routes offered per destination.
+        wait_s: how long a truck that chose to wait holds before deciding again, seconds.
+        headway_s: least gap between trucks following each other out of a road segment, seconds.
+        initial_fuel: (low, high) fraction of the tank each truck starts with, drawn uniformly.
+        trace_interval_s: record every truck's cell and state at this interval (0 = no trace).
+    """
+
+    hours: float = 8.0
+    seed: int = 0
+    spawn: str = "random"
+    k_routes: int = 3
+    wait_s: float = 60.0
+    headway_s: float = 5.0
+    initial_fuel: tuple[float, float] = (0.4, 1.0)
+    trace_interval_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.hours > 0:
+            raise ConfigError(f"hours: must be positive, got {self.hours}")
+        if self.spawn not in ("random", "depot"):
+            raise ConfigError(f"spawn: must be 'random' or 'depot', got {self.spawn!r}")
+        if self.k_routes < 1:
+            raise ConfigError(f"k_routes: must be at least 1, got {self.k_routes}")
+        if not self.wait_s > 0:
+            raise ConfigError(f"wait_s: must be positive, got {self.wait_s}")
+        low, high = self.initial_fuel
+        if not 0 < low <= high <= 1:
+            raise ConfigError(f"initial_fuel: need 0 < low <= high <= 1, got {self.initial_fuel}")

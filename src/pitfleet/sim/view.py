@@ -1,0 +1,128 @@
+"""What a fleet-management system knows, read-only: the view every dispatcher decides from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pitfleet.mine.model import Mine
+from pitfleet.mine.sites import DumpPoint, LoadingPoint
+from pitfleet.sim.engine import Engine
+from pitfleet.sim.state import TruckState
+
+
+@dataclass(frozen=True)
+class TruckInfo:
+    """One truck as the fleet system sees it."""
+
+    index: int
+    truck_type: str
+    payload_t: float
+    loaded: bool
+    material: str | None
+    state: TruckState
+    cell: tuple[int, int]
+    destination: str | None
+    eta_s: float
+    fuel_pct: float
+
+
+@dataclass(frozen=True)
+class SiteInfo:
+    """One site as the fleet system sees it."""
+
+    symbol: str
+    kind: str
+    """``loader``, ``crusher``, ``stockpile``, ``waste_dump`` or ``fuel_bay``"""
+    material: str | None
+    bays: int
+    queue: int
+    """trucks waiting (not in service)"""
+    in_service: int
+    inbound: int
+    """trucks driving towards it"""
+    broken: bool
+    service_s: float
+    """nominal service time of one truck (spot + load for a loader of the fleet's mean payload, or dump time)"""
+
+
+class SimView:
+    """Read-only view of a running shift for dispatchers.
+
+    Args:
+        engine: the engine to look at; the view never changes it.
+    """
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        fleet = engine.mine.fleet_types()
+        self._mean_payload = sum(t.payload_t for t in fleet) / len(fleet)
+
+    @property
+    def mine(self) -> Mine:
+        """The mine being simulated."""
+        return self._engine.mine
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since the start of the shift, seconds."""
+        return self._engine.now
+
+    @property
+    def end_s(self) -> float:
+        """End of the shift, seconds."""
+        return self._engine.end_s
+
+    @property
+    def n_trucks(self) -> int:
+        """Trucks in the fleet."""
+        return len(self._engine.trucks)
+
+    def truck(self, index: int) -> TruckInfo:
+        """What the fleet system knows about one truck."""
+        t = self._engine.trucks[index]
+        return TruckInfo(
+            index=t.index, truck_type=t.kind.name, payload_t=t.kind.payload_t, loaded=t.loaded, material=t.material,
+            state=t.state, cell=self._engine.position(t), destination=t.destination,
+            eta_s=t.eta_s if t.state in (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED) else self.time_s,
+            fuel_pct=100.0 * t.fuel_l / t.kind.fuel_tank_l,
+        )
+
+    def site(self, symbol: str) -> SiteInfo:
+        """What the fleet system knows about one site."""
+        engine = self._engine
+        queue = engine.sites[symbol]
+        site = queue.site
+        inbound = sum(1 for t in engine.trucks if t.destination == symbol
+                      and t.state in (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED))
+        if isinstance(site, LoadingPoint):
+            kind, material = "loader", site.material
+            service = site.spot_time_s + site.load_time_s(self._mean_payload)
+        elif isinstance(site, DumpPoint):
+            kind, material, service = site.kind, site.material, site.dump_time_s
+        else:
+            kind, material, service = "fuel_bay", None, site.setup_time_s
+        return SiteInfo(symbol=symbol, kind=kind, material=material, bays=site.bays, queue=len(queue.queue),
+                        in_service=queue.busy, inbound=inbound, broken=queue.broken, service_s=service)
+
+    def sites(self) -> list[SiteInfo]:
+        """Every loader, dump and fuel bay."""
+        return [self.site(symbol) for symbol in self._engine.site_order]
+
+    def legal_sites(self, index: int) -> list[str]:
+        """Sites a truck may be sent to now (reachable, and matching its load)."""
+        return self._engine.legal_sites(self._engine.trucks[index])
+
+    def travel_time_s(self, index: int, symbol: str) -> float:
+        """Fastest travel time from a truck's position to a site, in its load state (inf if unreachable)."""
+        return self._engine.travel_time_s(self._engine.trucks[index], symbol)
+
+    def route_times_s(self, index: int, symbol: str) -> list[float]:
+        """Travel time of each alternative route from a truck's position to a site, fastest first."""
+        options = self._engine.route_options(self._engine.trucks[index], symbol)
+        return [time_s for time_s, _ in options]
+
+    def load_time_s(self, index: int, symbol: str) -> float:
+        """Nominal spot plus load time of this truck at a loader."""
+        site = self._engine.sites[symbol].site
+        assert isinstance(site, LoadingPoint)
+        return site.spot_time_s + site.load_time_s(self._engine.trucks[index].kind.payload_t)
