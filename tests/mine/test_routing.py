@@ -172,3 +172,20 @@ def test_unknown_node_cell_is_an_error():
     router = Router(toy_mine(LOOP))
     with pytest.raises(RouteError, match="not a node"):
         router.node((1, 3))
+
+
+@pytest.mark.parametrize("difficulty", ["moderate", "difficult"])
+def test_python_and_scipy_spur_searches_find_the_same_routes(difficulty):
+    mine = preset(difficulty, 2)
+    fast, reference = Router(mine, spur_search="python"), Router(mine, spur_search="scipy")
+    for loader in mine.loaders[:2]:
+        for dump in mine.dumps:
+            for truck in mine.used_truck_types():
+                a = [r.edges for r in fast.routes(loader.symbol, dump.symbol, truck, True, k=3)]
+                b = [r.edges for r in reference.routes(loader.symbol, dump.symbol, truck, True, k=3)]
+                assert a == b
+
+
+def test_unknown_spur_search_backend():
+    with pytest.raises(ValueError, match="spur_search"):
+        Router(toy_mine(LOOP), spur_search="fast")

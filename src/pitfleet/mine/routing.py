@@ -9,8 +9,9 @@ at most ``MAX_SHARED_FRACTION`` of the shorter route's cells).
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -49,10 +50,13 @@ class Route:
     length_m: float
     fuel_l: float
 
+    cell_set: frozenset = field(default=frozenset(), compare=False, repr=False)
+    """the route's cells as a set, for overlap tests"""
+
     def shared_fraction(self, other: Route) -> float:
         """Fraction of the shorter route's cells that the other route also uses."""
-        mine = {(int(r), int(c)) for r, c in self.cells}
-        theirs = {(int(r), int(c)) for r, c in other.cells}
+        mine = self.cell_set or frozenset((int(r), int(c)) for r, c in self.cells)
+        theirs = other.cell_set or frozenset((int(r), int(c)) for r, c in other.cells)
         return len(mine & theirs) / min(len(mine), len(theirs))
 
 
@@ -70,7 +74,10 @@ class Router:
         mine: the mine; its grid is compiled into a road graph once.
     """
 
-    def __init__(self, mine: Mine) -> None:
+    def __init__(self, mine: Mine, spur_search: str = "python") -> None:
+        if spur_search not in ("python", "scipy"):
+            raise ValueError(f"spur_search: use 'python' or 'scipy', got {spur_search!r}")
+        self.spur_search = spur_search
         self.mine = mine
         self.grid: Grid = mine.grid
         self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
@@ -101,6 +108,9 @@ class Router:
             incident[int(a)].append(edge)
             incident[int(b)].append(edge)
         self._incident = [np.array(edges, dtype=np.int64) for edges in incident]
+        self._out: list[list[tuple[int, int]]] = [[] for _ in range(graph.n_nodes)]
+        for edge, (a, b) in enumerate(zip(graph.edge_from.tolist(), graph.edge_to.tolist(), strict=True)):
+            self._out[a].append((edge, b))
 
     # --- costs -----------------------------------------------------------------------------------------
     def move_costs(self, truck: TruckType, loaded: bool) -> MoveCosts:
@@ -175,6 +185,42 @@ class Router:
         keys = path[:-1] * self.graph.n_nodes + path[1:]
         edges = chosen[np.searchsorted(chosen_key, keys)]
         return float(weights[edges].sum()), [int(e) for e in edges]
+
+    def _shortest_python(
+        self, weights: list[float], banned_edges: set[int], banned_nodes: set[int], source: int, target: int
+    ) -> tuple[float, list[int]] | None:
+        """Dijkstra with a binary heap that stops at the target (Yen's spur searches).
+
+        On these graphs (tens of nodes) it is several times faster than building a CSR matrix for
+        ``scipy.sparse.csgraph.dijkstra`` per search; ``benchmarks/routing.py`` measures both.
+        """
+        dist = {source: 0.0}
+        via: dict[int, int] = {}
+        heap = [(0.0, source)]
+        done: set[int] = set()
+        out = self._out
+        while heap:
+            d, node = heapq.heappop(heap)
+            if node in done:
+                continue
+            if node == target:
+                edges = []
+                while node != source:
+                    edge = via[node]
+                    edges.append(edge)
+                    node = int(self.graph.edge_from[edge])
+                edges.reverse()
+                return d, edges
+            done.add(node)
+            for edge, head in out[node]:
+                if head in banned_nodes or edge in banned_edges:
+                    continue
+                nd = d + weights[edge]
+                if nd < dist.get(head, math.inf):
+                    dist[head] = nd
+                    via[head] = edge
+                    heapq.heappush(heap, (nd, head))
+        return None
 
     def travel_times_s(
         self, truck: TruckType, loaded: bool, closed_cells: Iterable[tuple[int, int]] = ()
@@ -260,6 +306,7 @@ class Router:
             time_s=float(costs.time_s[edges].sum()),
             length_m=float(costs.length_m[edges].sum()),
             fuel_l=float(costs.fuel_l[edges].sum()),
+            cell_set=frozenset(map(tuple, cells.tolist())),
         )
 
     def _compute_routes(
@@ -270,6 +317,9 @@ class Router:
         graph = self.graph
         weights = self.edge_costs(truck, loaded).time_s
         base = ~self.closed_edges(closed)
+        use_python = self.spur_search == "python"
+        weight_list = [w if math.isfinite(w) else math.inf for w in weights.tolist()]
+        base_banned = {int(e) for e in np.flatnonzero(~base | ~np.isfinite(weights))}
         first = self._shortest(weights, base, source, target)
         if first is None:
             return []
@@ -284,14 +334,17 @@ class Router:
             for i in range(len(last)):
                 root = last[:i]
                 spur_node = last_nodes[i]
-                active = base.copy()
-                for path in accepted_paths:
-                    if path[:i] == root and len(path) > i:
-                        # Yen: forbid the next edge of every path already taken that shares this root.
-                        active[path[i]] = False
-                for node in last_nodes[:i]:
-                    active[self._incident[node]] = False
-                spur = self._shortest(weights, active, spur_node, target)
+                # Yen: forbid the next edge of every path already taken that shares this root, and the root's nodes.
+                banned = {path[i] for path in accepted_paths if path[:i] == root and len(path) > i}
+                if use_python:
+                    spur = self._shortest_python(weight_list, base_banned | banned, set(last_nodes[:i]),
+                                                 spur_node, target)
+                else:
+                    active = base.copy()
+                    active[list(banned)] = False
+                    for node in last_nodes[:i]:
+                        active[self._incident[node]] = False
+                    spur = self._shortest(weights, active, spur_node, target)
                 if spur is None:
                     continue
                 candidate = tuple(root + spur[1])

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pitfleet.errors import ConfigError
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
@@ -161,7 +162,7 @@ class Engine:
 
         kinds = list(mine.truck_types)
         fleet = mine.fleet_types()
-        sites = [*mine.loaders, *mine.dumps, *mine.fuel_bays]
+        sites: list[LoadingPoint | DumpPoint | FuelBay] = [*mine.loaders, *mine.dumps, *mine.fuel_bays]
         service_seqs = service_seq.spawn(len(sites))
         fail_seqs = breakdown_seq.spawn(len(fleet) + len(sites))
         self.sites: dict[str, SiteQueue] = {}
@@ -175,6 +176,8 @@ class Engine:
         self.closed = np.zeros(len(self.graph.segments), dtype=np.int64)
         self._closed_cells: frozenset = frozenset()
 
+        if self.config.spawn == "depot" and mine.depot is None:
+            raise ConfigError(f"spawn: {mine.name} has no depot; use spawn='random' or add a [depot] table")
         road_cells = np.argwhere(mine.grid.road)
         self.trucks: list[Truck] = []
         for i, kind in enumerate(fleet):
@@ -199,8 +202,6 @@ class Engine:
                 truck.spawn_segment = (seg, position)
                 truck.joined_s = math.inf
             self.trucks.append(truck)
-        if self.config.spawn == "depot" and mine.depot is None:
-            raise ValueError("spawn: the mine has no depot; use spawn='random' or add a [depot]")
 
         events = mine.events
         if events.truck_mtbf_h > 0:
@@ -209,6 +210,7 @@ class Engine:
         if events.shovel_mtbf_h > 0:
             for loader in mine.loaders:
                 queue = self.sites[loader.symbol]
+                assert queue.fail_rng is not None
                 self._push(float(queue.fail_rng.exponential(events.shovel_mtbf_h * 3600.0)), _SHOVEL_FAIL,
                            self.site_order.index(loader.symbol))
         # A closure shuts a segment's interior cells; its end nodes (junctions, sites) stay open.
@@ -368,7 +370,7 @@ class Engine:
         if truck.loaded:
             candidates = [d.symbol for d in self.mine.dumps if d.material == truck.material]
         else:
-            candidates = [site.symbol for site in (*self.mine.loaders, *self.mine.fuel_bays)]
+            candidates = [loader.symbol for loader in self.mine.loaders] + [b.symbol for b in self.mine.fuel_bays]
         return [s for s in candidates if math.isfinite(self.travel_time_s(truck, s))]
 
     # --- decisions -------------------------------------------------------------------------------------
