@@ -189,3 +189,30 @@ def test_python_and_scipy_spur_searches_find_the_same_routes(difficulty):
 def test_unknown_spur_search_backend():
     with pytest.raises(ValueError, match="spur_search"):
         Router(toy_mine(LOOP), spur_search="fast")
+
+
+@pytest.mark.parametrize("difficulty", ["moderate", "difficult"])
+def test_cell_level_times_agree_with_the_road_graph(difficulty):
+    # Grid mode searches cell by cell, dispatch mode node by node over the same moves: same fastest times.
+    mine = preset(difficulty, 3)
+    router = Router(mine)
+    truck = mine.fleet_types()[0]
+    target = mine.loaders[0]
+    node = router.graph.node_at(target.cell)
+    for loaded in (False, True):
+        field = router.cell_times_to(target.cell, truck, loaded)
+        nodes = router.travel_times_s(truck, loaded)[:, node]
+        for i, (r, c) in enumerate(router.graph.node_cells):
+            assert field[r, c] == pytest.approx(nodes[i], rel=1e-9, abs=1e-6)
+    assert field[target.cell] == 0.0
+    assert np.all(field[~mine.grid.road] == np.inf)
+
+
+def test_cell_level_times_avoid_closed_cells():
+    mine = toy_mine(LOOP)
+    router = Router(mine)
+    a, d = find(LOOP, "A"), find(LOOP, "D")
+    open_time = router.cell_times_to(d, SMALL, False)[a]
+    closed = router.cell_times_to(d, SMALL, False, closed_cells=[(1, 4)])[a]
+    assert closed > open_time  # the short branch is shut: the long way round
+    assert np.isfinite(closed)

@@ -18,7 +18,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from pitfleet.errors import RouteError
-from pitfleet.mine.grid import Grid
+from pitfleet.mine.grid import DIRECTIONS, Grid
 from pitfleet.mine.model import Mine
 from pitfleet.mine.physics import MoveCosts, move_costs
 from pitfleet.mine.roadgraph import RoadGraph, compile_road_graph
@@ -84,6 +84,7 @@ class Router:
         self._move_costs: dict[tuple[str, bool], MoveCosts] = {}
         self._edge_costs: dict[tuple[str, bool], _EdgeCosts] = {}
         self._routes: dict[tuple, tuple[int, list[Route]]] = {}
+        self._cell_graphs: dict[tuple, csr_matrix] = {}
         graph = self.graph
         # Flat indices into the (4, rows, cols) move arrays for every move of every directed edge.
         flat: list[np.ndarray] = []
@@ -230,6 +231,38 @@ class Router:
         active = ~self.closed_edges(closed_cells)
         matrix, _, _ = self._matrix(costs.time_s, active)
         return dijkstra(matrix, directed=True)
+
+    # --- cell level (grid mode) -------------------------------------------------------------------------
+    def cell_times_to(
+        self, cell: tuple[int, int], truck: TruckType, loaded: bool, closed_cells: Iterable[tuple[int, int]] = ()
+    ) -> np.ndarray:
+        """Fastest travel time from every cell to ``cell``, moving cell by cell, (rows, cols) s (inf if none).
+
+        Closed cells cannot be entered (a truck already on one may leave it).
+        """
+        closed = frozenset((int(r), int(c)) for r, c in closed_cells)
+        key = (truck.name, loaded, closed)
+        matrix = self._cell_graphs.get(key)
+        rows, cols = self.grid.shape
+        if matrix is None:
+            times = self.move_costs(truck, loaded).time_s  # (4, rows, cols)
+            blocked = np.zeros(self.grid.shape, dtype=bool)
+            for r, c in closed:
+                blocked[r, c] = True
+            tails, heads, weights = [], [], []
+            index = np.arange(rows * cols).reshape(rows, cols)
+            for d, (dr, dc) in enumerate(DIRECTIONS):
+                ok = np.isfinite(times[d]) & ~self.grid.neighbour_shift(blocked, d, True).astype(bool)
+                rr, cc = np.nonzero(ok)
+                tails.append(index[rr, cc])
+                heads.append(index[rr + dr, cc + dc])
+                weights.append(np.maximum(times[d][rr, cc], 1e-9))
+            # Reversed edges: one search from the target gives the time from every cell to it.
+            matrix = csr_matrix((np.concatenate(weights), (np.concatenate(heads), np.concatenate(tails))),
+                                shape=(rows * cols, rows * cols))
+            self._cell_graphs[key] = matrix
+        target = int(cell[0]) * cols + int(cell[1])
+        return dijkstra(matrix, directed=True, indices=target).reshape(rows, cols)
 
     # --- k alternative routes ----------------------------------------------------------------------------
     def node(self, place: str | int | tuple[int, int]) -> int:

@@ -93,6 +93,16 @@ class Truck:
     breakdowns: int = 0
     ran_dry: int = 0
     rng: np.random.Generator | None = None
+    # grid mode only
+    grid_target: tuple[int, int] | None = None
+    """the cell the truck is driving into"""
+    request: tuple[int, int] | None = None
+    """the full cell the truck waits to drive into"""
+    banned: tuple[int, int] | None = None
+    """a cell the truck may not request at its next decision (it backed off from it to break a deadlock)"""
+    needs_fuel: bool = False
+    grid_left: bool = False
+    """its cell was handed on as it set off (a deadlock rotation), so arriving frees nothing"""
 
 
 @dataclass(eq=False)
@@ -233,8 +243,12 @@ class Engine:
         self.trace_rows: list[np.ndarray] = []
         if self.config.trace_interval_s > 0:
             self._push(0.0, _TRACE, 0)
+        self._setup_mode()
         for truck in self.trucks:
             self._need_decision(truck)
+
+    def _setup_mode(self) -> None:
+        """Hook for engines with another decision model (grid mode), run before the first decisions."""
 
     # --- scheduling ------------------------------------------------------------------------------------
     def _push(self, t: float, kind: int, a: int, b: int = 0) -> None:

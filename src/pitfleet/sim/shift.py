@@ -7,9 +7,16 @@ import numpy as np
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.sim.engine import Engine
+from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
 from pitfleet.sim.state import SimConfig
 from pitfleet.sim.view import SimView
+
+
+def make_engine(mine: Mine, config: SimConfig | None = None, router: Router | None = None) -> Engine:
+    """The engine for ``config.mode``: segment-level dispatch (``Engine``) or cell-level grid (``GridEngine``)."""
+    config = config or SimConfig()
+    return GridEngine(mine, config, router) if config.mode == "grid" else Engine(mine, config, router)
 
 
 def simulate(mine: Mine, dispatcher, config: SimConfig | None = None, router: Router | None = None,
@@ -26,7 +33,7 @@ def simulate(mine: Mine, dispatcher, config: SimConfig | None = None, router: Ro
     Returns:
         The shift's KPIs.
     """
-    engine = Engine(mine, config, router)
+    engine = make_engine(mine, config, router)
     view = SimView(engine)
     dispatcher.reset(np.random.default_rng(engine.policy_seed))
     while True:

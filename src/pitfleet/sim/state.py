@@ -33,13 +33,17 @@ PRODUCTIVE_STATES = (TruckState.TRAVEL_EMPTY, TruckState.SPOT, TruckState.LOAD, 
 
 @dataclass(frozen=True)
 class Decision:
-    """Where a truck goes next: a site (by symbol) and which of its alternative routes (0 = fastest).
+    """What a truck does next.
 
-    ``site=None`` means wait: the truck holds where it is for ``SimConfig.wait_s`` and decides again.
+    Dispatch mode: a site (by symbol) and which of its alternative routes (0 = fastest).
+    Grid mode: ``cell``, the neighbouring cell to drive into (if it is full, the truck waits for it).
+    ``Decision(None)`` means wait: the truck holds where it is (``wait_s``, or ``grid_wait_s`` in grid mode)
+    and decides again.
     """
 
-    site: str | None
+    site: str | None = None
     route: int = 0
+    cell: tuple[int, int] | None = None
 
 
 WAIT = Decision(None)
@@ -58,6 +62,9 @@ class SimConfig:
         headway_s: least gap between trucks following each other out of a road segment, seconds.
         initial_fuel: (low, high) fraction of the tank each truck starts with, drawn uniformly.
         trace_interval_s: record every truck's cell and state at this interval (0 = no trace).
+        mode: ``dispatch`` (a truck picks a site and a route when it is free) or ``grid`` (it picks the next
+            cell at every cell: raw path planning).
+        grid_wait_s: in grid mode, how long a truck that chose to stay holds before deciding again, seconds.
     """
 
     hours: float = 8.0
@@ -68,8 +75,14 @@ class SimConfig:
     headway_s: float = 5.0
     initial_fuel: tuple[float, float] = (0.4, 1.0)
     trace_interval_s: float = 0.0
+    mode: str = "dispatch"
+    grid_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.mode not in ("dispatch", "grid"):
+            raise ConfigError(f"mode: must be 'dispatch' or 'grid', got {self.mode!r}")
+        if not self.grid_wait_s > 0:
+            raise ConfigError(f"grid_wait_s: must be positive, got {self.grid_wait_s}")
         if not self.hours > 0:
             raise ConfigError(f"hours: must be positive, got {self.hours}")
         if self.spawn not in ("random", "depot"):

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from pitfleet.mine.model import Mine
 from pitfleet.mine.sites import DumpPoint, LoadingPoint
 from pitfleet.sim.engine import Engine
+from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.state import TruckState
 
 
@@ -126,3 +129,41 @@ class SimView:
         site = self._engine.sites[symbol].site
         assert isinstance(site, LoadingPoint)
         return site.spot_time_s + site.load_time_s(self._engine.trucks[index].kind.payload_t)
+
+    # --- grid mode -------------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        """``dispatch`` (decisions are sites and routes) or ``grid`` (decisions are neighbouring cells)."""
+        return self._engine.config.mode
+
+    def goal_sites(self, index: int) -> list[str]:
+        """Where a truck's next service is: loaders when empty, dumps of its material when loaded."""
+        truck = self._engine.trucks[index]
+        if truck.loaded:
+            return [d.symbol for d in self.mine.dumps if d.material == truck.material]
+        return [loader.symbol for loader in self.mine.loaders]
+
+    def legal_moves(self, index: int) -> list[tuple[int, int]]:
+        """Grid mode: neighbouring cells a truck may drive into now (a full one makes it wait for it)."""
+        engine = self._grid()
+        return engine.legal_moves(engine.trucks[index])
+
+    def move_time_s(self, index: int, cell: tuple[int, int]) -> float:
+        """Grid mode: seconds for a truck to drive from its cell into a neighbouring one (inf if it cannot)."""
+        engine = self._grid()
+        return engine.move_time_s(engine.trucks[index], cell)
+
+    def cell_times_to(self, index: int, symbol: str) -> np.ndarray:
+        """Grid mode: fastest cell-by-cell time from every cell to a site for this truck, (rows, cols) array."""
+        engine = self._grid()
+        return engine.cell_times_to(engine.trucks[index], symbol)
+
+    def cell_free(self, cell: tuple[int, int]) -> bool:
+        """Grid mode: whether a cell has room for one more truck now."""
+        engine = self._grid()
+        return bool(engine.occupancy[cell] < engine.capacity[cell])
+
+    def _grid(self) -> GridEngine:
+        if not isinstance(self._engine, GridEngine):
+            raise TypeError("this shift runs in dispatch mode; cell moves exist only with SimConfig(mode='grid')")
+        return self._engine
