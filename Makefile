@@ -18,7 +18,8 @@ demo: $(STAMP)
 	mkdir -p out
 	$(BIN)/pitfleet mine show moderate --test-set 1
 	$(BIN)/pitfleet mine render moderate --test-set 1 -o out/moderate-1.png
-	@echo "rendered out/moderate-1.png"
+	$(BIN)/pitfleet simulate --mine moderate --test-set 1 --hours 8 --seed 0 --json out/moderate-1-greedy.json \
+		--render out/moderate-1-end.png
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

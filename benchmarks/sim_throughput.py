@@ -4,7 +4,7 @@ Prints one JSON object per line: {"trucks", "hours", "policy", "wall_s", "events
 ...}; wall_s is the median over --repeat runs of a whole shift (engine set-up and route computation included,
 a fresh router each run). The last rows time ``pitfleet simulate`` as a whole process.
 
-    python benchmarks/sim_throughput.py [--repeat 5] [--policies greedy,random]
+    python benchmarks/sim_throughput.py [--repeat 5] [--policies greedy,random] [--modes dispatch,grid]
 """
 
 from __future__ import annotations
@@ -24,17 +24,19 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--policies", default="greedy,random")
     parser.add_argument("--hours", type=float, default=8.0)
+    parser.add_argument("--modes", default="dispatch", help="dispatch, grid or both (comma separated)")
     args = parser.parse_args()
     revision = git_revision()
-    for policy in args.policies.split(","):
+    cases = [(m, p) for m in args.modes.split(",") for p in args.policies.split(",")]
+    for mode, policy in cases:
         for trucks in (10, 30, 100):
             mine = preset("moderate", 1).with_fleet_size(trucks)
-            config = SimConfig(hours=args.hours, seed=0)
+            config = SimConfig(hours=args.hours, seed=0, mode=mode)
             wall, result = median_time(
                 lambda m=mine, p=policy, c=config: simulate(m, make_dispatcher(p), c), args.repeat
             )
             emit({
-                "bench": "sim_throughput", "revision": revision, "mine": "moderate-1", "policy": policy,
+                "bench": "sim_throughput", "revision": revision, "mine": "moderate-1", "mode": mode, "policy": policy,
                 "trucks": trucks, "hours": args.hours, "wall_s": round(wall, 4),
                 "events": result.events, "events_per_s": round(result.events / wall),
                 "truck_hours_per_s": round(trucks * args.hours / wall, 1),

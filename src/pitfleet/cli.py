@@ -147,17 +147,17 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _output_path(text: str, suffix: str) -> Path:
+def _output_path(text: str, suffix: str, flag: str = "-o") -> Path:
     out = Path(text)
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise PitfleetError(f"-o: {parent} is a file, not a folder; give a path inside a folder")
+                raise PitfleetError(f"{flag}: {parent} is a file, not a folder; give a path inside a folder")
             break
     if out.is_dir():
-        raise PitfleetError(f"-o: {out} is a folder; give a file path ending in {suffix}")
+        raise PitfleetError(f"{flag}: {out} is a folder; give a file path ending in {suffix}")
     if out.suffix.lower() != suffix:
-        raise PitfleetError(f"-o: {out} should end in {suffix}")
+        raise PitfleetError(f"{flag}: {out} should end in {suffix}")
     return out
 
 
@@ -236,9 +236,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pitfleet.sim import SimConfig, simulate
     from pitfleet.sim.render import ASCII_LEGEND, render_shift_png, save_trace, shift_ascii
 
-    render = _output_path(args.render, ".png") if args.render else None
-    json_path = _output_path(args.json, ".json") if args.json else None
-    trace = _output_path(args.trace, ".npz") if args.trace else None
+    render = _output_path(args.render, ".png", "--render") if args.render else None
+    json_path = _output_path(args.json, ".json", "--json") if args.json else None
+    trace = _output_path(args.trace, ".npz", "--trace") if args.trace else None
     mine = resolve_mine(args.mine, args.test_set)
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
@@ -246,14 +246,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PitfleetError(f"--spawn: {mine.name} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)
     interval = args.trace_interval if trace else 0.0
-    config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval)
+    config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
     engines: list = []
     result = simulate(mine, dispatcher, config, engine_out=engines)
     engine = engines[0]
 
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 120)
     table = Table(title=f"{mine.name}: {result.trucks} trucks, {result.hours:g} h, policy {result.policy}, "
-                        f"seed {result.seed}")
+                        f"seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
     table.add_column("KPI (json key)")
     table.add_column("value", justify="right")
     table.add_column("unit")
@@ -330,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=_seed, default=0, help="seed of every random source (default 0)")
     sim.add_argument("--spawn", choices=("random", "depot"), default="random",
                      help="trucks start on random road cells (default) or at the depot")
+    sim.add_argument("--mode", choices=("dispatch", "grid"), default="dispatch",
+                     help="trucks pick a site and route when free (default) or their next cell at every cell")
     sim.add_argument("--json", default=None, help="write the KPIs to this JSON file")
     sim.add_argument("--render", default=None, help="draw the end of the shift to this PNG")
     sim.add_argument("--ascii", action="store_true", help="print the end of the shift as an ASCII map")

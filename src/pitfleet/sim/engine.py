@@ -401,7 +401,8 @@ class Engine:
                 self._finish()
                 break
             self.now = t
-            self.events_processed += 1
+            if kind != _TRACE:  # sampling the trace is bookkeeping, not an event of the shift
+                self.events_processed += 1
             self._handle(kind, a, b)
         return [truck.index for truck in self._pending]
 

@@ -73,6 +73,7 @@ def save_trace(engine: Engine, path: str | os.PathLike[str]) -> Path:
         raise ValueError("no trace was recorded; run with trace_interval_s > 0")
     rows = np.stack(engine.trace_rows)  # (samples, trucks, 3)
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.npz")
     np.savez_compressed(tmp, time_s=np.array(engine.trace_times), cells=rows[:, :, :2],
                         states=rows[:, :, 2].astype(np.int8), state_names=np.array(STATE_NAMES))
