@@ -270,3 +270,48 @@ def test_greedy_picks_the_nearest_loader():
     assert view.travel_time_s(0, "A") != view.travel_time_s(0, "B")
     nearest = min(("A", "B"), key=lambda s: view.travel_time_s(0, s))
     assert decisions == {0: Decision(nearest, 0)}
+
+
+def test_trucks_waiting_at_a_single_lane_that_closes_decide_from_its_node():
+    # Regression: a truck queued for a single lane had no node when the lane closed under it.
+    mine = make_mine(SINGLE_LANE_ART, trucks=8)
+    mine = replace(mine, loaders=(replace(mine.loaders[0], bays=3),))
+    engine = Engine(mine, SimConfig(hours=2, seed=3))
+    single = next(seg.index for seg in engine.graph.segments if seg.lanes == 1)
+    closed_once = []
+
+    def check(e):
+        waiting = sum(len(w) for w in e.lanes[single].waiting)
+        if waiting and not closed_once:
+            closed_once.append(e.now)
+            e._on_closure_start(single)
+            e._on_closure_end(single)
+        for i in e.pending():
+            truck = e.trucks[i]
+            assert truck.node >= 0 or truck.spawn_segment is not None
+
+    run(instrumented(engine, check), Always(), check)
+    assert closed_once
+
+
+def test_a_truck_that_breaks_while_waiting_for_a_lane_decides_from_its_node_after_repair():
+    mine = make_mine(SINGLE_LANE_ART, trucks=8, events=Events(service_time_cv=0.0, truck_mtbf_h=0.3,
+                                                              truck_mttr_h=0.05))
+    mine = replace(mine, loaders=(replace(mine.loaders[0], bays=3),))
+    engine = Engine(mine, SimConfig(hours=4, seed=2))
+    broke_waiting = []
+    fail = engine._on_truck_fail
+
+    def on_fail(truck):
+        if truck.lane_wait_since >= 0:
+            broke_waiting.append(truck.index)
+        fail(truck)
+
+    engine._on_truck_fail = on_fail
+
+    def check(e):
+        for i in e.pending():
+            assert e.trucks[i].node >= 0 or e.trucks[i].spawn_segment is not None
+
+    run(instrumented(engine, check), Always(), check)
+    assert broke_waiting

@@ -15,6 +15,7 @@ class RandomDispatcher:
     """Sends each free truck to a uniformly random legal loader or dump by a random alternative route."""
 
     name = "random"
+    modes = ("dispatch", "grid")
 
     def __init__(self) -> None:
         self._rng = np.random.default_rng(0)
@@ -53,6 +54,7 @@ class GreedyDispatcher:
     """
 
     name = "greedy"
+    modes = ("dispatch", "grid")
 
     def reset(self, rng: np.random.Generator) -> None:
         """Greedy is deterministic; ties go to the site listed first."""

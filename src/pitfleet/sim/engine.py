@@ -29,7 +29,7 @@ import heapq
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -84,6 +84,10 @@ class Truck:
     queue_since: float = 0.0
     lane_wait_since: float = -1.0
     service_start: float = 0.0
+    free_at: float = math.inf
+    """when the current load or dump ends (scheduled), inf when not in one"""
+    planned: Decision | None = None
+    """a decision made ahead of time (the env's decision window), applied when the truck is next free"""
     time_in_state: np.ndarray = field(default_factory=lambda: np.zeros(len(TruckState)))
     congestion_s: float = 0.0
     distance_m: float = 0.0
@@ -298,6 +302,11 @@ class Engine:
                 self._start_leg(truck, bay, 0)
                 return
         self._pending.append(truck)
+        if truck.planned is not None:
+            decision, truck.planned = truck.planned, None
+            if self.check(truck.index, decision) is None:  # still legal now that it is free: carry it out
+                self._pending.remove(truck)
+                self._carry_out(truck, decision)
 
     def _nearest_fuel_bay(self, truck: Truck) -> str | None:
         best, best_time = None, math.inf
@@ -444,12 +453,39 @@ class Engine:
                 raise ValueError(problem)
         pending, self._pending = self._pending, []
         for truck in pending:
-            decision = decisions[truck.index]
-            if decision.site is None:
-                truck.epoch += 1
-                self._push(self.now + self.config.wait_s, _WAIT_DONE, truck.index, truck.epoch)
-            else:
-                self._start_leg(truck, decision.site, decision.route)
+            self._carry_out(truck, decisions[truck.index])
+
+    def _carry_out(self, truck: Truck, decision: Decision) -> None:
+        if decision.site is None:
+            truck.epoch += 1
+            self._push(self.now + self.config.wait_s, _WAIT_DONE, truck.index, truck.epoch)
+        else:
+            self._start_leg(truck, decision.site, decision.route)
+
+    # --- decisions ahead of time (the env's decision window) -------------------------------------------
+    def soon_free(self, window_s: float) -> list[int]:
+        """Trucks in a load or dump that ends within ``window_s`` from now and have no plan yet."""
+        if window_s <= 0:
+            return []
+        horizon = self.now + window_s
+        return [t.index for t in self.trucks
+                if t.free_at <= horizon and t.planned is None and not t.pending_breakdown
+                and t.state in (TruckState.LOAD, TruckState.DUMP)]
+
+    def after_service(self, truck: Truck) -> Truck:
+        """A stand-in for the truck as it will be when its current service ends (for planning ahead)."""
+        assert truck.destination is not None
+        queue = self.sites[truck.destination]
+        site = queue.site
+        loaded = isinstance(site, LoadingPoint) if isinstance(site, LoadingPoint | DumpPoint) else truck.loaded
+        material = site.material if isinstance(site, LoadingPoint) else (None if not loaded else truck.material)
+        return replace(truck, node=queue.node, spawn_segment=None, loaded=loaded, material=material,
+                       cell=site.cell)
+
+    def plan(self, index: int, decision: Decision) -> None:
+        """Record a decision for a truck that is not free yet; it is carried out when the truck is next free
+        if it is still legal then (else the truck is asked again)."""
+        self.trucks[index].planned = decision
 
     def _start_leg(self, truck: Truck, symbol: str, route: int) -> None:
         options = self.route_options(truck, symbol, max(route + 1, 1))
@@ -626,6 +662,7 @@ class Engine:
                 if site.throughput_tph:
                     queue.next_allowed = self.now + truck.kind.payload_t / site.throughput_tph * 3600.0
                 queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
+                truck.free_at = self.now + duration
                 self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)
             else:
                 self._set_state(truck, TruckState.REFUEL, self.now)
@@ -642,6 +679,7 @@ class Engine:
         self._set_state(truck, TruckState.LOAD, self.now)
         duration = self._service_time(queue, site.load_time_s(truck.kind.payload_t))
         queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
+        truck.free_at = self.now + duration
         self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)
 
     def _on_service_done(self, truck: Truck) -> None:
@@ -650,6 +688,7 @@ class Engine:
         site = queue.site
         queue.busy -= 1
         queue.services += 1
+        truck.free_at = math.inf
         if isinstance(site, LoadingPoint):
             truck.loaded = True
             truck.material = site.material
@@ -673,6 +712,7 @@ class Engine:
     # --- breakdowns and closures -----------------------------------------------------------------------
     def _break(self, truck: Truck) -> None:
         truck.pending_breakdown = False
+        truck.planned = None
         truck.epoch += 1
         if truck in self._pending:
             self._pending.remove(truck)
@@ -698,6 +738,7 @@ class Engine:
                     if truck in waiting:
                         waiting.remove(truck)
             self._end_lane_wait(truck)
+            truck.node = int(self.graph.edge_from[truck.hops[truck.hop_i][0]])  # it breaks where it waited
             self._break(truck)
         else:
             truck.pending_breakdown = True  # driving or in service: it breaks at the next node or service end
@@ -745,6 +786,7 @@ class Engine:
             waiting, lane.waiting[direction] = lane.waiting[direction], deque()
             for truck in waiting:
                 self._end_lane_wait(truck)
+                truck.node = int(self.graph.edge_from[truck.hops[truck.hop_i][0]])  # it waited at this node
                 self._need_decision(truck)
 
     def _on_closure_end(self, seg: int) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pitfleet.errors import ConfigError
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.sim.engine import Engine
@@ -33,6 +34,12 @@ def simulate(mine: Mine, dispatcher, config: SimConfig | None = None, router: Ro
     Returns:
         The shift's KPIs.
     """
+    config = config or SimConfig()
+    modes = getattr(dispatcher, "modes", ("dispatch",))
+    if config.mode not in modes:
+        name = getattr(dispatcher, "name", type(dispatcher).__name__)
+        raise ConfigError(f"--policy: {name} decides in {' and '.join(modes)} mode only, not {config.mode} mode; "
+                          "use greedy or random in grid mode")
     engine = make_engine(mine, config, router)
     view = SimView(engine)
     dispatcher.reset(np.random.default_rng(engine.policy_seed))

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pitfleet.mine.model import Mine
+from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, LoadingPoint
 from pitfleet.sim.engine import Engine
 from pitfleet.sim.grid_engine import GridEngine
@@ -45,7 +46,8 @@ class SiteInfo:
     """trucks driving towards it"""
     broken: bool
     service_s: float
-    """nominal service time of one truck (spot + load for a loader of the fleet's mean payload, or dump time)"""
+    """nominal time one truck holds a bay: spot + load of the fleet's mean payload at a loader; at a dump the dump
+    time, or the spacing its throughput limit imposes if longer"""
 
 
 class SimView:
@@ -102,6 +104,8 @@ class SimView:
             service = site.spot_time_s + site.load_time_s(self._mean_payload)
         elif isinstance(site, DumpPoint):
             kind, material, service = site.kind, site.material, site.dump_time_s
+            if site.throughput_tph:  # a throughput limit spaces dumps: that spacing is the real service time
+                service = max(service, self._mean_payload / site.throughput_tph * 3600.0)
         else:
             kind, material, service = "fuel_bay", None, site.setup_time_s
         return SiteInfo(symbol=symbol, kind=kind, material=material, bays=site.bays, queue=len(queue.queue),
@@ -129,6 +133,52 @@ class SimView:
         site = self._engine.sites[symbol].site
         assert isinstance(site, LoadingPoint)
         return site.spot_time_s + site.load_time_s(self._engine.trucks[index].kind.payload_t)
+
+    def site_travel_time_s(self, index: int, origin: str, target: str, loaded: bool) -> float:
+        """Fastest travel time between two sites for this truck's type, loaded or empty (inf if none)."""
+        engine = self._engine
+        times = engine.node_times(engine.trucks[index], loaded)
+        return float(times[engine.sites[origin].node, engine.sites[target].node])
+
+    def route_traffic(self, index: int, symbol: str) -> list[tuple[int, int]]:
+        """For each alternative route to a site (as in ``route_times_s``): (trucks ahead on its segments going
+        the same way, trucks coming the other way on its single-lane segments)."""
+        engine = self._engine
+        on_edge: dict[int, int] = {}
+        for t in engine.trucks:
+            if t.state in (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED) and t.hops \
+                    and t.hop_i < len(t.hops):
+                edge = t.hops[t.hop_i][0]
+                on_edge[edge] = on_edge.get(edge, 0) + 1
+        out = []
+        for _time, hops in engine.route_options(engine.trucks[index], symbol):
+            same = opposing = 0
+            for edge, _start in hops:
+                same += on_edge.get(edge, 0)
+                if engine.lanes[edge >> 1].single:
+                    opposing += on_edge.get(edge ^ 1, 0)
+            out.append((same, opposing))
+        return out
+
+    @property
+    def router(self) -> Router:
+        """The mine's router: road graph, routes and travel-time matrices."""
+        return self._engine.router
+
+    @property
+    def closed_cells(self) -> frozenset:
+        """Road cells closed now (road closures)."""
+        return self._engine._closed_cells
+
+    def inbound_etas_s(self, symbol: str) -> list[float]:
+        """Expected arrival times (absolute, s) of the trucks driving to a site, soonest first."""
+        engine = self._engine
+        return sorted(t.eta_s for t in engine.trucks if t.destination == symbol
+                      and t.state in (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED))
+
+    def fleet_size(self) -> int:
+        """Trucks in the fleet (same as ``n_trucks``)."""
+        return len(self._engine.trucks)
 
     # --- grid mode -------------------------------------------------------------------------------------
     @property

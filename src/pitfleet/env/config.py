@@ -1,0 +1,69 @@
+"""Settings of the multi-agent environment, with their documented defaults."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pitfleet.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """How the shift becomes a multi-agent decision problem.
+
+    Attributes:
+        hours: shift length; the end of the shift terminates the episode.
+        mode: ``dispatch`` (an action is a site and one of ``k_routes`` routes, or NOOP) or ``grid``
+            (stay, N, E, S, W at every cell).
+        k_routes: alternative routes per site in dispatch mode.
+        wait_s: how long a deciding truck that chose NOOP holds before it decides again.
+        decision_window_s: trucks whose load or dump ends within this many seconds of a decision step decide
+            in that step too; their choice is carried out when they are free (if still legal). 0 turns it off.
+        episode_limit: a cap on env steps (truncation); None for none.
+        spawn: ``random`` road cells (the paper's setting) or ``depot``.
+        sensing_radius_cells: a truck sees queues and inbound counts only at sites within this many cells
+            (straight-line); farther sites read as unseen. inf for full observation.
+        patch_radius: the local map patch around the truck is (2r+1) x (2r+1) cells.
+        reward_per_ton: team reward per ton delivered in the step.
+        penalty_per_wait_min: subtracted per truck-minute spent queueing or delayed in traffic in the step.
+        penalty_per_litre: subtracted per litre of fuel burnt in the step.
+        penalty_per_invalid: subtracted per invalid (masked-out) action.
+        strict: raise ValueError on an invalid action instead of treating it as NOOP.
+    """
+
+    hours: float = 8.0
+    mode: str = "dispatch"
+    k_routes: int = 3
+    wait_s: float = 60.0
+    decision_window_s: float = 30.0
+    episode_limit: int | None = None
+    spawn: str = "random"
+    sensing_radius_cells: float = 20.0
+    patch_radius: int = 2
+    reward_per_ton: float = 0.01
+    penalty_per_wait_min: float = 0.01
+    penalty_per_litre: float = 0.0005
+    penalty_per_invalid: float = 0.1
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("dispatch", "grid"):
+            raise ConfigError(f"mode: must be 'dispatch' or 'grid', got {self.mode!r}")
+        if not self.hours > 0:
+            raise ConfigError(f"hours: must be positive, got {self.hours}")
+        if not (isinstance(self.k_routes, int) and self.k_routes >= 1):
+            raise ConfigError(f"k_routes: must be a whole number >= 1, got {self.k_routes!r}")
+        if not self.wait_s > 0:
+            raise ConfigError(f"wait_s: must be positive, got {self.wait_s}")
+        if not self.decision_window_s >= 0:
+            raise ConfigError(f"decision_window_s: must be 0 or more, got {self.decision_window_s}")
+        if self.episode_limit is not None and not self.episode_limit >= 1:
+            raise ConfigError(f"episode_limit: must be a positive number of steps or None, got {self.episode_limit}")
+        if not (self.sensing_radius_cells > 0 or math.isinf(self.sensing_radius_cells)):
+            raise ConfigError(f"sensing_radius_cells: must be positive, got {self.sensing_radius_cells}")
+        if not (isinstance(self.patch_radius, int) and 0 <= self.patch_radius <= 10):
+            raise ConfigError(f"patch_radius: must be a whole number 0..10, got {self.patch_radius!r}")
+        for name in ("reward_per_ton", "penalty_per_wait_min", "penalty_per_litre", "penalty_per_invalid"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")

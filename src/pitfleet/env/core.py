@@ -1,0 +1,298 @@
+"""The multi-agent environment in the PyMARL style: one agent per truck, a team reward, masks and a state.
+
+A step advances simulated time to the next moment at which at least one truck must decide. Trucks that are
+not deciding have only ``NOOP`` (action 0). With ``decision_window_s`` > 0, trucks whose load or dump ends
+within that window decide in the same step ("planning ahead"); their choice is carried out the moment they
+are free, if it is still legal then, so simultaneous decisions - what a mixing network is for - occur.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from pitfleet.env.config import EnvConfig
+from pitfleet.env.observe import Observer
+from pitfleet.errors import ConfigError
+from pitfleet.mine.grid import DIRECTIONS
+from pitfleet.mine.model import Mine
+from pitfleet.mine.routing import Router
+from pitfleet.sim.engine import Engine, Truck
+from pitfleet.sim.grid_engine import GridEngine
+from pitfleet.sim.kpis import ShiftResult, shift_result
+from pitfleet.sim.shift import make_engine
+from pitfleet.sim.state import WAIT, Decision, SimConfig, TruckState
+
+NOOP = 0
+GRID_ACTIONS = ("stay", "north", "east", "south", "west")
+_WAITING_STATES = (TruckState.QUEUE_LOAD, TruckState.QUEUE_DUMP, TruckState.QUEUE_FUEL)
+
+
+class MineDispatchEnv:
+    """One shift of a mine as a cooperative multi-agent problem (centralised training, decentralised acting).
+
+    Args:
+        mine: a validated mine.
+        config: env settings (see ``EnvConfig``).
+        router: a router of this mine to reuse across episodes (its route caches survive).
+    """
+
+    def __init__(self, mine: Mine, config: EnvConfig | None = None, router: Router | None = None) -> None:
+        self.mine = mine
+        self.config = config or EnvConfig()
+        self.router = router or Router(mine)
+        self.n_agents = len(mine.fleet_types())
+        self.sites = [loader.symbol for loader in mine.loaders] + [dump.symbol for dump in mine.dumps]
+        k = self.config.k_routes
+        self.n_actions = len(GRID_ACTIONS) if self.config.mode == "grid" else 1 + len(self.sites) * k
+        self.engine: Engine | None = None
+        self.observer: Observer | None = None
+        self._seed = 0
+        self.steps = 0
+        self.invalid_actions = 0
+        self._deciding: list[int] = []
+        self._planning: list[int] = []
+        self._masks = np.zeros((self.n_agents, self.n_actions), dtype=np.int8)
+        self._last = (0.0, 0.0, 0.0)
+        self.reset(0)
+        assert self.observer is not None
+        self.obs_size: int = self.observer.obs_size
+        self.state_size: int = self.observer.state_size
+
+    # --- episode ---------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new shift; the seed fixes spawn points, service times, breakdowns and closures."""
+        if seed is not None:
+            if not isinstance(seed, int | np.integer) or seed < 0:
+                raise ConfigError(f"seed: must be a whole number >= 0, got {seed!r}")
+            self._seed = int(seed)
+        cfg = self.config
+        sim = SimConfig(hours=cfg.hours, seed=self._seed, k_routes=cfg.k_routes, wait_s=cfg.wait_s,
+                        spawn=cfg.spawn, mode=cfg.mode)
+        self.engine = make_engine(self.mine, sim, self.router)
+        if self.observer is None:
+            self.observer = Observer(self.engine, cfg)
+        else:
+            self.observer.engine = self.engine
+        self.steps = 0
+        self.invalid_actions = 0
+        self._last = self._totals()
+        self._advance()
+
+    def step(self, actions: Sequence[int] | np.ndarray) -> tuple[float, bool, dict[str, Any]]:
+        """Apply one action per truck, run to the next decision; return (reward, terminated, info).
+
+        ``info`` holds ``truncated`` / ``episode_limit`` (the step cap was hit), ``invalid_actions`` (this
+        step), ``tons`` (delivered this step), ``deciding`` (trucks asked next) and, at the end, ``kpis``.
+
+        Raises:
+            ValueError: wrong number of actions, or (``strict=True``) a masked-out action.
+        """
+        engine = self._engine()
+        if engine.done:
+            raise ValueError("the shift has ended; call reset() first")
+        actions = np.asarray(actions).reshape(-1)
+        if actions.shape[0] != self.n_agents:
+            raise ValueError(f"actions: expected {self.n_agents} (one per truck), got {actions.shape[0]}")
+        invalid = 0
+        decisions: dict[int, Decision] = {}
+        plans: dict[int, Decision] = {}
+        planning, deciding = set(self._planning), set(self._deciding)
+        for i in range(self.n_agents):
+            a = int(actions[i])
+            if not (0 <= a < self.n_actions and self._masks[i, a]):
+                if self.config.strict:
+                    legal = np.flatnonzero(self._masks[i]).tolist()
+                    raise ValueError(f"truck_{i}: action {a} is masked out; legal actions are {legal}")
+                invalid += 1
+                a = NOOP
+            if i in planning:
+                if a != NOOP:
+                    plans[i] = self.decode(i, a)
+            elif i in deciding:
+                decisions[i] = self.decode(i, a)
+        for i, decision in plans.items():
+            engine.plan(i, decision)
+        engine.apply(decisions)
+        self.steps += 1
+        self.invalid_actions += invalid
+        self._advance()
+        tons, wait_min, fuel = self._totals()
+        d_tons, d_wait, d_fuel = tons - self._last[0], wait_min - self._last[1], fuel - self._last[2]
+        self._last = (tons, wait_min, fuel)
+        cfg = self.config
+        reward = (cfg.reward_per_ton * d_tons - cfg.penalty_per_wait_min * d_wait
+                  - cfg.penalty_per_litre * d_fuel - cfg.penalty_per_invalid * invalid)
+        terminated = engine.done
+        truncated = (not terminated and cfg.episode_limit is not None and self.steps >= cfg.episode_limit)
+        info: dict[str, Any] = {"truncated": truncated, "episode_limit": truncated, "invalid_actions": invalid,
+                                "tons": d_tons, "deciding": list(self._deciding)}
+        if terminated or truncated:
+            info["kpis"] = self.kpis()
+        return float(reward), bool(terminated), info
+
+    def close(self) -> None:
+        """Release the shift."""
+        self.engine = None
+
+    # --- what the agents see ---------------------------------------------------------------------------
+    def get_obs(self) -> list[np.ndarray]:
+        """Every truck's observation (float32 in [-1, 1], see ``obs_feature_names``)."""
+        return list(self.get_obs_array())
+
+    def get_obs_array(self) -> np.ndarray:
+        """Every truck's observation as one (n_agents, obs_size) float32 array."""
+        observer = self._observer()
+        return observer.observations(set(self._deciding), set(self._planning))
+
+    def get_obs_agent(self, agent_id: int) -> np.ndarray:
+        """One truck's observation."""
+        return self.get_obs_array()[agent_id]
+
+    def get_obs_size(self) -> int:
+        """Length of a truck's observation."""
+        return self.obs_size
+
+    def get_state(self) -> np.ndarray:
+        """The global state for the mixer (float32)."""
+        return self._observer().state()
+
+    def get_state_size(self) -> int:
+        """Length of the global state."""
+        return self.state_size
+
+    def get_avail_actions(self) -> np.ndarray:
+        """(n_agents, n_actions) int8 masks; a row is never all zeros (NOOP is always legal)."""
+        return self._masks.copy()
+
+    def get_avail_agent_actions(self, agent_id: int) -> np.ndarray:
+        """One truck's mask."""
+        return self._masks[agent_id].copy()
+
+    def get_total_actions(self) -> int:
+        """Actions per truck."""
+        return self.n_actions
+
+    def get_env_info(self) -> dict[str, Any]:
+        """Sizes for a learner: n_agents, n_actions, obs_shape, state_shape, episode_limit."""
+        return {"n_agents": self.n_agents, "n_actions": self.n_actions, "obs_shape": self.obs_size,
+                "state_shape": self.state_size, "episode_limit": self.episode_limit()}
+
+    def episode_limit(self) -> int:
+        """The step cap, or (no cap set) a bound on the steps of a shift: every deciding truck holds at least
+        ``min(wait_s, 20 s)`` between decisions."""
+        if self.config.episode_limit is not None:
+            return self.config.episode_limit
+        if self.config.mode == "grid":
+            return int(self.config.hours * 3600 / 1.0) + 1
+        return int(self.n_agents * self.config.hours * 3600 / min(self.config.wait_s, 20.0)) + 1
+
+    def obs_feature_names(self) -> list[str]:
+        """Name of every observation entry."""
+        return self._observer().obs_feature_names()
+
+    def action_names(self) -> list[str]:
+        """What each action index means."""
+        if self.config.mode == "grid":
+            return list(GRID_ACTIONS)
+        k = self.config.k_routes
+        return ["noop"] + [f"{site}/route{r}" for site in self.sites for r in range(k)]
+
+    @property
+    def deciding(self) -> list[int]:
+        """Trucks that must decide in this step (NOOP makes a free truck wait ``wait_s``)."""
+        return list(self._deciding)
+
+    @property
+    def planning(self) -> list[int]:
+        """Trucks deciding ahead of time in this step (decision window); NOOP means 'ask me when free'."""
+        return list(self._planning)
+
+    def kpis(self, policy: str = "env") -> ShiftResult:
+        """The shift's KPIs so far (the full shift once terminated)."""
+        return shift_result(self._engine(), policy)
+
+    # --- actions ---------------------------------------------------------------------------------------
+    def decode(self, agent_id: int, action: int) -> Decision:
+        """The simulator decision behind an action index."""
+        if action == NOOP:
+            return WAIT
+        if self.config.mode == "grid":
+            truck = self._engine().trucks[agent_id]
+            dr, dc = DIRECTIONS[action - 1]
+            return Decision(cell=(truck.cell[0] + dr, truck.cell[1] + dc))
+        k = self.config.k_routes
+        return Decision(self.sites[(action - 1) // k], (action - 1) % k)
+
+    def encode(self, agent_id: int, decision: Decision) -> int:
+        """The action index of a simulator decision (NOOP for a wait)."""
+        if self.config.mode == "grid":
+            if decision.cell is None:
+                return NOOP
+            truck = self._engine().trucks[agent_id]
+            step = (decision.cell[0] - truck.cell[0], decision.cell[1] - truck.cell[1])
+            return 1 + DIRECTIONS.index(step)
+        if decision.site is None:
+            return NOOP
+        return 1 + self.sites.index(decision.site) * self.config.k_routes + decision.route
+
+    def _mask_for(self, truck: Truck) -> np.ndarray:
+        engine = self._engine()
+        mask = np.zeros(self.n_actions, dtype=np.int8)
+        mask[NOOP] = 1
+        if isinstance(engine, GridEngine):
+            r, c = truck.cell
+            for cell in engine.legal_moves(truck):
+                mask[1 + DIRECTIONS.index((cell[0] - r, cell[1] - c))] = 1
+            return mask
+        k = self.config.k_routes
+        legal = set(engine.legal_sites(truck))
+        for s, site in enumerate(self.sites):
+            if site in legal:
+                n = len(engine.route_options(truck, site, k))
+                mask[1 + s * k:1 + s * k + n] = 1
+        return mask
+
+    def _advance(self) -> None:
+        engine = self._engine()
+        self._deciding = engine.run_until_decision()
+        self._masks[:] = 0
+        self._masks[:, NOOP] = 1
+        self._planning = []
+        if engine.done:
+            self._deciding = []
+            return
+        for i in self._deciding:
+            self._masks[i] = self._mask_for(engine.trucks[i])
+        if self.config.mode == "dispatch":
+            for i in engine.soon_free(self.config.decision_window_s):
+                self._planning.append(i)
+                self._masks[i] = self._mask_for(engine.after_service(engine.trucks[i]))
+
+    def _totals(self) -> tuple[float, float, float]:
+        """(tons delivered, truck-minutes waiting in queues or traffic, litres burnt) so far."""
+        engine = self._engine()
+        tons = sum(q.tons for q in engine.sites.values())
+        now = engine.now
+        wait_s = 0.0
+        for t in engine.trucks:
+            wait_s += sum(t.time_in_state[s] for s in _WAITING_STATES) + t.congestion_s
+            if t.state in _WAITING_STATES:
+                wait_s += now - t.state_since
+            if t.lane_wait_since >= 0:
+                wait_s += now - t.lane_wait_since
+        fuel = sum(t.fuel_used_l for t in engine.trucks)
+        return float(tons), wait_s / 60.0, float(fuel)
+
+    def _engine(self) -> Engine:
+        if self.engine is None:
+            raise ValueError("the env is closed; make a new one")
+        return self.engine
+
+    def _observer(self) -> Observer:
+        self._engine()
+        assert self.observer is not None
+        return self.observer
+

@@ -1,0 +1,230 @@
+"""Per-truck observations and the global state, normalised to [-1, 1] and named feature by feature.
+
+A truck's observation depends on the mine (its sites and the patch size), never on the fleet size, so one
+trained agent network can dispatch a fleet of any size on that mine. Travel times come from the engine's
+cached node-to-node matrices (dispatch mode) or cell fields (grid mode), so building all observations of a
+step costs a few array look-ups per truck.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pitfleet.env.config import EnvConfig
+from pitfleet.mine.grid import ROAD, Terrain
+from pitfleet.sim.engine import Engine, Truck
+from pitfleet.sim.grid_engine import GridEngine
+from pitfleet.sim.state import TruckState
+
+_TRAVEL = (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED)
+_STATES = list(TruckState)
+_TERRAINS = list(Terrain)
+# terrain code in the patch: faster surfaces higher; non-road cells 0 (their own channel says impassable)
+_TERRAIN_CODE = {Terrain.ROAD: 1.0, Terrain.NORMAL: 0.5, Terrain.HILL: -0.25, Terrain.MUD: -1.0}
+_QUEUE_SCALE = 5.0  # queue and inbound counts: 5 trucks reads as 1
+_SPEED_SCALE_KMH = 70.0
+_PAYLOAD_SCALE_T = 300.0
+
+
+def target_sites(engine: Engine) -> list[str]:
+    """Sites a dispatch action can name: loaders then dumps (fuel bays are left to automatic refuelling)."""
+    return [loader.symbol for loader in engine.mine.loaders] + [dump.symbol for dump in engine.mine.dumps]
+
+
+class Observer:
+    """Builds observations and the global state of one engine's shift.
+
+    Args:
+        engine: the running shift (read only).
+        config: the env settings (sensing radius, patch size, shift length).
+    """
+
+    def __init__(self, engine: Engine, config: EnvConfig) -> None:
+        self.engine = engine
+        self.config = config
+        mine = engine.mine
+        self.sites = target_sites(engine)
+        self.site_cells = np.array([mine.site(s).cell for s in self.sites], dtype=float)
+        self.site_nodes = np.array([engine.sites[s].node for s in self.sites])
+        self.rows, self.cols = mine.grid.shape
+        # Travel times are scaled by the slowest finite node-to-node time of the mine (empty and loaded, every
+        # truck type), so 1 means "as far as it gets here".
+        longest = 1.0
+        for kind in mine.fleet_types():
+            for loaded in (False, True):
+                times = engine.router.travel_times_s(kind, loaded)
+                finite = times[np.isfinite(times)]
+                if finite.size:
+                    longest = max(longest, float(finite.max()))
+        self.time_scale_s = longest
+        r = config.patch_radius
+        grid = mine.grid
+        padded_kind = np.pad(grid.kind, r, constant_values=-1)
+        self._impassable = np.where(padded_kind == ROAD, 0.0, 1.0)
+        terrain = np.zeros(grid.shape)
+        for t, code in _TERRAIN_CODE.items():
+            terrain[(grid.terrain == t) & grid.road] = code
+        self._terrain = np.pad(terrain, r)
+        self._names = self._feature_names()
+        self.obs_size = len(self._names)
+        self.state_size = len(self._state_names())
+
+    # --- names -----------------------------------------------------------------------------------------
+    def _feature_names(self) -> list[str]:
+        names = ["loaded", "material_ore", "material_waste", "max_speed", "payload", "fuel", "time_left",
+                 "deciding", "planning_ahead", "row", "col"]
+        names += [f"state_{s.name.lower()}" for s in _STATES]
+        names += [f"terrain_{t.name.lower()}" for t in _TERRAINS]
+        for s in self.sites:
+            names += [f"travel_time_{s}", f"seen_{s}", f"queue_{s}", f"inbound_{s}"]
+        names += ["target_travel_time", "target_queue"]
+        r = self.config.patch_radius
+        for channel in ("terrain", "impassable", "trucks"):
+            names += [f"patch_{channel}_{dr:+d}_{dc:+d}" for dr in range(-r, r + 1) for dc in range(-r, r + 1)]
+        return names
+
+    def obs_feature_names(self) -> list[str]:
+        """Name of every entry of a truck's observation, in order."""
+        return list(self._names)
+
+    def _state_names(self) -> list[str]:
+        names = ["time_left"]
+        for i in range(len(self.engine.trucks)):
+            names += [f"truck_{i}_{f}" for f in ("loaded", "fuel", "row", "col", "eta")]
+            names += [f"truck_{i}_state_{s.name.lower()}" for s in _STATES]
+        for s in self.sites:
+            names += [f"site_{s}_{f}" for f in ("queue", "in_service", "inbound", "broken")]
+        return names
+
+    def state_feature_names(self) -> list[str]:
+        """Name of every entry of the global state, in order."""
+        return self._state_names()
+
+    # --- pieces ----------------------------------------------------------------------------------------
+    def travel_times(self, truck: Truck) -> np.ndarray:
+        """Fastest travel time from the truck's position to every target site, seconds (inf if none)."""
+        engine = self.engine
+        if isinstance(engine, GridEngine):
+            cell = truck.cell
+            return np.array([engine.cell_times_to(truck, s)[cell] for s in self.sites])
+        times = engine.node_times(truck, truck.loaded)
+        if truck.node >= 0:
+            return times[truck.node, self.site_nodes]
+        if truck.spawn_segment is not None:
+            return np.array([engine.travel_time_s(truck, s) for s in self.sites])
+        if truck.hops and truck.hop_i < len(truck.hops):
+            edge, _ = truck.hops[truck.hop_i]
+            if truck.hop_times and truck.hop_times[0] <= engine.now and truck.lane_wait_since < 0:
+                node = int(engine.graph.edge_to[edge])
+                return times[node, self.site_nodes] + max(0.0, truck.hop_times[-1] - engine.now)
+            return times[int(engine.graph.edge_from[edge]), self.site_nodes]
+        return np.full(len(self.sites), math.inf)
+
+    def _scaled_time(self, seconds: np.ndarray) -> np.ndarray:
+        out = np.where(np.isfinite(seconds), np.minimum(seconds / self.time_scale_s, 1.0), 1.0)
+        return 2.0 * out - 1.0
+
+    def site_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(queue, in service, inbound, broken) of every target site."""
+        engine = self.engine
+        queue = np.array([len(engine.sites[s].queue) for s in self.sites], dtype=float)
+        busy = np.array([engine.sites[s].busy for s in self.sites], dtype=float)
+        broken = np.array([engine.sites[s].broken for s in self.sites], dtype=float)
+        index = {s: i for i, s in enumerate(self.sites)}
+        inbound = np.zeros(len(self.sites))
+        for t in engine.trucks:
+            if t.state in _TRAVEL and t.destination in index:
+                inbound[index[t.destination]] += 1
+        return queue, busy, inbound, broken
+
+    # --- observations ----------------------------------------------------------------------------------
+    def observations(self, deciding: set[int], planning: set[int]) -> np.ndarray:
+        """Every truck's observation, (n_trucks, obs_size) float32 in [-1, 1]."""
+        engine = self.engine
+        trucks = engine.trucks
+        n, size = len(trucks), self.obs_size
+        out = np.zeros((n, size), dtype=np.float32)
+        queue, _busy, inbound, _broken = self.site_counts()
+        queue_f = np.minimum(queue / _QUEUE_SCALE, 1.0) * 2 - 1
+        inbound_f = np.minimum(inbound / _QUEUE_SCALE, 1.0) * 2 - 1
+        time_left = max(0.0, engine.end_s - engine.now) / engine.end_s * 2 - 1
+        positions = np.array([engine.position(t) for t in trucks])
+        occupancy = np.zeros((self.rows, self.cols))
+        np.add.at(occupancy, (positions[:, 0], positions[:, 1]), 1.0)
+        r = self.config.patch_radius
+        occupancy = np.pad(occupancy, r)
+        radius = self.config.sensing_radius_cells
+        site_index = {s: i for i, s in enumerate(self.sites)}
+        n_states, n_terrain, n_sites = len(_STATES), len(_TERRAINS), len(self.sites)
+        grid = engine.mine.grid
+        for i, truck in enumerate(trucks):
+            row = out[i]
+            kind = truck.kind
+            row[0] = 1.0 if truck.loaded else -1.0
+            row[1] = 1.0 if truck.material == "ore" else -1.0
+            row[2] = 1.0 if truck.material == "waste" else -1.0
+            row[3] = min(kind.max_speed_kmh / _SPEED_SCALE_KMH, 1.0) * 2 - 1
+            row[4] = min(kind.payload_t / _PAYLOAD_SCALE_T, 1.0) * 2 - 1
+            row[5] = truck.fuel_l / kind.fuel_tank_l * 2 - 1
+            row[6] = time_left
+            row[7] = 1.0 if i in deciding else -1.0
+            row[8] = 1.0 if i in planning else -1.0
+            r0, c0 = int(positions[i, 0]), int(positions[i, 1])
+            row[9] = r0 / max(1, self.rows - 1) * 2 - 1
+            row[10] = c0 / max(1, self.cols - 1) * 2 - 1
+            j = 11
+            row[j:j + n_states] = -1.0
+            row[j + int(truck.state)] = 1.0
+            j += n_states
+            row[j:j + n_terrain] = -1.0
+            if grid.road[r0, c0]:
+                row[j + int(grid.terrain[r0, c0])] = 1.0
+            j += n_terrain
+            times = self.travel_times(truck)
+            distance = np.hypot(self.site_cells[:, 0] - r0, self.site_cells[:, 1] - c0)
+            seen = distance <= radius
+            block = row[j:j + 4 * n_sites].reshape(n_sites, 4)
+            block[:, 0] = self._scaled_time(times)
+            block[:, 1] = np.where(seen, 1.0, -1.0)
+            block[:, 2] = np.where(seen, queue_f, -1.0)
+            block[:, 3] = np.where(seen, inbound_f, -1.0)
+            j += 4 * n_sites
+            target = site_index.get(truck.destination) if truck.destination else None
+            if target is not None:
+                row[j] = self._scaled_time(np.array([times[target]]))[0] if truck.state in _TRAVEL else -1.0
+                row[j + 1] = queue_f[target] if seen[target] else -1.0
+            else:
+                row[j] = row[j + 1] = -1.0
+            j += 2
+            window = slice(r0, r0 + 2 * r + 1), slice(c0, c0 + 2 * r + 1)
+            patch = (2 * r + 1) ** 2
+            row[j:j + patch] = self._terrain[window].ravel()
+            row[j + patch:j + 2 * patch] = self._impassable[window].ravel() * 2 - 1
+            others = occupancy[window].copy()
+            others[r, r] -= 1.0  # the truck itself
+            row[j + 2 * patch:j + 3 * patch] = np.minimum(others.ravel() / 2.0, 1.0) * 2 - 1
+        np.clip(out, -1.0, 1.0, out=out)
+        return out
+
+    def state(self) -> np.ndarray:
+        """The global state for the mixer: every truck's features, every site's queues, time; float32."""
+        engine = self.engine
+        parts = [np.array([max(0.0, engine.end_s - engine.now) / engine.end_s * 2 - 1])]
+        n_states = len(_STATES)
+        for truck in engine.trucks:
+            r0, c0 = engine.position(truck)
+            eta = (truck.eta_s - engine.now) / self.time_scale_s if truck.state in _TRAVEL else 0.0
+            features = np.full(5 + n_states, -1.0)
+            features[:5] = (1.0 if truck.loaded else -1.0, truck.fuel_l / truck.kind.fuel_tank_l * 2 - 1,
+                            r0 / max(1, self.rows - 1) * 2 - 1, c0 / max(1, self.cols - 1) * 2 - 1,
+                            min(max(eta, 0.0), 1.0) * 2 - 1)
+            features[5 + int(truck.state)] = 1.0
+            parts.append(features)
+        queue, busy, inbound, broken = self.site_counts()
+        bays = np.array([engine.sites[s].site.bays for s in self.sites], dtype=float)
+        sites = np.stack([np.minimum(queue / _QUEUE_SCALE, 1.0) * 2 - 1, busy / bays * 2 - 1,
+                          np.minimum(inbound / _QUEUE_SCALE, 1.0) * 2 - 1, broken * 2 - 1], axis=1)
+        parts.append(sites.ravel())
+        return np.clip(np.concatenate(parts), -1.0, 1.0).astype(np.float32)
