@@ -285,6 +285,99 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pm(mean: float, half: float, fmt: str) -> str:
+    if mean != mean:  # NaN
+        return "-"
+    text = format(mean, fmt)
+    return text if half != half else f"{text} ± {format(half, fmt)}"
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+    from rich.table import Table
+
+    from pitfleet.dispatch import dispatcher_names, make_dispatcher
+    from pitfleet.experiments.evaluate import default_workers, evaluate, make_tasks, paired_difference, summarise
+    from pitfleet.mine import DIFFICULTIES, resolve_mine
+    from pitfleet.mine.files import atomic_write_text
+    from pitfleet.ranges import parse_range
+
+    policies = dispatcher_names() if args.policy == "all" else [p.strip() for p in args.policy.split(",")]
+    for name in policies:
+        make_dispatcher(name)  # unknown names fail here, before any work
+    mines = [m.strip() for m in args.mine.split(",") if m.strip()]
+    if not mines:
+        raise PitfleetError("--mine: give a preset name or a mine file")
+    for spec in mines:
+        resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
+    test_sets = parse_range(args.test_sets, name="--test-sets", low=1, high=12)
+    seeds = parse_range(args.seeds, name="--seeds", low=0)
+    json_path = None
+    if args.json:
+        json_path = Path(args.json)
+        if json_path.suffix.lower() not in (".jsonl", ".json"):
+            raise PitfleetError(f"--json: {json_path} should end in .jsonl (JSON lines)")
+        json_path = _output_path(args.json, json_path.suffix.lower(), "--json")
+    baseline = args.baseline or ("greedy" if "greedy" in policies else policies[0])
+    if baseline not in policies:
+        raise PitfleetError(f"--baseline: {baseline} is not among --policy {','.join(policies)}; add it there")
+    tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
+    workers = args.workers or default_workers()
+    console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200)
+    with Progress(TextColumn("shifts"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True),
+                  transient=True) as bar:
+        job = bar.add_task("evaluate", total=len(tasks))
+        rows = evaluate(tasks, workers, progress=lambda done, total: bar.update(job, completed=done))
+    if json_path:
+        revision = _revision()
+        text = "".join(json.dumps({**row, "revision": revision}) + "\n" for row in rows)
+        atomic_write_text(json_path, text)
+    for mine in mines:
+        mine_rows = [r for r in rows if r["mine"] == mine]
+        sets = f"test sets {args.test_sets}" if mine in DIFFICULTIES else "mine file"
+        table = Table(title=f"{mine}: {sets}, seeds {args.seeds}, {args.hours:g} h, {mine_rows[0]['trucks']} trucks "
+                            f"- mean ± 95% CI over {len(mine_rows) // len(policies)} shifts")
+        for column in ("policy", "tons delivered", "cycles", "wait min/cycle", "truck util", "shovel util",
+                       "L/t", "CO2 kg/t", "% of bound", f"Δ tons vs {baseline}"):
+            table.add_column(column, justify="left" if column == "policy" else "right")
+        summaries = sorted(summarise(mine_rows, ("policy",)), key=lambda s: -s["tons_delivered"])
+        for s in summaries:
+            diff, half, _ = paired_difference(mine_rows, s["policy"], baseline)
+            verdict = "" if s["policy"] == baseline else (" beats" if half == half and diff - half > 0 else
+                                                          " worse" if half == half and diff + half < 0 else " tie")
+            table.add_row(
+                s["policy"], _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
+                _pm(s["cycles"], s["cycles_ci"], ".1f"), _pm(s["wait_min_per_cycle"], s["wait_min_per_cycle_ci"], ".2f"),
+                _pm(100 * s["truck_utilisation"], 100 * s["truck_utilisation_ci"], ".1f"),
+                _pm(100 * s["shovel_utilisation"], 100 * s["shovel_utilisation_ci"], ".1f"),
+                _pm(s["litres_per_ton"], s["litres_per_ton_ci"], ".3f"),
+                _pm(s["co2_kg_per_ton"], s["co2_kg_per_ton_ci"], ".3f"),
+                _pm(s["pct_of_upper_bound"], s["pct_of_upper_bound_ci"], ".1f"),
+                "-" if s["policy"] == baseline else _pm(diff, half, ",.0f") + verdict,
+            )
+        console.print(table)
+    if json_path:
+        print(f"wrote {len(rows)} rows to {json_path}")
+    return 0
+
+
+def _revision() -> str:
+    import subprocess
+
+    try:
+        here = Path(__file__).resolve().parent
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                             check=True, timeout=5).stdout.strip()
+        return rev or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``pitfleet`` command."""
     parser = _Parser(prog="pitfleet", description="Haul-truck dispatch and routing for open-pit mines.")
@@ -339,6 +432,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--trace-interval", type=_positive_float("--trace-interval"), default=60.0,
                      help="seconds between trace samples (default 60)")
     sim.set_defaults(handler=cmd_simulate)
+
+    ev = commands.add_parser("evaluate", help="compare dispatchers over test sets and seeds (common random numbers)")
+    ev.add_argument("--policy", required=True, help=f"comma-separated dispatchers, or all: {', '.join(dispatcher_names())}")
+    ev.add_argument("--mine", required=True, help="comma-separated presets or mine files")
+    ev.add_argument("--test-sets", default="1-12", help="preset test sets, e.g. 1-12 or 7-12 (default 1-12)")
+    ev.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 (default 0-9)")
+    ev.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    ev.add_argument("--trucks", type=_positive_int("--trucks"), default=None,
+                    help="rescale every fleet to N trucks keeping its mix of types")
+    ev.add_argument("--workers", type=_positive_int("--workers"), default=None,
+                    help="processes (default: every CPU)")
+    ev.add_argument("--baseline", default=None, help="policy the paired differences are taken against "
+                    "(default greedy, if listed)")
+    ev.add_argument("--json", default=None, help="write one JSON line per (policy, mine, test set, seed)")
+    ev.set_defaults(handler=cmd_evaluate)
     return parser
 
 

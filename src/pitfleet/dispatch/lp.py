@@ -8,7 +8,8 @@ every (loader, dump, route) path, maximising tons per hour subject to
 - the fleet: trips/h x cycle hours summed over paths <= trucks (a truck is busy for one cycle per trip),
 
 with cycle = spot + load + loaded route + dump + fastest empty return, averaged over the fleet's truck types.
-Solved with ``scipy.optimize.linprog`` (HiGHS).
+Solved with ``scipy.optimize.linprog`` (HiGHS); among the flows with the most tons it takes the one with the
+fewest truck-hours (a second LP), so the plan uses the shortest cycles.
 
 Real-time stage: an empty truck goes to the loader whose choice loses the fewest tons: arriving after the
 loader needs its next truck idles the shovel (idle seconds x its dig rate), arriving before it makes the truck
@@ -127,14 +128,19 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
     rows.append(list(cycle / 3600.0))
     bounds.append(float(n_trucks))
     names.append("fleet")
-    # Maximise tons; among equal optima prefer short cycles (a tiny cost on truck-hours keeps the flow on the
-    # fastest routes instead of an arbitrary vertex).
-    objective = -payload * np.ones(len(paths)) + 1e-6 * cycle / 3600.0
-    result = linprog(objective, A_ub=np.array(rows), b_ub=np.array(bounds), bounds=(0, None), method="highs")
+    A, b = np.array(rows), np.array(bounds)
+    result = linprog(-payload * np.ones(len(paths)), A_ub=A, b_ub=b, bounds=(0, None), method="highs")
     if result.status != 0:
         raise RouteError(f"flow LP of {mine.name} failed: {result.message}")
+    # Among the flows that deliver the most tons, take the one that needs the fewest truck-hours (the
+    # shortest cycles), rather than whichever vertex the solver lands on.
+    best_trips = float(-result.fun / payload)
+    second = linprog(cycle / 3600.0, A_ub=np.vstack([A, -np.ones(len(paths))]),
+                     b_ub=np.append(b, -best_trips * (1 - 1e-9)), bounds=(0, None), method="highs")
+    if second.status == 0:
+        result = second
     x = np.maximum(result.x, 0.0)
-    slack = np.array(bounds) - np.array(rows) @ x
+    slack = b - A @ x
     binding = [name for name, s, b in zip(names, slack, bounds, strict=True) if s <= 1e-6 * max(1.0, b)]
     return FlowPlan(paths, x, cycle, float(payload * x.sum()), payload, loader_rate, binding)
 

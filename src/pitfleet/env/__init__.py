@@ -5,6 +5,7 @@
 Nothing here imports torch.
 """
 
+from pitfleet.env.adapter import DispatcherPolicy
 from pitfleet.env.config import EnvConfig
 from pitfleet.env.core import GRID_ACTIONS, NOOP, MineDispatchEnv
 from pitfleet.env.gym_env import ENV_ID, MineDispatchGymEnv, register
@@ -14,6 +15,6 @@ from pitfleet.env.parallel import MineParallelEnv, parallel_env
 register()
 
 __all__ = [
-    "ENV_ID", "GRID_ACTIONS", "NOOP", "EnvConfig", "MineDispatchEnv", "MineDispatchGymEnv", "MineParallelEnv",
-    "Observer", "parallel_env", "register", "target_sites",
+    "ENV_ID", "GRID_ACTIONS", "NOOP", "DispatcherPolicy", "EnvConfig", "MineDispatchEnv", "MineDispatchGymEnv",
+    "MineParallelEnv", "Observer", "parallel_env", "register", "target_sites",
 ]

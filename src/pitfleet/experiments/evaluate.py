@@ -1,0 +1,159 @@
+"""``pitfleet evaluate``: one shift per (policy, mine, test set, seed), every policy on the same seeds.
+
+Common random numbers: a seed fixes spawn points, service-time draws, breakdowns and closures, so the
+difference between two policies on one (mine, test set, seed) is due to the policies alone, and paired
+differences give tight confidence intervals.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pitfleet.experiments.stats import mean_ci
+
+# KPIs copied into every row, with the names of `pitfleet simulate --json`
+ROW_KPIS = (
+    "tons_delivered", "ore_tons", "waste_tons", "cycles", "wait_load_min", "wait_dump_min", "wait_congestion_min",
+    "wait_total_min", "wait_min_per_cycle", "truck_utilisation", "truck_availability", "match_factor_observed",
+    "fuel_l", "litres_per_ton", "co2_kg_per_ton", "distance_km", "truck_breakdowns", "shovel_breakdowns",
+    "road_closures", "deadlocks_resolved",
+)
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """One shift to run."""
+
+    policy: str
+    mine: str
+    """preset name or mine file path"""
+    test_set: int | None
+    seed: int
+    hours: float
+    trucks: int | None
+
+
+_CACHE: dict[tuple, Any] = {}
+
+
+def _mine_and_bound(spec: str, test_set: int | None, trucks: int | None, hours: float):
+    from pitfleet.dispatch import upper_bound_tons
+    from pitfleet.mine import resolve_mine
+    from pitfleet.mine.routing import Router
+
+    key = (spec, test_set, trucks)
+    if key not in _CACHE:
+        mine = resolve_mine(spec, test_set)
+        if trucks is not None:
+            mine = mine.with_fleet_size(trucks)
+        router = Router(mine)
+        _CACHE[key] = (mine, router, upper_bound_tons(mine, 1.0, router))
+    mine, router, per_hour = _CACHE[key]
+    return mine, router, per_hour * hours
+
+
+def run_task(task: EvalTask) -> dict[str, Any]:
+    """Run one shift; the result row (JSON-ready)."""
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.sim import SimConfig, simulate
+
+    mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
+    result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)
+    row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
+                           "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
+                           "trucks": result.trucks}
+    for key in ROW_KPIS:
+        value = getattr(result, key)
+        row[key] = None if isinstance(value, float) and not math.isfinite(value) else value
+    util = list(result.shovel_utilisation.values())
+    row["shovel_utilisation"] = float(np.mean(util)) if util else None
+    row["upper_bound_tons"] = bound
+    row["pct_of_upper_bound"] = 100.0 * result.tons_delivered / bound if bound > 0 else None
+    return row
+
+
+def evaluate(tasks: Sequence[EvalTask], workers: int = 1,
+             progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+    """Run every task (in ``workers`` processes); rows come back in task order.
+
+    Args:
+        tasks: the shifts to run.
+        workers: processes; 1 runs in this process.
+        progress: called with (done, total) after each shift.
+    """
+    rows: list[dict[str, Any]] = []
+    if workers <= 1 or len(tasks) <= 1:
+        for i, task in enumerate(tasks):
+            rows.append(run_task(task))
+            if progress:
+                progress(i + 1, len(tasks))
+        return rows
+    # Tasks of one mine go to the same chunk so each process builds a mine's router once.
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, row in enumerate(pool.map(run_task, tasks, chunksize=max(1, min(16, len(tasks) // (4 * workers))))):
+            rows.append(row)
+            if progress:
+                progress(i + 1, len(tasks))
+    return rows
+
+
+def make_tasks(policies: Iterable[str], mines: Iterable[str], test_sets: Iterable[int] | None,
+               seeds: Iterable[int], hours: float, trucks: int | None) -> list[EvalTask]:
+    """Every (mine, test set, seed, policy); test sets apply to presets only."""
+    from pitfleet.mine import DIFFICULTIES
+
+    out = []
+    for mine in mines:
+        sets: list[int | None] = list(test_sets or [1]) if mine in DIFFICULTIES else [None]
+        for test_set in sets:
+            for seed in seeds:
+                for policy in policies:
+                    out.append(EvalTask(policy, mine, test_set, seed, hours, trucks))
+    return out
+
+
+SUMMARY_KPIS = ("tons_delivered", "cycles", "wait_min_per_cycle", "truck_utilisation", "shovel_utilisation",
+                "litres_per_ton", "co2_kg_per_ton", "pct_of_upper_bound")
+
+
+def summarise(rows: Sequence[dict[str, Any]], group: Sequence[str] = ("mine", "policy")) -> list[dict[str, Any]]:
+    """Mean and 95% CI half-width of the summary KPIs per group; keys ``<kpi>`` and ``<kpi>_ci``."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(tuple(row[g] for g in group), []).append(row)
+    out = []
+    for key, members in groups.items():
+        summary: dict[str, Any] = dict(zip(group, key, strict=True))
+        summary["runs"] = len(members)
+        for kpi in SUMMARY_KPIS:
+            mean, half = mean_ci([m[kpi] for m in members if m.get(kpi) is not None])
+            summary[kpi], summary[f"{kpi}_ci"] = mean, half
+        out.append(summary)
+    return out
+
+
+def paired_difference(rows: Sequence[dict[str, Any]], policy: str, baseline: str, kpi: str = "tons_delivered",
+                      mine: str | None = None) -> tuple[float, float, int]:
+    """Mean and 95% CI half-width of ``policy - baseline`` over matched (mine, test set, seed); and the pairs."""
+    base = {(r["mine"], r["test_set"], r["seed"]): r[kpi] for r in rows
+            if r["policy"] == baseline and (mine is None or r["mine"] == mine)}
+    diffs = [r[kpi] - base[(r["mine"], r["test_set"], r["seed"])] for r in rows
+             if r["policy"] == policy and (mine is None or r["mine"] == mine)
+             and (r["mine"], r["test_set"], r["seed"]) in base and r[kpi] is not None]
+    mean, half = mean_ci(diffs)
+    return mean, half, len(diffs)
+
+
+def default_workers() -> int:
+    """Processes to use: the CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
