@@ -296,8 +296,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
     from rich.table import Table
 
     from pitfleet.dispatch import dispatcher_names, make_dispatcher
@@ -352,7 +358,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                                                           " worse" if half == half and diff + half < 0 else " tie")
             table.add_row(
                 s["policy"], _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
-                _pm(s["cycles"], s["cycles_ci"], ".1f"), _pm(s["wait_min_per_cycle"], s["wait_min_per_cycle_ci"], ".2f"),
+                _pm(s["cycles"], s["cycles_ci"], ".1f"),
+                _pm(s["wait_min_per_cycle"], s["wait_min_per_cycle_ci"], ".2f"),
                 _pm(100 * s["truck_utilisation"], 100 * s["truck_utilisation_ci"], ".1f"),
                 _pm(100 * s["shovel_utilisation"], 100 * s["shovel_utilisation_ci"], ".1f"),
                 _pm(s["litres_per_ton"], s["litres_per_ton_ci"], ".3f"),
@@ -434,7 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(handler=cmd_simulate)
 
     ev = commands.add_parser("evaluate", help="compare dispatchers over test sets and seeds (common random numbers)")
-    ev.add_argument("--policy", required=True, help=f"comma-separated dispatchers, or all: {', '.join(dispatcher_names())}")
+    ev.add_argument("--policy", required=True,
+                    help=f"comma-separated dispatchers, or all: {', '.join(dispatcher_names())}")
     ev.add_argument("--mine", required=True, help="comma-separated presets or mine files")
     ev.add_argument("--test-sets", default="1-12", help="preset test sets, e.g. 1-12 or 7-12 (default 1-12)")
     ev.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 (default 0-9)")

@@ -47,7 +47,7 @@ def test_parallel_env_contract():
     for agent in env.agents:
         assert obs[agent]["action_mask"].sum() >= 1
     actions = {a: env.core.n_actions - 1 for a in env.agents}  # a dump: masked out for the empty trucks
-    _, rewards, terms, truncs, infos = env.step(actions)
+    _, rewards, _terms, _truncs, infos = env.step(actions)
     assert any(info["invalid_action"] for info in infos.values())
     assert len(set(rewards.values())) == 1  # one team reward
 
@@ -197,7 +197,7 @@ def test_grid_mode_env():
     env = MineDispatchEnv(preset("simple", 3), EnvConfig(hours=0.5, mode="grid", strict=True))
     assert env.n_actions == 5 and env.action_names()[0] == "stay"
     env.reset(seed=2)
-    _, steps, info = random_episode(env, np.random.default_rng(3), steps=400)
+    _, steps, _info = random_episode(env, np.random.default_rng(3), steps=400)
     assert steps > 50 and env.invalid_actions == 0
 
 

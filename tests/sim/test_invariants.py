@@ -48,6 +48,9 @@ def test_shift_invariants(difficulty, test_set, policy):
             if cell not in node_cells:  # junctions and sites hold any number of trucks
                 assert n <= lanes[cell], f"{n} trucks in {cell} with {lanes[cell]} lane(s)"
         assert set(row[:, 2]) <= {int(s) for s in TruckState}
+    # the engine's running totals (the env's reward reads them) agree with the KPIs
+    assert engine.waiting_s() / 60.0 == pytest.approx(result.wait_total_min, rel=1e-9, abs=1e-6)
+    assert engine.fuel_used_l == pytest.approx(result.fuel_l)
     # KPI sanity
     assert 0 <= result.truck_utilisation <= 1
     assert all(0 <= u <= 1 for u in result.shovel_utilisation.values())

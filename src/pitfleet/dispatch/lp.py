@@ -128,19 +128,19 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
     rows.append(list(cycle / 3600.0))
     bounds.append(float(n_trucks))
     names.append("fleet")
-    A, b = np.array(rows), np.array(bounds)
-    result = linprog(-payload * np.ones(len(paths)), A_ub=A, b_ub=b, bounds=(0, None), method="highs")
+    a_ub, b_ub = np.array(rows), np.array(bounds)
+    result = linprog(-payload * np.ones(len(paths)), A_ub=a_ub, b_ub=b_ub, bounds=(0, None), method="highs")
     if result.status != 0:
         raise RouteError(f"flow LP of {mine.name} failed: {result.message}")
     # Among the flows that deliver the most tons, take the one that needs the fewest truck-hours (the
     # shortest cycles), rather than whichever vertex the solver lands on.
     best_trips = float(-result.fun / payload)
-    second = linprog(cycle / 3600.0, A_ub=np.vstack([A, -np.ones(len(paths))]),
-                     b_ub=np.append(b, -best_trips * (1 - 1e-9)), bounds=(0, None), method="highs")
+    second = linprog(cycle / 3600.0, A_ub=np.vstack([a_ub, -np.ones(len(paths))]),
+                     b_ub=np.append(b_ub, -best_trips * (1 - 1e-9)), bounds=(0, None), method="highs")
     if second.status == 0:
         result = second
     x = np.maximum(result.x, 0.0)
-    slack = b - A @ x
+    slack = b_ub - a_ub @ x
     binding = [name for name, s, b in zip(names, slack, bounds, strict=True) if s <= 1e-6 * max(1.0, b)]
     return FlowPlan(paths, x, cycle, float(payload * x.sum()), payload, loader_rate, binding)
 

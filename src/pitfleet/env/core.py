@@ -23,11 +23,10 @@ from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
 from pitfleet.sim.shift import make_engine
-from pitfleet.sim.state import WAIT, Decision, SimConfig, TruckState
+from pitfleet.sim.state import WAIT, Decision, SimConfig
 
 NOOP = 0
 GRID_ACTIONS = ("stay", "north", "east", "south", "west")
-_WAITING_STATES = (TruckState.QUEUE_LOAD, TruckState.QUEUE_DUMP, TruckState.QUEUE_FUEL)
 
 
 class MineDispatchEnv:
@@ -55,7 +54,9 @@ class MineDispatchEnv:
         self._deciding: list[int] = []
         self._planning: list[int] = []
         self._masks = np.zeros((self.n_agents, self.n_actions), dtype=np.int8)
+        self._masks[:, NOOP] = 1
         self._last = (0.0, 0.0, 0.0)
+        self._mask_cache: dict[tuple, np.ndarray] = {}
         self.reset(0)
         assert self.observer is not None
         self.obs_size: int = self.observer.obs_size
@@ -93,26 +94,29 @@ class MineDispatchEnv:
         engine = self._engine()
         if engine.done:
             raise ValueError("the shift has ended; call reset() first")
-        actions = np.asarray(actions).reshape(-1)
+        actions = np.array(actions, dtype=np.int64).reshape(-1)  # a copy: invalid entries become NOOP
         if actions.shape[0] != self.n_agents:
             raise ValueError(f"actions: expected {self.n_agents} (one per truck), got {actions.shape[0]}")
+        # Only deciding and planning trucks have more than NOOP; anything else non-zero is invalid.
         invalid = 0
         decisions: dict[int, Decision] = {}
         plans: dict[int, Decision] = {}
-        planning, deciding = set(self._planning), set(self._deciding)
-        for i in range(self.n_agents):
+        active = set(self._deciding) | set(self._planning)
+        masks = self._masks
+        for i in np.flatnonzero(actions).tolist():
             a = int(actions[i])
-            if not (0 <= a < self.n_actions and self._masks[i, a]):
-                if self.config.strict:
-                    legal = np.flatnonzero(self._masks[i]).tolist()
-                    raise ValueError(f"truck_{i}: action {a} is masked out; legal actions are {legal}")
-                invalid += 1
-                a = NOOP
-            if i in planning:
-                if a != NOOP:
-                    plans[i] = self.decode(i, a)
-            elif i in deciding:
-                decisions[i] = self.decode(i, a)
+            if i in active and 0 < a < self.n_actions and masks[i, a]:
+                continue
+            if self.config.strict:
+                raise ValueError(f"truck_{i}: action {a} is masked out; legal actions are "
+                                 f"{np.flatnonzero(masks[i]).tolist()}")
+            invalid += 1
+            actions[i] = NOOP
+        for i in self._deciding:
+            decisions[i] = self.decode(i, int(actions[i]))
+        for i in self._planning:
+            if actions[i] != NOOP:
+                plans[i] = self.decode(i, int(actions[i]))
         for i, decision in plans.items():
             engine.plan(i, decision)
         engine.apply(decisions)
@@ -240,6 +244,20 @@ class MineDispatchEnv:
 
     def _mask_for(self, truck: Truck) -> np.ndarray:
         engine = self._engine()
+        # In dispatch mode a mask depends only on where the truck stands, its type, load and the closures.
+        key = None
+        if not isinstance(engine, GridEngine) and truck.node >= 0:
+            key = (truck.node, truck.kind_index, truck.loaded, truck.material, engine._closed_cells)
+            cached = self._mask_cache.get(key)
+            if cached is not None:
+                return cached
+        mask = self._compute_mask(truck)
+        if key is not None:
+            self._mask_cache[key] = mask
+        return mask
+
+    def _compute_mask(self, truck: Truck) -> np.ndarray:
+        engine = self._engine()
         mask = np.zeros(self.n_actions, dtype=np.int8)
         mask[NOOP] = 1
         if isinstance(engine, GridEngine):
@@ -257,9 +275,10 @@ class MineDispatchEnv:
 
     def _advance(self) -> None:
         engine = self._engine()
+        for i in self._deciding + self._planning:  # only these rows held more than NOOP
+            self._masks[i] = 0
+            self._masks[i, NOOP] = 1
         self._deciding = engine.run_until_decision()
-        self._masks[:] = 0
-        self._masks[:, NOOP] = 1
         self._planning = []
         if engine.done:
             self._deciding = []
@@ -275,16 +294,7 @@ class MineDispatchEnv:
         """(tons delivered, truck-minutes waiting in queues or traffic, litres burnt) so far."""
         engine = self._engine()
         tons = sum(q.tons for q in engine.sites.values())
-        now = engine.now
-        wait_s = 0.0
-        for t in engine.trucks:
-            wait_s += sum(t.time_in_state[s] for s in _WAITING_STATES) + t.congestion_s
-            if t.state in _WAITING_STATES:
-                wait_s += now - t.state_since
-            if t.lane_wait_since >= 0:
-                wait_s += now - t.lane_wait_since
-        fuel = sum(t.fuel_used_l for t in engine.trucks)
-        return float(tons), wait_s / 60.0, float(fuel)
+        return float(tons), engine.waiting_s() / 60.0, engine.fuel_used_l
 
     def _engine(self) -> Engine:
         if self.engine is None:

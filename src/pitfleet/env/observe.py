@@ -144,67 +144,67 @@ class Observer:
         """Every truck's observation, (n_trucks, obs_size) float32 in [-1, 1]."""
         engine = self.engine
         trucks = engine.trucks
-        n, size = len(trucks), self.obs_size
-        out = np.zeros((n, size), dtype=np.float32)
+        n, n_sites = len(trucks), len(self.sites)
+        n_states, n_terrain = len(_STATES), len(_TERRAINS)
+        out = np.full((n, self.obs_size), -1.0, dtype=np.float32)
+        rows = np.arange(n)
         queue, _busy, inbound, _broken = self.site_counts()
         queue_f = np.minimum(queue / _QUEUE_SCALE, 1.0) * 2 - 1
         inbound_f = np.minimum(inbound / _QUEUE_SCALE, 1.0) * 2 - 1
-        time_left = max(0.0, engine.end_s - engine.now) / engine.end_s * 2 - 1
-        positions = np.array([engine.position(t) for t in trucks])
-        occupancy = np.zeros((self.rows, self.cols))
-        np.add.at(occupancy, (positions[:, 0], positions[:, 1]), 1.0)
-        r = self.config.patch_radius
-        occupancy = np.pad(occupancy, r)
-        radius = self.config.sensing_radius_cells
-        site_index = {s: i for i, s in enumerate(self.sites)}
-        n_states, n_terrain, n_sites = len(_STATES), len(_TERRAINS), len(self.sites)
+        positions = np.array([engine.position(t) for t in trucks], dtype=np.int64).reshape(n, 2)
+        pr, pc = positions[:, 0], positions[:, 1]
+        kinds = [t.kind for t in trucks]
+        out[:, 0] = [1.0 if t.loaded else -1.0 for t in trucks]
+        out[:, 1] = [1.0 if t.material == "ore" else -1.0 for t in trucks]
+        out[:, 2] = [1.0 if t.material == "waste" else -1.0 for t in trucks]
+        out[:, 3] = [min(k.max_speed_kmh / _SPEED_SCALE_KMH, 1.0) * 2 - 1 for k in kinds]
+        out[:, 4] = [min(k.payload_t / _PAYLOAD_SCALE_T, 1.0) * 2 - 1 for k in kinds]
+        out[:, 5] = [t.fuel_l / k.fuel_tank_l * 2 - 1 for t, k in zip(trucks, kinds, strict=True)]
+        out[:, 6] = max(0.0, engine.end_s - engine.now) / engine.end_s * 2 - 1
+        out[list(deciding), 7] = 1.0
+        out[list(planning), 8] = 1.0
+        out[:, 9] = pr / max(1, self.rows - 1) * 2 - 1
+        out[:, 10] = pc / max(1, self.cols - 1) * 2 - 1
+        j = 11
+        out[rows, j + np.array([int(t.state) for t in trucks], dtype=np.int64)] = 1.0
+        j += n_states
         grid = engine.mine.grid
+        on_road = grid.road[pr, pc]
+        terrain = grid.terrain[pr, pc].astype(np.int64)
+        out[rows[on_road], j + terrain[on_road]] = 1.0
+        j += n_terrain
+        times = np.stack([self.travel_times(t) for t in trucks]) if n else np.zeros((0, n_sites))
+        seen = np.hypot(self.site_cells[None, :, 0] - pr[:, None],
+                        self.site_cells[None, :, 1] - pc[:, None]) <= self.config.sensing_radius_cells
+        block = out[:, j:j + 4 * n_sites].reshape(n, n_sites, 4)
+        block[:, :, 0] = self._scaled_time(times)
+        block[:, :, 1] = np.where(seen, 1.0, -1.0)
+        block[:, :, 2] = np.where(seen, queue_f[None, :], -1.0)
+        block[:, :, 3] = np.where(seen, inbound_f[None, :], -1.0)
+        out[:, j:j + 4 * n_sites] = block.reshape(n, -1)
+        j += 4 * n_sites
+        site_index = {s: i for i, s in enumerate(self.sites)}
         for i, truck in enumerate(trucks):
-            row = out[i]
-            kind = truck.kind
-            row[0] = 1.0 if truck.loaded else -1.0
-            row[1] = 1.0 if truck.material == "ore" else -1.0
-            row[2] = 1.0 if truck.material == "waste" else -1.0
-            row[3] = min(kind.max_speed_kmh / _SPEED_SCALE_KMH, 1.0) * 2 - 1
-            row[4] = min(kind.payload_t / _PAYLOAD_SCALE_T, 1.0) * 2 - 1
-            row[5] = truck.fuel_l / kind.fuel_tank_l * 2 - 1
-            row[6] = time_left
-            row[7] = 1.0 if i in deciding else -1.0
-            row[8] = 1.0 if i in planning else -1.0
-            r0, c0 = int(positions[i, 0]), int(positions[i, 1])
-            row[9] = r0 / max(1, self.rows - 1) * 2 - 1
-            row[10] = c0 / max(1, self.cols - 1) * 2 - 1
-            j = 11
-            row[j:j + n_states] = -1.0
-            row[j + int(truck.state)] = 1.0
-            j += n_states
-            row[j:j + n_terrain] = -1.0
-            if grid.road[r0, c0]:
-                row[j + int(grid.terrain[r0, c0])] = 1.0
-            j += n_terrain
-            times = self.travel_times(truck)
-            distance = np.hypot(self.site_cells[:, 0] - r0, self.site_cells[:, 1] - c0)
-            seen = distance <= radius
-            block = row[j:j + 4 * n_sites].reshape(n_sites, 4)
-            block[:, 0] = self._scaled_time(times)
-            block[:, 1] = np.where(seen, 1.0, -1.0)
-            block[:, 2] = np.where(seen, queue_f, -1.0)
-            block[:, 3] = np.where(seen, inbound_f, -1.0)
-            j += 4 * n_sites
             target = site_index.get(truck.destination) if truck.destination else None
             if target is not None:
-                row[j] = self._scaled_time(np.array([times[target]]))[0] if truck.state in _TRAVEL else -1.0
-                row[j + 1] = queue_f[target] if seen[target] else -1.0
-            else:
-                row[j] = row[j + 1] = -1.0
-            j += 2
-            window = slice(r0, r0 + 2 * r + 1), slice(c0, c0 + 2 * r + 1)
-            patch = (2 * r + 1) ** 2
-            row[j:j + patch] = self._terrain[window].ravel()
-            row[j + patch:j + 2 * patch] = self._impassable[window].ravel() * 2 - 1
-            others = occupancy[window].copy()
-            others[r, r] -= 1.0  # the truck itself
-            row[j + 2 * patch:j + 3 * patch] = np.minimum(others.ravel() / 2.0, 1.0) * 2 - 1
+                if truck.state in _TRAVEL:
+                    out[i, j] = self._scaled_time(times[i, target:target + 1])[0]
+                if seen[i, target]:
+                    out[i, j + 1] = queue_f[target]
+        j += 2
+        r = self.config.patch_radius
+        side = 2 * r + 1
+        offsets = np.arange(side)
+        win_r = pr[:, None, None] + offsets[None, :, None]  # padded coordinates: cell (pr, pc) sits at +r
+        win_c = pc[:, None, None] + offsets[None, None, :]
+        patch = side * side
+        out[:, j:j + patch] = self._terrain[win_r, win_c].reshape(n, patch)
+        out[:, j + patch:j + 2 * patch] = (self._impassable[win_r, win_c] * 2 - 1).reshape(n, patch)
+        occupancy = np.zeros((self.rows + 2 * r, self.cols + 2 * r))
+        np.add.at(occupancy, (pr + r, pc + r), 1.0)
+        others = occupancy[win_r, win_c]
+        others[:, r, r] -= 1.0  # the truck itself
+        out[:, j + 2 * patch:j + 3 * patch] = (np.minimum(others / 2.0, 1.0) * 2 - 1).reshape(n, patch)
         np.clip(out, -1.0, 1.0, out=out)
         return out
 

@@ -47,6 +47,7 @@ _SHOVEL_FAIL, _SHOVEL_REPAIR, _CLOSURE_START, _CLOSURE_END, _SITE_RETRY, _TRACE 
 _IDLE_BURN = frozenset({TruckState.IDLE, TruckState.QUEUE_LOAD, TruckState.SPOT, TruckState.LOAD,
                         TruckState.QUEUE_DUMP, TruckState.DUMP, TruckState.QUEUE_FUEL})
 _TRAVEL = (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED)
+_QUEUES = frozenset({TruckState.QUEUE_LOAD, TruckState.QUEUE_DUMP, TruckState.QUEUE_FUEL})
 
 
 @dataclass(eq=False)
@@ -162,6 +163,12 @@ class Engine:
         self.deadlocks_resolved = 0
         self.closures = 0
         self.refuels = 0
+        self.fuel_used_l = 0.0
+        """litres burnt by the whole fleet so far"""
+        self.wait_ended_s = 0.0
+        """truck-seconds of finished waits (queues at sites, traffic) so far"""
+        self._queued_n = 0
+        self._queued_since_sum = 0.0
         self._heap: list[tuple[float, int, int, int, int]] = []
         self._seq = 0
         self._pending: list[Truck] = []
@@ -276,15 +283,28 @@ class Engine:
     # --- state bookkeeping -----------------------------------------------------------------------------
     def _set_state(self, truck: Truck, state: TruckState, t: float) -> None:
         dt = t - truck.state_since
+        if truck.state in _QUEUES:
+            self._queued_n -= 1
+            self._queued_since_sum -= truck.state_since
+            self.wait_ended_s += max(dt, 0.0)
         if dt > 0:
             truck.time_in_state[truck.state] += dt
             if truck.state in _IDLE_BURN:
                 self._burn(truck, truck.kind.idle_burn_lph * dt / 3600.0)
+        if state in _QUEUES:
+            self._queued_n += 1
+            self._queued_since_sum += t
         truck.state = state
         truck.state_since = t
 
+    def waiting_s(self) -> float:
+        """Truck-seconds spent waiting so far: queues at sites (finished and still going on) and traffic delays
+        (counted once known: when a held-up truck moves again, or when a follower's delay is fixed on entry)."""
+        return self.wait_ended_s + self._queued_n * self.now - self._queued_since_sum
+
     def _burn(self, truck: Truck, litres: float) -> None:
         truck.fuel_used_l += litres
+        self.fuel_used_l += litres
         if self.mine.fuel_bays:
             if litres > truck.fuel_l + 1e-9:
                 truck.ran_dry += 1
@@ -554,6 +574,7 @@ class Engine:
                     current = bound
                 cell_times.append(current)
             truck.congestion_s += current - free
+            self.wait_ended_s += current - free
         else:
             for pos in range(start, n):
                 current += times[pos]
@@ -611,6 +632,7 @@ class Engine:
     def _end_lane_wait(self, truck: Truck) -> None:
         waited = self.now - truck.lane_wait_since
         truck.congestion_s += waited
+        self.wait_ended_s += waited
         self._burn(truck, truck.kind.idle_burn_lph * waited / 3600.0)
         truck.lane_wait_since = -1.0
 
