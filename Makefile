@@ -20,9 +20,11 @@ demo: $(STAMP)
 	$(BIN)/pitfleet mine render moderate --test-set 1 -o out/moderate-1.png
 	$(BIN)/pitfleet simulate --mine moderate --test-set 1 --hours 8 --seed 0 --json out/moderate-1-greedy.json \
 		--render out/moderate-1-end.png
+	$(BIN)/pitfleet evaluate --policy all --mine moderate --test-sets 1-3 --seeds 0-2 --hours 8 \
+		--json out/moderate-dispatchers.jsonl
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/mypy
 	$(BIN)/pytest -q -n 2
 

@@ -62,7 +62,7 @@ class FlowPlan:
 
 
 def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, trucks: int | None = None,
-               closed_cells: frozenset = frozenset()) -> FlowPlan:
+               closed_cells: frozenset = frozenset(), down: frozenset = frozenset()) -> FlowPlan:
     """Solve the haulage-flow LP of a mine (see the module docstring).
 
     Args:
@@ -71,6 +71,7 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
         k_routes: alternative loaded routes per loader-dump pair.
         trucks: fleet size to plan for (default: the mine's).
         closed_cells: road cells closed now.
+        down: symbols of loaders that are broken down now (they get no flow).
 
     Returns:
         The optimal flow plan.
@@ -86,6 +87,8 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
     paths: list[tuple[str, str, int]] = []
     cycles: list[float] = []
     for loader in mine.loaders:
+        if loader.symbol in down:
+            continue
         a = graph.node_at(loader.cell)
         load_s = loader.spot_time_s + loader.load_time_s(payload)
         for dump in mine.dumps:
@@ -157,7 +160,7 @@ class LPDispatcher:
 
     def __init__(self, k_routes: int = 3) -> None:
         self.k_routes = k_routes
-        self._plans: dict[frozenset, FlowPlan] = {}
+        self._plans: dict[tuple, FlowPlan] = {}
         self._next_need: dict[str, float] = {}
         self._sent: dict[tuple[str, str], int] = {}
 
@@ -167,11 +170,13 @@ class LPDispatcher:
         self._sent = {}
 
     def plan(self, view: SimView) -> FlowPlan:
-        """The flow plan for the current closures (solved once per closure state)."""
-        key = view.closed_cells
+        """The flow plan for the current closures and broken loaders (solved once per such state), as a
+        dispatch system re-optimises when equipment or roads change."""
+        down = frozenset(lp.symbol for lp in view.mine.loaders if view.site(lp.symbol).broken)
+        key = (view.closed_cells, down)
         plan = self._plans.get(key)
         if plan is None:
-            plan = solve_flow(view.mine, view.router, self.k_routes, view.n_trucks, key)
+            plan = solve_flow(view.mine, view.router, self.k_routes, view.n_trucks, view.closed_cells, down)
             self._plans[key] = plan
         return plan
 
@@ -215,7 +220,8 @@ class LPDispatcher:
             flow = plan.loader_flow(best)
             if flow > 0:
                 start = max(best_arrival, self._next_need.get(best, -math.inf))
-                self._next_need[best] = start + 3600.0 / flow
+                # a bigger truck covers more of the planned tonnage: pace by tons, not by trips
+                self._next_need[best] = start + 3600.0 / flow * truck.payload_t / plan.payload_t
             out[index] = Decision(best, 0)
         return out
 
