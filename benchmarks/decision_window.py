@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from _common import emit, git_revision
 
+from _common import emit, git_revision
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.mine import preset
 from pitfleet.mine.routing import Router

@@ -61,3 +61,21 @@ def test_evaluate_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, ar
     code, _, err = run_main(["evaluate", *[x for kv in base.items() for x in kv]], capsys)
     assert code == 2, err
     assert_one_line_error(err, *phrases)
+
+
+def test_evaluate_a_mine_file_and_every_dispatcher_in_simulate(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "220")
+    quarry = str(Path(__file__).resolve().parents[1] / "examples" / "small-quarry.toml")
+    code, out, err = run_main(["evaluate", "--policy", "random,lp_dispatch", "--mine", quarry, "--seeds", "0-2",
+                               "--hours", "1", "--workers", "1", "--baseline", "random", "--json", "q.jsonl"], capsys)
+    assert code == 0, err
+    rows = [json.loads(line) for line in Path("q.jsonl").read_text().splitlines()]
+    assert len(rows) == 6 and all(r["test_set"] is None for r in rows)
+    assert "mine file" in out and "Δ tons vs random" in out
+    from pitfleet.dispatch import dispatcher_names
+
+    for name in dispatcher_names():
+        code, out, err = run_main(["simulate", "--mine", quarry, "--policy", name, "--hours", "0.5"], capsys)
+        assert code == 0, err
+        assert f"policy {name}" in out
