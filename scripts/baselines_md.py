@@ -12,7 +12,8 @@ from pitfleet.experiments import paired_difference, summarise
 
 
 def main() -> None:
-    rows = [json.loads(line) for line in open(sys.argv[1], encoding="utf-8")]
+    with open(sys.argv[1], encoding="utf-8") as lines:
+        rows = [json.loads(line) for line in lines]
     policies = sorted({r["policy"] for r in rows})
     mines = list(dict.fromkeys(r["mine"] for r in rows))
     out = []
