@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
 
 import numpy as np
 
 from pitfleet.errors import ConfigError
 from pitfleet.mine.grid import DIRECTIONS
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
-from pitfleet.sim.engine import Engine, Truck
+from pitfleet.sim.engine import _WAIT_DONE, Engine, Truck
 from pitfleet.sim.state import Decision, TruckState
 
 _GRID_ARRIVE = 100
@@ -149,26 +148,12 @@ class GridEngine(Engine):
             return f"truck_{index} at {truck.cell} cannot drive into {cell}; legal cells are {legal}"
         return None
 
-    def apply(self, decisions: Mapping[int, Decision]) -> None:
-        """Give every pending truck its move (or wait).
-
-        Raises:
-            ValueError: a pending truck has no decision, or a move is illegal (nothing is applied then).
-        """
-        for truck in self._pending:
-            if truck.index not in decisions:
-                raise ValueError(f"truck_{truck.index} is waiting for a decision but got none")
-            problem = self.check(truck.index, decisions[truck.index])
-            if problem:
-                raise ValueError(problem)
-        pending, self._pending = self._pending, []
-        for truck in pending:
-            decision = decisions[truck.index]
-            if decision.cell is None:
-                truck.epoch += 1
-                self._push(self.now + self.config.grid_wait_s, 3, truck.index, truck.epoch)  # _WAIT_DONE
-            else:
-                self._request(truck, (int(decision.cell[0]), int(decision.cell[1])))
+    def _carry_out(self, truck: Truck, decision: Decision) -> None:
+        if decision.cell is None:
+            truck.epoch += 1
+            self._push(self.now + self.config.grid_wait_s, _WAIT_DONE, truck.index, truck.epoch)
+        else:
+            self._request(truck, (int(decision.cell[0]), int(decision.cell[1])))
 
     # --- movement --------------------------------------------------------------------------------------
     def _request(self, truck: Truck, cell: tuple[int, int]) -> None:
