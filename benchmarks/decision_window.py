@@ -36,7 +36,7 @@ def main() -> None:
                 deciders += len(env.deciding) + len(env.planning)
                 actions = [int(rng.choice(np.flatnonzero(m))) for m in masks]
                 ahead += sum(1 for i in env.planning if actions[i] != 0)
-                _, done, info = env.step(actions)
+                _, done, _, info = env.step(actions)
                 n += 1
                 if done:
                     break

@@ -37,7 +37,7 @@ def env_episode(mine, hours: float, seed: int, observe: bool, router: Router | N
         if observe:
             env.get_obs_array()
             env.get_state()
-        _, done, _ = env.step(policy.actions(env))
+        _, done, _, _ = env.step(policy.actions(env))
         steps += 1
         if done:
             assert env.invalid_actions == 0

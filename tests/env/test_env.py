@@ -21,7 +21,7 @@ def random_episode(env, rng, steps=None):
     while steps is None or n < steps:
         masks = env.get_avail_actions()
         actions = [int(rng.choice(np.flatnonzero(m))) for m in masks]
-        reward, done, info = env.step(actions)
+        reward, done, _, info = env.step(actions)
         total += reward
         n += 1
         if done:
@@ -94,7 +94,7 @@ def test_masks_never_all_zero_and_only_noop_for_trucks_not_deciding():
         for i in range(env.n_agents):
             if i not in active:
                 assert masks[i].sum() == 1
-        _, done, _ = env.step([int(rng.choice(np.flatnonzero(m))) for m in masks])
+        _, done, _, _ = env.step([int(rng.choice(np.flatnonzero(m))) for m in masks])
         if done:
             break
 
@@ -106,7 +106,7 @@ def test_invalid_actions_are_counted_or_raise_under_strict():
     i, bad = next((i, int(np.flatnonzero(m == 0)[0])) for i, m in enumerate(masks) if (m == 0).any())
     actions = np.zeros(env.n_agents, dtype=int)
     actions[i] = bad
-    _, _, info = env.step(actions)
+    _, _, _, info = env.step(actions)
     assert info["invalid_actions"] == 1 and env.invalid_actions == 1
     strict = MineDispatchEnv(preset("simple", 1), EnvConfig(hours=0.5, strict=True))
     strict.reset(seed=0)
@@ -135,7 +135,7 @@ def test_a_dispatcher_through_the_env_matches_the_direct_simulation():
     policy = DispatcherPolicy(make_dispatcher("sptf"))
     policy.reset(env)
     while True:
-        _, done, info = env.step(policy.actions(env))
+        _, done, _, info = env.step(policy.actions(env))
         if done:
             break
     assert env.invalid_actions == 0
@@ -160,7 +160,7 @@ def test_decision_window_makes_trucks_decide_together_and_plans_are_carried_out(
                 legal = np.flatnonzero(m)
                 actions.append(int(rng.choice(legal[legal != NOOP])) if len(legal) > 1 else NOOP)
             planned += sum(1 for i in env.planning if actions[i] != NOOP)
-            _, done, info = env.step(actions)
+            _, done, _, info = env.step(actions)
             steps += 1
             if done:
                 break
@@ -214,8 +214,8 @@ def test_truncation_at_the_step_cap():
     env = MineDispatchEnv(preset("simple", 1), EnvConfig(hours=8, episode_limit=5))
     env.reset(seed=0)
     for _ in range(4):
-        _, done, info = env.step(np.zeros(env.n_agents, dtype=int))
-        assert not info["truncated"] and not done
-    _, done, info = env.step(np.zeros(env.n_agents, dtype=int))
-    assert info["truncated"] and info["episode_limit"] and not done
+        _, done, truncated, info = env.step(np.zeros(env.n_agents, dtype=int))
+        assert not truncated and not done
+    _, done, truncated, info = env.step(np.zeros(env.n_agents, dtype=int))
+    assert truncated and info["episode_limit"] and not done
     assert env.get_env_info()["episode_limit"] == 5

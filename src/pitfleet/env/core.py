@@ -82,11 +82,12 @@ class MineDispatchEnv:
         self._last = self._totals()
         self._advance()
 
-    def step(self, actions: Sequence[int] | np.ndarray) -> tuple[float, bool, dict[str, Any]]:
-        """Apply one action per truck, run to the next decision; return (reward, terminated, info).
+    def step(self, actions: Sequence[int] | np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
+        """Apply one action per truck, run to the next decision; return (reward, terminated, truncated, info).
 
-        ``info`` holds ``truncated`` / ``episode_limit`` (the step cap was hit), ``invalid_actions`` (this
-        step), ``tons`` (delivered this step), ``deciding`` (trucks asked next) and, at the end, ``kpis``.
+        ``terminated``: the shift has ended. ``truncated``: the step cap (``episode_limit``) was hit first.
+        ``info`` holds ``episode_limit`` (True when truncated), ``invalid_actions`` (this step), ``tons``
+        (delivered this step), ``deciding`` (trucks asked next) and, at the end, ``kpis``.
 
         Raises:
             ValueError: wrong number of actions, or (``strict=True``) a masked-out action.
@@ -131,11 +132,11 @@ class MineDispatchEnv:
                   - cfg.penalty_per_litre * d_fuel - cfg.penalty_per_invalid * invalid)
         terminated = engine.done
         truncated = (not terminated and cfg.episode_limit is not None and self.steps >= cfg.episode_limit)
-        info: dict[str, Any] = {"truncated": truncated, "episode_limit": truncated, "invalid_actions": invalid,
+        info: dict[str, Any] = {"episode_limit": truncated, "invalid_actions": invalid,
                                 "tons": d_tons, "deciding": list(self._deciding)}
         if terminated or truncated:
             info["kpis"] = self.kpis()
-        return float(reward), bool(terminated), info
+        return float(reward), bool(terminated), bool(truncated), info
 
     def close(self) -> None:
         """Release the shift."""

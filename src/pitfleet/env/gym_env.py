@@ -44,12 +44,12 @@ class MineDispatchGymEnv(gymnasium.Env):
 
     def step(self, actions: Any) -> tuple[tuple, float, bool, bool, dict]:
         """One action per truck."""
-        reward, terminated, info = self.core.step(np.asarray(actions, dtype=np.int64))
+        reward, terminated, truncated, info = self.core.step(np.asarray(actions, dtype=np.int64))
         out = self._info()
         out["invalid_actions"] = info["invalid_actions"]
         if "kpis" in info:
             out["kpis"] = info["kpis"].to_dict()
-        return tuple(self.core.get_obs_array()), reward, terminated, bool(info["truncated"]), out
+        return tuple(self.core.get_obs_array()), reward, terminated, truncated, out
 
     def _info(self) -> dict[str, Any]:
         return {"action_mask": self.core.get_avail_actions(), "state": self.core.get_state()}

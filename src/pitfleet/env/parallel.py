@@ -66,8 +66,7 @@ class MineParallelEnv(ParallelEnv):
             a = int(actions.get(agent, 0))
             chosen[i] = a
             invalid[agent] = not (0 <= a < self.core.n_actions and masks[i, a])
-        reward, terminated, info = self.core.step(chosen)
-        truncated = bool(info["truncated"])
+        reward, terminated, truncated, _info = self.core.step(chosen)
         agents = self.agents
         obs = self._observations()
         rewards = {agent: reward for agent in agents}
