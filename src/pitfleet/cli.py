@@ -314,7 +314,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     policies = dispatcher_names() if args.policy == "all" else [p.strip() for p in args.policy.split(",")]
     for name in policies:
-        make_dispatcher(name)  # unknown names fail here, before any work
+        if name.endswith(".pt"):
+            from pitfleet.learn import LearnedPolicy
+
+            LearnedPolicy.load(name)  # a missing or corrupt checkpoint fails here
+        else:
+            make_dispatcher(name)  # unknown names fail here, before any work
     mines = [m.strip() for m in args.mine.split(",") if m.strip()]
     if not mines:
         raise PitfleetError("--mine: give a preset name or a mine file")
@@ -370,6 +375,49 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         console.print(table)
     if json_path:
         print(f"wrote {len(rows)} rows to {json_path}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pitfleet.learn import LearnConfig, load_config, train
+    from pitfleet.learn.config import config_from_dict
+    from pitfleet.mine import DIFFICULTIES, resolve_mine
+    from pitfleet.ranges import parse_range
+
+    cfg = load_config(args.config) if args.config else LearnConfig()
+    overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
+                                   ("device", args.device), ("max_minutes", args.minutes)) if v is not None}
+    cfg = config_from_dict(overrides, cfg, source="command line")
+    if args.mine in DIFFICULTIES:
+        train_sets: list[int | None] = list(parse_range(args.test_set or "1-6", name="--test-set", low=1, high=12))
+        eval_sets: list[int | None] = list(cfg.eval_test_sets)
+    else:
+        if args.test_set:
+            raise PitfleetError(f"--test-set: applies to presets only, but {args.mine} is a mine file; drop it")
+        train_sets = eval_sets = [None]
+
+    def build(test_set):
+        mine = resolve_mine(args.mine, test_set)
+        return mine.with_fleet_size(args.trucks) if args.trucks else mine
+
+    mines = {t: build(t) for t in train_sets}
+    eval_mines = {t: build(t) for t in eval_sets}
+    run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
+                                   f"-seed{cfg.seed}")
+    result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
+                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine)
+    print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
+          f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
+          f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from pitfleet.learn.plot import plot_runs
+
+    out = _output_path(args.output, ".png", "-o")
+    plot_runs([Path(r) for r in args.runs], out)
+    print(f"wrote {out}")
     return 0
 
 
@@ -455,6 +503,26 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default greedy, if listed)")
     ev.add_argument("--json", default=None, help="write one JSON line per (policy, mine, test set, seed)")
     ev.set_defaults(handler=cmd_evaluate)
+
+    tr = commands.add_parser("train", help="train a QMIX, VDN or DQN fleet policy")
+    tr.add_argument("--algo", choices=("qmix", "vdn", "dqn"), default=None, help="learner (default qmix)")
+    tr.add_argument("--mine", required=True, help=mine_help)
+    tr.add_argument("--test-set", default=None, help="preset test sets to train on, a range (default 1-6)")
+    tr.add_argument("--trucks", type=_positive_int("--trucks"), default=None, help="rescale the fleet to N trucks")
+    tr.add_argument("--steps", type=_positive_int("--steps"), default=None, help="env steps to train for")
+    tr.add_argument("--minutes", type=_positive_float("--minutes"), default=None, help="wall-time budget")
+    tr.add_argument("--seed", type=_seed, default=None, help="seed of the run (default 0)")
+    tr.add_argument("--config", default=None, help="TOML file of LearnConfig fields")
+    tr.add_argument("--run-dir", default=None, help="where the run goes (default runs/<algo>-<mine>-seed<S>)")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir exactly")
+    tr.add_argument("--force", action="store_true", help="replace a run already in --run-dir")
+    tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default cpu)")
+    tr.set_defaults(handler=cmd_train)
+
+    pl = commands.add_parser("plot", help="loss, return and evaluation curves of runs, overlaid")
+    pl.add_argument("runs", nargs="+", help="run folders (with metrics.csv)")
+    pl.add_argument("-o", "--output", default="curves.png", help="PNG to write (default curves.png)")
+    pl.set_defaults(handler=cmd_plot)
     return parser
 
 

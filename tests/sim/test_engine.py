@@ -315,3 +315,28 @@ def test_a_truck_that_breaks_while_waiting_for_a_lane_decides_from_its_node_afte
 
     run(instrumented(engine, check), Always(), check)
     assert broke_waiting
+
+
+def test_positions_stay_on_the_road_after_the_shift_ends_with_trucks_waiting_at_lanes():
+    # Regression: a truck waiting for a single lane when the shift ended was placed with the cell times of
+    # its previous segment (wrong cell, or IndexError).
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.mine import preset
+
+    mine = preset("moderate", 1).with_fleet_size(20)
+    checked = 0
+    for seed in range(8):
+        engine = Engine(mine, SimConfig(hours=2, seed=seed))
+        finish = engine._finish
+        waiting: list = []
+
+        def record(finish=finish, engine=engine, waiting=waiting):
+            waiting.extend(t for t in engine.trucks if t.lane_wait_since >= 0)
+            finish()
+
+        engine._finish = record
+        run(engine, make_dispatcher("random"))
+        for truck in waiting:
+            assert engine.position(truck) == truck.cell  # it stands at the node before the lane
+            checked += 1
+    assert checked

@@ -65,7 +65,17 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     from pitfleet.sim import SimConfig, simulate
 
     mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
-    result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)
+    if task.policy.endswith(".pt"):
+        # A trained policy runs through the env, on the same seed (same world) as the dispatchers.
+        key = ("policy", task.policy)
+        if key not in _CACHE:
+            from pitfleet.learn import LearnedPolicy
+
+            _CACHE[key] = LearnedPolicy.load(task.policy)
+        policy = _CACHE[key]
+        result = policy.run_episode(policy.make_env(mine, task.hours), task.seed)
+    else:
+        result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
                            "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
                            "trucks": result.trucks}

@@ -546,6 +546,7 @@ class Engine:
             (lane.occupants and lane.direction != direction) or lane.waiting[1 - direction]
         ):
             truck.lane_wait_since = t
+            truck.hop_times = []  # it waits at the node: no cell times until it enters
             lane.waiting[direction].append(truck)
             return
         self._enter(truck, lane, edge, start, t)

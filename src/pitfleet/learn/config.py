@@ -1,0 +1,192 @@
+"""Every hyperparameter of the learners, with documented defaults; TOML files override them."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from pitfleet.errors import ConfigError
+
+ALGOS = ("qmix", "vdn", "dqn")
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """Settings of a training run.
+
+    Attributes:
+        algo: ``qmix`` (monotonic mixer with hypernetworks), ``vdn`` (sum mixer) or ``dqn`` (independent
+            Q-learning with shared parameters, no mixer).
+        steps: env decision steps to train for (summed over the parallel envs).
+        max_minutes: stop after this much wall time (0 = no limit); the last round finishes first.
+        seed: seed of every random source of the run.
+        hours: shift length of a training episode (an 8-hour shift at 10 trucks is a few MB in replay; train
+            on shorter shifts).
+        decision_window_s: the env's decision window (see docs/env.md).
+        episode_limit: step cap of a training episode; 0 = twice the longest of a few random shifts.
+        n_envs: environments run side by side in one process, their agent forward pass batched.
+        buffer_mb: replay capacity in megabytes (whole episodes, padded).
+        batch_size: episodes per update.
+        updates_per_round: gradient updates after each round of ``n_envs`` episodes.
+        lr: Adam learning rate.
+        grad_clip: gradient-norm clip.
+        gamma: discount per decision step (``discount = "step"``), or per ``time_unit_s`` of simulated time.
+        discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP).
+        time_unit_s: the time unit of the semi-MDP discount.
+        td_lambda: 0 for one-step targets, else TD(lambda) returns.
+        double_q: double-Q targets (online argmax, target evaluation, both masked).
+        target_update: ``hard`` (copy every ``target_interval`` updates) or ``soft`` (Polyak with ``tau``).
+        target_interval: updates between hard target copies.
+        tau: soft target rate.
+        eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps.
+        hidden: agent network width (Linear -> ReLU -> GRUCell -> Linear).
+        mixer_embed: QMIX mixing width.
+        hypernet_layers: 1 or 2 layers in the hypernetworks.
+        hypernet_embed: hidden width of 2-layer hypernetworks.
+        agent_id: append a one-hot agent id to the input (off: one network serves any fleet size).
+        last_action: append the truck's previous action (one-hot) to the input.
+        standardise_rewards: scale rewards by a running standard deviation.
+        eval_every: env steps between evaluations.
+        eval_seeds: seeds of the evaluation shifts.
+        eval_test_sets: preset test sets evaluated (the training sets are separate: 1-6 by default).
+        eval_hours: shift length of evaluation episodes.
+        device: ``auto``, ``cpu`` or ``cuda``.
+        threads: torch CPU threads (1 keeps runs reproducible and leaves cores to parallel runs).
+    """
+
+    algo: str = "qmix"
+    steps: int = 1_000_000
+    max_minutes: float = 0.0
+    seed: int = 0
+    hours: float = 2.0
+    decision_window_s: float = 30.0
+    episode_limit: int = 0
+    n_envs: int = 8
+    buffer_mb: float = 512.0
+    batch_size: int = 32
+    updates_per_round: int = 8
+    lr: float = 5e-4
+    grad_clip: float = 10.0
+    gamma: float = 0.99
+    discount: str = "step"
+    time_unit_s: float = 60.0
+    td_lambda: float = 0.0
+    double_q: bool = True
+    target_update: str = "hard"
+    target_interval: int = 200
+    tau: float = 0.005
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_anneal_steps: int = 50_000
+    hidden: int = 64
+    mixer_embed: int = 32
+    hypernet_layers: int = 2
+    hypernet_embed: int = 64
+    agent_id: bool = False
+    last_action: bool = True
+    standardise_rewards: bool = False
+    eval_every: int = 10_000
+    eval_seeds: tuple[int, ...] = (0, 1)
+    eval_test_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
+    eval_hours: float = 8.0
+    device: str = "cpu"
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("algo", self.algo in ALGOS, f"one of {', '.join(ALGOS)}"),
+            ("steps", self.steps >= 1, "a positive number of env steps"),
+            ("max_minutes", self.max_minutes >= 0, "0 (no limit) or positive"),
+            ("hours", self.hours > 0, "positive"),
+            ("episode_limit", self.episode_limit >= 0, "0 (automatic) or a positive step cap"),
+            ("n_envs", self.n_envs >= 1, "at least 1"),
+            ("buffer_mb", self.buffer_mb > 0, "positive"),
+            ("batch_size", self.batch_size >= 1, "at least 1"),
+            ("updates_per_round", self.updates_per_round >= 0, "0 or more"),
+            ("lr", self.lr > 0, "positive"),
+            ("grad_clip", self.grad_clip > 0, "positive"),
+            ("gamma", 0 < self.gamma <= 1, "in (0, 1]"),
+            ("discount", self.discount in ("step", "time"), "step or time"),
+            ("time_unit_s", self.time_unit_s > 0, "positive"),
+            ("td_lambda", 0 <= self.td_lambda <= 1, "in [0, 1]"),
+            ("target_update", self.target_update in ("hard", "soft"), "hard or soft"),
+            ("target_interval", self.target_interval >= 1, "at least 1"),
+            ("tau", 0 < self.tau <= 1, "in (0, 1]"),
+            ("eps_end", 0 <= self.eps_end <= self.eps_start <= 1, "0 <= eps_end <= eps_start <= 1"),
+            ("eps_anneal_steps", self.eps_anneal_steps >= 1, "at least 1"),
+            ("hidden", self.hidden >= 1, "at least 1"),
+            ("mixer_embed", self.mixer_embed >= 1, "at least 1"),
+            ("hypernet_layers", self.hypernet_layers in (1, 2), "1 or 2"),
+            ("eval_every", self.eval_every >= 1, "at least 1"),
+            ("eval_hours", self.eval_hours > 0, "positive"),
+            ("device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
+            ("threads", self.threads >= 1, "at least 1"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ConfigError(f"{name}: must be {want}, got {getattr(self, name)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (tuples as lists), for checkpoints and config.toml."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, source: str = "config") -> LearnConfig:
+    """``base`` with fields overridden from a dict; unknown keys and wrong types are one-line errors."""
+    base = base or LearnConfig()
+    known = {f.name: f for f in fields(LearnConfig)}
+    merged = asdict(base)
+    for key, value in values.items():
+        if key not in known:
+            close = [k for k in known if k.startswith(key[:3])]
+            hint = f"; did you mean {close[0]}?" if close else f"; known keys: {', '.join(sorted(known))}"
+            raise ConfigError(f"{source}: unknown key {key!r}{hint}")
+        default = merged[key]
+        if isinstance(default, tuple):
+            if not isinstance(value, list | tuple) or not all(isinstance(v, int) for v in value):
+                raise ConfigError(f"{source}: {key} must be a list of whole numbers, got {value!r}")
+            value = tuple(value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+            value = float(value)
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{source}: {key} must be a whole number, got {value!r}")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
+        merged[key] = value
+    return LearnConfig(**merged)
+
+
+def load_config(path: str | Path, base: LearnConfig | None = None) -> LearnConfig:
+    """A LearnConfig from a TOML file (any subset of the fields)."""
+    path = Path(path)
+    try:
+        values = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"--config: {path} does not exist; give the path of a TOML file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"--config: {path} is not valid TOML ({err}); fix the file") from None
+    return config_from_dict(values, base, source=str(path))
+
+
+def dumps_config(config: LearnConfig) -> str:
+    """TOML text of every field (for runs/<name>/config.toml)."""
+    lines = []
+    for key, value in config.to_dict().items():
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, str):
+            text = f'"{value}"'
+        elif isinstance(value, list):
+            text = "[" + ", ".join(str(v) for v in value) + "]"
+        else:
+            text = repr(value)
+        lines.append(f"{key} = {text}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,208 @@
+"""The update: Q-learning over whole padded episodes with a mixer (QMIX, VDN) or none (independent DQN).
+
+All time steps of a batch go through the agent's input and output layers, the mixer and the loss at once;
+only the GRU steps through time. ``benchmarks/train_throughput.py`` compares it with a per-time-step loop in
+the PyMARL style.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from pitfleet.learn.config import LearnConfig
+from pitfleet.learn.networks import AgentNetwork, QMixer, VDNMixer, masked_argmax
+from pitfleet.learn.targets import td_lambda_targets
+
+
+def agent_input_size(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int) -> int:
+    """Length of the agent network's input: observation, last action one-hot, agent id one-hot."""
+    return obs_size + (n_actions if cfg.last_action else 0) + (n_agents if cfg.agent_id else 0)
+
+
+def build_inputs(cfg: LearnConfig, obs: torch.Tensor, last_actions: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """Agent inputs from observations (..., n, obs) and previous actions (..., n) (-1 = none yet)."""
+    parts = [obs]
+    if cfg.last_action:
+        onehot = F.one_hot(last_actions.clamp(min=0), n_actions).to(obs.dtype)
+        parts.append(onehot * (last_actions >= 0).unsqueeze(-1).to(obs.dtype))
+    if cfg.agent_id:
+        n = obs.shape[-2]
+        eye = torch.eye(n, dtype=obs.dtype, device=obs.device)
+        parts.append(eye.expand(*obs.shape[:-2], n, n))
+    return torch.cat(parts, dim=-1)
+
+
+class Learner:
+    """Networks, optimiser and the update rule of one run.
+
+    Args:
+        cfg: the run's settings.
+        n_agents, obs_size, state_size, n_actions: the env's sizes.
+        device: torch device.
+    """
+
+    def __init__(self, cfg: LearnConfig, n_agents: int, obs_size: int, state_size: int, n_actions: int,
+                 device: torch.device) -> None:
+        self.cfg = cfg
+        self.n_agents, self.obs_size, self.state_size, self.n_actions = n_agents, obs_size, state_size, n_actions
+        self.device = device
+        self.agent = AgentNetwork(agent_input_size(cfg, obs_size, n_actions, n_agents), cfg.hidden,
+                                  n_actions).to(device)
+        self.mixer: nn.Module | None
+        if cfg.algo == "qmix":
+            self.mixer = QMixer(n_agents, state_size, cfg.mixer_embed, cfg.hypernet_layers,
+                                cfg.hypernet_embed).to(device)
+        elif cfg.algo == "vdn":
+            self.mixer = VDNMixer().to(device)
+        else:
+            self.mixer = None
+        self.target_agent = copy.deepcopy(self.agent)
+        self.target_mixer = copy.deepcopy(self.mixer)
+        params = list(self.agent.parameters()) + (list(self.mixer.parameters()) if self.mixer else [])
+        self.params = params
+        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.updates = 0
+        self.reward_count, self.reward_mean, self.reward_m2 = 0, 0.0, 0.0
+
+    # --- the update ------------------------------------------------------------------------------------
+    def q_values(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q of every action at every step: obs (B, T+1, n, obs), actions (B, T, n) -> (B, T+1, n, A)."""
+        batch, t1, n, _ = obs.shape
+        last = torch.full((batch, t1, n), -1, dtype=torch.long, device=obs.device)
+        last[:, 1:] = actions
+        inputs = build_inputs(self.cfg, obs, last, self.n_actions)  # (B, T+1, n, in)
+        inputs = inputs.permute(1, 0, 2, 3).reshape(t1, batch * n, -1)
+        q = network.unroll(inputs, network.initial_state(batch * n, obs.device))
+        return q.view(t1, batch, n, self.n_actions).permute(1, 0, 2, 3)
+
+    def _scale_rewards(self, rewards: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+        if not self.cfg.standardise_rewards:
+            return rewards
+        real = rewards[filled > 0].double().cpu().numpy()
+        for x in real:  # Welford's running variance
+            self.reward_count += 1
+            delta = x - self.reward_mean
+            self.reward_mean += delta / self.reward_count
+            self.reward_m2 += delta * (x - self.reward_mean)
+        std = math.sqrt(self.reward_m2 / max(1, self.reward_count - 1)) if self.reward_count > 1 else 1.0
+        return rewards / max(std, 1e-6)
+
+    def loss(self, batch: dict[str, np.ndarray]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Masked TD loss of a batch of episodes (padding and steps after the end excluded)."""
+        cfg, dev = self.cfg, self.device
+        obs = torch.as_tensor(batch["obs"], device=dev)
+        state = torch.as_tensor(batch["state"], device=dev)
+        avail = torch.as_tensor(batch["avail"], device=dev).long()
+        actions = torch.as_tensor(batch["actions"], device=dev)
+        rewards = torch.as_tensor(batch["rewards"], device=dev)
+        terminated = torch.as_tensor(batch["terminated"], device=dev)
+        filled = torch.as_tensor(batch["filled"], device=dev)
+        dt = torch.as_tensor(batch["dt"], device=dev)
+        # Padding rows have no legal action; give them NOOP so maxima stay finite (they never enter the loss).
+        avail = avail.clone()
+        avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
+
+        q = self.q_values(self.agent, obs, actions)
+        chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
+        with torch.no_grad():
+            target_q = self.q_values(self.target_agent, obs, actions)[:, 1:]
+            if cfg.double_q:
+                best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
+                next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+            else:
+                next_q = target_q.masked_fill(avail[:, 1:] == 0, float("-inf")).max(dim=-1).values
+        discounts = (torch.full_like(rewards, cfg.gamma) if cfg.discount == "step"
+                     else cfg.gamma ** (dt / cfg.time_unit_s))
+        rewards = self._scale_rewards(rewards, filled)
+        if self.mixer is not None:
+            assert self.target_mixer is not None
+            chosen_tot = self.mixer(chosen, state[:, :-1])
+            with torch.no_grad():
+                next_tot = self.target_mixer(next_q, state[:, 1:])
+            targets = td_lambda_targets(rewards, terminated, filled, next_tot, discounts, cfg.td_lambda)
+            td = (chosen_tot - targets) * filled
+            denominator = filled.sum()
+        else:
+            # independent learners: every truck learns from the team reward on its own Q
+            n = self.n_agents
+            per_agent = lambda x: x.unsqueeze(-1).expand(-1, -1, n).permute(0, 2, 1).reshape(-1, x.shape[1])  # noqa: E731
+            flat_next = next_q.permute(0, 2, 1).reshape(-1, next_q.shape[1])
+            targets = td_lambda_targets(per_agent(rewards), per_agent(terminated), per_agent(filled), flat_next,
+                                        per_agent(discounts), cfg.td_lambda)
+            td = (chosen.permute(0, 2, 1).reshape(-1, chosen.shape[1]) - targets) * per_agent(filled)
+            denominator = per_agent(filled).sum()
+        loss = (td ** 2).sum() / denominator.clamp(min=1.0)
+        stats = {"loss": float(loss.detach()), "q_taken": float((chosen.detach().mean(-1) * filled).sum()
+                                                                 / filled.sum().clamp(min=1.0))}
+        return loss, stats
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One gradient step on a batch; updates the targets on schedule."""
+        loss, stats = self.loss(batch)
+        self.optimizer.zero_grad()
+        loss.backward()
+        stats["grad_norm"] = float(nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip))
+        self.optimizer.step()
+        self.updates += 1
+        if self.cfg.target_update == "hard":
+            if self.updates % self.cfg.target_interval == 0:
+                self.sync_targets()
+        else:
+            self._soft_update()
+        return stats
+
+    def sync_targets(self) -> None:
+        """Copy the online networks into the targets."""
+        self.target_agent.load_state_dict(self.agent.state_dict())
+        if self.mixer is not None and self.target_mixer is not None:
+            self.target_mixer.load_state_dict(self.mixer.state_dict())
+
+    def _soft_update(self) -> None:
+        tau = self.cfg.tau
+        pairs = [(self.target_agent, self.agent)]
+        if self.mixer is not None and self.target_mixer is not None:
+            pairs.append((self.target_mixer, self.mixer))
+        with torch.no_grad():
+            for target, online in pairs:
+                for tp, p in zip(target.parameters(), online.parameters(), strict=True):
+                    tp.mul_(1 - tau).add_(p, alpha=tau)
+
+    # --- checkpoints -----------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Networks, targets, optimiser and counters."""
+        return {
+            "agent": self.agent.state_dict(), "target_agent": self.target_agent.state_dict(),
+            "mixer": self.mixer.state_dict() if self.mixer is not None else None,
+            "target_mixer": self.target_mixer.state_dict() if self.target_mixer is not None else None,
+            "optimizer": self.optimizer.state_dict(), "updates": self.updates,
+            "reward_stats": (self.reward_count, self.reward_mean, self.reward_m2),
+        }
+
+    def load_state_dict(self, data: dict) -> None:
+        """Restore from ``state_dict``."""
+        self.agent.load_state_dict(data["agent"])
+        self.target_agent.load_state_dict(data["target_agent"])
+        if self.mixer is not None and self.target_mixer is not None:
+            self.mixer.load_state_dict(data["mixer"])
+            self.target_mixer.load_state_dict(data["target_mixer"])
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.updates = int(data["updates"])
+        self.reward_count, self.reward_mean, self.reward_m2 = data["reward_stats"]
+
+
+def select_actions(q: np.ndarray, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """Epsilon-greedy over (..., n_actions) Q values; both the greedy and the random choice respect masks."""
+    masked = np.where(avail > 0, q, -np.inf)
+    greedy = masked.argmax(axis=-1)
+    if epsilon <= 0:
+        return greedy
+    scores = np.where(avail > 0, rng.random(avail.shape), -1.0)  # uniform among legal actions
+    random = scores.argmax(axis=-1)
+    explore = rng.random(greedy.shape) < epsilon
+    return np.where(explore, random, greedy)

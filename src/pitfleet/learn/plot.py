@@ -1,0 +1,53 @@
+"""Training curves of one or more runs (metrics.csv), overlaid: return, loss, evaluation tons."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from pitfleet.errors import ConfigError
+
+
+def read_metrics(run: Path) -> dict[str, list[float]]:
+    """Columns of a run's metrics.csv as floats (empty cells skipped per column)."""
+    path = run / "metrics.csv"
+    if not path.is_file():
+        raise ConfigError(f"plot: {run} has no metrics.csv; give a run folder written by pitfleet train")
+    columns: dict[str, list[tuple[float, float]]] = {}
+    with path.open(encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            step = float(row["step"])
+            for key, value in row.items():
+                if key != "step" and value not in ("", None):
+                    columns.setdefault(key, []).append((step, float(value)))
+    return {k: v for k, v in columns.items()}  # type: ignore[misc]
+
+
+def plot_runs(runs: list[Path], output: Path) -> Path:
+    """Write a PNG with return, loss and eval-tons panels, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for run in runs:
+        metrics = read_metrics(run)
+        for ax, key, title in zip(axes, ("return", "loss", "eval_tons"),
+                                  ("episode return (training, epsilon-greedy)", "TD loss",
+                                   "evaluation tons (greedy, test sets 7-12)"), strict=True):
+            points = metrics.get(key, [])
+            if points:
+                ax.plot([p[0] for p in points], [p[1] for p in points], label=run.name,
+                        marker="o" if key == "eval_tons" else None, markersize=3)
+            ax.set_title(title)
+            ax.set_xlabel("env steps")
+    axes[1].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(f".{output.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(output)
+    return output

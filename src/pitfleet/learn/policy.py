@@ -1,0 +1,99 @@
+"""A trained policy: the agent network of a checkpoint, acting on observations and masks (no mixer)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
+from pitfleet.learn.config import config_from_dict
+from pitfleet.learn.learner import agent_input_size, build_inputs
+from pitfleet.learn.networks import AgentNetwork, masked_argmax
+
+
+class LearnedPolicy:
+    """``act(obs, masks) -> actions`` for a whole fleet, step by step (the GRU state is kept between calls).
+
+    Args:
+        checkpoint: a loaded checkpoint dict (see ``load``).
+        source: where it came from, for messages.
+    """
+
+    def __init__(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
+        self.source = source
+        self.cfg = config_from_dict(checkpoint["config"], source=source)
+        spaces = checkpoint["spaces"]
+        self.obs_size, self.n_actions, self.n_agents = spaces["obs_size"], spaces["n_actions"], spaces["n_agents"]
+        self.sites = spaces["sites"]
+        self.env_settings = checkpoint["env_config"]
+        self.name = f"{self.cfg.algo}:{Path(source).name}"
+        size = agent_input_size(self.cfg, self.obs_size, self.n_actions, self.n_agents)
+        self.agent = AgentNetwork(size, self.cfg.hidden, self.n_actions)
+        self.agent.load_state_dict(checkpoint["learner"]["agent"])
+        self.agent.eval()
+        self._h: torch.Tensor | None = None
+        self._last: torch.Tensor | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> LearnedPolicy:
+        """Load the policy of a checkpoint file."""
+        data = load_checkpoint(path)
+        try:
+            return cls(data, str(path))
+        except (KeyError, RuntimeError, TypeError) as err:
+            raise CheckpointError(f"checkpoint: {path} is incomplete ({type(err).__name__}: {err}); "
+                                  "use another checkpoint") from None
+
+    def check_env(self, env: MineDispatchEnv) -> None:
+        """Raise CheckpointError if the env's spaces differ from the ones it was trained on."""
+        problems = []
+        if env.obs_size != self.obs_size:
+            problems.append(f"observation size {env.obs_size} (trained {self.obs_size})")
+        if env.n_actions != self.n_actions:
+            problems.append(f"{env.n_actions} actions (trained {self.n_actions})")
+        if env.sites != self.sites:
+            problems.append(f"sites {''.join(env.sites)} (trained {''.join(self.sites)})")
+        if self.cfg.agent_id and env.n_agents != self.n_agents:
+            problems.append(f"{env.n_agents} trucks (trained with agent ids for {self.n_agents})")
+        if problems:
+            raise CheckpointError(f"checkpoint: {self.source} does not fit mine {env.mine.name}: "
+                                  f"{'; '.join(problems)}; evaluate it on a mine like the one it was trained on")
+
+    def make_env(self, mine, hours: float) -> MineDispatchEnv:
+        """An env of ``mine`` with the settings the policy was trained with (and ``hours``)."""
+        settings = {k: v for k, v in self.env_settings.items() if k in EnvConfig.__dataclass_fields__}
+        settings.update(hours=hours, episode_limit=None, strict=False)
+        env = MineDispatchEnv(mine, EnvConfig(**settings))
+        self.check_env(env)
+        return env
+
+    def reset(self, n_agents: int) -> None:
+        """Start an episode for a fleet of ``n_agents`` trucks."""
+        self._h = self.agent.initial_state(n_agents)
+        self._last = torch.full((n_agents,), -1, dtype=torch.long)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        """Greedy legal actions (n,) from observations (n, obs) and masks (n, actions)."""
+        if self._h is None or self._last is None or self._h.shape[0] != obs.shape[0]:
+            self.reset(obs.shape[0])
+        assert self._h is not None and self._last is not None
+        inputs = build_inputs(self.cfg, torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0),
+                              self._last.unsqueeze(0), self.n_actions)[0]
+        q, self._h = self.agent(inputs, self._h)
+        actions = masked_argmax(q, torch.as_tensor(masks))
+        self._last = actions
+        return actions.numpy()
+
+    def run_episode(self, env: MineDispatchEnv, seed: int):
+        """One greedy shift through the env; returns its KPIs."""
+        env.reset(seed)
+        self.reset(env.n_agents)
+        while True:
+            _, terminated, truncated, _ = env.step(self.act(env.get_obs_array(), env.get_avail_actions()))
+            if terminated or truncated:
+                return env.kpis(self.name)

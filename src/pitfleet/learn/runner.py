@@ -1,0 +1,120 @@
+"""Rollouts: several envs side by side in one process, the agent network run once per step for all."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pitfleet.env import MineDispatchEnv
+from pitfleet.learn.buffer import Episode
+from pitfleet.learn.config import LearnConfig
+from pitfleet.learn.learner import build_inputs, select_actions
+from pitfleet.learn.networks import AgentNetwork
+
+
+@dataclass
+class EpisodeResult:
+    """What one rollout episode gave."""
+
+    episode: Episode
+    ret: float
+    tons: float
+    steps: int
+    invalid: int
+
+
+class Runner:
+    """Runs rounds of episodes, one per env slot, with one batched forward pass per step.
+
+    Args:
+        cfg: settings (input layout).
+        agent: the agent network to act with.
+        make_env: (slot, test set) -> env; called once per pair and cached.
+        device: torch device.
+    """
+
+    def __init__(self, cfg: LearnConfig, agent: AgentNetwork,
+                 make_env: Callable[[int, int | None], MineDispatchEnv], device: torch.device) -> None:
+        self.cfg, self.agent, self.make_env, self.device = cfg, agent, make_env, device
+        self._envs: dict[tuple[int, int | None], MineDispatchEnv] = {}
+        self.env_steps = 0
+
+    def env(self, slot: int, test_set: int | None) -> MineDispatchEnv:
+        """The cached env of a slot and test set."""
+        key = (slot, test_set)
+        if key not in self._envs:
+            self._envs[key] = self.make_env(slot, test_set)
+        return self._envs[key]
+
+    @torch.no_grad()
+    def run(self, seeds: Sequence[int], test_sets: Sequence[int | None], epsilon: float,
+            rng: np.random.Generator, record: bool = True) -> list[EpisodeResult]:
+        """One episode per (seed, test set), all stepped together; actions epsilon-greedy within masks."""
+        envs = [self.env(i, t) for i, t in enumerate(test_sets)]
+        for env, seed in zip(envs, seeds, strict=True):
+            env.reset(int(seed))
+        k = len(envs)
+        n, n_actions = envs[0].n_agents, envs[0].n_actions
+        h = self.agent.initial_state(k * n, self.device)
+        last = torch.full((k, n), -1, dtype=torch.long)
+        active = [True] * k
+        logs: list[dict[str, list]] = [{"obs": [], "state": [], "avail": [], "actions": [], "rewards": [],
+                                        "terminated": [], "dt": []} for _ in range(k)]
+        totals = np.zeros(k)
+        steps = np.zeros(k, dtype=np.int64)
+        invalid = np.zeros(k, dtype=np.int64)
+        tons = np.zeros(k)
+        obs = np.stack([env.get_obs_array() for env in envs])
+        avail = np.stack([env.get_avail_actions() for env in envs])
+        limit = [env.config.episode_limit for env in envs]
+        while any(active):
+            inputs = build_inputs(self.cfg, torch.as_tensor(obs, device=self.device), last.to(self.device),
+                                  n_actions)
+            q, h = self.agent(inputs.view(k * n, -1), h)
+            actions = select_actions(q.view(k, n, n_actions).cpu().numpy(), avail, epsilon, rng)
+            for i, env in enumerate(envs):
+                if not active[i]:
+                    continue
+                log = logs[i]
+                if record:
+                    log["obs"].append(obs[i])
+                    log["state"].append(env.get_state())
+                    log["avail"].append(avail[i])
+                    log["actions"].append(actions[i])
+                before = env._engine().now
+                reward, terminated, truncated, info = env.step(actions[i])
+                totals[i] += reward
+                steps[i] += 1
+                invalid[i] += info["invalid_actions"]
+                if record:
+                    log["rewards"].append(reward)
+                    log["terminated"].append(float(terminated))
+                    log["dt"].append(env._engine().now - before)
+                done = terminated or truncated or (limit[i] is not None and steps[i] >= limit[i])
+                if done:
+                    active[i] = False
+                    tons[i] = env.kpis().tons_delivered
+                    if record:  # the state after the last step, for bootstrapping a truncated episode
+                        log["obs"].append(env.get_obs_array())
+                        log["state"].append(env.get_state())
+                        log["avail"].append(env.get_avail_actions())
+                else:
+                    obs[i] = env.get_obs_array()
+                    avail[i] = env.get_avail_actions()
+            last = torch.as_tensor(actions, dtype=torch.long)
+        self.env_steps += int(steps.sum())
+        results = []
+        for i in range(k):
+            log = logs[i]
+            episode = Episode(
+                obs=np.asarray(log["obs"], dtype=np.float32), state=np.asarray(log["state"], dtype=np.float32),
+                avail=np.asarray(log["avail"], dtype=np.int8), actions=np.asarray(log["actions"], dtype=np.int64),
+                rewards=np.asarray(log["rewards"], dtype=np.float32),
+                terminated=np.asarray(log["terminated"], dtype=np.float32),
+                dt=np.asarray(log["dt"], dtype=np.float32),
+            ) if record else Episode(*(np.zeros(0),) * 7)
+            results.append(EpisodeResult(episode, float(totals[i]), float(tons[i]), int(steps[i]), int(invalid[i])))
+        return results

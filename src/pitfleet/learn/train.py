@@ -1,0 +1,290 @@
+"""``train()``: rollouts, updates, evaluation, logs and checkpoints of one run; resumable exactly."""
+
+from __future__ import annotations
+
+import csv
+import io
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.errors import ConfigError
+from pitfleet.learn.buffer import EpisodeBuffer
+from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from pitfleet.learn.config import LearnConfig, dumps_config
+from pitfleet.learn.learner import Learner
+from pitfleet.learn.runner import Runner
+from pitfleet.mine.files import atomic_write_text
+from pitfleet.mine.model import Mine
+from pitfleet.mine.routing import Router
+
+METRICS = ("step", "episodes", "updates", "epsilon", "return", "tons", "loss", "q_taken", "grad_norm",
+           "eval_tons", "wall_s")
+
+
+@dataclass
+class TrainResult:
+    """What a run did."""
+
+    run_dir: Path
+    steps: int
+    episodes: int
+    updates: int
+    best_eval_tons: float
+    last_eval_tons: float
+    wall_s: float
+    losses: list[float] = field(default_factory=list)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` is CUDA when present, else CPU; ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device: cuda was asked for but no CUDA device is available; use --device cpu or auto")
+    return torch.device(name)
+
+
+def epsilon_at(cfg: LearnConfig, step: int) -> float:
+    """Linear annealing from eps_start to eps_end over eps_anneal_steps env steps."""
+    frac = min(1.0, step / cfg.eps_anneal_steps)
+    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+
+def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, *,
+          train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None = None,
+          resume: bool = False, force: bool = False, progress: bool = True, mine_spec: str = "",
+          stop_after_rounds: int | None = None,
+          log: Callable[[str], None] | None = None) -> TrainResult:
+    """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
+
+    Args:
+        cfg: the run's settings.
+        mines: training mines by test set (None for a mine file).
+        run_dir: where config.toml, metrics.csv, tb/ and checkpoints/ go.
+        train_sets: the test sets to sample training episodes from.
+        eval_mines: evaluation mines by test set (default: the training mines).
+        resume: continue the run in ``run_dir`` from checkpoints/last.pt, exactly.
+        force: start afresh even if ``run_dir`` holds a run (its files are replaced).
+        progress: show a rich progress bar.
+        mine_spec: what the user named (recorded in checkpoints).
+        stop_after_rounds: stop after this many rounds (tests of interruption); None to run to ``cfg.steps``.
+        log: where to print one-line messages (default: print).
+
+    Returns:
+        The run's summary.
+    """
+    say = log or print
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
+    existing = run_dir.exists() and any(run_dir.iterdir())
+    if resume:
+        if not last_path.is_file():
+            raise ConfigError(f"--resume: {run_dir} has no checkpoints/last.pt to resume; drop --resume")
+    elif existing:
+        if not force:
+            raise ConfigError(f"--run-dir: {run_dir} already holds a run; use --resume to continue it or --force "
+                              "to replace it")
+        shutil.rmtree(run_dir)
+    torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    eval_mines = eval_mines or mines
+    routers = {key: Router(mine) for key, mine in {**mines, **eval_mines}.items()}
+    first = next(iter(mines.values()))
+    n_agents = len(first.fleet_types())
+    for mine in {**mines, **eval_mines}.values():
+        if len(mine.fleet_types()) != n_agents:
+            raise ConfigError(f"mine: {mine.name} has {len(mine.fleet_types())} trucks, the others {n_agents}; "
+                              "use --trucks to give every mine one fleet size")
+
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+
+    def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
+        settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit)
+        return MineDispatchEnv(source[mine_key], settings, routers[mine_key])
+
+    probe = env_for(train_sets[0], cfg.hours, None, mines)
+    spaces = {"n_agents": probe.n_agents, "obs_size": probe.obs_size, "state_size": probe.state_size,
+              "n_actions": probe.n_actions, "sites": probe.sites, "obs_features": probe.obs_feature_names()}
+    for key in {**mines, **eval_mines}:
+        other = env_for(key, cfg.hours, None, {**mines, **eval_mines})
+        if (other.obs_size, other.n_actions, other.sites) != (probe.obs_size, probe.n_actions, probe.sites):
+            raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
+                              f"{train_sets[0]}; train on mines of one layout family")
+
+    learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device)
+    limit = cfg.episode_limit
+    if limit == 0:
+        # Twice the longest of a few random shifts: episodes are cut (and bootstrapped) only in odd cases.
+        probe_runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, None, mines), device)
+        lengths = [r.steps for r in probe_runner.run([0, 1, 2], [train_sets[0]] * 3, 1.0,
+                                                    np.random.default_rng(cfg.seed + 1), record=False)]
+        limit = max(50, 2 * max(lengths))
+    buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size, probe.n_actions,
+                           np.random.default_rng(cfg.seed + 2))
+    runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines), device)
+    eval_runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.eval_hours, None, eval_mines), device)
+    eval_keys = list(eval_mines)
+
+    steps = episodes = rounds = 0
+    best_eval, last_eval = -np.inf, float("nan")
+    next_eval = cfg.eval_every
+    losses: list[float] = []
+    metrics_path = run_dir / "metrics.csv"
+    if resume:
+        data = load_checkpoint(last_path)
+        if data.get("spaces", {}).get("obs_size") != probe.obs_size or data.get("config", {}).get("algo") != cfg.algo:
+            raise CheckpointError(f"--resume: {last_path} was written for another mine or algorithm; "
+                                  "resume with the same --mine, --trucks and --algo")
+        learner.load_state_dict(data["learner"])
+        buffer.load_state_dict(data["buffer"])
+        rng.bit_generator.state = data["rng"]
+        torch.set_rng_state(data["torch_rng"])
+        steps, episodes, rounds = data["steps"], data["episodes"], data["rounds"]
+        best_eval, last_eval, next_eval = data["best_eval"], data["last_eval"], data["next_eval"]
+        losses = list(data["losses"])
+        _truncate_metrics(metrics_path, steps)
+        say(f"resuming {run_dir} at step {steps:,} ({episodes} episodes)")
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / "config.toml", dumps_config(cfg))
+        atomic_write_text(metrics_path, ",".join(METRICS) + "\n")
+    say(f"replay: {buffer.capacity} episodes of up to {limit} steps, {buffer.megabytes:.0f} MB "
+        f"(buffer_mb = {cfg.buffer_mb:g}); {n_agents} trucks, {probe.n_actions} actions, obs {probe.obs_size}, "
+        f"state {probe.state_size}; device {device}")
+    writer = _tensorboard(run_dir / "tb")
+
+    def checkpoint(path: Path, with_buffer: bool) -> None:
+        data = {"config": cfg.to_dict(), "spaces": spaces, "mine": {"spec": mine_spec, "names": {
+                    str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
+                "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours},
+                "learner": learner.state_dict(), "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
+                "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
+                "episode_limit": limit}
+        if with_buffer:
+            data["buffer"] = buffer.state_dict()
+        save_checkpoint(data, path)
+
+    def _evaluate() -> float:
+        seeds_e = [s for _ in eval_keys for s in cfg.eval_seeds]
+        keys_e = [k for k in eval_keys for _ in cfg.eval_seeds]
+        evals = eval_runner.run(seeds_e, keys_e, 0.0, np.random.default_rng(0), record=False)
+        return float(np.mean([r.tons for r in evals]))
+
+    start = time.perf_counter()
+    bar = _progress(progress)
+    task = bar.add_task("train", total=cfg.steps, completed=steps) if bar else None
+    try:
+        if bar:
+            bar.start()
+        while steps < cfg.steps:
+            epsilon = epsilon_at(cfg, steps)
+            seeds = rng.integers(0, 2**31 - 1, size=cfg.n_envs)
+            sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.n_envs)]
+            results = runner.run(seeds.tolist(), sets, epsilon, rng)
+            for r in results:
+                buffer.insert(r.episode)
+            steps += sum(r.steps for r in results)
+            episodes += len(results)
+            rounds += 1
+            stats: dict[str, float] = {}
+            for _ in range(cfg.updates_per_round):
+                stats = learner.update(buffer.sample(cfg.batch_size))
+                losses.append(stats["loss"])
+            row: dict[str, Any] = {
+                "step": steps, "episodes": episodes, "updates": learner.updates, "epsilon": round(epsilon, 4),
+                "return": float(np.mean([r.ret for r in results])),
+                "tons": float(np.mean([r.tons for r in results])),
+                "loss": stats.get("loss", ""), "q_taken": stats.get("q_taken", ""),
+                "grad_norm": stats.get("grad_norm", ""), "eval_tons": "",
+                "wall_s": round(time.perf_counter() - start, 2),
+            }
+            out_of_time = bool(cfg.max_minutes) and time.perf_counter() - start >= cfg.max_minutes * 60
+            # the last round always ends on an evaluation, so best.pt has seen the final networks
+            if steps >= next_eval or steps >= cfg.steps or out_of_time:
+                next_eval += cfg.eval_every
+                last_eval = _evaluate()
+                row["eval_tons"] = last_eval
+                if last_eval > best_eval:
+                    best_eval = last_eval
+                    checkpoint(best_path, with_buffer=False)
+                checkpoint(last_path, with_buffer=True)
+            _append_metrics(metrics_path, row)
+            if writer is not None:
+                for key in ("return", "tons", "loss", "epsilon", "eval_tons"):
+                    if row[key] != "":
+                        writer.add_scalar(key, float(row[key]), steps)
+            if bar and task is not None:
+                loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
+                bar.update(task, completed=min(steps, cfg.steps), description=(
+                    f"ep {episodes} ret {row['return']:.1f} loss {loss} eps {epsilon:.2f} eval {last_eval:,.0f}"))
+            if stop_after_rounds is not None and rounds >= stop_after_rounds:
+                break
+            if out_of_time:
+                say(f"stopped at the {cfg.max_minutes:g}-minute limit after {steps:,} steps")
+                break
+    finally:
+        if bar:
+            bar.stop()
+        if writer is not None:
+            writer.close()
+    return TrainResult(run_dir, steps, episodes, learner.updates, float(best_eval), float(last_eval),
+                       time.perf_counter() - start, losses)
+
+
+def _append_metrics(path: Path, row: dict[str, Any]) -> None:
+    with path.open("a", newline="", encoding="utf-8") as f:
+        csv.DictWriter(f, fieldnames=METRICS).writerow(row)
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop rows logged after the checkpoint we resume from (that work is redone)."""
+    if not path.is_file():
+        atomic_write_text(path, ",".join(METRICS) + "\n")
+        return
+    with path.open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=METRICS)
+    w.writeheader()
+    for row in rows:
+        if int(row["step"]) <= step:
+            w.writerow(row)
+    atomic_write_text(path, out.getvalue())
+
+
+def _tensorboard(path: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard missing: metrics.csv still has everything
+        return None
+    return SummaryWriter(str(path))
+
+
+def _progress(enabled: bool):
+    if not enabled:
+        return None
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn("steps"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
+                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+
+
+__all__ = ["TrainResult", "epsilon_at", "resolve_device", "train"]

@@ -1,0 +1,210 @@
+"""Learners: mixer monotonicity, targets by hand, masks, padding, replay, tiny runs, determinism, resume."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from pitfleet.errors import ConfigError
+from pitfleet.learn import (
+    Episode,
+    EpisodeBuffer,
+    LearnConfig,
+    LearnedPolicy,
+    Learner,
+    QMixer,
+    config_from_dict,
+    masked_argmax,
+    select_actions,
+    td_lambda_targets,
+    train,
+)
+from pitfleet.learn.checkpoint import CheckpointError
+from pitfleet.mine import preset
+
+TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_round=2, hidden=16, mixer_embed=8,
+                   hypernet_embed=16, eval_every=200, eval_seeds=(0,), eval_hours=0.3, eps_anneal_steps=300,
+                   buffer_mb=8, target_interval=2)
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_qmix_is_monotone_in_every_agent_q(layers):
+    torch.manual_seed(0)
+    mixer = QMixer(n_agents=5, state_size=7, embed=8, hypernet_layers=layers, hypernet_embed=16)
+    for _ in range(20):
+        qs = (torch.randn(64, 5) * 10).requires_grad_(True)
+        states = torch.randn(64, 7) * 3
+        mixer(qs, states).sum().backward()
+        assert (qs.grad >= 0).all()
+
+
+def test_td_targets_by_hand():
+    r = torch.tensor([[1.0, 2.0, 3.0]])
+    v = torch.tensor([[10.0, 20.0, 30.0]])
+    g = torch.full((1, 3), 0.5)
+    zero, one = torch.zeros(1, 3), torch.ones(1, 3)
+    assert td_lambda_targets(r, zero, one, v, g, 0.0).tolist() == [[6.0, 12.0, 18.0]]
+    assert td_lambda_targets(r, torch.tensor([[0.0, 0.0, 1.0]]), one, v, g, 0.0).tolist() == [[6.0, 12.0, 3.0]]
+    assert td_lambda_targets(r, zero, one, v, g, 1.0).tolist() == [[6.5, 11.0, 18.0]]
+    # lambda = 0.5: y2 = 18, y1 = 2 + .5 (.5 * 20 + .5 * 18) = 11.5, y0 = 1 + .5 (.5 * 10 + .5 * 11.5) = 6.375
+    assert td_lambda_targets(r, zero, one, v, g, 0.5).tolist() == [[6.375, 11.5, 18.0]]
+    # padding: the last real step bootstraps on its own next value and the padded step is 0
+    assert td_lambda_targets(r, zero, torch.tensor([[1.0, 1.0, 0.0]]), v, g, 1.0).tolist() == [[7.0, 12.0, 0.0]]
+
+
+def test_masked_choices_never_pick_unavailable_actions():
+    rng = np.random.default_rng(0)
+    avail = (rng.random((200, 5, 9)) < 0.3).astype(np.int8)
+    avail[..., 0] = 1
+    q = rng.normal(size=avail.shape) * 100
+    for eps in (0.0, 0.5, 1.0):
+        actions = select_actions(q, avail, eps, rng)
+        assert np.take_along_axis(avail, actions[..., None], -1).all()
+    greedy = masked_argmax(torch.as_tensor(q), torch.as_tensor(avail)).numpy()
+    assert np.take_along_axis(avail, greedy[..., None], -1).all()
+    # with epsilon 1 every legal action of a row turns up
+    row = np.zeros((5000, 1, 4), dtype=np.int8)
+    row[..., [0, 2, 3]] = 1
+    picks = select_actions(np.zeros((5000, 1, 4)), row, 1.0, rng)
+    assert set(np.unique(picks)) == {0, 2, 3}
+
+
+def fake_episode(steps, n=3, obs=4, state=5, actions=6, seed=0):
+    rng = np.random.default_rng(seed)
+    avail = np.ones((steps + 1, n, actions), dtype=np.int8)
+    return Episode(obs=rng.normal(size=(steps + 1, n, obs)).astype(np.float32),
+                   state=rng.normal(size=(steps + 1, state)).astype(np.float32), avail=avail,
+                   actions=rng.integers(0, actions, size=(steps, n)), rewards=rng.normal(size=steps).astype(np.float32),
+                   terminated=np.eye(1, steps, steps - 1, dtype=np.float32)[0], dt=np.full(steps, 30.0, np.float32))
+
+
+def test_buffer_wraps_around_and_pads():
+    buffer = EpisodeBuffer(0.003, 10, 3, 4, 5, 6, np.random.default_rng(0))  # room for 2 episodes
+    assert buffer.capacity == 2
+    for i, steps in enumerate((4, 7, 5)):
+        buffer.insert(fake_episode(steps, seed=i))
+    assert buffer.size == 2 and buffer.next == 1
+    assert sorted(buffer.lengths.tolist()) == [5, 7]  # the first episode (4 steps) was overwritten
+    batch = buffer.sample(2)
+    assert batch["rewards"].shape == (2, 7) and batch["obs"].shape == (2, 8, 3, 4)
+    assert sorted(batch["filled"].sum(axis=1).tolist()) == [5.0, 7.0]
+
+
+def test_padding_never_enters_the_loss():
+    cfg = replace(TINY, hidden=8)
+    for algo in ("qmix", "vdn", "dqn"):
+        torch.manual_seed(0)
+        learner = Learner(replace(cfg, algo=algo), 3, 4, 5, 6, torch.device("cpu"))
+        buffer = EpisodeBuffer(1, 10, 3, 4, 5, 6, np.random.default_rng(0))
+        buffer.insert(fake_episode(4, seed=1))
+        buffer.insert(fake_episode(9, seed=2))
+        batch = buffer.sample(2)
+        short = int(np.argmin(batch["filled"].sum(axis=1)))
+        loss, _ = learner.loss(batch)
+        garbage = {k: v.copy() for k, v in batch.items()}
+        garbage["rewards"][short, 4:] = 1e6
+        garbage["obs"][short, 6:] = 1e3
+        garbage["state"][short, 6:] = -1e3
+        garbage["actions"][short, 5:] = 5
+        loss2, _ = learner.loss(garbage)
+        assert torch.isclose(loss, loss2), algo
+
+
+@pytest.fixture(scope="module")
+def simple_mines():
+    return {1: preset("simple", 1), 2: preset("simple", 2)}, {7: preset("simple", 7)}
+
+
+@pytest.mark.parametrize("algo", ["qmix", "vdn", "dqn"])
+def test_tiny_training_run_writes_logs_and_checkpoints(tmp_path, simple_mines, algo):
+    mines, evals = simple_mines
+    result = train(replace(TINY, algo=algo), mines, tmp_path / algo, train_sets=[1, 2], eval_mines=evals,
+                   progress=False, log=lambda _: None)
+    assert result.steps >= 400 and result.updates > 0 and np.isfinite(result.losses).all()
+    run = tmp_path / algo
+    assert (run / "config.toml").is_file() and (run / "checkpoints" / "last.pt").is_file()
+    assert (run / "checkpoints" / "best.pt").is_file()
+    lines = (run / "metrics.csv").read_text().splitlines()
+    assert lines[0].startswith("step,") and len(lines) > 2
+    policy = LearnedPolicy.load(run / "checkpoints" / "best.pt")
+    env = policy.make_env(preset("simple", 9), hours=0.3)
+    assert policy.run_episode(env, 0).tons_delivered >= 0
+
+
+def test_same_seed_same_losses_and_resume_continues_identically(tmp_path, simple_mines):
+    mines, evals = simple_mines
+    cfg = replace(TINY, eval_every=1)  # a checkpoint every round
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1, 2], "eval_mines": evals}
+    a = train(cfg, mines, tmp_path / "a", **quiet)
+    b = train(cfg, mines, tmp_path / "b", **quiet)
+    assert a.losses == b.losses and a.steps == b.steps
+    train(cfg, mines, tmp_path / "c", stop_after_rounds=2, **quiet)  # "interrupted" after round 2
+    c = train(cfg, mines, tmp_path / "c", resume=True, **quiet)
+    assert c.losses == a.losses and c.steps == a.steps
+    rows = [(tmp_path / run / "metrics.csv").read_text().count("\n") for run in ("a", "c")]
+    assert rows[0] == rows[1]  # rows logged after the checkpoint were dropped and redone
+
+
+def test_a_run_is_never_overwritten_without_resume_or_force(tmp_path, simple_mines):
+    mines, evals = simple_mines
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    train(replace(TINY, steps=100), mines, tmp_path / "r", **quiet)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train(replace(TINY, steps=100), mines, tmp_path / "r", **quiet)
+    train(replace(TINY, steps=100), mines, tmp_path / "r", force=True, **quiet)
+    with pytest.raises(ConfigError, match=r"no checkpoints/last\.pt"):
+        train(TINY, mines, tmp_path / "empty", resume=True, **quiet)
+
+
+def test_one_policy_dispatches_a_fleet_of_another_size(tmp_path, simple_mines):
+    mines, evals = simple_mines
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    train(replace(TINY, steps=100), mines, tmp_path / "r", **quiet)
+    policy = LearnedPolicy.load(tmp_path / "r" / "checkpoints" / "best.pt")
+    big = preset("simple", 8).with_fleet_size(11)
+    kpis = policy.run_episode(policy.make_env(big, hours=0.3), 1)
+    assert kpis.trucks == 11
+    train(replace(TINY, steps=100, agent_id=True), mines, tmp_path / "ids", **quiet)
+    with_ids = LearnedPolicy.load(tmp_path / "ids" / "checkpoints" / "best.pt")
+    with pytest.raises(CheckpointError, match="trucks"):
+        with_ids.make_env(big, hours=0.3)
+    with pytest.raises(CheckpointError, match="does not fit"):
+        policy.make_env(preset("moderate", 1), hours=0.3)
+
+
+def test_corrupt_and_foreign_checkpoints_are_one_line_errors(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        LearnedPolicy.load(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"hello": 1}, other)
+    with pytest.raises(CheckpointError, match="not a pitfleet-checkpoint"):
+        LearnedPolicy.load(other)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        LearnedPolicy.load(tmp_path / "none.pt")
+
+
+def test_config_overrides_are_checked():
+    assert config_from_dict({"lr": 1, "eval_seeds": [3]}).lr == 1.0
+    with pytest.raises(ConfigError, match="unknown key 'lrate'"):
+        config_from_dict({"lrate": 0.1})
+    with pytest.raises(ConfigError, match="must be true or false"):
+        config_from_dict({"double_q": 1})
+    with pytest.raises(ConfigError, match="algo"):
+        LearnConfig(algo="ppo")
+
+
+def test_unrolling_a_sequence_equals_stepping_it():
+    from pitfleet.learn import AgentNetwork
+
+    torch.manual_seed(0)
+    net = AgentNetwork(7, 16, 5)
+    x = torch.randn(12, 3, 7)
+    h = net.initial_state(3)
+    stepped = []
+    for t in range(12):
+        q, h = net(x[t], h)
+        stepped.append(q)
+    assert torch.allclose(net.unroll(x, net.initial_state(3)), torch.stack(stepped), atol=1e-6)
