@@ -208,3 +208,14 @@ def test_unrolling_a_sequence_equals_stepping_it():
         q, h = net(x[t], h)
         stepped.append(q)
     assert torch.allclose(net.unroll(x, net.initial_state(3)), torch.stack(stepped), atol=1e-6)
+
+
+def test_the_coordination_toy_punishes_trucks_that_pick_the_same_shovel():
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.learn.toy import coordination_mine
+    from pitfleet.sim import SimConfig, simulate
+
+    mine = coordination_mine(2)
+    tons = {p: np.mean([simulate(mine, make_dispatcher(p), SimConfig(hours=1, seed=s)).tons_delivered
+                        for s in range(6)]) for p in ("greedy", "random", "sptf")}
+    assert tons["greedy"] < tons["random"] < tons["sptf"]  # both to one shovel < a coin flip < splitting

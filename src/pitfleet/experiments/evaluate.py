@@ -67,12 +67,12 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
     if task.policy.endswith(".pt"):
         # A trained policy runs through the env, on the same seed (same world) as the dispatchers.
-        key = ("policy", task.policy)
-        if key not in _CACHE:
+        cache_key = ("policy", task.policy)
+        if cache_key not in _CACHE:
             from pitfleet.learn import LearnedPolicy
 
-            _CACHE[key] = LearnedPolicy.load(task.policy)
-        policy = _CACHE[key]
+            _CACHE[cache_key] = LearnedPolicy.load(task.policy)
+        policy = _CACHE[cache_key]
         result = policy.run_episode(policy.make_env(mine, task.hours), task.seed)
     else:
         result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)

@@ -33,7 +33,12 @@ class LearnConfig:
         lr: Adam learning rate.
         grad_clip: gradient-norm clip.
         gamma: discount per decision step (``discount = "step"``), or per ``time_unit_s`` of simulated time.
-        discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP).
+        discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP). Time
+            is the default: with per-step discounting a ton delivered later costs nothing extra (steps are
+            other trucks' decisions), and QMIX learned to take slow routes to dodge queue penalties.
+        reward_per_ton, penalty_per_wait_min, penalty_per_litre: the env's reward weights during training
+            (see docs/env.md); waiting is not penalised by default because under time discounting a wait
+            already costs the tons it delays.
         time_unit_s: the time unit of the semi-MDP discount.
         td_lambda: 0 for one-step targets, else TD(lambda) returns.
         double_q: double-Q targets (online argmax, target evaluation, both masked).
@@ -69,9 +74,12 @@ class LearnConfig:
     updates_per_round: int = 8
     lr: float = 5e-4
     grad_clip: float = 10.0
-    gamma: float = 0.99
-    discount: str = "step"
+    gamma: float = 0.98
+    discount: str = "time"
     time_unit_s: float = 60.0
+    reward_per_ton: float = 0.01
+    penalty_per_wait_min: float = 0.0
+    penalty_per_litre: float = 0.0005
     td_lambda: float = 0.0
     double_q: bool = True
     target_update: str = "hard"
@@ -82,7 +90,7 @@ class LearnConfig:
     eps_anneal_steps: int = 50_000
     hidden: int = 64
     mixer_embed: int = 32
-    hypernet_layers: int = 2
+    hypernet_layers: int = 1
     hypernet_embed: int = 64
     agent_id: bool = False
     last_action: bool = True

@@ -165,7 +165,7 @@ class Learner:
 
     def _soft_update(self) -> None:
         tau = self.cfg.tau
-        pairs = [(self.target_agent, self.agent)]
+        pairs: list[tuple[nn.Module, nn.Module]] = [(self.target_agent, self.agent)]
         if self.mixer is not None and self.target_mixer is not None:
             pairs.append((self.target_mixer, self.mixer))
         with torch.no_grad():

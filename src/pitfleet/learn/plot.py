@@ -8,8 +8,8 @@ from pathlib import Path
 from pitfleet.errors import ConfigError
 
 
-def read_metrics(run: Path) -> dict[str, list[float]]:
-    """Columns of a run's metrics.csv as floats (empty cells skipped per column)."""
+def read_metrics(run: Path) -> dict[str, list[tuple[float, float]]]:
+    """Columns of a run's metrics.csv as (step, value) pairs (empty cells skipped per column)."""
     path = run / "metrics.csv"
     if not path.is_file():
         raise ConfigError(f"plot: {run} has no metrics.csv; give a run folder written by pitfleet train")
@@ -20,7 +20,7 @@ def read_metrics(run: Path) -> dict[str, list[float]]:
             for key, value in row.items():
                 if key != "step" and value not in ("", None):
                     columns.setdefault(key, []).append((step, float(value)))
-    return {k: v for k, v in columns.items()}  # type: ignore[misc]
+    return columns
 
 
 def plot_runs(runs: list[Path], output: Path) -> Path:

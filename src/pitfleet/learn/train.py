@@ -109,7 +109,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     torch.manual_seed(cfg.seed)
 
     def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
-        settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit)
+        settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit,
+                             reward_per_ton=cfg.reward_per_ton, penalty_per_wait_min=cfg.penalty_per_wait_min,
+                             penalty_per_litre=cfg.penalty_per_litre)
         return MineDispatchEnv(source[mine_key], settings, routers[mine_key])
 
     probe = env_for(train_sets[0], cfg.hours, None, mines)
@@ -221,9 +223,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                 checkpoint(last_path, with_buffer=True)
             _append_metrics(metrics_path, row)
             if writer is not None:
-                for key in ("return", "tons", "loss", "epsilon", "eval_tons"):
-                    if row[key] != "":
-                        writer.add_scalar(key, float(row[key]), steps)
+                for name in ("return", "tons", "loss", "epsilon", "eval_tons"):
+                    if row[name] != "":
+                        writer.add_scalar(name, float(row[name]), steps)
             if bar and task is not None:
                 loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
                 bar.update(task, completed=min(steps, cfg.steps), description=(

@@ -1,0 +1,55 @@
+"""Decision latency of a trained policy: one decision for the whole fleet (observations -> actions, masks
+applied), single thread, over --decisions decisions per fleet size; mean and p95 in milliseconds.
+
+Networks have the default sizes (weights as initialised: latency does not depend on them); observations and
+masks are those of the moderate preset's env at each fleet size. One JSON object per line.
+
+    python benchmarks/inference_latency.py [--algo qmix,vdn,dqn] [--decisions 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from _common import emit, git_revision
+
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.learn import LearnConfig, Learner, LearnedPolicy
+from pitfleet.mine import preset
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", default="qmix")
+    parser.add_argument("--decisions", type=int, default=10_000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    revision = git_revision()
+    for algo in args.algo.split(","):
+        for trucks in (5, 10, 20, 50, 100):
+            env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(trucks), EnvConfig(hours=1.0))
+            cfg = LearnConfig(algo=algo)
+            learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"))
+            checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
+                          "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
+                                     "sites": env.sites}}
+            policy = LearnedPolicy(checkpoint, f"{algo}-benchmark")
+            obs, masks = env.get_obs_array(), env.get_avail_actions()
+            policy.reset(trucks)
+            for _ in range(200):  # warm-up
+                policy.act(obs, masks)
+            times = np.empty(args.decisions)
+            for i in range(args.decisions):
+                t = time.perf_counter()
+                policy.act(obs, masks)
+                times[i] = time.perf_counter() - t
+            emit({"bench": "inference_latency", "revision": revision, "algo": algo, "trucks": trucks,
+                  "decisions": args.decisions, "mean_ms": round(1000 * float(times.mean()), 4),
+                  "p95_ms": round(1000 * float(np.percentile(times, 95)), 4)})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+"""A two-shovel toy mine where coordination matters: trucks choosing the same shovel queue for it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pitfleet.mine import CATALOGUE, DumpPoint, FleetEntry, Grid, LoadingPoint, Mine, Terrain
+from pitfleet.mine.grid import NO_TERRAIN, ROAD
+
+_ROW = "#A.....D.....B#"
+
+
+def coordination_mine(trucks: int = 2) -> Mine:
+    """Shovels A and B equidistant (6 cells of 25 m) from crusher D on one straight road, one bay each and
+    slow loading (30 s spot + 3 passes of 50 s) against a haul of about 20 s; ``trucks`` 90 t trucks.
+    Two trucks sent to one shovel make one of them wait a whole load: they must split."""
+    cols = len(_ROW)
+    kind = np.zeros((3, cols), dtype=np.int8)
+    kind[1, 1:-1] = ROAD
+    lanes = np.where(kind == ROAD, 2, 0).astype(np.int8)
+    terrain = np.where(kind == ROAD, int(Terrain.ROAD), NO_TERRAIN).astype(np.int8)
+    grid = Grid(kind, terrain, np.zeros(kind.shape), lanes, 25.0)
+    truck = CATALOGUE["class_90t"]
+    loaders = tuple(LoadingPoint(s, f"Shovel {s}", (1, _ROW.index(s)), "ore", bucket_t=31.0, pass_time_s=50.0,
+                                 spot_time_s=30.0) for s in "AB")
+    return Mine(name="coordination toy", grid=grid, loaders=loaders,
+                dumps=(DumpPoint("D", "Crusher D", (1, _ROW.index("D")), "crusher", dump_time_s=30.0, bays=2),),
+                truck_types=(truck,), fleet=(FleetEntry(truck.name, trucks),))
