@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 import torch
-from _common import emit, git_revision
 
+from _common import emit, git_revision
 from pitfleet.env import EnvConfig, MineDispatchEnv
-from pitfleet.learn import LearnConfig, Learner, LearnedPolicy
+from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
 from pitfleet.mine import preset
 
 
