@@ -92,6 +92,6 @@ def test_rescaled_fleets_run():
 
 
 def test_importing_the_simulator_does_not_import_torch():
-    code = ("import sys, pitfleet.sim, pitfleet.dispatch, pitfleet.cli; "
+    code = ("import sys, pitfleet.sim, pitfleet.dispatch, pitfleet.env, pitfleet.experiments, pitfleet.cli; "
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from pitfleet.dispatch.heuristics import candidates, expected_wait_s
 from pitfleet.errors import RouteError
@@ -76,6 +75,8 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
     Returns:
         The optimal flow plan.
     """
+    from scipy.optimize import linprog  # imported here: it costs 0.2 s, and `pitfleet simulate` rarely needs it
+
     router = router or Router(mine)
     fleet = mine.fleet_types()
     n_trucks = len(fleet) if trucks is None else trucks
