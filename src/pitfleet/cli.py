@@ -388,6 +388,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                    ("device", args.device), ("max_minutes", args.minutes)) if v is not None}
     cfg = config_from_dict(overrides, cfg, source="command line")
+    teacher = None
+    if args.teacher:
+        from pitfleet.dispatch import make_dispatcher
+
+        teacher = make_dispatcher(args.teacher)
+        if not cfg.bc_episodes:
+            cfg = config_from_dict({"bc_episodes": 32}, cfg, source="--teacher")
     if args.mine in DIFFICULTIES:
         train_sets: list[int | None] = list(parse_range(args.test_set or "1-6", name="--test-set", low=1, high=12))
         eval_sets: list[int | None] = list(cfg.eval_test_sets)
@@ -405,7 +412,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
                                    f"-seed{cfg.seed}")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
-                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine)
+                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine, teacher=teacher)
     print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
           f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")
@@ -517,6 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir exactly")
     tr.add_argument("--force", action="store_true", help="replace a run already in --run-dir")
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default cpu)")
+    tr.add_argument("--teacher", default=None, help="dispatcher to imitate first (behaviour-cloning warm start, "
+                    "bc_episodes episodes, default 32); off by default")
     tr.set_defaults(handler=cmd_train)
 
     pl = commands.add_parser("plot", help="loss, return and evaluation curves of runs, overlaid")

@@ -219,3 +219,15 @@ def test_the_coordination_toy_punishes_trucks_that_pick_the_same_shovel():
     tons = {p: np.mean([simulate(mine, make_dispatcher(p), SimConfig(hours=1, seed=s)).tons_delivered
                         for s in range(6)]) for p in ("greedy", "random", "sptf")}
     assert tons["greedy"] < tons["random"] < tons["sptf"]  # both to one shovel < a coin flip < splitting
+
+
+def test_behaviour_cloning_warm_start_fits_the_teacher(tmp_path, simple_mines):
+    from pitfleet.dispatch import make_dispatcher
+
+    mines, evals = simple_mines
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    with pytest.raises(ConfigError, match="teacher"):
+        train(replace(TINY, steps=50, bc_episodes=2), mines, tmp_path / "none", **quiet)
+    result = train(replace(TINY, steps=50, bc_episodes=3, bc_epochs=60, bc_lr=3e-3), mines, tmp_path / "bc",
+                   teacher=make_dispatcher("sptf"), **quiet)
+    assert len(result.bc_losses) == 60 and result.bc_losses[-1] < 0.6 * result.bc_losses[0]

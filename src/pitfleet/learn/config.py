@@ -53,6 +53,10 @@ class LearnConfig:
         agent_id: append a one-hot agent id to the input (off: one network serves any fleet size).
         last_action: append the truck's previous action (one-hot) to the input.
         standardise_rewards: scale rewards by a running standard deviation.
+        bc_episodes: teacher episodes for a behaviour-cloning warm start (0 = none; needs a teacher, given
+            by the caller, e.g. ``pitfleet train --teacher lp_dispatch``). They also seed the replay buffer.
+        bc_epochs: passes over the teacher episodes.
+        bc_lr: learning rate of the warm start.
         eval_every: env steps between evaluations.
         eval_seeds: seeds of the evaluation shifts.
         eval_test_sets: preset test sets evaluated (the training sets are separate: 1-6 by default).
@@ -95,6 +99,9 @@ class LearnConfig:
     agent_id: bool = False
     last_action: bool = True
     standardise_rewards: bool = False
+    bc_episodes: int = 0
+    bc_epochs: int = 30
+    bc_lr: float = 1e-3
     eval_every: int = 10_000
     eval_seeds: tuple[int, ...] = (0, 1)
     eval_test_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
@@ -127,6 +134,9 @@ class LearnConfig:
             ("hidden", self.hidden >= 1, "at least 1"),
             ("mixer_embed", self.mixer_embed >= 1, "at least 1"),
             ("hypernet_layers", self.hypernet_layers in (1, 2), "1 or 2"),
+            ("bc_episodes", self.bc_episodes >= 0, "0 or more"),
+            ("bc_epochs", self.bc_epochs >= 1, "at least 1"),
+            ("bc_lr", self.bc_lr > 0, "positive"),
             ("eval_every", self.eval_every >= 1, "at least 1"),
             ("eval_hours", self.eval_hours > 0, "positive"),
             ("device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),

@@ -41,6 +41,7 @@ class TrainResult:
     last_eval_tons: float
     wall_s: float
     losses: list[float] = field(default_factory=list)
+    bc_losses: list[float] = field(default_factory=list)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -61,7 +62,7 @@ def epsilon_at(cfg: LearnConfig, step: int) -> float:
 def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, *,
           train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None = None,
           resume: bool = False, force: bool = False, progress: bool = True, mine_spec: str = "",
-          stop_after_rounds: int | None = None,
+          stop_after_rounds: int | None = None, teacher: Any = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -76,6 +77,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         progress: show a rich progress bar.
         mine_spec: what the user named (recorded in checkpoints).
         stop_after_rounds: stop after this many rounds (tests of interruption); None to run to ``cfg.steps``.
+        teacher: a dispatcher object for the behaviour-cloning warm start (``cfg.bc_episodes`` > 0); with a
+            warm start, exploration stays at ``eps_end`` so the cloned behaviour is what gets refined.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -163,6 +166,21 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     say(f"replay: {buffer.capacity} episodes of up to {limit} steps, {buffer.megabytes:.0f} MB "
         f"(buffer_mb = {cfg.buffer_mb:g}); {n_agents} trucks, {probe.n_actions} actions, obs {probe.obs_size}, "
         f"state {probe.state_size}; device {device}")
+    bc_losses: list[float] = []
+    if cfg.bc_episodes and not resume:
+        if teacher is None:
+            raise ConfigError("bc_episodes: a warm start needs a teacher; pass --teacher NAME (e.g. lp_dispatch)")
+        from pitfleet.learn.imitation import clone, teacher_episodes
+
+        bc_sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.bc_episodes)]
+        bc_seeds = rng.integers(0, 2**31 - 1, size=cfg.bc_episodes).tolist()
+        episodes_bc, deciding_bc = teacher_episodes(teacher, lambda t: env_for(t, cfg.hours, limit, mines),
+                                                    bc_sets, bc_seeds)
+        for episode in episodes_bc:
+            buffer.insert(episode)
+        bc_losses = clone(learner, episodes_bc, deciding_bc, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, rng)
+        say(f"warm start: cloned {getattr(teacher, 'name', 'teacher')} on {len(episodes_bc)} episodes, "
+            f"cross-entropy {bc_losses[0]:.3f} -> {bc_losses[-1]:.3f}")
     writer = _tensorboard(run_dir / "tb")
 
     def checkpoint(path: Path, with_buffer: bool) -> None:
@@ -190,7 +208,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         if bar:
             bar.start()
         while steps < cfg.steps:
-            epsilon = epsilon_at(cfg, steps)
+            epsilon = cfg.eps_end if cfg.bc_episodes else epsilon_at(cfg, steps)
             seeds = rng.integers(0, 2**31 - 1, size=cfg.n_envs)
             sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.n_envs)]
             results = runner.run(seeds.tolist(), sets, epsilon, rng)
@@ -241,7 +259,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         if writer is not None:
             writer.close()
     return TrainResult(run_dir, steps, episodes, learner.updates, float(best_eval), float(last_eval),
-                       time.perf_counter() - start, losses)
+                       time.perf_counter() - start, losses, bc_losses)
 
 
 def _append_metrics(path: Path, row: dict[str, Any]) -> None:
