@@ -296,14 +296,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
     from rich.table import Table
 
     from pitfleet.dispatch import dispatcher_names, make_dispatcher
@@ -339,9 +331,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
     workers = args.workers or default_workers()
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200)
-    with Progress(TextColumn("shifts"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True),
-                  transient=True) as bar:
+    from pitfleet.progress import progress_bar
+
+    with progress_bar("shifts", transient=True) as bar:
         job = bar.add_task("evaluate", total=len(tasks))
         rows = evaluate(tasks, workers, progress=lambda done, total: bar.update(job, completed=done))
     if json_path:

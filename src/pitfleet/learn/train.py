@@ -294,17 +294,9 @@ def _tensorboard(path: Path):
 def _progress(enabled: bool):
     if not enabled:
         return None
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from pitfleet.progress import progress_bar
 
-    return Progress(TextColumn("steps"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    return progress_bar("steps")
 
 
 __all__ = ["TrainResult", "epsilon_at", "resolve_device", "train"]
