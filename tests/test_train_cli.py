@@ -64,10 +64,51 @@ def test_train_plot_and_evaluate_a_checkpoint(tiny, capsys):
     (["evaluate", "--policy", "broken.pt", "--mine", "simple"], ("broken.pt", "corrupt")),
     (["evaluate", "--policy", "absent.pt", "--mine", "simple"], ("absent.pt", "does not exist")),
     (["plot", "nowhere"], ("metrics.csv",)),
+    (["plot", "badrun"], ("not a pitfleet metrics file",)),
+    (["plot", "emptyrun"], ("no rows",)),
+    (["train", "--mine", "simple", "--config", "noseeds.toml"], ("eval_seeds",)),
+    (["train", "--mine", "simple", "--config", "latin1.toml"], ("UTF-8",)),
+    (["train", "--mine", "simple", "--teacher", "bogus"], ("--teacher", "bogus")),
+    (["evaluate", "--policy", "greedy,nearest", "--mine", "simple"], ("--policy", "repeats")),
+    (["evaluate", "--policy", "greedy", "--mine", "simple,simple"], ("--mine", "twice")),
 ])
 def test_bad_input_is_one_line_exit_2(tiny, capsys, argv, phrases):
     Path("bad.toml").write_text("learning_rate = 3\n")
     Path("broken.pt").write_bytes(b"\x00garbage")
+    Path("noseeds.toml").write_text("eval_seeds = []\n")
+    Path("latin1.toml").write_bytes("hours = 1 # caf\xe9\n".encode("latin-1"))
+    Path("badrun").mkdir()
+    Path("badrun/metrics.csv").write_text("step,loss\n10,abc\n")
+    Path("emptyrun").mkdir()
+    Path("emptyrun/metrics.csv").write_text("step,loss\n")
     code, _, err = run_main(argv, capsys)
     assert code == 2, err
     assert_one_line_error(err, *phrases)
+
+
+def test_force_never_deletes_what_a_run_did_not_write(tiny, capsys):
+    Path("mine-notes").mkdir()
+    Path("mine-notes/precious.txt").write_text("keep me")
+    code, _, err = run_main(["train", "--mine", "simple", "--config", "tiny.toml", "--run-dir", "mine-notes",
+                             "--force"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "not a pitfleet run", "precious.txt")
+    assert Path("mine-notes/precious.txt").read_text() == "keep me"
+    code, _, err = run_main(["train", "--mine", "simple", "--config", "tiny.toml", "--run-dir", ".", "--force"],
+                            capsys)
+    assert code == 2 and Path("tiny.toml").is_file()
+
+
+def test_resume_refuses_changed_settings_and_reuses_the_runs_config(tiny, capsys):
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml", "--run-dir",
+                             "r"], capsys)
+    assert code == 0, err
+    Path("wider.toml").write_text(TINY_TOML.replace("hidden = 16", "hidden = 32"))
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "wider.toml",
+                             "--run-dir", "r", "--resume"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--resume", "hidden")
+    # without --config, --resume takes the run's own config.toml; more steps may be asked for
+    code, out, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--run-dir", "r", "--resume",
+                               "--steps", "400"], capsys)
+    assert code == 0, err

@@ -305,16 +305,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from pitfleet.ranges import parse_range
 
     policies = dispatcher_names() if args.policy == "all" else [p.strip() for p in args.policy.split(",")]
+    from pitfleet.dispatch.base import canonical_name
+
+    seen: dict[str, str] = {}
     for name in policies:
-        if name.endswith(".pt"):
+        key = name if name.lower().endswith(".pt") else canonical_name(name)
+        if key in seen:
+            raise PitfleetError(f"--policy: {name} repeats {seen[key]}; list each policy once")
+        seen[key] = name
+    for name in policies:
+        if name.lower().endswith(".pt"):
             from pitfleet.learn import LearnedPolicy
 
             LearnedPolicy.load(name)  # a missing or corrupt checkpoint fails here
         else:
             make_dispatcher(name)  # unknown names fail here, before any work
-    mines = [m.strip() for m in args.mine.split(",") if m.strip()]
-    if not mines:
-        raise PitfleetError("--mine: give a preset name or a mine file")
+    mines = [m.strip() for m in args.mine.split(",")]
+    if not all(mines):
+        raise PitfleetError(f"--mine: {args.mine!r} has an empty item; give presets or mine files separated by commas")
+    if len(set(mines)) < len(mines):
+        raise PitfleetError(f"--mine: {args.mine} lists a mine twice; list each mine once")
     for spec in mines:
         resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
     test_sets = parse_range(args.test_sets, name="--test-sets", low=1, high=12)
@@ -329,7 +339,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if baseline not in policies:
         raise PitfleetError(f"--baseline: {baseline} is not among --policy {','.join(policies)}; add it there")
     tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
-    workers = args.workers or default_workers()
+    workers = min(args.workers or default_workers(), len(tasks))
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200)
     from pitfleet.progress import progress_bar
 
@@ -376,7 +386,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pitfleet.mine import DIFFICULTIES, resolve_mine
     from pitfleet.ranges import parse_range
 
-    cfg = load_config(args.config) if args.config else LearnConfig()
+    run_config = Path(args.run_dir) / "config.toml" if args.run_dir else None
+    if args.config:
+        cfg = load_config(args.config)
+    elif args.resume and run_config is not None and run_config.is_file():
+        cfg = load_config(run_config)  # resume with the run's own settings unless told otherwise
+    else:
+        cfg = LearnConfig()
     overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                    ("device", args.device), ("max_minutes", args.minutes)) if v is not None}
     cfg = config_from_dict(overrides, cfg, source="command line")
@@ -384,7 +400,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.teacher:
         from pitfleet.dispatch import make_dispatcher
 
-        teacher = make_dispatcher(args.teacher)
+        try:
+            teacher = make_dispatcher(args.teacher)
+        except PitfleetError as err:
+            raise PitfleetError(str(err).replace("--policy:", "--teacher:", 1)) from None
         if not cfg.bc_episodes:
             cfg = config_from_dict({"bc_episodes": 32}, cfg, source="--teacher")
     if args.mine in DIFFICULTIES:

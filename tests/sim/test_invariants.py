@@ -95,3 +95,11 @@ def test_importing_the_simulator_does_not_import_torch():
     code = ("import sys, pitfleet.sim, pitfleet.dispatch, pitfleet.env, pitfleet.experiments, pitfleet.cli; "
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_kpis_stay_within_the_shift_for_a_crowded_short_shift():
+    # Regression: follower delays running past the end of the shift were counted in full (utilisation < 0).
+    mine = preset("simple", 1).with_fleet_size(300)
+    result = simulate(mine, make_dispatcher("greedy"), SimConfig(hours=0.02, seed=0))
+    assert 0 <= result.truck_utilisation <= 1
+    assert result.wait_total_min <= 300 * 0.02 * 60 + 1e-6

@@ -44,6 +44,11 @@ def dispatcher_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def canonical_name(name: str) -> str:
+    """The registered name behind a name or alias (unknown names come back unchanged)."""
+    return _ALIASES.get(name, name)
+
+
 def make_dispatcher(name: str) -> Dispatcher:
     """A new dispatcher by name or alias.
 

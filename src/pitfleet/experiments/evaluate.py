@@ -65,7 +65,7 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     from pitfleet.sim import SimConfig, simulate
 
     mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
-    if task.policy.endswith(".pt"):
+    if task.policy.lower().endswith(".pt"):
         # A trained policy runs through the env, on the same seed (same world) as the dispatchers.
         cache_key = ("policy", task.policy)
         if cache_key not in _CACHE:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -114,7 +115,7 @@ class LearnConfig:
             ("algo", self.algo in ALGOS, f"one of {', '.join(ALGOS)}"),
             ("steps", self.steps >= 1, "a positive number of env steps"),
             ("max_minutes", self.max_minutes >= 0, "0 (no limit) or positive"),
-            ("hours", self.hours > 0, "positive"),
+            ("hours", 0 < self.hours <= 24 * 7, "positive and at most a week (hours)"),
             ("episode_limit", self.episode_limit >= 0, "0 (automatic) or a positive step cap"),
             ("n_envs", self.n_envs >= 1, "at least 1"),
             ("buffer_mb", self.buffer_mb > 0, "positive"),
@@ -138,7 +139,12 @@ class LearnConfig:
             ("bc_epochs", self.bc_epochs >= 1, "at least 1"),
             ("bc_lr", self.bc_lr > 0, "positive"),
             ("eval_every", self.eval_every >= 1, "at least 1"),
-            ("eval_hours", self.eval_hours > 0, "positive"),
+            ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
+            ("eval_seeds", len(self.eval_seeds) >= 1 and all(s >= 0 for s in self.eval_seeds),
+             "a non-empty list of seeds >= 0"),
+            ("eval_test_sets", all(1 <= t <= 12 for t in self.eval_test_sets), "test sets in 1..12"),
+            ("hypernet_embed", self.hypernet_embed >= 1, "at least 1"),
+            ("time_unit_s", math.isfinite(self.time_unit_s), "finite"),
             ("device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
             ("threads", self.threads >= 1, "at least 1"),
         ]
@@ -163,7 +169,8 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
             raise ConfigError(f"{source}: unknown key {key!r}{hint}")
         default = merged[key]
         if isinstance(default, tuple):
-            if not isinstance(value, list | tuple) or not all(isinstance(v, int) for v in value):
+            if not isinstance(value, list | tuple) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in value):
                 raise ConfigError(f"{source}: {key} must be a list of whole numbers, got {value!r}")
             value = tuple(value)
         elif isinstance(default, bool):
@@ -189,6 +196,10 @@ def load_config(path: str | Path, base: LearnConfig | None = None) -> LearnConfi
         values = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"--config: {path} does not exist; give the path of a TOML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"--config: {path} is not UTF-8 text; save it as UTF-8 TOML") from None
+    except IsADirectoryError:
+        raise ConfigError(f"--config: {path} is a folder; give a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"--config: {path} is not valid TOML ({err}); fix the file") from None
     return config_from_dict(values, base, source=str(path))

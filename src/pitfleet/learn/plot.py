@@ -14,12 +14,20 @@ def read_metrics(run: Path) -> dict[str, list[tuple[float, float]]]:
     if not path.is_file():
         raise ConfigError(f"plot: {run} has no metrics.csv; give a run folder written by pitfleet train")
     columns: dict[str, list[tuple[float, float]]] = {}
-    with path.open(encoding="utf-8") as f:
-        for row in csv.DictReader(f):
-            step = float(row["step"])
-            for key, value in row.items():
-                if key != "step" and value not in ("", None):
-                    columns.setdefault(key, []).append((step, float(value)))
+    try:
+        with path.open(encoding="utf-8", newline="") as f:
+            for line, row in enumerate(csv.DictReader(f), start=2):
+                if None in row or "step" not in row:
+                    raise ValueError(f"line {line} does not match the header")
+                step = float(row["step"])
+                for key, value in row.items():
+                    if key != "step" and value not in ("", None):
+                        columns.setdefault(key, []).append((step, float(value)))
+    except (ValueError, TypeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"plot: {path} is not a pitfleet metrics file ({err}); give a run folder written by "
+                          "pitfleet train") from None
+    if not columns:
+        raise ConfigError(f"plot: {path} has no rows yet; train longer or pick another run")
     return columns
 
 

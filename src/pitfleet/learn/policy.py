@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
 from pitfleet.learn.config import config_from_dict
 from pitfleet.learn.learner import agent_input_size, build_inputs
@@ -29,7 +30,11 @@ class LearnedPolicy:
         spaces = checkpoint["spaces"]
         self.obs_size, self.n_actions, self.n_agents = spaces["obs_size"], spaces["n_actions"], spaces["n_agents"]
         self.sites = spaces["sites"]
+        if not (isinstance(self.sites, list) and all(isinstance(x, str) for x in self.sites)):
+            raise TypeError("spaces.sites must be a list of site symbols")
         self.env_settings = checkpoint["env_config"]
+        if not isinstance(self.env_settings, dict):
+            raise TypeError("env_config must be a table")
         self.name = f"{self.cfg.algo}:{Path(source).name}"
         size = agent_input_size(self.cfg, self.obs_size, self.n_actions, self.n_agents)
         self.agent = AgentNetwork(size, self.cfg.hidden, self.n_actions)
@@ -44,7 +49,7 @@ class LearnedPolicy:
         data = load_checkpoint(path)
         try:
             return cls(data, str(path))
-        except (KeyError, RuntimeError, TypeError) as err:
+        except (KeyError, RuntimeError, TypeError, ValueError, PitfleetError) as err:
             raise CheckpointError(f"checkpoint: {path} is incomplete ({type(err).__name__}: {err}); "
                                   "use another checkpoint") from None
 
@@ -67,7 +72,12 @@ class LearnedPolicy:
         """An env of ``mine`` with the settings the policy was trained with (and ``hours``)."""
         settings = {k: v for k, v in self.env_settings.items() if k in EnvConfig.__dataclass_fields__}
         settings.update(hours=hours, episode_limit=None, strict=False)
-        env = MineDispatchEnv(mine, EnvConfig(**settings))
+        try:
+            config = EnvConfig(**settings)
+        except (TypeError, ValueError, PitfleetError) as err:
+            raise CheckpointError(f"checkpoint: {self.source} has unusable env settings ({one_line(str(err))}); "
+                                  "use another checkpoint") from None
+        env = MineDispatchEnv(mine, config)
         self.check_env(env)
         return env
 

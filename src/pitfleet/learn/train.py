@@ -25,6 +25,8 @@ from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 
+RUN_FILES = ("config.toml", "metrics.csv", "tb", "checkpoints")
+"""what a run folder holds; --force removes these and nothing else"""
 METRICS = ("step", "episodes", "updates", "epsilon", "return", "tons", "loss", "q_taken", "grad_norm",
            "eval_tons", "wall_s")
 
@@ -88,18 +90,33 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
-    existing = run_dir.exists() and any(run_dir.iterdir())
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"--run-dir: {run_dir} is a file; give a folder for the run")
+    existing = run_dir.is_dir() and any(run_dir.iterdir())
     if resume:
         if not last_path.is_file():
-            raise ConfigError(f"--resume: {run_dir} has no checkpoints/last.pt to resume; drop --resume")
+            raise ConfigError(f"--run-dir: {run_dir} has no checkpoints/last.pt to resume; drop --resume")
     elif existing:
+        foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_FILES)
+        if foreign:
+            # Never delete what a run did not write: --force replaces runs, not arbitrary folders.
+            raise ConfigError(f"--run-dir: {run_dir} holds files that are not a pitfleet run ({', '.join(foreign[:3])}"
+                              f"{', ...' if len(foreign) > 3 else ''}); give an empty or new folder")
         if not force:
             raise ConfigError(f"--run-dir: {run_dir} already holds a run; use --resume to continue it or --force "
                               "to replace it")
-        shutil.rmtree(run_dir)
+        for name in RUN_FILES:
+            path = run_dir / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    eval_mines = eval_mines or mines
+    if eval_mines is None:
+        eval_mines = mines
+    if not eval_mines:
+        raise ConfigError("eval_test_sets: no evaluation mine; give at least one test set to evaluate on")
     routers = {key: Router(mine) for key, mine in {**mines, **eval_mines}.items()}
     first = next(iter(mines.values()))
     n_agents = len(first.fleet_types())
@@ -147,9 +164,23 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     metrics_path = run_dir / "metrics.csv"
     if resume:
         data = load_checkpoint(last_path)
-        if data.get("spaces", {}).get("obs_size") != probe.obs_size or data.get("config", {}).get("algo") != cfg.algo:
-            raise CheckpointError(f"--resume: {last_path} was written for another mine or algorithm; "
-                                  "resume with the same --mine, --trucks and --algo")
+        saved = data.get("spaces", {})
+        for field_name in ("n_agents", "obs_size", "state_size", "n_actions", "sites"):
+            if saved.get(field_name) != spaces[field_name]:
+                raise CheckpointError(f"--resume: {last_path} was trained with {field_name} "
+                                      f"{saved.get(field_name)!r}, this mine gives {spaces[field_name]!r}; resume "
+                                      "with the same --mine and --trucks")
+        if list(data.get("mine", {}).get("train_sets", [])) != list(train_sets):
+            raise CheckpointError(f"--resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
+                                  "resume with the same --test-set")
+        old_cfg = data.get("config", {})
+        # What may change on resume: how long to go on and where to run; everything else shapes the run.
+        free = {"steps", "max_minutes", "device", "threads"}
+        changed = sorted(k for k, v in cfg.to_dict().items() if k not in free and old_cfg.get(k) != v)
+        if changed:
+            raise CheckpointError(f"--resume: {', '.join(changed)} differ from the run's config.toml "
+                                  f"({changed[0]} was {old_cfg.get(changed[0])!r}); resume with the run's settings "
+                                  "(only steps, max_minutes, device and threads may change)")
         learner.load_state_dict(data["learner"])
         buffer.load_state_dict(data["buffer"])
         rng.bit_generator.state = data["rng"]

@@ -574,8 +574,10 @@ class Engine:
                 if current < bound:
                     current = bound
                 cell_times.append(current)
-            truck.congestion_s += current - free
-            self.wait_ended_s += current - free
+            # only the part of the delay that falls inside the shift counts (KPIs are per shift)
+            delay = max(0.0, min(current, self.end_s) - min(free, self.end_s))
+            truck.congestion_s += delay
+            self.wait_ended_s += delay
         else:
             for pos in range(start, n):
                 current += times[pos]
