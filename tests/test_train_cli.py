@@ -112,3 +112,6 @@ def test_resume_refuses_changed_settings_and_reuses_the_runs_config(tiny, capsys
     code, out, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--run-dir", "r", "--resume",
                                "--steps", "400"], capsys)
     assert code == 0, err
+    assert "resuming" in out
+    rows = Path("r/metrics.csv").read_text().splitlines()
+    assert int(rows[-1].split(",")[0]) >= 400
