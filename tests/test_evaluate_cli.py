@@ -52,6 +52,7 @@ def test_paired_difference_and_ci_by_hand():
     (["--json", "rows.txt"], ("--json", ".jsonl")),
     (["--mine", "nowhere.toml"], ("nowhere.toml",)),
     (["--workers", "0"], ("--workers",)),
+    (["--trucks", "100000000"], ("--trucks", "at most")),
 ])
 def test_evaluate_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, argv, phrases):
     monkeypatch.chdir(tmp_path)
@@ -79,3 +80,11 @@ def test_evaluate_a_mine_file_and_every_dispatcher_in_simulate(tmp_path, capsys,
         code, out, err = run_main(["simulate", "--mine", quarry, "--policy", name, "--hours", "0.5"], capsys)
         assert code == 0, err
         assert f"policy {name}" in out
+
+
+def test_test_sets_are_refused_when_every_mine_is_a_file(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    quarry = str(Path(__file__).resolve().parents[1] / "examples" / "small-quarry.toml")
+    code, _, err = run_main(["evaluate", "--policy", "greedy", "--mine", quarry, "--test-sets", "1-3"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--test-sets", "presets only")

@@ -49,6 +49,11 @@ def test_train_plot_and_evaluate_a_checkpoint(tiny, capsys):
     assert code == 0, err
     rows = [json.loads(line) for line in Path("rows.jsonl").read_text().splitlines()]
     assert {r["policy"] for r in rows} == {"greedy", "runs/v/checkpoints/best.pt"}
+    # a checkpoint that does not fit one of the mines is refused before any shift runs
+    code, _, err = run_main(["evaluate", "--policy", "runs/v/checkpoints/best.pt", "--mine", "simple,moderate",
+                             "--seeds", "0", "--json", "none.jsonl"], capsys)
+    assert code == 2 and not Path("none.jsonl").exists()
+    assert_one_line_error(err, "does not fit")
     # a run is not overwritten, and resuming a finished run is allowed (nothing left to do)
     code, _, err = run_main(["train", "--mine", "simple", "--config", "tiny.toml", "--run-dir", "runs/v"], capsys)
     assert code == 2

@@ -174,7 +174,11 @@ def _positive_float(flag: str):
     return parse
 
 
-def _positive_int(flag: str, minimum: int = 1):
+MAX_TRUCKS = 2000
+"""the largest fleet --trucks accepts (the largest open-pit fleets run a few hundred trucks)"""
+
+
+def _positive_int(flag: str, minimum: int = 1, maximum: int | None = None):
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -182,6 +186,8 @@ def _positive_int(flag: str, minimum: int = 1):
             raise argparse.ArgumentTypeError(f"{flag} must be a whole number, got {text!r}") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{flag} must be at least {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"{flag} must be at most {maximum}, got {value}")
         return value
 
     return parse
@@ -326,8 +332,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if len(set(mines)) < len(mines):
         raise PitfleetError(f"--mine: {args.mine} lists a mine twice; list each mine once")
     for spec in mines:
-        resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
-    test_sets = parse_range(args.test_sets, name="--test-sets", low=1, high=12)
+        mine_obj = resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
+        for name in policies:
+            if name.lower().endswith(".pt"):  # a checkpoint that does not fit a mine fails now, not mid-run
+                from pitfleet.learn import LearnedPolicy
+
+                fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
+                LearnedPolicy.load(name).make_env(fitted, 0.1)
+    if args.test_sets is not None and not any(spec in DIFFICULTIES for spec in mines):
+        raise PitfleetError("--test-sets: applies to presets only, and every --mine here is a mine file; drop it")
+    test_sets_text = args.test_sets or "1-12"
+    test_sets = parse_range(test_sets_text, name="--test-sets", low=1, high=12)
     seeds = parse_range(args.seeds, name="--seeds", low=0)
     json_path = None
     if args.json:
@@ -352,7 +367,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         atomic_write_text(json_path, text)
     for mine in mines:
         mine_rows = [r for r in rows if r["mine"] == mine]
-        sets = f"test sets {args.test_sets}" if mine in DIFFICULTIES else "mine file"
+        sets = f"test sets {test_sets_text}" if mine in DIFFICULTIES else "mine file"
         table = Table(title=f"{mine}: {sets}, seeds {args.seeds}, {args.hours:g} h, {mine_rows[0]['trucks']} trucks "
                             f"- mean ± 95% CI over {len(mine_rows) // len(policies)} shifts")
         for column in ("policy", "tons delivered", "cycles", "wait min/cycle", "truck util", "shovel util",
@@ -491,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--policy", default="greedy", help=f"dispatcher: {', '.join(dispatcher_names())} "
                      "(default greedy; nearest is an alias)")
     sim.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
-    sim.add_argument("--trucks", type=_positive_int("--trucks"), default=None,
+    sim.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                      help="rescale the fleet to N trucks keeping its mix of types")
     sim.add_argument("--seed", type=_seed, default=0, help="seed of every random source (default 0)")
     sim.add_argument("--spawn", choices=("random", "depot"), default="random",
@@ -510,10 +525,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", required=True,
                     help=f"comma-separated dispatchers, or all: {', '.join(dispatcher_names())}")
     ev.add_argument("--mine", required=True, help="comma-separated presets or mine files")
-    ev.add_argument("--test-sets", default="1-12", help="preset test sets, e.g. 1-12 or 7-12 (default 1-12)")
+    ev.add_argument("--test-sets", default=None, help="preset test sets, e.g. 1-12 or 7-12 (default 1-12)")
     ev.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 (default 0-9)")
     ev.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
-    ev.add_argument("--trucks", type=_positive_int("--trucks"), default=None,
+    ev.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                     help="rescale every fleet to N trucks keeping its mix of types")
     ev.add_argument("--workers", type=_positive_int("--workers"), default=None,
                     help="processes (default: every CPU)")
@@ -526,7 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--algo", choices=("qmix", "vdn", "dqn"), default=None, help="learner (default qmix)")
     tr.add_argument("--mine", required=True, help=mine_help)
     tr.add_argument("--test-set", default=None, help="preset test sets to train on, a range (default 1-6)")
-    tr.add_argument("--trucks", type=_positive_int("--trucks"), default=None, help="rescale the fleet to N trucks")
+    tr.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
+                    help="rescale the fleet to N trucks")
     tr.add_argument("--steps", type=_positive_int("--steps"), default=None, help="env steps to train for")
     tr.add_argument("--minutes", type=_positive_float("--minutes"), default=None, help="wall-time budget")
     tr.add_argument("--seed", type=_seed, default=None, help="seed of the run (default 0)")
