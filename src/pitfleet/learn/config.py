@@ -37,6 +37,7 @@ class LearnConfig:
         discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP). Time
             is the default: with per-step discounting a ton delivered later costs nothing extra (steps are
             other trucks' decisions), and QMIX learned to take slow routes to dodge queue penalties.
+        sensing_radius_cells: the env's sensing radius (inf: every truck sees every site's queue).
         reward_per_ton, penalty_per_wait_min, penalty_per_litre: the env's reward weights during training
             (see docs/env.md); waiting is not penalised by default because under time discounting a wait
             already costs the tons it delays.
@@ -82,6 +83,7 @@ class LearnConfig:
     gamma: float = 0.98
     discount: str = "time"
     time_unit_s: float = 60.0
+    sensing_radius_cells: float = 20.0
     reward_per_ton: float = 0.01
     penalty_per_wait_min: float = 0.0
     penalty_per_litre: float = 0.0005
@@ -144,6 +146,7 @@ class LearnConfig:
              "a non-empty list of seeds >= 0"),
             ("eval_test_sets", all(1 <= t <= 12 for t in self.eval_test_sets), "test sets in 1..12"),
             ("hypernet_embed", self.hypernet_embed >= 1, "at least 1"),
+            ("sensing_radius_cells", self.sensing_radius_cells > 0, "positive (inf for full observation)"),
             ("time_unit_s", math.isfinite(self.time_unit_s), "finite"),
             ("device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
             ("threads", self.threads >= 1, "at least 1"),

@@ -130,6 +130,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
 
     def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
         settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit,
+                             sensing_radius_cells=cfg.sensing_radius_cells,
                              reward_per_ton=cfg.reward_per_ton, penalty_per_wait_min=cfg.penalty_per_wait_min,
                              penalty_per_litre=cfg.penalty_per_litre)
         return MineDispatchEnv(source[mine_key], settings, routers[mine_key])
@@ -217,7 +218,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     def checkpoint(path: Path, with_buffer: bool) -> None:
         data = {"config": cfg.to_dict(), "spaces": spaces, "mine": {"spec": mine_spec, "names": {
                     str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
-                "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours},
+                "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
+                               "sensing_radius_cells": cfg.sensing_radius_cells},
                 "learner": learner.state_dict(), "rng": rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
                 "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
