@@ -53,6 +53,7 @@ def test_paired_difference_and_ci_by_hand():
     (["--mine", "nowhere.toml"], ("nowhere.toml",)),
     (["--workers", "0"], ("--workers",)),
     (["--trucks", "100000000"], ("--trucks", "at most")),
+    (["--seeds", "0-99999", "--test-sets", "1-12"], ("--seeds", "shifts asked for")),
 ])
 def test_evaluate_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, argv, phrases):
     monkeypatch.chdir(tmp_path)

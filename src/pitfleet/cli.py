@@ -174,6 +174,8 @@ def _positive_float(flag: str):
     return parse
 
 
+MAX_SHIFTS = 100_000
+"""the most shifts one `pitfleet evaluate` runs (100,000 8-hour shifts take about 1.6 hours on 2 cores)"""
 MAX_TRUCKS = 2000
 """the largest fleet --trucks accepts (the largest open-pit fleets run a few hundred trucks)"""
 
@@ -319,11 +321,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if key in seen:
             raise PitfleetError(f"--policy: {name} repeats {seen[key]}; list each policy once")
         seen[key] = name
+    learned = {}
     for name in policies:
         if name.lower().endswith(".pt"):
             from pitfleet.learn import LearnedPolicy
 
-            LearnedPolicy.load(name)  # a missing or corrupt checkpoint fails here
+            learned[name] = LearnedPolicy.load(name)  # a missing or corrupt checkpoint fails here
         else:
             make_dispatcher(name)  # unknown names fail here, before any work
     mines = [m.strip() for m in args.mine.split(",")]
@@ -333,12 +336,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise PitfleetError(f"--mine: {args.mine} lists a mine twice; list each mine once")
     for spec in mines:
         mine_obj = resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
-        for name in policies:
-            if name.lower().endswith(".pt"):  # a checkpoint that does not fit a mine fails now, not mid-run
-                from pitfleet.learn import LearnedPolicy
-
-                fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
-                LearnedPolicy.load(name).make_env(fitted, 0.1)
+        fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
+        for policy in learned.values():  # a checkpoint that does not fit a mine fails now, not mid-run
+            policy.make_env(fitted, 0.1)
     if args.test_sets is not None and not any(spec in DIFFICULTIES for spec in mines):
         raise PitfleetError("--test-sets: applies to presets only, and every --mine here is a mine file; drop it")
     test_sets_text = args.test_sets or "1-12"
@@ -353,6 +353,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     baseline = args.baseline or ("greedy" if "greedy" in policies else policies[0])
     if baseline not in policies:
         raise PitfleetError(f"--baseline: {baseline} is not among --policy {','.join(policies)}; add it there")
+    shifts = len(policies) * len(seeds) * sum(len(test_sets) if m in DIFFICULTIES else 1 for m in mines)
+    if shifts > MAX_SHIFTS:  # counted before the task list is built
+        raise PitfleetError(f"--seeds: {shifts:,} shifts asked for (policies x mines x test sets x seeds), "
+                            f"more than {MAX_SHIFTS:,}; use fewer seeds or test sets, or split the run")
     tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
     workers = min(args.workers or default_workers(), len(tasks))
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200)

@@ -497,8 +497,12 @@ class Engine:
         assert truck.destination is not None
         queue = self.sites[truck.destination]
         site = queue.site
-        loaded = isinstance(site, LoadingPoint) if isinstance(site, LoadingPoint | DumpPoint) else truck.loaded
-        material = site.material if isinstance(site, LoadingPoint) else (None if not loaded else truck.material)
+        if isinstance(site, LoadingPoint):
+            loaded, material = True, site.material
+        elif isinstance(site, DumpPoint):
+            loaded, material = False, None
+        else:  # a fuel bay leaves the load as it was
+            loaded, material = truck.loaded, truck.material
         return replace(truck, node=queue.node, spawn_segment=None, loaded=loaded, material=material,
                        cell=site.cell)
 
