@@ -219,3 +219,62 @@ def test_truncation_at_the_step_cap():
     _, done, truncated, info = env.step(np.zeros(env.n_agents, dtype=int))
     assert truncated and info["episode_limit"] and not done
     assert env.get_env_info()["episode_limit"] == 5
+
+
+def test_wait_features_are_the_sptf_wait_estimate():
+    from pitfleet.dispatch.heuristics import expected_wait_s
+    from pitfleet.sim.view import SimView
+
+    env = MineDispatchEnv(preset("moderate", 2).with_fleet_size(14), EnvConfig(hours=1.0,
+                                                                             sensing_radius_cells=float("inf")))
+    names = env.obs_feature_names()
+    observer = env.observer
+    rng = np.random.default_rng(3)
+    checked = nonzero = 0
+    for _ in range(120):
+        obs = env.get_obs_array()
+        view = SimView(env.engine)
+        for i in env.deciding:
+            truck = env.engine.trucks[i]
+            times = observer.travel_times(truck)
+            for s, site in enumerate(env.sites):
+                if not np.isfinite(times[s]):
+                    continue
+                want = expected_wait_s(view, site, float(times[s]))
+                scaled = 2 * min(want / observer.time_scale_s, 1.0) - 1 if np.isfinite(want) else 1.0
+                assert obs[i, names.index(f"wait_{site}")] == pytest.approx(scaled, abs=1e-5), (site, want)
+                checked += 1
+                nonzero += want > 0
+        masks = env.get_avail_actions()
+        _, done, _, _ = env.step([int(rng.choice(np.flatnonzero(m))) for m in masks])
+        if done:
+            break
+    assert checked > 100 and nonzero > 10
+
+
+def test_suggested_actions_are_the_dispatchers_choices():
+    mine = preset("simple", 3)
+    plain = MineDispatchEnv(mine, EnvConfig(hours=0.5))
+    guided = MineDispatchEnv(mine, EnvConfig(hours=0.5), suggest=make_dispatcher("shortest_queue"))
+    assert guided.obs_size == plain.obs_size + guided.n_actions - 1
+    names = guided.obs_feature_names()
+    assert len(names) == guided.obs_size and names[-1].startswith("suggest_")
+    teacher = DispatcherPolicy(make_dispatcher("shortest_queue"))
+    teacher.reset(guided)
+    suggested = 0
+    while True:
+        obs = guided.get_obs_array()
+        hint = obs[:, plain.obs_size:]
+        assert np.array_equal(obs[:, :plain.obs_size], plain.get_obs_array())
+        actions = teacher.actions(guided)
+        for i in range(guided.n_agents):
+            if i in guided.deciding and actions[i] != NOOP:
+                assert hint[i, actions[i] - 1] == 1.0 and (hint[i] == 1.0).sum() == 1
+                suggested += 1
+            else:
+                assert (hint[i] == -1.0).all()
+        _, done, _, _ = guided.step(actions)
+        plain.step(actions)
+        if done:
+            break
+    assert suggested > 10

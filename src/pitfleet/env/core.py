@@ -24,6 +24,7 @@ from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
 from pitfleet.sim.shift import make_engine
 from pitfleet.sim.state import WAIT, Decision, SimConfig
+from pitfleet.sim.view import SimView
 
 NOOP = 0
 GRID_ACTIONS = ("stay", "north", "east", "south", "west")
@@ -36,10 +37,15 @@ class MineDispatchEnv:
         mine: a validated mine.
         config: env settings (see ``EnvConfig``).
         router: a router of this mine to reuse across episodes (its route caches survive).
+        suggest: heuristic guidance (off by default): a dispatcher object whose choice for each deciding truck
+            is appended to that truck's observation as a one-hot over the non-NOOP actions (``suggest_*``
+            features). It is reset with the shift's policy seed at every ``reset``.
     """
 
-    def __init__(self, mine: Mine, config: EnvConfig | None = None, router: Router | None = None) -> None:
+    def __init__(self, mine: Mine, config: EnvConfig | None = None, router: Router | None = None,
+                 suggest: Any = None) -> None:
         self.mine = mine
+        self.suggest = suggest
         self.config = config or EnvConfig()
         self.router = router or Router(mine)
         self.n_agents = len(mine.fleet_types())
@@ -57,9 +63,11 @@ class MineDispatchEnv:
         self._masks[:, NOOP] = 1
         self._last = (0.0, 0.0, 0.0)
         self._mask_cache: dict[tuple, np.ndarray] = {}
+        self._suggested = np.zeros(self.n_agents, dtype=np.int64)
+        self._suggest_view: SimView | None = None
         self.reset(0)
         assert self.observer is not None
-        self.obs_size: int = self.observer.obs_size
+        self.obs_size: int = self.observer.obs_size + (self.n_actions - 1 if suggest is not None else 0)
         self.state_size: int = self.observer.state_size
 
     # --- episode ---------------------------------------------------------------------------------------
@@ -77,6 +85,9 @@ class MineDispatchEnv:
             self.observer = Observer(self.engine, cfg)
         else:
             self.observer.engine = self.engine
+        if self.suggest is not None:
+            self._suggest_view = SimView(self.engine)
+            self.suggest.reset(np.random.default_rng(self.engine.policy_seed))
         self.steps = 0
         self.invalid_actions = 0
         self._last = self._totals()
@@ -150,7 +161,12 @@ class MineDispatchEnv:
     def get_obs_array(self) -> np.ndarray:
         """Every truck's observation as one (n_agents, obs_size) float32 array."""
         observer = self._observer()
-        return observer.observations(set(self._deciding), set(self._planning))
+        obs = observer.observations(set(self._deciding), set(self._planning))
+        if self.suggest is None:
+            return obs
+        hint = np.full((self.n_agents, self.n_actions), -1.0, dtype=np.float32)
+        hint[np.arange(self.n_agents), self._suggested] = 1.0
+        return np.concatenate([obs, hint[:, 1:]], axis=1)
 
     def get_obs_agent(self, agent_id: int) -> np.ndarray:
         """One truck's observation."""
@@ -196,7 +212,10 @@ class MineDispatchEnv:
 
     def obs_feature_names(self) -> list[str]:
         """Name of every observation entry."""
-        return self._observer().obs_feature_names()
+        names = self._observer().obs_feature_names()
+        if self.suggest is not None:
+            names += [f"suggest_{a.replace('/', '_')}" for a in self.action_names()[1:]]
+        return names
 
     def action_names(self) -> list[str]:
         """What each action index means."""
@@ -283,6 +302,7 @@ class MineDispatchEnv:
         self._planning = []
         if engine.done:
             self._deciding = []
+            self._suggested[:] = NOOP
             return
         for i in self._deciding:
             self._masks[i] = self._mask_for(engine.trucks[i])
@@ -290,6 +310,22 @@ class MineDispatchEnv:
             for i in engine.soon_free(self.config.decision_window_s):
                 self._planning.append(i)
                 self._masks[i] = self._mask_for(engine.after_service(engine.trucks[i]))
+        if self.suggest is not None:
+            self._suggest_actions()
+
+    def _suggest_actions(self) -> None:
+        """The guiding dispatcher's choice for every deciding truck (NOOP for the others, and for a choice
+        the mask forbids)."""
+        self._suggested[:] = NOOP
+        if not self._deciding or self._suggest_view is None:
+            return
+        for i, decision in self.suggest.decide(self._suggest_view, self._deciding).items():
+            try:
+                a = self.encode(i, decision)
+            except ValueError:  # a site the action space does not name (a fuel bay)
+                continue
+            if 0 <= a < self.n_actions and self._masks[i, a]:
+                self._suggested[i] = a
 
     def _totals(self) -> tuple[float, float, float]:
         """(tons delivered, truck-minutes waiting in queues or traffic, litres burnt) so far."""

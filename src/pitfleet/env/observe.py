@@ -8,6 +8,7 @@ step costs a few array look-ups per truck.
 
 from __future__ import annotations
 
+import heapq
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ from pitfleet.mine.grid import ROAD, Terrain
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.state import TruckState
+from pitfleet.sim.view import SimView
 
 _TRAVEL = (TruckState.TRAVEL_EMPTY, TruckState.TRAVEL_LOADED)
 _STATES = list(TruckState)
@@ -48,6 +50,9 @@ class Observer:
         self.sites = target_sites(engine)
         self.site_cells = np.array([mine.site(s).cell for s in self.sites], dtype=float)
         self.site_nodes = np.array([engine.sites[s].node for s in self.sites])
+        view = SimView(engine)
+        self.service_s = np.array([view.site(s).service_s for s in self.sites])
+        self.bays = np.array([engine.sites[s].site.bays for s in self.sites], dtype=float)
         self.rows, self.cols = mine.grid.shape
         # Travel times are scaled by the slowest finite node-to-node time of the mine (empty and loaded, every
         # truck type), so 1 means "as far as it gets here".
@@ -67,6 +72,7 @@ class Observer:
         for t, code in _TERRAIN_CODE.items():
             terrain[(grid.terrain == t) & grid.road] = code
         self._terrain = np.pad(terrain, r)
+        self._site_index = {s: i for i, s in enumerate(self.sites)}
         self._names = self._feature_names()
         self.obs_size = len(self._names)
         self.state_size = len(self._state_names())
@@ -78,7 +84,7 @@ class Observer:
         names += [f"state_{s.name.lower()}" for s in _STATES]
         names += [f"terrain_{t.name.lower()}" for t in _TERRAINS]
         for s in self.sites:
-            names += [f"travel_time_{s}", f"seen_{s}", f"queue_{s}", f"inbound_{s}"]
+            names += [f"travel_time_{s}", f"seen_{s}", f"queue_{s}", f"inbound_{s}", f"busy_{s}", f"wait_{s}"]
         names += ["target_travel_time", "target_queue"]
         r = self.config.patch_radius
         for channel in ("terrain", "impassable", "trucks"):
@@ -139,6 +145,51 @@ class Observer:
                 inbound[index[t.destination]] += 1
         return queue, busy, inbound, broken
 
+    def bay_free_times(self, queue: np.ndarray, busy: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per site: (arrival times of the trucks ahead, earliest free bay after the first k of them are served).
+
+        The same first-come-first-served replay as the ``sptf`` dispatcher's wait estimate: trucks in service
+        free their bay after half a nominal service on average, queued trucks go next, then inbound trucks in
+        ETA order. A truck arriving at time ``a`` waits ``free[k] - a`` where ``k`` trucks ahead arrive before it.
+        """
+        engine = self.engine
+        now = engine.now
+        etas: list[list[float]] = [[] for _ in self.sites]
+        index = self._site_index
+        for t in engine.trucks:
+            i = index.get(t.destination) if t.destination else None
+            if i is not None and t.state in _TRAVEL:
+                etas[i].append(t.eta_s)
+        out = []
+        for i, service in enumerate(self.service_s):
+            bays = int(self.bays[i])
+            in_service = min(int(busy[i]), bays)
+            free = [now + 0.5 * service] * in_service + [now] * (bays - in_service)
+            heapq.heapify(free)
+            ahead = np.concatenate([np.full(int(queue[i]), now), np.sort(np.asarray(etas[i], dtype=float))])
+            earliest = np.empty(ahead.size + 1)
+            earliest[0] = free[0]
+            for k, t in enumerate(ahead):
+                start = max(heapq.heappop(free), t)
+                heapq.heappush(free, start + service)
+                earliest[k + 1] = free[0]
+            out.append((ahead, earliest))
+        return out
+
+    def expected_waits(self, times: np.ndarray, queue: np.ndarray, busy: np.ndarray,
+                       broken: np.ndarray) -> np.ndarray:
+        """Expected queueing time (s) of each truck at each site if it drove there now; inf at broken sites."""
+        now = self.engine.now
+        waits = np.zeros_like(times)
+        for i, (ahead, earliest) in enumerate(self.bay_free_times(queue, busy)):
+            arrival = now + times[:, i]
+            queued = int(queue[i])  # already waiting: ahead of this truck even if it is at the site now
+            k = queued + np.searchsorted(ahead[queued:], arrival, side="left")
+            waits[:, i] = np.maximum(0.0, earliest[k] - arrival)
+        waits[:, broken.astype(bool)] = math.inf
+        waits[~np.isfinite(times)] = math.inf
+        return waits
+
     # --- observations ----------------------------------------------------------------------------------
     def observations(self, deciding: set[int], planning: set[int]) -> np.ndarray:
         """Every truck's observation, (n_trucks, obs_size) float32 in [-1, 1]."""
@@ -148,7 +199,7 @@ class Observer:
         n_states, n_terrain = len(_STATES), len(_TERRAINS)
         out = np.full((n, self.obs_size), -1.0, dtype=np.float32)
         rows = np.arange(n)
-        queue, _busy, inbound, _broken = self.site_counts()
+        queue, busy, inbound, broken = self.site_counts()
         queue_f = np.minimum(queue / _QUEUE_SCALE, 1.0) * 2 - 1
         inbound_f = np.minimum(inbound / _QUEUE_SCALE, 1.0) * 2 - 1
         positions = np.array([engine.position(t) for t in trucks], dtype=np.int64).reshape(n, 2)
@@ -176,14 +227,18 @@ class Observer:
         times = np.stack([self.travel_times(t) for t in trucks]) if n else np.zeros((0, n_sites))
         seen = np.hypot(self.site_cells[None, :, 0] - pr[:, None],
                         self.site_cells[None, :, 1] - pc[:, None]) <= self.config.sensing_radius_cells
-        block = out[:, j:j + 4 * n_sites].reshape(n, n_sites, 4)
+        busy_f = busy / self.bays * 2 - 1
+        waits = self._scaled_time(self.expected_waits(times, queue, busy, broken)) if n else times
+        block = out[:, j:j + 6 * n_sites].reshape(n, n_sites, 6)
         block[:, :, 0] = self._scaled_time(times)
         block[:, :, 1] = np.where(seen, 1.0, -1.0)
         block[:, :, 2] = np.where(seen, queue_f[None, :], -1.0)
         block[:, :, 3] = np.where(seen, inbound_f[None, :], -1.0)
-        out[:, j:j + 4 * n_sites] = block.reshape(n, -1)
-        j += 4 * n_sites
-        site_index = {s: i for i, s in enumerate(self.sites)}
+        block[:, :, 4] = np.where(seen, busy_f[None, :], -1.0)
+        block[:, :, 5] = np.where(seen, waits, -1.0)
+        out[:, j:j + 6 * n_sites] = block.reshape(n, -1)
+        j += 6 * n_sites
+        site_index = self._site_index
         for i, truck in enumerate(trucks):
             target = site_index.get(truck.destination) if truck.destination else None
             if target is not None:
