@@ -74,6 +74,7 @@ def test_train_plot_and_evaluate_a_checkpoint(tiny, capsys):
     (["train", "--mine", "simple", "--config", "noseeds.toml"], ("eval_seeds",)),
     (["train", "--mine", "simple", "--config", "latin1.toml"], ("UTF-8",)),
     (["train", "--mine", "simple", "--teacher", "bogus"], ("--teacher", "bogus")),
+    (["train", "--mine", "simple", "--suggest", "bogus"], ("--suggest", "bogus")),
     (["evaluate", "--policy", "greedy,nearest", "--mine", "simple"], ("--policy", "repeats")),
     (["evaluate", "--policy", "greedy", "--mine", "simple,simple"], ("--mine", "twice")),
 ])

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -327,6 +329,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             from pitfleet.learn import LearnedPolicy
 
             learned[name] = LearnedPolicy.load(name)  # a missing or corrupt checkpoint fails here
+            if learned[name].suggest:
+                try:
+                    make_dispatcher(learned[name].suggest)
+                except PitfleetError:
+                    raise PitfleetError(f"--policy: {name} reads suggestions of an unknown dispatcher "
+                                        f"{learned[name].suggest!r}; retrain it or use another checkpoint") from None
         else:
             make_dispatcher(name)  # unknown names fail here, before any work
     mines = [m.strip() for m in args.mine.split(",")]
@@ -338,7 +346,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         mine_obj = resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
         fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
         for policy in learned.values():  # a checkpoint that does not fit a mine fails now, not mid-run
-            policy.make_env(fitted, 0.1)
+            policy.make_env(fitted, 0.1, make_dispatcher(policy.suggest) if policy.suggest else None)
     if args.test_sets is not None and not any(spec in DIFFICULTIES for spec in mines):
         raise PitfleetError("--test-sets: applies to presets only, and every --mine here is a mine file; drop it")
     test_sets_text = args.test_sets or "1-12"
@@ -425,6 +433,18 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise PitfleetError(str(err).replace("--policy:", "--teacher:", 1)) from None
         if not cfg.bc_episodes:
             cfg = config_from_dict({"bc_episodes": 32}, cfg, source="--teacher")
+    if args.suggest:
+        cfg = config_from_dict({"suggest": args.suggest}, cfg, source="--suggest")
+    make_suggester: Callable[[], Any] | None = None
+    if cfg.suggest:
+        from pitfleet.dispatch import make_dispatcher
+
+        name = cfg.suggest
+        try:
+            make_dispatcher(name)
+        except PitfleetError as err:
+            raise PitfleetError(str(err).replace("--policy:", "--suggest:", 1)) from None
+        make_suggester = functools.partial(make_dispatcher, name)
     if args.mine in DIFFICULTIES:
         train_sets: list[int | None] = list(parse_range(args.test_set or "1-6", name="--test-set", low=1, high=12))
         eval_sets: list[int | None] = list(cfg.eval_test_sets)
@@ -442,7 +462,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
                                    f"-seed{cfg.seed}")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
-                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine, teacher=teacher)
+                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine, teacher=teacher,
+                   make_suggester=make_suggester)
     print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
           f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")
@@ -557,6 +578,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default cpu)")
     tr.add_argument("--teacher", default=None, help="dispatcher to imitate first (behaviour-cloning warm start, "
                     "bc_episodes episodes, default 32); off by default")
+    tr.add_argument("--suggest", default=None, help="dispatcher whose suggested action each truck sees in its "
+                    "observation (heuristic guidance); off by default")
     tr.set_defaults(handler=cmd_train)
 
     pl = commands.add_parser("plot", help="loss, return and evaluation curves of runs, overlaid")

@@ -231,3 +231,57 @@ def test_behaviour_cloning_warm_start_fits_the_teacher(tmp_path, simple_mines):
     result = train(replace(TINY, steps=50, bc_episodes=3, bc_epochs=60, bc_lr=3e-3), mines, tmp_path / "bc",
                    teacher=make_dispatcher("sptf"), **quiet)
     assert len(result.bc_losses) == 60 and result.bc_losses[-1] < 0.6 * result.bc_losses[0]
+
+
+def test_suggestions_in_the_observation_train_and_evaluate(tmp_path, simple_mines):
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.experiments.evaluate import EvalTask, run_task
+
+    mines, evals = simple_mines
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    with pytest.raises(ConfigError, match="suggest"):
+        train(replace(TINY, steps=50, suggest="sptf"), mines, tmp_path / "none", **quiet)
+    train(replace(TINY, steps=100, suggest="sptf"), mines, tmp_path / "s",
+          make_suggester=lambda: make_dispatcher("sptf"), **quiet)
+    path = tmp_path / "s" / "checkpoints" / "best.pt"
+    policy = LearnedPolicy.load(path)
+    from pitfleet.env import MineDispatchEnv
+
+    plain = MineDispatchEnv(preset("simple", 8))
+    assert policy.suggest == "sptf" and policy.obs_size == plain.obs_size + policy.n_actions - 1
+    with pytest.raises(CheckpointError, match="sptf"):
+        policy.make_env(preset("simple", 8), hours=0.3)
+    env = policy.make_env(preset("simple", 8), hours=0.3, suggester=make_dispatcher("sptf"))
+    assert env.obs_feature_names()[-1].startswith("suggest_")
+    row = run_task(EvalTask(policy=str(path), mine="simple", test_set=8, seed=0, hours=0.3, trucks=None))
+    assert row["tons_delivered"] >= 0
+
+
+def test_windows_cover_episode_steps_and_keep_burn_in_out_of_the_loss():
+    rng = np.random.default_rng(0)
+    buffer = EpisodeBuffer(1, 30, 3, 4, 5, 6, rng)
+    episodes = [fake_episode(steps, seed=steps) for steps in (25, 12)]
+    for episode in episodes:
+        buffer.insert(episode)
+    batch = buffer.sample(64, window=6, burn_in=3)
+    assert batch["obs"].shape == (64, 10, 3, 4) and batch["actions"].shape == (64, 9, 3)
+    assert batch["filled"][:, :3].sum() < batch["filled"][:, 3:].sum()
+    for b in range(64):
+        steps = np.flatnonzero(batch["filled"][b])
+        assert 1 <= len(steps) <= 6 and np.all(np.diff(steps) == 1)
+        # the window's real steps are a contiguous piece of one stored episode, with its next observation
+        source = [e for e in episodes if any(np.array_equal(batch["obs"][b, steps[0]], o) for o in e.obs)]
+        assert source, "window does not come from a stored episode"
+        e = source[0]
+        t0 = next(t for t in range(len(e.actions)) if np.array_equal(e.obs[t], batch["obs"][b, steps[0]]))
+        for k, s in enumerate(steps):
+            assert np.array_equal(batch["actions"][b, s], e.actions[t0 + k])
+            assert np.array_equal(batch["obs"][b, s + 1], e.obs[t0 + k + 1])
+        first = t0 - steps[0]
+        want_last = e.actions[first - 1] if first > 0 else np.full(3, -1)
+        assert np.array_equal(batch["last0"][b], want_last)
+    learner = Learner(replace(TINY, algo="qmix"), 3, 4, 5, 6, torch.device("cpu"))
+    loss, _ = learner.loss(batch)
+    garbage = {k: v.copy() for k, v in batch.items()}
+    garbage["rewards"][batch["filled"] == 0] = 1e6  # burn-in and after-window rewards never enter the loss
+    assert torch.isclose(loss, learner.loss(garbage)[0])

@@ -73,7 +73,8 @@ def run_task(task: EvalTask) -> dict[str, Any]:
 
             _CACHE[cache_key] = LearnedPolicy.load(task.policy)
         policy = _CACHE[cache_key]
-        result = policy.run_episode(policy.make_env(mine, task.hours), task.seed)
+        suggester = make_dispatcher(policy.suggest) if policy.suggest else None
+        result = policy.run_episode(policy.make_env(mine, task.hours, suggester), task.seed)
     else:
         result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,

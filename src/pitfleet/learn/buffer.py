@@ -76,15 +76,47 @@ class EpisodeBuffer:
         self.next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch: int) -> dict[str, np.ndarray]:
-        """``batch`` stored episodes (with replacement if fewer are stored), cut to their longest length."""
+    def sample(self, batch: int, window: int = 0, burn_in: int = 0) -> dict[str, np.ndarray]:
+        """``batch`` stored episodes (with replacement if fewer are stored), or windows of them.
+
+        Args:
+            batch: episodes (or windows) per batch.
+            window: 0 for whole episodes, cut to their longest length; else a window of this many steps
+                starting at a uniformly drawn step of each episode (running past the end reads padding).
+            burn_in: steps before a window's start included to warm up the recurrent state; their
+                ``filled`` is 0, so they never enter the loss.
+
+        Returns:
+            Arrays by name (``obs``, ``state``, ``avail`` with one more step than the others), plus ``last0``:
+            each truck's action just before the first step (-1 at an episode's start).
+        """
         index = self.rng.choice(self.size, size=batch, replace=self.size < batch)
-        steps = int(self.lengths[index].max())
+        if window <= 0:
+            steps = int(self.lengths[index].max())
+            return {
+                "obs": self.obs[index, :steps + 1], "state": self.state[index, :steps + 1],
+                "avail": self.avail[index, :steps + 1], "actions": self.actions[index, :steps],
+                "rewards": self.rewards[index, :steps], "terminated": self.terminated[index, :steps],
+                "filled": self.filled[index, :steps], "dt": self.dt[index, :steps],
+                "last0": np.full((batch, self.actions.shape[2]), -1, dtype=np.int64),
+            }
+        lengths = self.lengths[index]
+        start = (self.rng.random(batch) * lengths).astype(np.int64)  # first step that enters the loss
+        first = np.maximum(start - burn_in, 0)
+        span = burn_in + window
+        steps = first[:, None] + np.arange(span)[None, :]  # (B, span)
+        real = steps < self.max_steps
+        clipped = np.minimum(steps, self.max_steps - 1)
+        rows = index[:, None]
+        after = np.minimum(first[:, None] + np.arange(span + 1)[None, :], self.max_steps)  # T+1 entries
+        in_window = (steps >= start[:, None]) & (steps < start[:, None] + window)
+        filled = self.filled[rows, clipped] * real * in_window
+        last0 = np.where(first[:, None] > 0, self.actions[index, np.maximum(first - 1, 0)], -1)
         return {
-            "obs": self.obs[index, :steps + 1], "state": self.state[index, :steps + 1],
-            "avail": self.avail[index, :steps + 1], "actions": self.actions[index, :steps],
-            "rewards": self.rewards[index, :steps], "terminated": self.terminated[index, :steps],
-            "filled": self.filled[index, :steps], "dt": self.dt[index, :steps],
+            "obs": self.obs[rows, after], "state": self.state[rows, after], "avail": self.avail[rows, after],
+            "actions": self.actions[rows, clipped] * real[..., None], "rewards": self.rewards[rows, clipped] * real,
+            "terminated": self.terminated[rows, clipped] * real, "filled": filled.astype(np.float32),
+            "dt": self.dt[rows, clipped] * real, "last0": last0.astype(np.int64),
         }
 
     def state_dict(self) -> dict:

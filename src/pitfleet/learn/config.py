@@ -29,7 +29,11 @@ class LearnConfig:
         episode_limit: step cap of a training episode; 0 = twice the longest of a few random shifts.
         n_envs: environments run side by side in one process, their agent forward pass batched.
         buffer_mb: replay capacity in megabytes (whole episodes, padded).
-        batch_size: episodes per update.
+        batch_size: episodes (or windows of them) per update.
+        window: train on windows of this many steps drawn from stored episodes (0: whole episodes). A 2-hour
+            episode at 10 trucks is about 380 steps, so whole episodes make each update several times dearer
+            and leave few updates per env step; windows give many more updates in the same wall time.
+        burn_in: steps before a window run through the GRU, outside the loss, to warm its state up.
         updates_per_round: gradient updates after each round of ``n_envs`` episodes.
         lr: Adam learning rate.
         grad_clip: gradient-norm clip.
@@ -58,6 +62,10 @@ class LearnConfig:
         bc_episodes: teacher episodes for a behaviour-cloning warm start (0 = none; needs a teacher, given
             by the caller, e.g. ``pitfleet train --teacher lp_dispatch``). They also seed the replay buffer.
         bc_epochs: passes over the teacher episodes.
+        suggest: heuristic guidance in the observation (off by default, as in the paper): the name of a
+            dispatcher whose choice for each deciding truck is appended to its observation; the caller makes
+            the dispatcher (``train(..., make_suggester=...)``; ``pitfleet train --suggest NAME``), and a
+            checkpoint records the name so evaluation builds the same one.
         bc_lr: learning rate of the warm start.
         eval_every: env steps between evaluations.
         eval_seeds: seeds of the evaluation shifts.
@@ -77,7 +85,9 @@ class LearnConfig:
     n_envs: int = 8
     buffer_mb: float = 512.0
     batch_size: int = 32
-    updates_per_round: int = 8
+    window: int = 64
+    burn_in: int = 16
+    updates_per_round: int = 16
     lr: float = 5e-4
     grad_clip: float = 10.0
     gamma: float = 0.98
@@ -105,7 +115,8 @@ class LearnConfig:
     bc_episodes: int = 0
     bc_epochs: int = 30
     bc_lr: float = 1e-3
-    eval_every: int = 10_000
+    suggest: str = ""
+    eval_every: int = 25_000
     eval_seeds: tuple[int, ...] = (0, 1)
     eval_test_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
     eval_hours: float = 8.0
@@ -122,6 +133,8 @@ class LearnConfig:
             ("n_envs", self.n_envs >= 1, "at least 1"),
             ("buffer_mb", self.buffer_mb > 0, "positive"),
             ("batch_size", self.batch_size >= 1, "at least 1"),
+            ("window", self.window >= 0, "0 (whole episodes) or a number of steps"),
+            ("burn_in", self.burn_in >= 0, "0 or more steps"),
             ("updates_per_round", self.updates_per_round >= 0, "0 or more"),
             ("lr", self.lr > 0, "positive"),
             ("grad_clip", self.grad_clip > 0, "positive"),

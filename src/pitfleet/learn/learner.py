@@ -71,11 +71,17 @@ class Learner:
         self.reward_count, self.reward_mean, self.reward_m2 = 0, 0.0, 0.0
 
     # --- the update ------------------------------------------------------------------------------------
-    def q_values(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Q of every action at every step: obs (B, T+1, n, obs), actions (B, T, n) -> (B, T+1, n, A)."""
+    def q_values(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
+                 last0: torch.Tensor | None = None) -> torch.Tensor:
+        """Q of every action at every step: obs (B, T+1, n, obs), actions (B, T, n) -> (B, T+1, n, A).
+
+        ``last0`` (B, n): each truck's action before the first step (-1 or None at an episode's start).
+        """
         batch, t1, n, _ = obs.shape
         last = torch.full((batch, t1, n), -1, dtype=torch.long, device=obs.device)
         last[:, 1:] = actions
+        if last0 is not None:
+            last[:, 0] = last0
         inputs = build_inputs(self.cfg, obs, last, self.n_actions)  # (B, T+1, n, in)
         inputs = inputs.permute(1, 0, 2, 3).reshape(t1, batch * n, -1)
         q = network.unroll(inputs, network.initial_state(batch * n, obs.device))
@@ -104,14 +110,15 @@ class Learner:
         terminated = torch.as_tensor(batch["terminated"], device=dev)
         filled = torch.as_tensor(batch["filled"], device=dev)
         dt = torch.as_tensor(batch["dt"], device=dev)
+        last0 = torch.as_tensor(batch["last0"], device=dev) if "last0" in batch else None
         # Padding rows have no legal action; give them NOOP so maxima stay finite (they never enter the loss).
         avail = avail.clone()
         avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
 
-        q = self.q_values(self.agent, obs, actions)
+        q = self.q_values(self.agent, obs, actions, last0)
         chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
         with torch.no_grad():
-            target_q = self.q_values(self.target_agent, obs, actions)[:, 1:]
+            target_q = self.q_values(self.target_agent, obs, actions, last0)[:, 1:]
             if cfg.double_q:
                 best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
                 next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)

@@ -35,6 +35,8 @@ class LearnedPolicy:
         self.env_settings = checkpoint["env_config"]
         if not isinstance(self.env_settings, dict):
             raise TypeError("env_config must be a table")
+        self.suggest: str = str(self.env_settings.get("suggest", "") or "")
+        """the dispatcher whose suggestions the policy was trained to read (empty: none)"""
         self.name = f"{self.cfg.algo}:{Path(source).name}"
         size = agent_input_size(self.cfg, self.obs_size, self.n_actions, self.n_agents)
         self.agent = AgentNetwork(size, self.cfg.hidden, self.n_actions)
@@ -68,8 +70,18 @@ class LearnedPolicy:
             raise CheckpointError(f"checkpoint: {self.source} does not fit mine {env.mine.name}: "
                                   f"{'; '.join(problems)}; evaluate it on a mine like the one it was trained on")
 
-    def make_env(self, mine, hours: float) -> MineDispatchEnv:
-        """An env of ``mine`` with the settings the policy was trained with (and ``hours``)."""
+    def make_env(self, mine, hours: float, suggester: Any = None) -> MineDispatchEnv:
+        """An env of ``mine`` with the settings the policy was trained with (and ``hours``).
+
+        Args:
+            mine: the mine to dispatch.
+            hours: shift length.
+            suggester: a new dispatcher named by ``self.suggest`` when the policy was trained with heuristic
+                guidance in its observation (the caller makes it: ``learn`` does not import ``dispatch``).
+        """
+        if self.suggest and suggester is None:
+            raise CheckpointError(f"checkpoint: {self.source} reads {self.suggest!r} suggestions; pass that "
+                                  "dispatcher to make_env")
         settings = {k: v for k, v in self.env_settings.items() if k in EnvConfig.__dataclass_fields__}
         settings.update(hours=hours, episode_limit=None, strict=False)
         try:
@@ -77,7 +89,7 @@ class LearnedPolicy:
         except (TypeError, ValueError, PitfleetError) as err:
             raise CheckpointError(f"checkpoint: {self.source} has unusable env settings ({one_line(str(err))}); "
                                   "use another checkpoint") from None
-        env = MineDispatchEnv(mine, config)
+        env = MineDispatchEnv(mine, config, suggest=suggester if self.suggest else None)
         self.check_env(env)
         return env
 

@@ -65,6 +65,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
           train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None = None,
           resume: bool = False, force: bool = False, progress: bool = True, mine_spec: str = "",
           stop_after_rounds: int | None = None, teacher: Any = None,
+          make_suggester: Callable[[], Any] | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -81,6 +82,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         stop_after_rounds: stop after this many rounds (tests of interruption); None to run to ``cfg.steps``.
         teacher: a dispatcher object for the behaviour-cloning warm start (``cfg.bc_episodes`` > 0); with a
             warm start, exploration stays at ``eps_end`` so the cloned behaviour is what gets refined.
+        make_suggester: makes a new dispatcher named ``cfg.suggest`` (one per env), when that is set.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -125,6 +127,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             raise ConfigError(f"mine: {mine.name} has {len(mine.fleet_types())} trucks, the others {n_agents}; "
                               "use --trucks to give every mine one fleet size")
 
+    if cfg.suggest and make_suggester is None:
+        raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
+                          "(the CLI does this for --suggest NAME)")
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
 
@@ -133,7 +138,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                              sensing_radius_cells=cfg.sensing_radius_cells,
                              reward_per_ton=cfg.reward_per_ton, penalty_per_wait_min=cfg.penalty_per_wait_min,
                              penalty_per_litre=cfg.penalty_per_litre)
-        return MineDispatchEnv(source[mine_key], settings, routers[mine_key])
+        suggester = make_suggester() if cfg.suggest and make_suggester is not None else None
+        return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
 
     probe = env_for(train_sets[0], cfg.hours, None, mines)
     spaces = {"n_agents": probe.n_agents, "obs_size": probe.obs_size, "state_size": probe.state_size,
@@ -219,7 +225,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         data = {"config": cfg.to_dict(), "spaces": spaces, "mine": {"spec": mine_spec, "names": {
                     str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
                 "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
-                               "sensing_radius_cells": cfg.sensing_radius_cells},
+                               "sensing_radius_cells": cfg.sensing_radius_cells, "suggest": cfg.suggest},
                 "learner": learner.state_dict(), "rng": rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
                 "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
@@ -252,7 +258,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             rounds += 1
             stats: dict[str, float] = {}
             for _ in range(cfg.updates_per_round):
-                stats = learner.update(buffer.sample(cfg.batch_size))
+                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in))
                 losses.append(stats["loss"])
             row: dict[str, Any] = {
                 "step": steps, "episodes": episodes, "updates": learner.updates, "epsilon": round(epsilon, 4),
