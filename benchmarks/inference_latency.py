@@ -4,7 +4,10 @@ applied), single thread, over --decisions decisions per fleet size; mean and p95
 Networks have the default sizes (weights as initialised: latency does not depend on them); observations and
 masks are those of the moderate preset's env at each fleet size. One JSON object per line.
 
-    python benchmarks/inference_latency.py [--algo qmix,vdn,dqn] [--decisions 10000]
+    python benchmarks/inference_latency.py [--algo qmix,vdn,dqn,qmix_gmm] [--decisions 10000]
+
+For ``qmix_gmm`` the time includes the GMM posterior and its embedding (the mixture as first fitted on the
+env's own observations).
 """
 
 from __future__ import annotations
@@ -21,6 +24,26 @@ from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
 from pitfleet.mine import preset
 
 
+def fit_on_env(learner: Learner, env: MineDispatchEnv, cfg: LearnConfig, steps: int = 300) -> None:
+    """Fit the learner's GMM on observations of a random-policy stretch of the env (then reset it)."""
+    from pitfleet.learn.gmm import GMMSettings, fit_gmm
+
+    rng = np.random.default_rng(0)
+    encoder = learner.agent.encoder
+    rows = []
+    for _ in range(steps):
+        rows.append(env.get_obs_array()[:, encoder.features.numpy()])
+        masks = env.get_avail_actions()
+        _, done, _, _ = env.step([int(rng.choice(np.flatnonzero(m))) for m in masks])
+        if done:
+            break
+    params = fit_gmm(np.concatenate(rows), GMMSettings(k=cfg.gmm_k, covariance_type=cfg.gmm_covariance,
+                                                       reg_covar=cfg.gmm_reg))
+    encoder.load_params(params)
+    learner.target_agent.encoder.load_params(params)
+    env.reset(0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="qmix")
@@ -32,10 +55,13 @@ def main() -> None:
         for trucks in (5, 10, 20, 50, 100):
             env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(trucks), EnvConfig(hours=1.0))
             cfg = LearnConfig(algo=algo)
-            learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"))
+            learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
+                              env.obs_feature_names())
+            if cfg.algo == "qmix_gmm":
+                fit_on_env(learner, env, cfg)
             checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
                           "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
-                                     "sites": env.sites}}
+                                     "sites": env.sites, "obs_features": env.obs_feature_names()}}
             policy = LearnedPolicy(checkpoint, f"{algo}-benchmark")
             obs, masks = env.get_obs_array(), env.get_avail_actions()
             policy.reset(trucks)

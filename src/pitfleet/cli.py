@@ -479,6 +479,160 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gmm_checkpoint(run: str, which: str) -> Path:
+    path = Path(run)
+    if path.suffix == ".pt":
+        return path
+    ckpt = path / "checkpoints" / f"{which}.pt"
+    if not ckpt.is_file():
+        raise PitfleetError(f"gmm inspect: {ckpt} does not exist; give a qmix_gmm run folder (with checkpoints/)")
+    return ckpt
+
+
+def cmd_gmm_inspect(args: argparse.Namespace) -> int:
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from pitfleet.learn import LearnedPolicy
+    from pitfleet.learn.checkpoint import load_checkpoint
+    from pitfleet.learn.gmm import GMMParams
+    from pitfleet.learn.gmm_report import build_report, collect, plot_report
+    from pitfleet.mine import DIFFICULTIES, resolve_mine
+
+    path = _gmm_checkpoint(args.run, args.checkpoint)
+    data = load_checkpoint(path)
+    policy = LearnedPolicy.load(path)
+    if policy.cfg.algo != "qmix_gmm":
+        raise PitfleetError(f"gmm inspect: {path} is a {policy.cfg.algo} checkpoint; give a qmix_gmm run")
+    gmm_state = data.get("gmm") or {}
+    if gmm_state.get("params") is None:
+        raise PitfleetError(f"gmm inspect: {path} was saved before the first GMM fit; train longer (gmm_fit_after "
+                            f"= {policy.cfg.gmm_fit_after} truck observations)")
+    params = GMMParams.from_dict(gmm_state["params"])
+    spec = args.mine or data.get("mine", {}).get("spec") or ""
+    if not spec:
+        raise PitfleetError("--mine: the checkpoint does not name its mine; give --mine")
+    mine = resolve_mine(spec, args.test_set if spec in DIFFICULTIES else None)
+    trucks = args.trucks or policy.n_agents
+    mine = mine.with_fleet_size(trucks)
+    suggester = None
+    if policy.suggest:
+        from pitfleet.dispatch import make_dispatcher
+
+        suggester = make_dispatcher(policy.suggest)
+    env = policy.make_env(mine, args.hours, suggester)
+    x, phase = collect(policy, env, args.seed)
+    report = build_report(policy, params, x, phase)
+    table = Table(title=f"GMM components of {path} on {mine.name}, seed {args.seed} ({len(report.truth):,} truck "
+                        "observations)")
+    # one column per component: K is small, the feature list is not
+    table.add_column("component")
+    for k in range(params.k):
+        table.add_column(str(k), justify="right")
+    table.add_row("phase label", *report.labels)
+    table.add_row("weight", *(f"{w:.3f}" for w in params.weights))
+    for f, name in enumerate(report.features):
+        table.add_row(f"mean {name}", *(f"{params.means[k, f]:+.2f}" for k in range(params.k)))
+    console = Console()
+    console.print(table)
+    shares = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report.phase_share.items())
+    print(f"label agreement with the simulator's truck states: {100 * report.agreement:.1f}% "
+          f"(chance {100 * report.chance:.1f}%; phases: {shares})")
+    out = _output_path(args.output, ".png", "-o") if args.output else (
+        Path(args.run) / "gmm.png" if Path(args.run).is_dir() else path.with_suffix(".gmm.png"))
+    names = plot_report(report, out)
+    print(f"wrote {out} ({names[0]} x {names[1]})")
+    if args.json:
+        target = _output_path(args.json, ".json", "--json")
+        summary = {"checkpoint": str(path), "mine": mine.name, "seed": args.seed, **report.to_dict()}
+        from pitfleet.mine.files import atomic_write_text
+
+        atomic_write_text(target, json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {target}")
+    return 0
+
+
+def cmd_gmm_sweep(args: argparse.Namespace) -> int:
+    from pitfleet.learn import LearnConfig, load_config, train
+    from pitfleet.learn.config import config_from_dict
+    from pitfleet.learn.plot import plot_runs, read_metrics
+    from pitfleet.mine import DIFFICULTIES, resolve_mine
+    from pitfleet.ranges import parse_range
+
+    try:
+        ks = sorted({int(k) for k in args.k.split(",")})
+    except ValueError:
+        raise PitfleetError(f"--k: {args.k!r} is not a comma-separated list of whole numbers; e.g. --k 3,4,5") from None
+    if not ks or ks[0] < 1 or ks[-1] > 64:
+        raise PitfleetError(f"--k: component counts must be 1..64, got {args.k}")
+    seeds = list(parse_range(args.seeds, name="--seeds", low=0, high=2**31 - 1))
+    if len(ks) * len(seeds) > 100:
+        raise PitfleetError(f"--k/--seeds: {len(ks) * len(seeds)} runs; sweep at most 100 at once")
+    base = load_config(args.config) if args.config else LearnConfig()
+    if args.minutes is None and args.steps is None and not base.max_minutes:
+        raise PitfleetError("--minutes/--steps: a sweep needs a budget per run; give --minutes M or --steps N")
+    out = Path(args.out)
+    if args.mine in DIFFICULTIES:
+        train_sets: list[int | None] = list(range(1, 7))
+        eval_sets: list[int | None] = list(base.eval_test_sets)
+    else:
+        train_sets = eval_sets = [None]
+
+    def build(test_set):
+        mine = resolve_mine(args.mine, test_set)
+        return mine.with_fleet_size(args.trucks) if args.trucks else mine
+
+    mines = {t: build(t) for t in train_sets}
+    eval_mines = {t: build(t) for t in eval_sets}
+    runs = []
+    if not args.resume:  # never replace a user's runs: refuse before training anything
+        taken = [out / f"k{k}-seed{s}" for k in ks for s in seeds
+                 if (out / f"k{k}-seed{s}").is_dir() and any((out / f"k{k}-seed{s}").iterdir())]
+        if taken:
+            raise PitfleetError(f"--out: {taken[0]} already holds a run; use --resume to keep it and train the "
+                                "missing ones, or another --out")
+    for k in ks:
+        for seed in seeds:
+            values: dict[str, object] = {"algo": "qmix_gmm", "gmm_k": k, "seed": seed}
+            if args.steps is not None:
+                values["steps"] = args.steps
+            if args.minutes is not None:
+                values["max_minutes"] = args.minutes
+            cfg = config_from_dict(values, base, source="gmm sweep")
+            run_dir = out / f"k{k}-seed{seed}"
+            runs.append((k, seed, run_dir))
+            if (run_dir / "checkpoints" / "best.pt").is_file() and args.resume:
+                print(f"k={k} seed={seed}: kept {run_dir}")
+                continue
+            print(f"k={k} seed={seed}: training into {run_dir}")
+            # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
+            train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=sys.stderr.isatty(),
+                  mine_spec=args.mine, force=args.resume)
+    plot = plot_runs([r for _, _, r in runs], out / "sweep.png")
+    print(f"wrote {plot}")
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"GMM-QMIX component-count sweep on {args.mine} (greedy evaluation tons)")
+    for col in ("K", "seeds", "best eval tons (mean)", "final eval tons (mean)"):
+        table.add_column(col, justify="right")
+    for k in ks:
+        best, final = [], []
+        for kk, _, run_dir in runs:
+            if kk != k:
+                continue
+            evals = [v for _, v in read_metrics(run_dir).get("eval_tons", [])]
+            if evals:
+                best.append(max(evals))
+                final.append(evals[-1])
+        table.add_row(str(k), str(len(best)), f"{np.mean(best):,.0f}" if best else "-",
+                      f"{np.mean(final):,.0f}" if final else "-")
+    Console().print(table)
+    return 0
+
+
 def _revision() -> str:
     import subprocess
 
@@ -563,7 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(handler=cmd_evaluate)
 
     tr = commands.add_parser("train", help="train a QMIX, VDN or DQN fleet policy")
-    tr.add_argument("--algo", choices=("qmix", "vdn", "dqn"), default=None, help="learner (default qmix)")
+    tr.add_argument("--algo", choices=("qmix", "vdn", "dqn", "qmix_gmm", "gmm_qmix"), default=None,
+                    help="learner (default qmix; qmix_gmm = GMM-QMIX, alias gmm_qmix)")
     tr.add_argument("--mine", required=True, help=mine_help)
     tr.add_argument("--test-set", default=None, help="preset test sets to train on, a range (default 1-6)")
     tr.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
@@ -581,6 +736,35 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--suggest", default=None, help="dispatcher whose suggested action each truck sees in its "
                     "observation (heuristic guidance); off by default")
     tr.set_defaults(handler=cmd_train)
+
+    gm = commands.add_parser("gmm", help="inspect the mixture of a GMM-QMIX run, or sweep its component count")
+    gm_commands = gm.add_subparsers(dest="gmm_command", required=True, metavar="COMMAND")
+    ins = gm_commands.add_parser("inspect", help="components, their haul-cycle phase and agreement with truck states")
+    ins.add_argument("run", help="a qmix_gmm run folder (or a checkpoint .pt)")
+    ins.add_argument("--checkpoint", choices=("best", "last"), default="best", help="which checkpoint of the run")
+    ins.add_argument("--mine", default=None, help="mine to dispatch (default: the run's own)")
+    ins.add_argument("--test-set", type=_positive_int("--test-set", maximum=12), default=7,
+                     help="preset test set of the shift (default 7)")
+    ins.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
+                     help="fleet size (default: the run's)")
+    ins.add_argument("--seed", type=_seed, default=0, help="seed of the shift (default 0)")
+    ins.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    ins.add_argument("-o", "--output", default=None, help="PNG of the components (default RUN/gmm.png)")
+    ins.add_argument("--json", default=None, help="write the summary as JSON")
+    ins.set_defaults(handler=cmd_gmm_inspect)
+    sw = gm_commands.add_parser("sweep", help="train one qmix_gmm run per K and seed, plot the curves together")
+    sw.add_argument("--k", default="3,4,5", help="component counts, comma separated (default 3,4,5)")
+    sw.add_argument("--mine", required=True, help=mine_help)
+    sw.add_argument("--seeds", default="0-1", help="seeds, a range (default 0-1)")
+    sw.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
+                    help="rescale the fleet to N trucks")
+    sw.add_argument("--steps", type=_positive_int("--steps"), default=None, help="env steps per run")
+    sw.add_argument("--minutes", type=_positive_float("--minutes"), default=None, help="wall time per run")
+    sw.add_argument("--config", default=None, help="TOML file of LearnConfig fields for every run")
+    sw.add_argument("--out", default="runs/gmm-sweep", help="folder of the runs and the plot")
+    sw.add_argument("--resume", action="store_true", help="keep the runs already in --out and train only the "
+                    "missing ones")
+    sw.set_defaults(handler=cmd_gmm_sweep)
 
     pl = commands.add_parser("plot", help="loss, return and evaluation curves of runs, overlaid")
     pl.add_argument("runs", nargs="+", help="run folders (with metrics.csv)")

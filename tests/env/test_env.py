@@ -278,3 +278,31 @@ def test_suggested_actions_are_the_dispatchers_choices():
         if done:
             break
     assert suggested > 10
+
+
+def test_without_the_wait_action_free_trucks_must_go_somewhere():
+    env = MineDispatchEnv(preset("simple", 4), EnvConfig(hours=0.5, wait_action=False))
+    rng = np.random.default_rng(1)
+    deciding_rows = 0
+    while True:
+        masks = env.get_avail_actions()
+        assert masks.any(axis=1).all()
+        for i in env.deciding:
+            if masks[i, 1:].any():
+                assert masks[i, NOOP] == 0
+                deciding_rows += 1
+        for i in env.planning:
+            assert masks[i, NOOP] == 1  # "ask me when free" stays
+        _, done, _, info = env.step([int(rng.choice(np.flatnonzero(m))) for m in masks])
+        assert info["invalid_actions"] == 0
+        if done:
+            break
+    assert deciding_rows > 10
+    env.reset(0)
+    while not env.deciding:
+        env.step([NOOP] * env.n_agents)
+    _, _, _, info = env.step([NOOP] * env.n_agents)
+    assert info["invalid_actions"] >= 1
+    strict = MineDispatchEnv(preset("simple", 4), EnvConfig(hours=0.5, wait_action=False, strict=True))
+    with pytest.raises(ValueError, match="wait_action"):
+        strict.step([NOOP] * strict.n_agents)

@@ -18,6 +18,10 @@ class EnvConfig:
             (stay, N, E, S, W at every cell).
         k_routes: alternative routes per site in dispatch mode.
         wait_s: how long a deciding truck that chose NOOP holds before it decides again.
+        wait_action: whether a deciding truck may choose NOOP (hold ``wait_s``) when it has somewhere to go
+            (dispatch mode). Planning trucks keep NOOP ("ask me when free") either way, and a truck with no
+            legal site keeps it so a mask is never all zeros. Learners train with it off by default: no
+            dispatcher here ever holds a free truck, and the held minutes only cost tons.
         decision_window_s: trucks whose load or dump ends within this many seconds of a decision step decide
             in that step too; their choice is carried out when they are free (if still legal). 0 turns it off.
         episode_limit: a cap on env steps (truncation); None for none.
@@ -36,6 +40,7 @@ class EnvConfig:
     mode: str = "dispatch"
     k_routes: int = 3
     wait_s: float = 60.0
+    wait_action: bool = True
     decision_window_s: float = 30.0
     episode_limit: int | None = None
     spawn: str = "random"

@@ -124,6 +124,13 @@ class MineDispatchEnv:
                                  f"{np.flatnonzero(masks[i]).tolist()}")
             invalid += 1
             actions[i] = NOOP
+        if not self.config.wait_action:
+            for i in self._deciding:
+                if actions[i] == NOOP and not masks[i, NOOP]:  # a wait it may not choose: counted, then held
+                    if self.config.strict:
+                        raise ValueError(f"truck_{i}: NOOP is masked out (wait_action is off); legal actions are "
+                                         f"{np.flatnonzero(masks[i]).tolist()}")
+                    invalid += 1
         for i in self._deciding:
             decisions[i] = self.decode(i, int(actions[i]))
         for i in self._planning:
@@ -185,7 +192,8 @@ class MineDispatchEnv:
         return self.state_size
 
     def get_avail_actions(self) -> np.ndarray:
-        """(n_agents, n_actions) int8 masks; a row is never all zeros (NOOP is always legal)."""
+        """(n_agents, n_actions) int8 masks; a row is never all zeros (NOOP is legal unless ``wait_action`` is
+        off and the truck must decide with somewhere to go)."""
         return self._masks.copy()
 
     def get_avail_agent_actions(self, agent_id: int) -> np.ndarray:
@@ -304,8 +312,11 @@ class MineDispatchEnv:
             self._deciding = []
             self._suggested[:] = NOOP
             return
+        hold = self.config.wait_action or self.config.mode != "dispatch"
         for i in self._deciding:
             self._masks[i] = self._mask_for(engine.trucks[i])
+            if not hold and self._masks[i, 1:].any():
+                self._masks[i, NOOP] = 0
         if self.config.mode == "dispatch":
             for i in engine.soon_free(self.config.decision_window_s):
                 self._planning.append(i)

@@ -104,12 +104,12 @@ class EpisodeBuffer:
         start = (self.rng.random(batch) * lengths).astype(np.int64)  # first step that enters the loss
         first = np.maximum(start - burn_in, 0)
         span = burn_in + window
-        steps = first[:, None] + np.arange(span)[None, :]  # (B, span)
-        real = steps < self.max_steps
-        clipped = np.minimum(steps, self.max_steps - 1)
+        pos = first[:, None] + np.arange(span)[None, :]  # (B, span)
+        real: np.ndarray = pos < self.max_steps
+        clipped = np.minimum(pos, self.max_steps - 1)
         rows = index[:, None]
         after = np.minimum(first[:, None] + np.arange(span + 1)[None, :], self.max_steps)  # T+1 entries
-        in_window = (steps >= start[:, None]) & (steps < start[:, None] + window)
+        in_window = (pos >= start[:, None]) & (pos < start[:, None] + window)
         filled = self.filled[rows, clipped] * real * in_window
         last0 = np.where(first[:, None] > 0, self.actions[index, np.maximum(first - 1, 0)], -1)
         return {

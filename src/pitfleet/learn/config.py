@@ -10,7 +10,12 @@ from typing import Any
 
 from pitfleet.errors import ConfigError
 
-ALGOS = ("qmix", "vdn", "dqn")
+ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
+ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
+# The GMM's default inputs (see pitfleet.learn.gmm.DEFAULT_FEATURES; repeated here so the config module stays
+# free of torch and scikit-learn imports).
+_GMM_FEATURES = ("loaded", "max_speed", "fuel", "terrain_road", "terrain_normal", "terrain_hill", "terrain_mud",
+                 "target_travel_time", "target_queue")
 
 
 @dataclass(frozen=True)
@@ -18,7 +23,8 @@ class LearnConfig:
     """Settings of a training run.
 
     Attributes:
-        algo: ``qmix`` (monotonic mixer with hypernetworks), ``vdn`` (sum mixer) or ``dqn`` (independent
+        algo: ``qmix`` (monotonic mixer with hypernetworks), ``qmix_gmm`` (alias ``gmm_qmix``: QMIX whose
+            agent network reads GMM posteriors, see the ``gmm_*`` fields), ``vdn`` (sum mixer) or ``dqn`` (independent
             Q-learning with shared parameters, no mixer).
         steps: env decision steps to train for (summed over the parallel envs).
         max_minutes: stop after this much wall time (0 = no limit); the last round finishes first.
@@ -42,6 +48,8 @@ class LearnConfig:
             is the default: with per-step discounting a ton delivered later costs nothing extra (steps are
             other trucks' decisions), and QMIX learned to take slow routes to dodge queue penalties.
         sensing_radius_cells: the env's sensing radius (inf: every truck sees every site's queue).
+        wait_action: the env's ``wait_action``: whether a free truck may choose NOOP (hold a minute). Off: a
+            learned policy once held free trucks for 327 of 379 decisions of a 2-hour shift.
         reward_per_ton, penalty_per_wait_min, penalty_per_litre: the env's reward weights during training
             (see docs/env.md); waiting is not penalised by default because under time discounting a wait
             already costs the tons it delays.
@@ -67,6 +75,21 @@ class LearnConfig:
             the dispatcher (``train(..., make_suggester=...)``; ``pitfleet train --suggest NAME``), and a
             checkpoint records the name so evaluation builds the same one.
         bc_lr: learning rate of the warm start.
+        gmm_k: mixture components (latent operational modes) of ``qmix_gmm``.
+        gmm_covariance: ``full``, ``diag``, ``tied`` or ``spherical``.
+        gmm_reg: added to each covariance's diagonal (keeps near-constant features invertible).
+        gmm_max_iter: EM iterations per fit.
+        gmm_features: observation features the GMM sees, by name (``env.obs_feature_names()``); the default
+            is what the paper names: load status, speed, fuel, terrain under the truck, travel time to the
+            target, queue at the target.
+        gmm_encoder: ``posterior`` (the paper: only the K posteriors -> MLP -> embedding) or
+            ``posterior+raw`` (embedding beside the raw observation).
+        gmm_embed: width of the posterior embedding.
+        gmm_fit_after: the first fit waits for this many truck observations gathered under exploration
+            (posteriors read 1/K until then).
+        gmm_refit_every: env steps between refits on recent replay samples, warm-started and matched to the
+            previous components (0: never refit).
+        gmm_samples: truck observations per fit (drawn from the most recent episodes).
         eval_every: env steps between evaluations.
         eval_seeds: seeds of the evaluation shifts.
         eval_test_sets: preset test sets evaluated (the training sets are separate: 1-6 by default).
@@ -94,13 +117,14 @@ class LearnConfig:
     discount: str = "time"
     time_unit_s: float = 60.0
     sensing_radius_cells: float = 20.0
+    wait_action: bool = False
     reward_per_ton: float = 0.01
     penalty_per_wait_min: float = 0.0
     penalty_per_litre: float = 0.0005
-    td_lambda: float = 0.0
+    td_lambda: float = 0.8
     double_q: bool = True
     target_update: str = "hard"
-    target_interval: int = 200
+    target_interval: int = 50
     tau: float = 0.005
     eps_start: float = 1.0
     eps_end: float = 0.05
@@ -116,6 +140,16 @@ class LearnConfig:
     bc_epochs: int = 30
     bc_lr: float = 1e-3
     suggest: str = ""
+    gmm_k: int = 3
+    gmm_covariance: str = "full"
+    gmm_reg: float = 1e-4
+    gmm_max_iter: int = 100
+    gmm_features: tuple[str, ...] = _GMM_FEATURES
+    gmm_encoder: str = "posterior"
+    gmm_embed: int = 32
+    gmm_fit_after: int = 20_000
+    gmm_refit_every: int = 50_000
+    gmm_samples: int = 20_000
     eval_every: int = 25_000
     eval_seeds: tuple[int, ...] = (0, 1)
     eval_test_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
@@ -124,8 +158,21 @@ class LearnConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "algo", ALGO_ALIASES.get(self.algo, self.algo))
         checks = [
             ("algo", self.algo in ALGOS, f"one of {', '.join(ALGOS)}"),
+            ("gmm_k", self.gmm_k >= 1, "at least 1"),
+            ("gmm_covariance", self.gmm_covariance in ("full", "diag", "tied", "spherical"),
+             "full, diag, tied or spherical"),
+            ("gmm_reg", self.gmm_reg >= 0, "0 or more"),
+            ("gmm_max_iter", self.gmm_max_iter >= 1, "at least 1"),
+            ("gmm_features", len(self.gmm_features) >= 1 and len(set(self.gmm_features)) == len(self.gmm_features),
+             "a non-empty list of distinct observation feature names"),
+            ("gmm_encoder", self.gmm_encoder in ("posterior", "posterior+raw"), "posterior or posterior+raw"),
+            ("gmm_embed", self.gmm_embed >= 1, "at least 1"),
+            ("gmm_fit_after", self.gmm_fit_after >= self.gmm_k, "at least gmm_k observations"),
+            ("gmm_refit_every", self.gmm_refit_every >= 0, "0 (never) or a number of env steps"),
+            ("gmm_samples", self.gmm_samples >= self.gmm_k, "at least gmm_k observations"),
             ("steps", self.steps >= 1, "a positive number of env steps"),
             ("max_minutes", self.max_minutes >= 0, "0 (no limit) or positive"),
             ("hours", 0 < self.hours <= 24 * 7, "positive and at most a week (hours)"),
@@ -184,7 +231,11 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
             hint = f"; did you mean {close[0]}?" if close else f"; known keys: {', '.join(sorted(known))}"
             raise ConfigError(f"{source}: unknown key {key!r}{hint}")
         default = merged[key]
-        if isinstance(default, tuple):
+        if isinstance(default, tuple) and default and isinstance(default[0], str):
+            if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"{source}: {key} must be a list of names, got {value!r}")
+            value = tuple(value)
+        elif isinstance(default, tuple):
             if not isinstance(value, list | tuple) or not all(
                     isinstance(v, int) and not isinstance(v, bool) for v in value):
                 raise ConfigError(f"{source}: {key} must be a list of whole numbers, got {value!r}")
@@ -230,7 +281,7 @@ def dumps_config(config: LearnConfig) -> str:
         elif isinstance(value, str):
             text = f'"{value}"'
         elif isinstance(value, list):
-            text = "[" + ", ".join(str(v) for v in value) + "]"
+            text = "[" + ", ".join(f'"{v}"' if isinstance(v, str) else str(v) for v in value) + "]"
         else:
             text = repr(value)
         lines.append(f"{key} = {text}")

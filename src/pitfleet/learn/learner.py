@@ -38,6 +38,30 @@ def build_inputs(cfg: LearnConfig, obs: torch.Tensor, last_actions: torch.Tensor
     return torch.cat(parts, dim=-1)
 
 
+def make_agent(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int,
+               obs_features: list[str] | None = None) -> AgentNetwork:
+    """The agent network of ``cfg.algo``: plain, or (``qmix_gmm``) behind a GMM posterior encoder.
+
+    Args:
+        cfg: the run's settings.
+        obs_size, n_actions, n_agents: the env's sizes.
+        obs_features: the observation's feature names (``qmix_gmm`` picks ``cfg.gmm_features`` by name).
+
+    Raises:
+        ConfigError: a GMM feature is not in the observation.
+    """
+    size = agent_input_size(cfg, obs_size, n_actions, n_agents)
+    encoder = None
+    if cfg.algo == "qmix_gmm":
+        from pitfleet.learn.gmm import GMMEncoder, feature_indices
+
+        if obs_features is None:
+            raise ValueError("qmix_gmm needs the observation's feature names")
+        encoder = GMMEncoder(size, obs_size, feature_indices(obs_features, cfg.gmm_features), cfg.gmm_k,
+                             cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
+    return AgentNetwork(size, cfg.hidden, n_actions, encoder)
+
+
 class Learner:
     """Networks, optimiser and the update rule of one run.
 
@@ -45,17 +69,17 @@ class Learner:
         cfg: the run's settings.
         n_agents, obs_size, state_size, n_actions: the env's sizes.
         device: torch device.
+        obs_features: the observation's feature names (needed by ``qmix_gmm``).
     """
 
     def __init__(self, cfg: LearnConfig, n_agents: int, obs_size: int, state_size: int, n_actions: int,
-                 device: torch.device) -> None:
+                 device: torch.device, obs_features: list[str] | None = None) -> None:
         self.cfg = cfg
         self.n_agents, self.obs_size, self.state_size, self.n_actions = n_agents, obs_size, state_size, n_actions
         self.device = device
-        self.agent = AgentNetwork(agent_input_size(cfg, obs_size, n_actions, n_agents), cfg.hidden,
-                                  n_actions).to(device)
+        self.agent = make_agent(cfg, obs_size, n_actions, n_agents, obs_features).to(device)
         self.mixer: nn.Module | None
-        if cfg.algo == "qmix":
+        if cfg.algo in ("qmix", "qmix_gmm"):
             self.mixer = QMixer(n_agents, state_size, cfg.mixer_embed, cfg.hypernet_layers,
                                 cfg.hypernet_embed).to(device)
         elif cfg.algo == "vdn":

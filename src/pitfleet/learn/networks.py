@@ -18,12 +18,15 @@ class AgentNetwork(nn.Module):
         input_size: observation (+ last action one-hot, + agent id one-hot) length.
         hidden: width of the layers and of the GRU state.
         n_actions: actions per truck.
+        encoder: a module in front of the first layer (GMM-QMIX's ``GMMEncoder``) with an ``out_size``; None
+            feeds the input straight in.
     """
 
-    def __init__(self, input_size: int, hidden: int, n_actions: int) -> None:
+    def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None) -> None:
         super().__init__()
         self.hidden = hidden
-        self.fc1 = nn.Linear(input_size, hidden)
+        self.encoder = encoder
+        self.fc1 = nn.Linear(int(getattr(encoder, "out_size")) if encoder is not None else input_size, hidden)  # noqa: B009
         self.rnn = nn.GRU(hidden, hidden)
         self.fc2 = nn.Linear(hidden, n_actions)
 
@@ -33,11 +36,15 @@ class AgentNetwork(nn.Module):
 
     def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: (batch, input) and (batch, hidden) -> (Q (batch, actions), new hidden)."""
+        if self.encoder is not None:
+            inputs = self.encoder(inputs)
         out, h_new = self.rnn(F.relu(self.fc1(inputs)).unsqueeze(0), h.unsqueeze(0))
         return self.fc2(out[0]), h_new[0]
 
     def unroll(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """Whole sequences: (time, batch, input) -> Q (time, batch, actions)."""
+        if self.encoder is not None:
+            inputs = self.encoder(inputs)
         out, _ = self.rnn(F.relu(self.fc1(inputs)), h.unsqueeze(0))
         return self.fc2(out)
 

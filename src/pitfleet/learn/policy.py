@@ -12,8 +12,8 @@ from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
 from pitfleet.learn.config import config_from_dict
-from pitfleet.learn.learner import agent_input_size, build_inputs
-from pitfleet.learn.networks import AgentNetwork, masked_argmax
+from pitfleet.learn.learner import build_inputs, make_agent
+from pitfleet.learn.networks import masked_argmax
 
 
 class LearnedPolicy:
@@ -38,8 +38,8 @@ class LearnedPolicy:
         self.suggest: str = str(self.env_settings.get("suggest", "") or "")
         """the dispatcher whose suggestions the policy was trained to read (empty: none)"""
         self.name = f"{self.cfg.algo}:{Path(source).name}"
-        size = agent_input_size(self.cfg, self.obs_size, self.n_actions, self.n_agents)
-        self.agent = AgentNetwork(size, self.cfg.hidden, self.n_actions)
+        self.obs_features = spaces.get("obs_features")
+        self.agent = make_agent(self.cfg, self.obs_size, self.n_actions, self.n_agents, self.obs_features)
         self.agent.load_state_dict(checkpoint["learner"]["agent"])
         self.agent.eval()
         self._h: torch.Tensor | None = None

@@ -135,7 +135,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
 
     def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
         settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit,
-                             sensing_radius_cells=cfg.sensing_radius_cells,
+                             sensing_radius_cells=cfg.sensing_radius_cells, wait_action=cfg.wait_action,
                              reward_per_ton=cfg.reward_per_ton, penalty_per_wait_min=cfg.penalty_per_wait_min,
                              penalty_per_litre=cfg.penalty_per_litre)
         suggester = make_suggester() if cfg.suggest and make_suggester is not None else None
@@ -150,7 +150,13 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
                               f"{train_sets[0]}; train on mines of one layout family")
 
-    learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device)
+    learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device,
+                      probe.obs_feature_names())
+    gmm = None
+    if cfg.algo == "qmix_gmm":
+        from pitfleet.learn.gmm import GMMSchedule
+
+        gmm = GMMSchedule(cfg, [learner.agent.encoder, learner.target_agent.encoder])  # type: ignore[list-item]
     limit = cfg.episode_limit
     if limit == 0:
         # Twice the longest of a few random shifts: episodes are cut (and bootstrapped) only in odd cases.
@@ -195,6 +201,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         steps, episodes, rounds = data["steps"], data["episodes"], data["rounds"]
         best_eval, last_eval, next_eval = data["best_eval"], data["last_eval"], data["next_eval"]
         losses = list(data["losses"])
+        if gmm is not None:
+            gmm.load_state_dict(data["gmm"])
         _truncate_metrics(metrics_path, steps)
         say(f"resuming {run_dir} at step {steps:,} ({episodes} episodes)")
     else:
@@ -225,11 +233,14 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         data = {"config": cfg.to_dict(), "spaces": spaces, "mine": {"spec": mine_spec, "names": {
                     str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
                 "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
-                               "sensing_radius_cells": cfg.sensing_radius_cells, "suggest": cfg.suggest},
+                               "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action,
+                               "suggest": cfg.suggest},
                 "learner": learner.state_dict(), "rng": rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
                 "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
                 "episode_limit": limit}
+        if gmm is not None:
+            data["gmm"] = gmm.state_dict()
         if with_buffer:
             data["buffer"] = buffer.state_dict()
         save_checkpoint(data, path)
@@ -256,6 +267,10 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             steps += sum(r.steps for r in results)
             episodes += len(results)
             rounds += 1
+            if gmm is not None and gmm.due(steps, int(buffer.lengths[:buffer.size].sum()) * n_agents):
+                fit = gmm.fit(steps, buffer, rng)
+                say(f"gmm: fit {fit['fit']} at step {steps:,} on {fit['samples']:,} observations, "
+                    f"weights {fit['weights']}, log-likelihood {fit['log_likelihood']:.2f}")
             stats: dict[str, float] = {}
             for _ in range(cfg.updates_per_round):
                 stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in))
