@@ -78,7 +78,8 @@ def cell(algo: str, difficulty: str, trucks: int, steps: int, decisions: int) ->
         peak[0] = max(peak[0], resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     except ImportError:  # not on every platform
         pass
-    return {"algo": algo, "trucks": trucks, "difficulty": difficulty, "steps": result.steps, "train_s": round(train_s, 2),
+    return {"algo": algo, "trucks": trucks, "difficulty": difficulty, "steps": result.steps,
+            "train_s": round(train_s, 2),
             "updates": result.updates, "mean_ms": round(1000 * float(times.mean()), 4),
             "p95_ms": round(1000 * float(np.percentile(times, 95)), 4),
             "cpu_pct": round(float(np.median(samples)), 1) if samples else None,

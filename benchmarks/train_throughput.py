@@ -61,7 +61,8 @@ def rollout_case(trucks: int, revision: str) -> None:
                                           router))
 
     probe = MineDispatchEnv(mine, EnvConfig(hours=cfg.hours), router)
-    learner = Learner(cfg, probe.n_agents, probe.obs_size, probe.state_size, probe.n_actions, torch.device("cpu"))
+    learner = Learner(cfg, probe.n_agents, probe.obs_size, probe.state_size, probe.n_actions, torch.device("cpu"),
+                      probe.obs_feature_names(), probe.sites, probe.config.k_routes)
     runner = Runner(cfg, learner.agent, make, torch.device("cpu"))
     rng = np.random.default_rng(0)
     runner.run(list(range(cfg.n_envs)), [None] * cfg.n_envs, 1.0, rng)  # warm routes and caches
@@ -77,7 +78,7 @@ def rollout_case(trucks: int, revision: str) -> None:
         buffer.insert(r.episode)
     t = time.perf_counter()
     for _ in range(cfg.updates_per_round):
-        learner.update(buffer.sample(cfg.batch_size))
+        learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in))
     update_s = time.perf_counter() - t
     emit({"bench": "train_throughput", "revision": revision, "mine": "moderate-1", "trucks": trucks,
           "n_envs": cfg.n_envs, "steps": steps, "rollout_s": round(rollout_s, 3), "env_s": round(timer.seconds, 3),
@@ -88,7 +89,9 @@ def rollout_case(trucks: int, revision: str) -> None:
 
 def update_case(repeat: int, revision: str) -> None:
     torch.set_num_threads(1)
-    cfg = LearnConfig()
+    # the reference's update: one-step targets, the plain linear head (the defaults add TD(lambda) and the
+    # site head; their cost is reported beside, as "defaults_ms")
+    cfg = LearnConfig(td_lambda=0.0, site_head=False)
     n, obs, state, actions, steps, episodes = 5, 131, 100, 22, 100, 32
     rng = np.random.default_rng(0)
     buffer = EpisodeBuffer(256, steps, n, obs, state, actions, rng)
@@ -101,8 +104,18 @@ def update_case(repeat: int, revision: str) -> None:
             terminated=np.zeros(steps, np.float32), dt=np.full(steps, 30.0, np.float32)))
     batch = buffer.sample(episodes)
     batch["avail"][..., 0] = 1
-    ours, ref = [], []
+    ours, ref, defaults = [], [], []
+    names = [f"f{i}" for i in range(obs)]
+    sites = [f"S{i}" for i in range(7)]  # 7 sites x 3 routes + NOOP = 22 actions
+    for i, site in enumerate(sites):
+        for j, f in enumerate(("travel_time", "seen", "queue", "inbound", "busy", "wait")):
+            names[6 * i + j] = f"{f}_{site}"
     for _ in range(repeat):
+        torch.manual_seed(0)
+        learner = Learner(LearnConfig(), n, obs, state, actions, torch.device("cpu"), names, sites, 3)
+        t = time.perf_counter()
+        learner.update(batch)
+        defaults.append(time.perf_counter() - t)
         torch.manual_seed(0)
         learner = Learner(cfg, n, obs, state, actions, torch.device("cpu"))
         t = time.perf_counter()
@@ -116,7 +129,8 @@ def update_case(repeat: int, revision: str) -> None:
     mine_ms, ref_ms = 1000 * float(np.median(ours)), 1000 * float(np.median(ref))
     emit({"bench": "update_time", "revision": revision, "batch": f"{episodes} episodes x {steps} steps x {n} trucks",
           "hidden": cfg.hidden, "mixer_embed": cfg.mixer_embed, "ours_ms": round(mine_ms, 1),
-          "reference_ms": round(ref_ms, 1), "speedup": round(ref_ms / mine_ms, 2)})
+          "reference_ms": round(ref_ms, 1), "speedup": round(ref_ms / mine_ms, 2),
+          "defaults_ms": round(1000 * float(np.median(defaults)), 1)})
 
 
 def main() -> None:

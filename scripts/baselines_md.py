@@ -8,7 +8,8 @@ from __future__ import annotations
 import json
 import sys
 
-from pitfleet.experiments import paired_difference, summarise
+from pitfleet.experiments import summarise
+from pitfleet.experiments.evaluate import paired_text
 
 
 def main() -> None:
@@ -35,13 +36,7 @@ def main() -> None:
                                     ("shovel_utilisation", 100, ".1f"), ("litres_per_ton", 1, ".3f"),
                                     ("co2_kg_per_ton", 1, ".3f"), ("pct_of_upper_bound", 1, ".1f")):
                 cells.append(f"{format(scale * s[key], fmt)} ± {format(scale * s[key + '_ci'], fmt)}")
-            for base in ("greedy", "random"):
-                if s["policy"] == base:
-                    cells.append("-")
-                    continue
-                diff, half, _ = paired_difference(mine_rows, s["policy"], base)
-                mark = " **beats**" if diff - half > 0 else (" worse" if diff + half < 0 else "")
-                cells.append(f"{diff:+,.0f} ± {half:,.0f}{mark}")
+            cells += [paired_text(mine_rows, s["policy"], base) for base in ("greedy", "random")]
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
         out.append(f"Tons delivered per test set (mean of {len(seeds)} seeds):\n")

@@ -19,11 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from pitfleet.dispatch import make_dispatcher
-from pitfleet.learn import LearnConfig, LearnedPolicy, train
-from pitfleet.learn.toy import coordination_mine
+from pitfleet.learn import LearnedPolicy, train
+from pitfleet.learn.toy import coordination_config, coordination_mine
 from pitfleet.sim import SimConfig, simulate
-
-EVAL_SEEDS = range(1000, 1020)
 
 
 def main() -> None:
@@ -31,23 +29,23 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--algos", default="qmix,vdn,dqn")
+    parser.add_argument("--eval-seeds", type=int, default=20, help="1-hour evaluation shifts (seeds 1000...)")
     args = parser.parse_args()
     mine = coordination_mine(2)
+    eval_seeds = range(1000, 1000 + args.eval_seeds)
     for name in ("random", "greedy", "sptf"):
-        tons = [simulate(mine, make_dispatcher(name), SimConfig(hours=1, seed=s)).tons_delivered for s in EVAL_SEEDS]
+        tons = [simulate(mine, make_dispatcher(name), SimConfig(hours=1, seed=s)).tons_delivered for s in eval_seeds]
         print(json.dumps({"policy": name, "tons_mean": round(float(np.mean(tons)), 1)}), flush=True)
     for algo in args.algos.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
-            cfg = LearnConfig(algo=algo, seed=seed, steps=args.steps, hours=0.5, n_envs=8, eval_every=2000,
-                              eval_seeds=(0, 1, 2, 3, 4), eval_hours=1.0, eps_anneal_steps=args.steps // 2, hidden=32,
-                              batch_size=16, updates_per_round=4, buffer_mb=32, agent_id=True)
+            cfg = coordination_config(algo, seed, args.steps)
             with tempfile.TemporaryDirectory() as tmp:
                 t = time.perf_counter()
                 train(cfg, {None: mine}, Path(tmp) / "run", train_sets=[None], progress=False, log=lambda _: None)
                 wall = time.perf_counter() - t
                 policy = LearnedPolicy.load(Path(tmp) / "run" / "checkpoints" / "best.pt")
                 env = policy.make_env(mine, 1.0)
-                tons = [policy.run_episode(env, s).tons_delivered for s in EVAL_SEEDS]
+                tons = [policy.run_episode(env, s).tons_delivered for s in eval_seeds]
             print(json.dumps({"policy": algo, "seed": seed, "steps": args.steps, "train_s": round(wall, 1),
                               "tons_mean": round(float(np.mean(tons)), 1)}), flush=True)
 

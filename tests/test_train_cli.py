@@ -121,3 +121,50 @@ def test_resume_refuses_changed_settings_and_reuses_the_runs_config(tiny, capsys
     assert "resuming" in out
     rows = Path("r/metrics.csv").read_text().splitlines()
     assert int(rows[-1].split(",")[0]) >= 400
+
+
+GMM_TOML = TINY_TOML.replace("steps = 200", "steps = 500") + """
+gmm_fit_after = 300
+gmm_refit_every = 200
+gmm_samples = 1500
+"""
+
+
+def test_gmm_train_inspect_and_sweep(tiny, capsys):
+    Path("gmm.toml").write_text(GMM_TOML)
+    code, _, err = run_main(["train", "--algo", "gmm_qmix", "--mine", "simple", "--test-set", "1", "--config",
+                             "gmm.toml", "--run-dir", "runs/g"], capsys)
+    assert code == 0, err
+    assert 'algo = "qmix_gmm"' in Path("runs/g/config.toml").read_text()
+    code, out, err = run_main(["gmm", "inspect", "runs/g", "--checkpoint", "last", "--hours", "1", "--json",
+                               "g.json"], capsys)
+    assert code == 0, err
+    summary = json.loads(Path("g.json").read_text())
+    assert summary["k"] == 3 and len(summary["labels"]) == 3
+    assert set(summary["labels"]) <= {"return empty", "loaded transit", "dwell"}
+    assert summary["agreement"] > summary["chance"] and "label agreement" in out
+    assert Path("runs/g/gmm.png").read_bytes()[:8] == PNG_SIGNATURE
+    # bad input: a plain QMIX run, a missing run, a bad output path checked before the shift runs
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml", "--run-dir",
+                             "runs/q"], capsys)
+    assert code == 0, err
+    for argv, phrases in ((["gmm", "inspect", "runs/q"], ("qmix checkpoint",)),
+                          (["gmm", "inspect", "runs/none"], ("does not exist",)),
+                          (["gmm", "inspect", "runs/g", "-o", "plot.jpg"], ("-o", ".png")),
+                          (["gmm", "sweep", "--mine", "simple", "--k", "3,x", "--steps", "10"], ("--k",)),
+                          (["gmm", "sweep", "--mine", "simple"], ("--minutes",))):
+        code, _, err = run_main(argv, capsys)
+        assert code == 2, argv
+        assert_one_line_error(err, *phrases)
+    small = GMM_TOML.replace("steps = 500", "steps = 120").replace("gmm_fit_after = 300", "gmm_fit_after = 100")
+    Path("sweep.toml").write_text(small)
+    argv = ["gmm", "sweep", "--mine", "simple", "--k", "2,3", "--seeds", "0", "--config", "sweep.toml",
+            "--out", "sw", "--trucks", "4"]
+    code, out, err = run_main(argv, capsys)
+    assert code == 0, err
+    assert Path("sw/k2-seed0/checkpoints/best.pt").is_file() and Path("sw/sweep.png").is_file()
+    code, _, err = run_main(argv, capsys)  # never replaces the runs it made
+    assert code == 2
+    assert_one_line_error(err, "--out", "--resume")
+    code, out, err = run_main([*argv, "--resume"], capsys)
+    assert code == 0 and out.count("kept") == 2, err

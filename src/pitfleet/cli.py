@@ -417,7 +417,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.config:
         cfg = load_config(args.config)
     elif args.resume and run_config is not None and run_config.is_file():
-        cfg = load_config(run_config)  # resume with the run's own settings unless told otherwise
+        cfg = load_config(run_config, saved=True)  # resume with the run's own settings unless told otherwise
     else:
         cfg = LearnConfig()
     overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
@@ -502,15 +502,26 @@ def cmd_gmm_inspect(args: argparse.Namespace) -> int:
     from pitfleet.mine import DIFFICULTIES, resolve_mine
 
     path = _gmm_checkpoint(args.run, args.checkpoint)
+    # output paths first: a bad -o should not cost a simulated shift
+    out = _output_path(args.output, ".png", "-o") if args.output else (
+        Path(args.run) / "gmm.png" if Path(args.run).is_dir() else path.with_suffix(".gmm.png"))
+    json_path = _output_path(args.json, ".json", "--json") if args.json else None
     data = load_checkpoint(path)
-    policy = LearnedPolicy.load(path)
+    policy = LearnedPolicy.from_checkpoint(data, str(path))
     if policy.cfg.algo != "qmix_gmm":
         raise PitfleetError(f"gmm inspect: {path} is a {policy.cfg.algo} checkpoint; give a qmix_gmm run")
-    gmm_state = data.get("gmm") or {}
-    if gmm_state.get("params") is None:
-        raise PitfleetError(f"gmm inspect: {path} was saved before the first GMM fit; train longer (gmm_fit_after "
-                            f"= {policy.cfg.gmm_fit_after} truck observations)")
-    params = GMMParams.from_dict(gmm_state["params"])
+    gmm_state = data.get("gmm")
+    if not isinstance(gmm_state, dict) or gmm_state.get("params") is None:
+        raise PitfleetError(f"gmm inspect: {path} holds no GMM fit (saved before the first one, after "
+                            f"gmm_fit_after = {policy.cfg.gmm_fit_after} truck observations); train longer")
+    try:
+        params = GMMParams.from_dict(gmm_state["params"])
+    except (TypeError, ValueError) as err:
+        raise PitfleetError(f"gmm inspect: {path} has unusable GMM parameters ({one_line(str(err))}); "
+                            "use another checkpoint") from None
+    if policy.cfg.agent_id and args.trucks and args.trucks != policy.n_agents:
+        raise PitfleetError(f"--trucks: {path} was trained with agent ids for {policy.n_agents} trucks; drop "
+                            "--trucks or give that number")
     spec = args.mine or data.get("mine", {}).get("spec") or ""
     if not spec:
         raise PitfleetError("--mine: the checkpoint does not name its mine; give --mine")
@@ -523,10 +534,15 @@ def cmd_gmm_inspect(args: argparse.Namespace) -> int:
 
         suggester = make_dispatcher(policy.suggest)
     env = policy.make_env(mine, args.hours, suggester)
-    x, phase = collect(policy, env, args.seed)
-    report = build_report(policy, params, x, phase)
-    table = Table(title=f"GMM components of {path} on {mine.name}, seed {args.seed} ({len(report.truth):,} truck "
-                        "observations)")
+    x_label, phase_label = collect(policy, env, args.seed)
+    x, phase = collect(policy, env, args.seed + 1)  # agreement on a shift the labels did not see
+    try:
+        report = build_report(policy, params, x_label, phase_label, x, phase)
+    except ValueError as err:
+        raise PitfleetError(f"gmm inspect: {one_line(str(err))}; try a longer shift (--hours) or another "
+                            "seed") from None
+    table = Table(title=f"GMM components of {path} on {mine.name}: labelled on seed {args.seed}, agreement on "
+                        f"seed {args.seed + 1} ({len(report.truth):,} truck observations)")
     # one column per component: K is small, the feature list is not
     table.add_column("component")
     for k in range(params.k):
@@ -540,18 +556,33 @@ def cmd_gmm_inspect(args: argparse.Namespace) -> int:
     shares = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report.phase_share.items())
     print(f"label agreement with the simulator's truck states: {100 * report.agreement:.1f}% "
           f"(chance {100 * report.chance:.1f}%; phases: {shares})")
-    out = _output_path(args.output, ".png", "-o") if args.output else (
-        Path(args.run) / "gmm.png" if Path(args.run).is_dir() else path.with_suffix(".gmm.png"))
     names = plot_report(report, out)
     print(f"wrote {out} ({names[0]} x {names[1]})")
-    if args.json:
-        target = _output_path(args.json, ".json", "--json")
+    if json_path is not None:
+        target = json_path
         summary = {"checkpoint": str(path), "mine": mine.name, "seed": args.seed, **report.to_dict()}
         from pitfleet.mine.files import atomic_write_text
 
         atomic_write_text(target, json.dumps(summary, indent=2) + "\n")
         print(f"wrote {target}")
     return 0
+
+
+def _run_finished(run_dir: Path, cfg) -> bool:
+    """Whether a run reached its step count or its time budget (judged from its metrics.csv)."""
+    from pitfleet.learn.plot import read_metrics
+
+    if not (run_dir / "checkpoints" / "last.pt").is_file():
+        return False
+    try:
+        metrics = read_metrics(run_dir)
+    except PitfleetError:
+        return False
+    steps = [s for s, _ in metrics.get("wall_s", [])]
+    walls = [w for _, w in metrics.get("wall_s", [])]
+    if not steps:
+        return False
+    return steps[-1] >= cfg.steps or bool(cfg.max_minutes and walls[-1] >= cfg.max_minutes * 60)
 
 
 def cmd_gmm_sweep(args: argparse.Namespace) -> int:
@@ -571,7 +602,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
     if len(ks) * len(seeds) > 100:
         raise PitfleetError(f"--k/--seeds: {len(ks) * len(seeds)} runs; sweep at most 100 at once")
     base = load_config(args.config) if args.config else LearnConfig()
-    if args.minutes is None and args.steps is None and not base.max_minutes:
+    if args.minutes is None and args.steps is None and not base.max_minutes and base.steps == LearnConfig().steps:
         raise PitfleetError("--minutes/--steps: a sweep needs a budget per run; give --minutes M or --steps N")
     out = Path(args.out)
     if args.mine in DIFFICULTIES:
@@ -593,23 +624,26 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
         if taken:
             raise PitfleetError(f"--out: {taken[0]} already holds a run; use --resume to keep it and train the "
                                 "missing ones, or another --out")
-    for k in ks:
+    configs = []
+    for k in ks:  # every config first: a bad value fails before any run trains
         for seed in seeds:
             values: dict[str, object] = {"algo": "qmix_gmm", "gmm_k": k, "seed": seed}
             if args.steps is not None:
                 values["steps"] = args.steps
             if args.minutes is not None:
                 values["max_minutes"] = args.minutes
-            cfg = config_from_dict(values, base, source="gmm sweep")
-            run_dir = out / f"k{k}-seed{seed}"
-            runs.append((k, seed, run_dir))
-            if (run_dir / "checkpoints" / "best.pt").is_file() and args.resume:
-                print(f"k={k} seed={seed}: kept {run_dir}")
-                continue
-            print(f"k={k} seed={seed}: training into {run_dir}")
-            # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
-            train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=sys.stderr.isatty(),
-                  mine_spec=args.mine, force=args.resume)
+            configs.append((k, seed, config_from_dict(values, base, source="gmm sweep")))
+    for k, seed, cfg in configs:
+        run_dir = out / f"k{k}-seed{seed}"
+        runs.append((k, seed, run_dir))
+        if args.resume and _run_finished(run_dir, cfg):
+            print(f"k={k} seed={seed}: kept {run_dir}")
+            continue
+        resume = args.resume and (run_dir / "checkpoints" / "last.pt").is_file()
+        print(f"k={k} seed={seed}: {'resuming' if resume else 'training into'} {run_dir}")
+        # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
+        train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=sys.stderr.isatty(),
+              mine_spec=args.mine, resume=resume, force=args.resume and not resume)
     plot = plot_runs([r for _, _, r in runs], out / "sweep.png")
     print(f"wrote {plot}")
     from rich.console import Console
@@ -747,7 +781,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="preset test set of the shift (default 7)")
     ins.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                      help="fleet size (default: the run's)")
-    ins.add_argument("--seed", type=_seed, default=0, help="seed of the shift (default 0)")
+    ins.add_argument("--seed", type=_seed, default=0, help="seed of the labelling shift; agreement is measured "
+                     "on seed + 1 (default 0)")
     ins.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
     ins.add_argument("-o", "--output", default=None, help="PNG of the components (default RUN/gmm.png)")
     ins.add_argument("--json", default=None, help="write the summary as JSON")

@@ -306,3 +306,14 @@ def test_without_the_wait_action_free_trucks_must_go_somewhere():
     strict = MineDispatchEnv(preset("simple", 4), EnvConfig(hours=0.5, wait_action=False, strict=True))
     with pytest.raises(ValueError, match="wait_action"):
         strict.step([NOOP] * strict.n_agents)
+
+
+def test_a_masked_site_action_without_the_wait_action_counts_once():
+    env = MineDispatchEnv(preset("simple", 4), EnvConfig(hours=0.5, wait_action=False))
+    masks = env.get_avail_actions()
+    i = next(i for i in env.deciding if (masks[i, 1:] == 0).any())
+    bad = 1 + int(np.flatnonzero(masks[i, 1:] == 0)[0])  # a site action the mask forbids
+    actions = [int(np.flatnonzero(m)[-1]) for m in masks]
+    actions[i] = bad
+    _, _, _, info = env.step(actions)
+    assert info["invalid_actions"] == 1

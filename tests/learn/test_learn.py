@@ -28,15 +28,20 @@ TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_rou
                    buffer_mb=8, target_interval=2)
 
 
-@pytest.mark.parametrize("layers", [1, 2])
-def test_qmix_is_monotone_in_every_agent_q(layers):
+@pytest.mark.parametrize(("layers", "heads"), [(1, 0), (2, 0), (1, 2)])
+def test_qmix_is_monotone_in_every_agent_q(layers, heads):
     torch.manual_seed(0)
-    mixer = QMixer(n_agents=5, state_size=7, embed=8, hypernet_layers=layers, hypernet_embed=16)
+    mixer = QMixer(n_agents=5, state_size=7, embed=8, hypernet_layers=layers, hypernet_embed=16,
+                   attention_heads=heads, agent_embed=6, attention_dim=8)
     for _ in range(20):
         qs = (torch.randn(64, 5) * 10).requires_grad_(True)
         states = torch.randn(64, 7) * 3
-        mixer(qs, states).sum().backward()
+        embeds = torch.randn(64, 5, 6) if heads else None
+        mixer(qs, states, embeds).sum().backward()
         assert (qs.grad >= 0).all()
+    if heads:  # the attention really feeds the mixing: other embeddings, other Q_tot
+        qs, states = torch.randn(8, 5), torch.randn(8, 7)
+        assert not torch.allclose(mixer(qs, states, torch.randn(8, 5, 6)), mixer(qs, states, torch.randn(8, 5, 6)))
 
 
 def test_td_targets_by_hand():
@@ -116,10 +121,11 @@ def simple_mines():
     return {1: preset("simple", 1), 2: preset("simple", 2)}, {7: preset("simple", 7)}
 
 
-@pytest.mark.parametrize("algo", ["qmix", "vdn", "dqn"])
+@pytest.mark.parametrize("algo", ["qmix", "vdn", "dqn", "qmix+attention"])
 def test_tiny_training_run_writes_logs_and_checkpoints(tmp_path, simple_mines, algo):
     mines, evals = simple_mines
-    result = train(replace(TINY, algo=algo), mines, tmp_path / algo, train_sets=[1, 2], eval_mines=evals,
+    cfg = replace(TINY, algo="qmix", mixer_attention=True) if algo == "qmix+attention" else replace(TINY, algo=algo)
+    result = train(cfg, mines, tmp_path / algo, train_sets=[1, 2], eval_mines=evals,
                    progress=False, log=lambda _: None)
     assert result.steps >= 400 and result.updates > 0 and np.isfinite(result.losses).all()
     run = tmp_path / algo
@@ -285,3 +291,63 @@ def test_windows_cover_episode_steps_and_keep_burn_in_out_of_the_loss():
     garbage = {k: v.copy() for k, v in batch.items()}
     garbage["rewards"][batch["filled"] == 0] = 1e6  # burn-in and after-window rewards never enter the loss
     assert torch.isclose(loss, learner.loss(garbage)[0])
+
+
+def test_site_head_scores_every_site_with_the_same_weights():
+    from pitfleet.env import MineDispatchEnv
+    from pitfleet.learn.learner import make_agent
+
+    env = MineDispatchEnv(preset("simple", 2))
+    names, sites = env.obs_feature_names(), env.sites
+    agent = make_agent(LearnConfig(), env.obs_size, env.n_actions, env.n_agents, names, sites)
+    head = agent.site_head
+    assert head is not None and head.index.shape == (env.n_actions - 1, 6)
+    plain = make_agent(LearnConfig(site_head=False), env.obs_size, env.n_actions, env.n_agents, names, sites)
+    assert plain.site_head is None
+    obs = torch.as_tensor(env.get_obs_array())
+    h = torch.randn(obs.shape[0], LearnConfig().hidden)
+    q = head(h, obs)
+    assert q.shape == (obs.shape[0], env.n_actions) and (q[:, 0] == 0).all()
+    # swap every feature of sites A and B: their terms swap, the others stay
+    a, b = sites.index("A"), sites.index("B")
+    swapped = obs.clone()
+    for f in ("travel_time", "seen", "queue", "inbound", "busy", "wait"):
+        ia, ib = names.index(f"{f}_A"), names.index(f"{f}_B")
+        swapped[:, [ia, ib]] = obs[:, [ib, ia]]
+    q2 = head(h, swapped)
+    k = env.config.k_routes
+    block = lambda s: slice(1 + s * k, 1 + (s + 1) * k)  # noqa: E731
+    assert torch.allclose(q2[:, block(a)], q[:, block(b)]) and torch.allclose(q2[:, block(b)], q[:, block(a)])
+    c = sites.index("C")
+    assert torch.allclose(q2[:, block(c)], q[:, block(c)])
+
+
+def test_checkpoints_from_before_the_site_head_still_load(tmp_path, simple_mines):
+    from pitfleet.learn.checkpoint import load_checkpoint, save_checkpoint
+
+    mines, evals = simple_mines
+    train(replace(TINY, steps=100, site_head=False), mines, tmp_path / "r", progress=False, log=lambda _: None,
+          train_sets=[1], eval_mines=evals)
+    data = load_checkpoint(tmp_path / "r" / "checkpoints" / "best.pt")
+    del data["config"]["site_head"]  # written before the field existed
+    save_checkpoint(data, tmp_path / "old.pt")
+    policy = LearnedPolicy.load(tmp_path / "old.pt")
+    assert policy.cfg.site_head is False and policy.agent.site_head is None
+
+
+def test_site_head_acting_path_equals_the_training_path():
+    from pitfleet.learn.networks import SiteHead
+
+    torch.manual_seed(0)
+    index = torch.randint(0, 20, (7, 4))
+    extra = torch.eye(7)[:, :3]
+    head = SiteHead(16, index, extra, 8)
+    h, obs = torch.randn(5, 16), torch.randn(5, 20)
+    slow = head(h, obs)
+    head.freeze(20)
+    with torch.no_grad():
+        assert torch.allclose(slow, head(h, obs), atol=1e-5)
+    head.thaw()
+    with torch.no_grad():
+        head.out.weight.add_(1.0)
+        assert not torch.allclose(slow, head(h, obs), atol=1e-3)

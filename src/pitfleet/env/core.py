@@ -115,6 +115,7 @@ class MineDispatchEnv:
         plans: dict[int, Decision] = {}
         active = set(self._deciding) | set(self._planning)
         masks = self._masks
+        replaced: set[int] = set()
         for i in np.flatnonzero(actions).tolist():
             a = int(actions[i])
             if i in active and 0 < a < self.n_actions and masks[i, a]:
@@ -124,9 +125,11 @@ class MineDispatchEnv:
                                  f"{np.flatnonzero(masks[i]).tolist()}")
             invalid += 1
             actions[i] = NOOP
+            replaced.add(i)
         if not self.config.wait_action:
             for i in self._deciding:
-                if actions[i] == NOOP and not masks[i, NOOP]:  # a wait it may not choose: counted, then held
+                # a wait it may not choose: counted, then held
+                if actions[i] == NOOP and not masks[i, NOOP] and i not in replaced:
                     if self.config.strict:
                         raise ValueError(f"truck_{i}: NOOP is masked out (wait_action is off); legal actions are "
                                          f"{np.flatnonzero(masks[i]).tolist()}")

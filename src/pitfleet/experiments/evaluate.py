@@ -162,6 +162,15 @@ def paired_difference(rows: Sequence[dict[str, Any]], policy: str, baseline: str
     return mean, half, len(diffs)
 
 
+def paired_text(rows: Sequence[dict[str, Any]], policy: str, baseline: str, mine: str | None = None) -> str:
+    """``+1,234 ± 567 **beats**`` (or ``worse``, or nothing when the CI straddles 0): tons against a baseline."""
+    if policy == baseline:
+        return "-"
+    diff, half, _ = paired_difference(rows, policy, baseline, mine=mine)
+    mark = " **beats**" if diff - half > 0 else (" worse" if diff + half < 0 else "")
+    return f"{diff:+,.0f} ± {half:,.0f}{mark}"
+
+
 def default_workers() -> int:
     """Processes to use: the CPUs this process may run on."""
     try:

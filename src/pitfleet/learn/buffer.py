@@ -101,7 +101,11 @@ class EpisodeBuffer:
                 "last0": np.full((batch, self.actions.shape[2]), -1, dtype=np.int64),
             }
         lengths = self.lengths[index]
-        start = (self.rng.random(batch) * lengths).astype(np.int64)  # first step that enters the loss
+        # Windows may hang over the episode's start (and are cut there), so every step is in a window with
+        # the same probability; starting only inside it would under-sample the first steps.
+        raw = np.floor(self.rng.random(batch) * (lengths + window - 1)).astype(np.int64) - (window - 1)
+        start = np.maximum(raw, 0)  # first step that enters the loss
+        end = raw + window
         first = np.maximum(start - burn_in, 0)
         span = burn_in + window
         pos = first[:, None] + np.arange(span)[None, :]  # (B, span)
@@ -109,7 +113,7 @@ class EpisodeBuffer:
         clipped = np.minimum(pos, self.max_steps - 1)
         rows = index[:, None]
         after = np.minimum(first[:, None] + np.arange(span + 1)[None, :], self.max_steps)  # T+1 entries
-        in_window = (pos >= start[:, None]) & (pos < start[:, None] + window)
+        in_window = (pos >= start[:, None]) & (pos < end[:, None])
         filled = self.filled[rows, clipped] * real * in_window
         last0 = np.where(first[:, None] > 0, self.actions[index, np.maximum(first - 1, 0)], -1)
         return {

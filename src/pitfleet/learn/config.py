@@ -47,12 +47,17 @@ class LearnConfig:
         discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP). Time
             is the default: with per-step discounting a ton delivered later costs nothing extra (steps are
             other trucks' decisions), and QMIX learned to take slow routes to dodge queue penalties.
-        sensing_radius_cells: the env's sensing radius (inf: every truck sees every site's queue).
+        sensing_radius_cells: the env's sensing radius (inf: every truck sees every site's queue, as a fleet
+            management system does). Inf by default: with the env's 20 cells, a truck at moderate's crusher
+            cannot see the waste shovel or dumps across the pit, and an unseen site reads as an empty one
+            (QMIX's evaluation at 25k steps on moderate: 38.0 kt at 20 cells, 48.9 kt at inf).
         wait_action: the env's ``wait_action``: whether a free truck may choose NOOP (hold a minute). Off: a
             learned policy once held free trucks for 327 of 379 decisions of a 2-hour shift.
         reward_per_ton, penalty_per_wait_min, penalty_per_litre: the env's reward weights during training
-            (see docs/env.md); waiting is not penalised by default because under time discounting a wait
-            already costs the tons it delays.
+            (see docs/env.md). A truck-minute spent queueing or held in traffic costs 0.05 (about the tons a
+            truck hauls in a minute, 0.01 per ton): the tons a wait delays alone arrive many steps later,
+            amid every other truck's deliveries, and 10-truck QMIX did not learn to avoid queues from them
+            (docs/learning.md).
         time_unit_s: the time unit of the semi-MDP discount.
         td_lambda: 0 for one-step targets, else TD(lambda) returns.
         double_q: double-Q targets (online argmax, target evaluation, both masked).
@@ -61,7 +66,15 @@ class LearnConfig:
         tau: soft target rate.
         eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps.
         hidden: agent network width (Linear -> ReLU -> GRUCell -> Linear).
+        site_head: add to the linear Q head a term per dispatch action computed from that action's site
+            features by one MLP shared by all sites (``networks.SiteHead``); off: the linear head alone.
+        site_head_width: hidden width of that MLP.
         mixer_embed: QMIX mixing width.
+        mixer_attention: QMIX and GMM-QMIX: multi-head self-attention over the trucks' agent-network outputs
+            inside the mixer, pooled into the hypernetworks' input (the paper's attention layer between encoding
+            and mixing). Training only: acting runs the agent network alone.
+        attention_heads, attention_dim: heads and width of that attention (``attention_dim`` must divide by
+            the heads).
         hypernet_layers: 1 or 2 layers in the hypernetworks.
         hypernet_embed: hidden width of 2-layer hypernetworks.
         agent_id: append a one-hot agent id to the input (off: one network serves any fleet size).
@@ -73,7 +86,10 @@ class LearnConfig:
         suggest: heuristic guidance in the observation (off by default, as in the paper): the name of a
             dispatcher whose choice for each deciding truck is appended to its observation; the caller makes
             the dispatcher (``train(..., make_suggester=...)``; ``pitfleet train --suggest NAME``), and a
-            checkpoint records the name so evaluation builds the same one.
+            checkpoint records the name so evaluation builds the same one. Two limits: a dispatcher that keeps
+            its own plan (``lp_dispatch``'s pacing) assumes its choices are carried out, so its later
+            suggestions drift when the policy deviates; trucks deciding ahead (the decision window) get no
+            suggestion.
         bc_lr: learning rate of the warm start.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm``.
         gmm_covariance: ``full``, ``diag``, ``tied`` or ``spherical``.
@@ -82,8 +98,10 @@ class LearnConfig:
         gmm_features: observation features the GMM sees, by name (``env.obs_feature_names()``); the default
             is what the paper names: load status, speed, fuel, terrain under the truck, travel time to the
             target, queue at the target.
-        gmm_encoder: ``posterior`` (the paper: only the K posteriors -> MLP -> embedding) or
-            ``posterior+raw`` (embedding beside the raw observation).
+        gmm_encoder: ``posterior`` (the paper: only the K posteriors -> MLP -> embedding replace the
+            observation) or ``posterior+raw`` (embedding beside the raw observation). The site head
+            (``site_head``) still reads each action's own site features in both modes: they describe the
+            actions, not the truck's state; set ``site_head = false`` for the posterior-only network.
         gmm_embed: width of the posterior embedding.
         gmm_fit_after: the first fit waits for this many truck observations gathered under exploration
             (posteriors read 1/K until then).
@@ -116,10 +134,10 @@ class LearnConfig:
     gamma: float = 0.98
     discount: str = "time"
     time_unit_s: float = 60.0
-    sensing_radius_cells: float = 20.0
+    sensing_radius_cells: float = math.inf
     wait_action: bool = False
     reward_per_ton: float = 0.01
-    penalty_per_wait_min: float = 0.0
+    penalty_per_wait_min: float = 0.05
     penalty_per_litre: float = 0.0005
     td_lambda: float = 0.8
     double_q: bool = True
@@ -130,7 +148,12 @@ class LearnConfig:
     eps_end: float = 0.05
     eps_anneal_steps: int = 50_000
     hidden: int = 64
+    site_head: bool = True
+    site_head_width: int = 32
     mixer_embed: int = 32
+    mixer_attention: bool = False
+    attention_heads: int = 4
+    attention_dim: int = 32
     hypernet_layers: int = 1
     hypernet_embed: int = 64
     agent_id: bool = False
@@ -194,8 +217,14 @@ class LearnConfig:
             ("tau", 0 < self.tau <= 1, "in (0, 1]"),
             ("eps_end", 0 <= self.eps_end <= self.eps_start <= 1, "0 <= eps_end <= eps_start <= 1"),
             ("eps_anneal_steps", self.eps_anneal_steps >= 1, "at least 1"),
+            ("mixer_attention", not self.mixer_attention or self.algo in ("qmix", "qmix_gmm"),
+             "false for vdn and dqn (they have no hypernetworks to feed)"),
             ("hidden", self.hidden >= 1, "at least 1"),
+            ("site_head_width", self.site_head_width >= 1, "at least 1"),
             ("mixer_embed", self.mixer_embed >= 1, "at least 1"),
+            ("attention_heads", self.attention_heads >= 1, "at least 1"),
+            ("attention_dim", self.attention_dim >= 1 and self.attention_dim % max(1, self.attention_heads) == 0,
+             "a positive multiple of attention_heads"),
             ("hypernet_layers", self.hypernet_layers in (1, 2), "1 or 2"),
             ("bc_episodes", self.bc_episodes >= 0, "0 or more"),
             ("bc_epochs", self.bc_epochs >= 1, "at least 1"),
@@ -218,6 +247,17 @@ class LearnConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (tuples as lists), for checkpoints and config.toml."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,
+                                   "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0}
+"""what a saved config that lacks a field meant: the behaviour before the field existed"""
+
+
+def saved_config(values: dict[str, Any], source: str = "checkpoint") -> LearnConfig:
+    """The config of a checkpoint or run folder: fields it lacks take the value they had before they existed."""
+    return config_from_dict({**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in values}, **values},
+                            source=source)
 
 
 def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, source: str = "config") -> LearnConfig:
@@ -256,8 +296,15 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
     return LearnConfig(**merged)
 
 
-def load_config(path: str | Path, base: LearnConfig | None = None) -> LearnConfig:
-    """A LearnConfig from a TOML file (any subset of the fields)."""
+def load_config(path: str | Path, base: LearnConfig | None = None, saved: bool = False) -> LearnConfig:
+    """A LearnConfig from a TOML file (any subset of the fields).
+
+    Args:
+        path: the TOML file.
+        base: the config the file's fields override (default: the defaults).
+        saved: the file is a run's own ``config.toml``: fields it lacks mean what they did before they
+            existed (``LEGACY_DEFAULTS``), not today's defaults.
+    """
     path = Path(path)
     try:
         values = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -269,6 +316,8 @@ def load_config(path: str | Path, base: LearnConfig | None = None) -> LearnConfi
         raise ConfigError(f"--config: {path} is a folder; give a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"--config: {path} is not valid TOML ({err}); fix the file") from None
+    if saved:
+        values = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in values}, **values}
     return config_from_dict(values, base, source=str(path))
 
 

@@ -1,9 +1,11 @@
 """What a trained GMM-QMIX mixture learnt: components, their haul-cycle phase, agreement with the simulator.
 
-Each component is labelled with the nearest haul-cycle phase the paper names (return empty, loaded transit,
-loading/unloading dwell): the phase whose mean feature vector, over a shift the policy dispatches, lies
-closest to the component's mean. The labels are then checked against the simulator's own truck states:
-agreement is the share of truck observations whose most probable component carries the truck's true phase.
+Each component is labelled with the haul-cycle phase the paper names (return empty, loaded transit,
+loading/unloading dwell) that it is nearest to in the data: the phase of most of the truck observations it
+is the most probable component for, over one shift the policy dispatches. The labels are then checked
+against the simulator's own truck states on a second shift (another seed): agreement is the share of its
+truck observations whose most probable component carries the truck's true phase; chance is always
+answering that shift's most frequent phase.
 """
 
 from __future__ import annotations
@@ -82,22 +84,36 @@ def collect(policy: LearnedPolicy, env: Any, seed: int) -> tuple[np.ndarray, np.
     return np.concatenate(xs).astype(np.float64), np.concatenate([np.array(p) for p in phases])
 
 
-def build_report(policy: LearnedPolicy, params: GMMParams, x: np.ndarray, phase: np.ndarray) -> GMMReport:
-    """Label the components by the nearest phase mean and measure agreement with the true phases."""
+def build_report(policy: LearnedPolicy, params: GMMParams, x_label: np.ndarray, phase_label: np.ndarray,
+                 x: np.ndarray, phase: np.ndarray) -> GMMReport:
+    """Label the components on one shift's observations, measure agreement on another's.
+
+    Args:
+        policy: a qmix_gmm policy (its encoder computes the posteriors).
+        params: the mixture (weights, means for the table and the plot).
+        x_label, phase_label: GMM features and true phases (-1: none) of the labelling shift.
+        x, phase: the same of the shift the agreement is measured on.
+    """
     encoder = encoder_of(policy)
     names = [policy.obs_features[int(i)] for i in encoder.features] if policy.obs_features else []
-    keep = phase >= 0
+
+    def most_probable(points: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return encoder.posterior(torch.as_tensor(points, dtype=torch.float32)).numpy().argmax(axis=1)
+
+    keep, keep_label = phase >= 0, phase_label >= 0
     x, phase = x[keep], phase[keep]
-    if not len(x):
+    if not len(x) or not keep_label.any():
         raise ValueError("the shift had no truck in a haul-cycle phase")
-    present = [p for p in range(len(PHASES)) if (phase == p).any()]
-    centres = np.stack([x[phase == p].mean(axis=0) for p in present])
-    distance = ((params.means[:, None, :] - centres[None, :, :]) ** 2).sum(-1)
-    labels = [PHASES[present[int(j)]] for j in distance.argmin(axis=1)]
-    with torch.no_grad():
-        post = encoder.posterior(torch.as_tensor(x, dtype=torch.float32)).numpy()
-    component = post.argmax(axis=1)
-    label_index = np.array([PHASES.index(label) for label in labels])
+    votes = np.zeros((params.k, len(PHASES)))
+    np.add.at(votes, (most_probable(x_label[keep_label]), phase_label[keep_label]), 1.0)
+    # a component no observation picked takes the phase whose mean lies nearest to its mean
+    centres = np.stack([x_label[phase_label == p].mean(axis=0) if (phase_label == p).any()
+                        else np.full(x_label.shape[1], np.inf) for p in range(len(PHASES))])
+    nearest = ((params.means[:, None, :] - centres[None, :, :]) ** 2).sum(-1).argmin(axis=1)
+    label_index = np.where(votes.sum(axis=1) > 0, votes.argmax(axis=1), nearest)
+    labels = [PHASES[int(j)] for j in label_index]
+    component = most_probable(x)
     agreement = float((label_index[component] == phase).mean())
     counts = np.bincount(phase, minlength=len(PHASES))
     share = {PHASES[p]: float(counts[p] / counts.sum()) for p in range(len(PHASES))}
@@ -112,7 +128,8 @@ def plot_report(report: GMMReport, path: str | Path, axes: tuple[int, int] | Non
     Args:
         report: the report to draw.
         path: PNG to write.
-        axes: feature indices to project on; default the two along which the component means differ most.
+        axes: feature indices to project on; default the two non-binary features along which the component
+            means differ most relative to the points' spread (binary and one-hot features make a poor picture).
 
     Returns:
         The two feature names used.
@@ -125,9 +142,11 @@ def plot_report(report: GMMReport, path: str | Path, axes: tuple[int, int] | Non
 
     params = report.params
     if axes is None:
-        spread = params.means.std(axis=0)
-        order = np.argsort(-spread)
-        axes = (int(order[0]), int(order[1] if len(order) > 1 else order[0]))
+        pts = report.points
+        varied = [f for f in range(params.d) if len(np.unique(pts[:, f].round(3))) > 2] or list(range(params.d))
+        score = {f: params.means[:, f].std() / (pts[:, f].std() + 1e-9) for f in varied}
+        order = sorted(varied, key=lambda f: -score[f])
+        axes = (order[0], order[1] if len(order) > 1 else order[0])
     i, j = axes
     full = _full_covariances(params)
     fig, ax = plt.subplots(figsize=(7, 5.5))
@@ -148,7 +167,8 @@ def plot_report(report: GMMReport, path: str | Path, axes: tuple[int, int] | Non
         ax.add_patch(Ellipse((params.means[k, i], params.means[k, j]), width, height, angle=angle, fill=False,
                              lw=2, color="black"))
         ax.annotate(f"{k}: {report.labels[k]} (w {params.weights[k]:.2f})", (params.means[k, i], params.means[k, j]),
-                    fontsize=8, ha="center", va="bottom")
+                    xytext=(0, 8 + 12 * k), textcoords="offset points", fontsize=8, ha="center", va="bottom",
+                    bbox={"boxstyle": "round", "fc": "white", "alpha": 0.8})
     names = (report.features[i] if report.features else f"feature {i}",
              report.features[j] if report.features else f"feature {j}")
     ax.set_xlabel(names[0])

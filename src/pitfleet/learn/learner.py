@@ -1,4 +1,5 @@
-"""The update: Q-learning over whole padded episodes with a mixer (QMIX, VDN) or none (independent DQN).
+"""The update: Q-learning over padded windows of episodes (or whole episodes, ``window = 0``) with a mixer
+(QMIX, GMM-QMIX, VDN) or none (independent DQN).
 
 All time steps of a batch go through the agent's input and output layers, the mixer and the loss at once;
 only the GRU steps through time. ``benchmarks/train_throughput.py`` compares it with a per-time-step loop in
@@ -16,7 +17,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from pitfleet.learn.config import LearnConfig
-from pitfleet.learn.networks import AgentNetwork, QMixer, VDNMixer, masked_argmax
+from pitfleet.learn.networks import SITE_FEATURES, AgentNetwork, QMixer, SiteHead, VDNMixer, masked_argmax
 from pitfleet.learn.targets import td_lambda_targets
 
 
@@ -38,14 +39,51 @@ def build_inputs(cfg: LearnConfig, obs: torch.Tensor, last_actions: torch.Tensor
     return torch.cat(parts, dim=-1)
 
 
+def site_head_for(cfg: LearnConfig, n_actions: int, obs_features: list[str] | None,
+                  sites: list[str] | None, k_routes: int | None = None) -> SiteHead | None:
+    """The site head of a dispatch-mode action space (None when off, or when actions are not site x route).
+
+    ``k_routes``: routes per site of the action space (0: not a site x route space, e.g. grid mode; None:
+    inferred from the sizes, for checkpoints that do not record it).
+    """
+    if not cfg.site_head or not obs_features or not sites or k_routes == 0:
+        return None
+    if k_routes is None:
+        if (n_actions - 1) % len(sites):
+            return None
+        k_routes = (n_actions - 1) // len(sites)
+    if n_actions != 1 + len(sites) * k_routes:
+        return None
+    k = k_routes
+    names = {name: i for i, name in enumerate(obs_features)}
+    per_site = [f for f in SITE_FEATURES if all(f"{f}_{s}" in names for s in sites) and f != "suggest"]
+    if not per_site:
+        return None
+    index, extra = [], []
+    for s in sites:
+        for r in range(k):
+            row = [names[f"{f}_{s}"] for f in per_site]
+            if f"suggest_{s}_route{r}" in names:  # heuristic guidance: is this very action the suggestion
+                row.append(names[f"suggest_{s}_route{r}"])
+            index.append(row)
+            extra.append([1.0 if j == r else 0.0 for j in range(k)])
+    if len({len(row) for row in index}) != 1:
+        return None
+    return SiteHead(cfg.hidden, torch.tensor(index), torch.tensor(extra), cfg.site_head_width)
+
+
 def make_agent(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int,
-               obs_features: list[str] | None = None) -> AgentNetwork:
+               obs_features: list[str] | None = None, sites: list[str] | None = None,
+               k_routes: int | None = None) -> AgentNetwork:
     """The agent network of ``cfg.algo``: plain, or (``qmix_gmm``) behind a GMM posterior encoder.
 
     Args:
         cfg: the run's settings.
         obs_size, n_actions, n_agents: the env's sizes.
-        obs_features: the observation's feature names (``qmix_gmm`` picks ``cfg.gmm_features`` by name).
+        obs_features: the observation's feature names (``qmix_gmm`` picks ``cfg.gmm_features`` by name; the
+            site head finds each site's features by name).
+        sites: the env's target sites in action order (for the site head).
+        k_routes: routes per site in the action space (0 in grid mode; None: inferred).
 
     Raises:
         ConfigError: a GMM feature is not in the observation.
@@ -59,7 +97,8 @@ def make_agent(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int,
             raise ValueError("qmix_gmm needs the observation's feature names")
         encoder = GMMEncoder(size, obs_size, feature_indices(obs_features, cfg.gmm_features), cfg.gmm_k,
                              cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
-    return AgentNetwork(size, cfg.hidden, n_actions, encoder)
+    return AgentNetwork(size, cfg.hidden, n_actions, encoder,
+                        site_head_for(cfg, n_actions, obs_features, sites, k_routes), obs_size)
 
 
 class Learner:
@@ -69,19 +108,23 @@ class Learner:
         cfg: the run's settings.
         n_agents, obs_size, state_size, n_actions: the env's sizes.
         device: torch device.
-        obs_features: the observation's feature names (needed by ``qmix_gmm``).
+        obs_features: the observation's feature names (needed by ``qmix_gmm`` and the site head).
+        sites: the env's target sites in action order (needed by the site head).
+        k_routes: routes per site of the action space (0 in grid mode).
     """
 
     def __init__(self, cfg: LearnConfig, n_agents: int, obs_size: int, state_size: int, n_actions: int,
-                 device: torch.device, obs_features: list[str] | None = None) -> None:
+                 device: torch.device, obs_features: list[str] | None = None,
+                 sites: list[str] | None = None, k_routes: int | None = None) -> None:
         self.cfg = cfg
         self.n_agents, self.obs_size, self.state_size, self.n_actions = n_agents, obs_size, state_size, n_actions
         self.device = device
-        self.agent = make_agent(cfg, obs_size, n_actions, n_agents, obs_features).to(device)
+        self.agent = make_agent(cfg, obs_size, n_actions, n_agents, obs_features, sites, k_routes).to(device)
         self.mixer: nn.Module | None
         if cfg.algo in ("qmix", "qmix_gmm"):
-            self.mixer = QMixer(n_agents, state_size, cfg.mixer_embed, cfg.hypernet_layers,
-                                cfg.hypernet_embed).to(device)
+            self.mixer = QMixer(n_agents, state_size, cfg.mixer_embed, cfg.hypernet_layers, cfg.hypernet_embed,
+                                cfg.attention_heads if cfg.mixer_attention else 0, cfg.hidden,
+                                cfg.attention_dim).to(device)
         elif cfg.algo == "vdn":
             self.mixer = VDNMixer().to(device)
         else:
@@ -101,6 +144,11 @@ class Learner:
 
         ``last0`` (B, n): each truck's action before the first step (-1 or None at an episode's start).
         """
+        return self.q_values_with_states(network, obs, actions, last0)[0]
+
+    def q_values_with_states(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
+                             last0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_values`` and the agents' recurrent outputs (B, T+1, n, hidden), the mixer's attention input."""
         batch, t1, n, _ = obs.shape
         last = torch.full((batch, t1, n), -1, dtype=torch.long, device=obs.device)
         last[:, 1:] = actions
@@ -108,8 +156,9 @@ class Learner:
             last[:, 0] = last0
         inputs = build_inputs(self.cfg, obs, last, self.n_actions)  # (B, T+1, n, in)
         inputs = inputs.permute(1, 0, 2, 3).reshape(t1, batch * n, -1)
-        q = network.unroll(inputs, network.initial_state(batch * n, obs.device))
-        return q.view(t1, batch, n, self.n_actions).permute(1, 0, 2, 3)
+        q, states = network.unroll_with_states(inputs, network.initial_state(batch * n, obs.device))
+        return (q.view(t1, batch, n, self.n_actions).permute(1, 0, 2, 3),
+                states.view(t1, batch, n, -1).permute(1, 0, 2, 3))
 
     def _scale_rewards(self, rewards: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
         if not self.cfg.standardise_rewards:
@@ -139,10 +188,11 @@ class Learner:
         avail = avail.clone()
         avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
 
-        q = self.q_values(self.agent, obs, actions, last0)
+        q, embeds = self.q_values_with_states(self.agent, obs, actions, last0)
         chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
         with torch.no_grad():
-            target_q = self.q_values(self.target_agent, obs, actions, last0)[:, 1:]
+            target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0)
+            target_q = target_q[:, 1:]
             if cfg.double_q:
                 best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
                 next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
@@ -153,9 +203,10 @@ class Learner:
         rewards = self._scale_rewards(rewards, filled)
         if self.mixer is not None:
             assert self.target_mixer is not None
-            chosen_tot = self.mixer(chosen, state[:, :-1])
+            attend = self.cfg.mixer_attention
+            chosen_tot = self.mixer(chosen, state[:, :-1], embeds[:, :-1] if attend else None)
             with torch.no_grad():
-                next_tot = self.target_mixer(next_q, state[:, 1:])
+                next_tot = self.target_mixer(next_q, state[:, 1:], target_embeds[:, 1:] if attend else None)
             targets = td_lambda_targets(rewards, terminated, filled, next_tot, discounts, cfg.td_lambda)
             td = (chosen_tot - targets) * filled
             denominator = filled.sum()

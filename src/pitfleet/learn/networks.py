@@ -6,6 +6,68 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+SITE_FEATURES = ("travel_time", "seen", "queue", "inbound", "busy", "wait", "suggest")
+"""per-site observation features (``{name}_{site}``) the site head reads for each dispatch action"""
+
+
+class SiteHead(nn.Module):
+    """A Q term per dispatch action from that action's own features, by one small MLP shared by every site.
+
+    Action ``(site s, route r)`` is described by site s's observation features (travel time, queue, inbound,
+    busy share, expected wait, whether it is seen) and a one-hot of r; its term is
+    ``w . relu(A h + B x_{s,r} + c)``. The same weights score every site, so what is learnt about one shovel's
+    queue carries over to the others and to mines whose sites sit elsewhere; the plain linear head alone has
+    to learn it for each output separately. NOOP gets 0.
+
+    Args:
+        hidden: width of the agent network's recurrent state ``h``.
+        index: (actions - 1, F) observation indices of each non-NOOP action's features.
+        extra: (actions - 1, E) constant features of each action (the route one-hot).
+        width: hidden width of the MLP.
+    """
+
+    index: torch.Tensor
+    extra: torch.Tensor
+
+    def __init__(self, hidden: int, index: torch.Tensor, extra: torch.Tensor, width: int = 32) -> None:
+        super().__init__()
+        self.register_buffer("index", index.long())
+        self.register_buffer("extra", extra.float())
+        self.h_proj = nn.Linear(hidden, width)
+        self.x_proj = nn.Linear(index.shape[1] + extra.shape[1], width, bias=False)
+        self.out = nn.Linear(width, 1, bias=False)
+        self._fused: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def freeze(self, obs_size: int) -> None:
+        """For a deployed policy whose weights no longer change: precompute the constant part of every
+        action's pre-activation (route one-hot and bias) and the transposed weights, so a decision costs
+        fewer kernels. Call again after changing weights; ``thaw`` undoes it."""
+        self._fused = self._fused_weights(obs_size)
+
+    def thaw(self) -> None:
+        """Back to computing from the weights at every call."""
+        self._fused = None
+
+    @torch.no_grad()
+    def _fused_weights(self, obs_size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n_feat = self.index.shape[1]
+        w_x, w_e = self.x_proj.weight[:, :n_feat], self.x_proj.weight[:, n_feat:]
+        const = self.extra.to(w_e.dtype) @ w_e.t() + self.h_proj.bias
+        return w_x.t().contiguous(), const, self.h_proj.weight.t().contiguous()
+
+    def forward(self, h: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """(..., hidden) and observations (..., obs) -> (..., actions) Q terms (0 for NOOP)."""
+        if self._fused is not None and not torch.is_grad_enabled():  # a frozen, deployed policy
+            w_x, const, w_h = self._fused
+            n_actions, n_feat = self.index.shape
+            x = obs.index_select(-1, self.index.reshape(-1)).unflatten(-1, (n_actions, n_feat))
+            z = F.relu(x @ w_x + const + (h @ w_h).unsqueeze(-2))
+            return F.pad(z @ self.out.weight[0], (1, 0))
+        x = obs[..., self.index]  # (..., A-1, F)
+        x = torch.cat([x, self.extra.to(x.dtype).expand(*x.shape[:-1], self.extra.shape[1])], dim=-1)
+        z = F.relu(self.h_proj(h).unsqueeze(-2) + self.x_proj(x))
+        return F.pad(self.out(z).squeeze(-1), (1, 0))
+
 
 class AgentNetwork(nn.Module):
     """Linear -> ReLU -> GRU cell -> Linear: one Q value per action, one network for every truck.
@@ -20,12 +82,18 @@ class AgentNetwork(nn.Module):
         n_actions: actions per truck.
         encoder: a module in front of the first layer (GMM-QMIX's ``GMMEncoder``) with an ``out_size``; None
             feeds the input straight in.
+        site_head: a ``SiteHead`` whose per-action terms are added to the linear head (it reads the raw
+            observation, the first ``obs_size`` inputs); None for the linear head alone.
+        obs_size: length of the observation part of the input (needed with a site head).
     """
 
-    def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None) -> None:
+    def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None,
+                 site_head: SiteHead | None = None, obs_size: int = 0) -> None:
         super().__init__()
         self.hidden = hidden
         self.encoder = encoder
+        self.site_head = site_head
+        self.obs_size = obs_size
         self.fc1 = nn.Linear(int(getattr(encoder, "out_size")) if encoder is not None else input_size, hidden)  # noqa: B009
         self.rnn = nn.GRU(hidden, hidden)
         self.fc2 = nn.Linear(hidden, n_actions)
@@ -36,17 +104,25 @@ class AgentNetwork(nn.Module):
 
     def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: (batch, input) and (batch, hidden) -> (Q (batch, actions), new hidden)."""
-        if self.encoder is not None:
-            inputs = self.encoder(inputs)
-        out, h_new = self.rnn(F.relu(self.fc1(inputs)).unsqueeze(0), h.unsqueeze(0))
-        return self.fc2(out[0]), h_new[0]
+        x = self.encoder(inputs) if self.encoder is not None else inputs
+        out, h_new = self.rnn(F.relu(self.fc1(x)).unsqueeze(0), h.unsqueeze(0))
+        q = self.fc2(out[0])
+        if self.site_head is not None:
+            q = q + self.site_head(out[0], inputs[..., :self.obs_size])
+        return q, h_new[0]
 
     def unroll(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """Whole sequences: (time, batch, input) -> Q (time, batch, actions)."""
-        if self.encoder is not None:
-            inputs = self.encoder(inputs)
-        out, _ = self.rnn(F.relu(self.fc1(inputs)), h.unsqueeze(0))
-        return self.fc2(out)
+        return self.unroll_with_states(inputs, h)[0]
+
+    def unroll_with_states(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Whole sequences: Q (time, batch, actions) and the GRU outputs (time, batch, hidden) that made them."""
+        x = self.encoder(inputs) if self.encoder is not None else inputs
+        out, _ = self.rnn(F.relu(self.fc1(x)), h.unsqueeze(0))
+        q = self.fc2(out)
+        if self.site_head is not None:
+            q = q + self.site_head(out, inputs[..., :self.obs_size])
+        return q, out
 
 
 class QMixer(nn.Module):
@@ -58,12 +134,23 @@ class QMixer(nn.Module):
         embed: mixing width.
         hypernet_layers: 1 (linear) or 2 (Linear -> ReLU -> Linear) hypernetworks.
         hypernet_embed: hidden width of 2-layer hypernetworks.
+        attention_heads: 0 for none; else multi-head self-attention over the trucks' embeddings (their agent
+            networks' recurrent outputs), mean-pooled and fed to the hypernetworks beside the state. It lives
+            in the mixer, which only training uses, so acting stays decentralised.
+        agent_embed: width of those embeddings (the agent network's ``hidden``).
+        attention_dim: width of the attention.
     """
 
     def __init__(self, n_agents: int, state_size: int, embed: int = 32, hypernet_layers: int = 2,
-                 hypernet_embed: int = 64) -> None:
+                 hypernet_embed: int = 64, attention_heads: int = 0, agent_embed: int = 64,
+                 attention_dim: int = 32) -> None:
         super().__init__()
         self.n_agents, self.embed = n_agents, embed
+        self.attention: nn.MultiheadAttention | None = None
+        if attention_heads:
+            self.attn_in = nn.Linear(agent_embed, attention_dim)
+            self.attention = nn.MultiheadAttention(attention_dim, attention_heads, batch_first=True)
+            state_size = state_size + attention_dim
 
         def hyper(out: int) -> nn.Module:
             if hypernet_layers == 1:
@@ -75,11 +162,18 @@ class QMixer(nn.Module):
         self.hyper_b1 = nn.Linear(state_size, embed)
         self.v = nn.Sequential(nn.Linear(state_size, embed), nn.ReLU(), nn.Linear(embed, 1))
 
-    def forward(self, qs: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
-        """(..., n_agents) chosen Q values and (..., state) -> Q_tot (...)."""
+    def forward(self, qs: torch.Tensor, states: torch.Tensor, agent_embeds: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., n_agents) chosen Q values, (..., state) and, with attention, (..., n_agents, agent_embed)
+        embeddings -> Q_tot (...)."""
         lead = qs.shape[:-1]
         q = qs.reshape(-1, 1, self.n_agents)
         s = states.reshape(-1, states.shape[-1])
+        if self.attention is not None:
+            if agent_embeds is None:
+                raise ValueError("this mixer attends over the trucks' embeddings; pass agent_embeds")
+            e = self.attn_in(agent_embeds.reshape(-1, self.n_agents, agent_embeds.shape[-1]))
+            context, _ = self.attention(e, e, e, need_weights=False)
+            s = torch.cat([s, context.mean(dim=1)], dim=-1)
         w1 = torch.abs(self.hyper_w1(s)).view(-1, self.n_agents, self.embed)
         b1 = self.hyper_b1(s).view(-1, 1, self.embed)
         hidden = F.elu(torch.bmm(q, w1) + b1)
@@ -91,7 +185,8 @@ class QMixer(nn.Module):
 class VDNMixer(nn.Module):
     """Q_tot = sum of the agents' Q values."""
 
-    def forward(self, qs: torch.Tensor, states: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, qs: torch.Tensor, states: torch.Tensor | None = None,
+                agent_embeds: torch.Tensor | None = None) -> torch.Tensor:
         """(..., n_agents) -> (...)."""
         return qs.sum(dim=-1)
 

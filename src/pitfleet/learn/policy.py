@@ -11,7 +11,7 @@ import torch
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
-from pitfleet.learn.config import config_from_dict
+from pitfleet.learn.config import saved_config
 from pitfleet.learn.learner import build_inputs, make_agent
 from pitfleet.learn.networks import masked_argmax
 
@@ -26,7 +26,7 @@ class LearnedPolicy:
 
     def __init__(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         self.source = source
-        self.cfg = config_from_dict(checkpoint["config"], source=source)
+        self.cfg = saved_config(checkpoint["config"], source=source)
         spaces = checkpoint["spaces"]
         self.obs_size, self.n_actions, self.n_agents = spaces["obs_size"], spaces["n_actions"], spaces["n_agents"]
         self.sites = spaces["sites"]
@@ -39,16 +39,23 @@ class LearnedPolicy:
         """the dispatcher whose suggestions the policy was trained to read (empty: none)"""
         self.name = f"{self.cfg.algo}:{Path(source).name}"
         self.obs_features = spaces.get("obs_features")
-        self.agent = make_agent(self.cfg, self.obs_size, self.n_actions, self.n_agents, self.obs_features)
+        self.agent = make_agent(self.cfg, self.obs_size, self.n_actions, self.n_agents, self.obs_features,
+                                self.sites, spaces.get("k_routes"))
         self.agent.load_state_dict(checkpoint["learner"]["agent"])
         self.agent.eval()
+        if self.agent.site_head is not None:  # a policy's weights never change: precompute for speed
+            self.agent.site_head.freeze(self.obs_size)
         self._h: torch.Tensor | None = None
         self._last: torch.Tensor | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> LearnedPolicy:
         """Load the policy of a checkpoint file."""
-        data = load_checkpoint(path)
+        return cls.from_checkpoint(load_checkpoint(path), str(path))
+
+    @classmethod
+    def from_checkpoint(cls, data: dict[str, Any], path: str) -> LearnedPolicy:
+        """The policy of a checkpoint already loaded; an incomplete one is a CheckpointError."""
         try:
             return cls(data, str(path))
         except (KeyError, RuntimeError, TypeError, ValueError, PitfleetError) as err:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pitfleet.learn.config import LearnConfig
 from pitfleet.mine import CATALOGUE, DumpPoint, FleetEntry, Grid, LoadingPoint, Mine, Terrain
 from pitfleet.mine.grid import NO_TERRAIN, ROAD
 
@@ -26,3 +27,14 @@ def coordination_mine(trucks: int = 2) -> Mine:
     return Mine(name="coordination toy", grid=grid, loaders=loaders,
                 dumps=(DumpPoint("D", "Crusher D", (1, _ROW.index("D")), "crusher", dump_time_s=30.0, bays=2),),
                 truck_types=(truck,), fleet=(FleetEntry(truck.name, trucks),))
+
+
+def coordination_config(algo: str, seed: int = 0, steps: int = 30_000) -> LearnConfig:
+    """The training settings of the coordination experiment (``scripts/coordination.py``, the sanity test).
+
+    Agent ids are on: the trucks start side by side and see the same thing, so only an id tells them apart at
+    the first decision. Short (30-minute) episodes, small networks, evaluation on 1-hour shifts.
+    """
+    return LearnConfig(algo=algo, seed=seed, steps=steps, hours=0.5, n_envs=8, eval_every=2000,
+                       eval_seeds=(0, 1, 2, 3, 4), eval_hours=1.0, eps_anneal_steps=max(1, steps // 2), hidden=32,
+                       batch_size=16, updates_per_round=4, buffer_mb=32, agent_id=True)

@@ -18,7 +18,7 @@ from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import ConfigError
 from pitfleet.learn.buffer import EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pitfleet.learn.config import LearnConfig, dumps_config
+from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
 from pitfleet.learn.runner import Runner
 from pitfleet.mine.files import atomic_write_text
@@ -142,8 +142,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
 
     probe = env_for(train_sets[0], cfg.hours, None, mines)
-    spaces = {"n_agents": probe.n_agents, "obs_size": probe.obs_size, "state_size": probe.state_size,
-              "n_actions": probe.n_actions, "sites": probe.sites, "obs_features": probe.obs_feature_names()}
+    spaces: dict[str, Any] = {"n_agents": probe.n_agents, "obs_size": probe.obs_size, "state_size": probe.state_size,
+              "n_actions": probe.n_actions, "sites": probe.sites, "obs_features": probe.obs_feature_names(),
+              "k_routes": probe.config.k_routes if probe.config.mode == "dispatch" else 0}
     for key in {**mines, **eval_mines}:
         other = env_for(key, cfg.hours, None, {**mines, **eval_mines})
         if (other.obs_size, other.n_actions, other.sites) != (probe.obs_size, probe.n_actions, probe.sites):
@@ -151,7 +152,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                               f"{train_sets[0]}; train on mines of one layout family")
 
     learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device,
-                      probe.obs_feature_names())
+                      probe.obs_feature_names(), probe.sites, spaces["k_routes"])
     gmm = None
     if cfg.algo == "qmix_gmm":
         from pitfleet.learn.gmm import GMMSchedule
@@ -186,7 +187,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         if list(data.get("mine", {}).get("train_sets", [])) != list(train_sets):
             raise CheckpointError(f"--resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
                                   "resume with the same --test-set")
-        old_cfg = data.get("config", {})
+        old_cfg = saved_config(data.get("config", {}), source=str(last_path)).to_dict()
         # What may change on resume: how long to go on and where to run; everything else shapes the run.
         free = {"steps", "max_minutes", "device", "threads"}
         changed = sorted(k for k, v in cfg.to_dict().items() if k not in free and old_cfg.get(k) != v)
