@@ -147,12 +147,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.set_xlabel("trucks")
         ax.set_xscale("log")
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    from pitfleet.learn.plot import save_png
+
+    save_png(fig, path)
 
 
 if __name__ == "__main__":

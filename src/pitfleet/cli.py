@@ -407,10 +407,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _training_mines(spec: str, train_sets: list, eval_sets: list, trucks: int | None) -> tuple[dict, dict]:
+    """Training and evaluation mines by test set (None for a mine file), fleets rescaled to ``trucks``."""
+    from pitfleet.mine import resolve_mine
+
+    def build(test_set):
+        mine = resolve_mine(spec, test_set)
+        return mine.with_fleet_size(trucks) if trucks else mine
+
+    return {t: build(t) for t in train_sets}, {t: build(t) for t in eval_sets}
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from pitfleet.learn import LearnConfig, load_config, train
     from pitfleet.learn.config import config_from_dict
-    from pitfleet.mine import DIFFICULTIES, resolve_mine
+    from pitfleet.mine import DIFFICULTIES
     from pitfleet.ranges import parse_range
 
     run_config = Path(args.run_dir) / "config.toml" if args.run_dir else None
@@ -453,12 +464,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise PitfleetError(f"--test-set: applies to presets only, but {args.mine} is a mine file; drop it")
         train_sets = eval_sets = [None]
 
-    def build(test_set):
-        mine = resolve_mine(args.mine, test_set)
-        return mine.with_fleet_size(args.trucks) if args.trucks else mine
-
-    mines = {t: build(t) for t in train_sets}
-    eval_mines = {t: build(t) for t in eval_sets}
+    mines, eval_mines = _training_mines(args.mine, train_sets, eval_sets, args.trucks)
     run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
                                    f"-seed{cfg.seed}")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
@@ -589,7 +595,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
     from pitfleet.learn import LearnConfig, load_config, train
     from pitfleet.learn.config import config_from_dict
     from pitfleet.learn.plot import plot_runs, read_metrics
-    from pitfleet.mine import DIFFICULTIES, resolve_mine
+    from pitfleet.mine import DIFFICULTIES
     from pitfleet.ranges import parse_range
 
     try:
@@ -611,12 +617,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
     else:
         train_sets = eval_sets = [None]
 
-    def build(test_set):
-        mine = resolve_mine(args.mine, test_set)
-        return mine.with_fleet_size(args.trucks) if args.trucks else mine
-
-    mines = {t: build(t) for t in train_sets}
-    eval_mines = {t: build(t) for t in eval_sets}
+    mines, eval_mines = _training_mines(args.mine, train_sets, eval_sets, args.trucks)
     runs = []
     if not args.resume:  # never replace a user's runs: refuse before training anything
         taken = [out / f"k{k}-seed{s}" for k in ks for s in seeds

@@ -176,13 +176,9 @@ def plot_report(report: GMMReport, path: str | Path, axes: tuple[int, int] | Non
     ax.set_title(f"GMM components (K={params.k}); label agreement {100 * report.agreement:.1f}% "
                  f"(chance {100 * report.chance:.1f}%)")
     ax.legend(loc="best", fontsize=8, markerscale=3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    from pitfleet.learn.plot import save_png
+
+    save_png(fig, Path(path))
     return names
 
 

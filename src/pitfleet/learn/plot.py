@@ -52,10 +52,17 @@ def plot_runs(runs: list[Path], output: Path) -> Path:
             ax.set_xlabel("env steps")
     axes[1].set_yscale("log")
     axes[0].legend(fontsize=8)
+    save_png(fig, output)
+    return output
+
+
+def save_png(fig, path: Path) -> None:
+    """Write a matplotlib figure as PNG atomically (a temporary file, then a rename) and close it."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.tmp.png")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(output)
-    return output
+    tmp.replace(path)
