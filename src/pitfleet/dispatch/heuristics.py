@@ -7,12 +7,12 @@ a first-come-first-served replay of the trucks in service, queued, and inbound a
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
+from pitfleet.sim.queueing import bay_free_times
 from pitfleet.sim.state import WAIT, Decision
 from pitfleet.sim.view import SimView
 
@@ -29,14 +29,8 @@ def expected_wait_s(view: SimView, symbol: str, travel_s: float, extra_trucks: i
         return math.inf
     now = view.time_s
     arrival = now + travel_s
-    service = site.service_s
-    free = [now + 0.5 * service] * min(site.in_service, site.bays) + [now] * max(0, site.bays - site.in_service)
-    heapq.heapify(free)
     ahead = [now] * (site.queue + extra_trucks) + [eta for eta in view.inbound_etas_s(symbol) if eta < arrival]
-    for t in ahead:
-        start = max(heapq.heappop(free), t)
-        heapq.heappush(free, start + service)
-    return max(0.0, free[0] - arrival)
+    return max(0.0, float(bay_free_times(now, site.service_s, site.bays, site.in_service, ahead)[-1]) - arrival)
 
 
 def candidates(view: SimView, index: int) -> list[str]:

@@ -8,7 +8,6 @@ step costs a few array look-ups per truck.
 
 from __future__ import annotations
 
-import heapq
 import math
 
 import numpy as np
@@ -17,6 +16,7 @@ from pitfleet.env.config import EnvConfig
 from pitfleet.mine.grid import ROAD, Terrain
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
+from pitfleet.sim.queueing import bay_free_times
 from pitfleet.sim.state import TruckState
 from pitfleet.sim.view import SimView
 
@@ -162,18 +162,8 @@ class Observer:
                 etas[i].append(t.eta_s)
         out = []
         for i, service in enumerate(self.service_s):
-            bays = int(self.bays[i])
-            in_service = min(int(busy[i]), bays)
-            free = [now + 0.5 * service] * in_service + [now] * (bays - in_service)
-            heapq.heapify(free)
             ahead = np.concatenate([np.full(int(queue[i]), now), np.sort(np.asarray(etas[i], dtype=float))])
-            earliest = np.empty(ahead.size + 1)
-            earliest[0] = free[0]
-            for k, t in enumerate(ahead):
-                start = max(heapq.heappop(free), t)
-                heapq.heappush(free, start + service)
-                earliest[k + 1] = free[0]
-            out.append((ahead, earliest))
+            out.append((ahead, bay_free_times(now, float(service), int(self.bays[i]), int(busy[i]), ahead)))
         return out
 
     def expected_waits(self, times: np.ndarray, queue: np.ndarray, busy: np.ndarray,
