@@ -1,0 +1,62 @@
+"""Fleet-decision latency of three agent networks measured interleaved (so a noisy machine's drift hits all
+alike): QMIX with the plain linear head, QMIX with the site head (the default) and GMM-QMIX; 10 trucks on
+moderate-1, one thread, ``--rounds`` rounds of ``--decisions`` decisions each. One JSON object per network.
+
+    python benchmarks/head_latency.py [--rounds 5] [--decisions 2000] [--trucks 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from _common import emit, git_revision
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
+from pitfleet.mine import preset
+
+NETWORKS = (("qmix-linear-head", "qmix", False), ("qmix", "qmix", True), ("qmix_gmm", "qmix_gmm", True))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--decisions", type=int, default=2000)
+    parser.add_argument("--trucks", type=int, default=10)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(args.trucks), EnvConfig(hours=1.0))
+    policies = {}
+    for name, algo, site_head in NETWORKS:
+        cfg = LearnConfig(algo=algo, site_head=site_head)
+        learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
+                          env.obs_feature_names(), env.sites, env.config.k_routes)
+        checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
+                      "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
+                                 "sites": env.sites, "obs_features": env.obs_feature_names(),
+                                 "k_routes": env.config.k_routes}}
+        policies[name] = LearnedPolicy(checkpoint, name)
+    obs, masks = env.get_obs_array(), env.get_avail_actions()
+    times: dict[str, list[float]] = {name: [] for name in policies}
+    for _ in range(args.rounds):
+        for name, policy in policies.items():
+            policy.reset(env.n_agents)
+            for _ in range(200):  # warm-up
+                policy.act(obs, masks)
+            for _ in range(args.decisions):
+                t = time.perf_counter()
+                policy.act(obs, masks)
+                times[name].append(time.perf_counter() - t)
+    revision = git_revision()
+    for name, ts in times.items():
+        x = np.asarray(ts)
+        emit({"bench": "head_latency", "revision": revision, "network": name, "trucks": args.trucks,
+              "decisions": len(x), "mean_ms": round(1000 * float(x.mean()), 4),
+              "p95_ms": round(1000 * float(np.percentile(x, 95)), 4)})
+
+
+if __name__ == "__main__":
+    main()
