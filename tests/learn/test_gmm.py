@@ -282,3 +282,29 @@ def test_fused_encoder_posterior_equals_sklearn() -> None:
         encoder.load_params(params)
         got64 = encoder.posteriors(torch.as_tensor(obs[:50])).numpy()
         np.testing.assert_allclose(got64, params.predict_proba(obs[:50, features]), atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["posterior", "posterior+raw"])
+def test_frozen_agent_acting_path_equals_the_training_path(mode: str) -> None:
+    from pitfleet.learn.gmm import GMMEncoder
+    from pitfleet.learn.networks import AgentNetwork
+
+    rng = np.random.default_rng(3)
+    obs_size, rest, features = 12, 5, [0, 2, 9]
+    obs = rng.normal(size=(400, obs_size))
+    torch.manual_seed(0)
+    encoder = GMMEncoder(obs_size + rest, obs_size, features, 3, 8, mode)
+    encoder.load_params(fit_gmm(obs[:, features], GMMSettings(k=3)))
+    agent = AgentNetwork(obs_size + rest, 16, 6, encoder=encoder).eval()
+    inputs = torch.as_tensor(np.hstack([obs[:10], rng.normal(size=(10, rest))]), dtype=torch.float32)
+    h = torch.randn(10, 16)
+    with torch.no_grad():
+        q_slow, h_slow = agent(inputs, h)
+        agent.freeze()
+        q_fast, h_fast = agent(inputs, h)
+        assert torch.allclose(q_slow, q_fast, atol=1e-5) and torch.allclose(h_slow, h_fast, atol=1e-5)
+        # the fused path is frozen: new weights are not seen until freeze is called again
+        agent.fc1.weight.add_(0.5)
+        assert torch.allclose(agent(inputs, h)[0], q_fast)
+        agent.thaw()
+        assert not torch.allclose(agent(inputs, h)[0], q_fast, atol=1e-3)

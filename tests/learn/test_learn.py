@@ -351,3 +351,49 @@ def test_site_head_acting_path_equals_the_training_path():
     with torch.no_grad():
         head.out.weight.add_(1.0)
         assert not torch.allclose(slow, head(h, obs), atol=1e-3)
+
+
+@pytest.mark.parametrize("algo", ["qmix", "qmix_gmm"])
+def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
+    """LearnedPolicy.act (numpy inputs, frozen fused network, numpy masked argmax) against the reference:
+    learner.build_inputs, the unfrozen agent network and masked_argmax, step by step through a shift."""
+    import copy
+
+    from pitfleet.env import EnvConfig, MineDispatchEnv
+    from pitfleet.learn import Learner, masked_argmax
+    from pitfleet.learn.learner import build_inputs
+
+    env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=0.5))
+    cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3)
+    learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
+                      env.obs_feature_names(), env.sites, env.config.k_routes)
+    if algo == "qmix_gmm":  # a real fit, so the posterior is not the unfitted constant 1/K
+        from pitfleet.learn.gmm import GMMSettings, fit_gmm
+
+        encoder = learner.agent.encoder
+        rng = np.random.default_rng(0)
+        sample = rng.normal(size=(300, len(encoder.features)))
+        encoder.load_params(fit_gmm(sample, GMMSettings(k=cfg.gmm_k)))
+    checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
+                  "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
+                             "sites": env.sites, "obs_features": env.obs_feature_names(),
+                             "k_routes": env.config.k_routes}}
+    policy = LearnedPolicy(checkpoint, "test")
+    reference = copy.deepcopy(learner.agent).eval()
+    env.reset(1)
+    policy.reset(env.n_agents)
+    h, last = reference.initial_state(env.n_agents), torch.full((env.n_agents,), -1, dtype=torch.long)
+    steps = 0
+    with torch.no_grad():
+        while True:
+            obs, masks = env.get_obs_array(), env.get_avail_actions()
+            inputs = build_inputs(cfg, torch.as_tensor(obs).unsqueeze(0), last.unsqueeze(0), env.n_actions)[0]
+            np.testing.assert_array_equal(policy.agent_inputs(obs), inputs.numpy())
+            q, h = reference(inputs, h)
+            last = masked_argmax(q, torch.as_tensor(masks))
+            np.testing.assert_array_equal(policy.act(obs, masks), last.numpy())
+            steps += 1
+            _, terminated, truncated, _ = env.step(last.numpy())
+            if terminated or truncated:
+                break
+    assert steps > 20

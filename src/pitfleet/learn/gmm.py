@@ -20,7 +20,7 @@ type           ``covariances``         ``precisions_cholesky``
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -448,7 +448,7 @@ class GMMEncoder(nn.Module):
             raise ConfigError(f"gmm_encoder: must be one of {', '.join(ENCODER_MODES)}, got {mode!r}")
         if not features:
             raise ConfigError("gmm_features: the GMM needs at least one observation feature")
-        self.obs_size, self.mode, self.k = obs_size, mode, k
+        self.input_size, self.obs_size, self.mode, self.k = input_size, obs_size, mode, k
         self.register_buffer("features", torch.tensor(features, dtype=torch.long))
         self.register_buffer("fitted", torch.zeros((), dtype=torch.long))  # number of fits so far
         self.posterior = GMMPosterior(unfitted_params(k, len(features), covariance_type))
@@ -496,6 +496,41 @@ class GMMEncoder(nn.Module):
         self.posterior.load_params(params)
         self._refresh()
         self.fitted += 1
+
+    @torch.no_grad()
+    def fuse_first_layer(self, layer: nn.Linear) -> Callable[[torch.Tensor], torch.Tensor]:
+        """For a deployed policy whose weights no longer change: ``layer(self(inputs))`` in five matrix
+        kernels and two element-wise ones, straight from 2-D inputs.
+
+        The GMM factors get zero rows for the inputs it does not see (no slicing), and ``layer`` is split
+        into its embedding columns and the rest, so the concatenation is never built: ``W [e; r] + b =
+        W_e e + W_r r + b``. Made for the decision loop, where every kernel launch is a measurable share of
+        a fleet decision (benchmarks/head_latency.py). Call again after any change of weights or fit.
+
+        Args:
+            layer: the agent network's first layer, fed by this encoder's output.
+
+        Returns:
+            A function of ``(n, input_size)`` inputs giving the layer's ``(n, out)`` pre-activation.
+        """
+        weight, bias = layer.weight.detach(), layer.bias.detach()
+        n_embed, input_size = self.embed.out_features, self.input_size
+        factor = weight.new_zeros(input_size, self.obs_factor.shape[1])
+        factor[:self.obs_size] = self.obs_factor
+        direct = weight.new_zeros(input_size, weight.shape[0])
+        rest = weight[:, n_embed:].t()
+        direct[input_size - rest.shape[0]:] = rest  # posterior+raw: the observation columns too
+        neg_mean, block_sum, log_norm = -self.mean_proj.clone(), self.block_sum.clone(), self.log_norm.clone()
+        w_embed, b_embed = self.embed.weight.detach().t().contiguous(), self.embed.bias.detach().clone()
+        w_first = weight[:, :n_embed].t().contiguous()
+
+        def first_layer(inputs: torch.Tensor) -> torch.Tensor:
+            y = torch.addmm(neg_mean, inputs, factor)
+            posterior = torch.softmax(torch.addmm(log_norm, y * y, block_sum), dim=-1)
+            embedding = torch.addmm(b_embed, posterior, w_embed).relu_()
+            return torch.addmm(bias, inputs, direct).addmm_(embedding, w_first)
+
+        return first_layer
 
 
 def feature_indices(names: list[str], wanted: tuple[str, ...]) -> list[int]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -57,16 +59,22 @@ class SiteHead(nn.Module):
 
     def forward(self, h: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """(..., hidden) and observations (..., obs) -> (..., actions) Q terms (0 for NOOP)."""
-        if self._fused is not None and not torch.is_grad_enabled():  # a frozen, deployed policy
+        return F.pad(self.action_terms(h, obs), (1, 0))
+
+    def action_terms(self, h: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """(..., hidden) and observations (..., obs) -> (..., actions - 1) Q terms of the non-NOOP actions."""
+        if self._fused is not None and h.dim() == 2 and not torch.is_grad_enabled():  # a frozen, deployed policy
             w_x, const, w_h = self._fused
             n_actions, n_feat = self.index.shape
-            x = obs.index_select(-1, self.index.reshape(-1)).unflatten(-1, (n_actions, n_feat))
-            z = F.relu(x @ w_x + const + (h @ w_h).unsqueeze(-2))
-            return F.pad(z @ self.out.weight[0], (1, 0))
+            n = h.shape[0]
+            # 2-D matrix products only: a batched 3-D matmul costs several times more per call at this size
+            x = obs.index_select(-1, self.index.reshape(-1)).view(n * n_actions, n_feat)
+            z = torch.mm(x, w_x).view(n, n_actions, -1).add_(const).add_(torch.mm(h, w_h).unsqueeze(1)).relu_()
+            return torch.mv(z.view(n * n_actions, -1), self.out.weight[0]).view(n, n_actions)
         x = obs[..., self.index]  # (..., A-1, F)
         x = torch.cat([x, self.extra.to(x.dtype).expand(*x.shape[:-1], self.extra.shape[1])], dim=-1)
         z = F.relu(self.h_proj(h).unsqueeze(-2) + self.x_proj(x))
-        return F.pad(self.out(z).squeeze(-1), (1, 0))
+        return self.out(z).squeeze(-1)
 
 
 class AgentNetwork(nn.Module):
@@ -97,6 +105,22 @@ class AgentNetwork(nn.Module):
         self.fc1 = nn.Linear(int(getattr(encoder, "out_size")) if encoder is not None else input_size, hidden)  # noqa: B009
         self.rnn = nn.GRU(hidden, hidden)
         self.fc2 = nn.Linear(hidden, n_actions)
+        self._first_layer: Callable[[torch.Tensor], torch.Tensor] | None = None
+
+    def freeze(self) -> None:
+        """For a deployed policy whose weights no longer change: precompute what the site head and the
+        encoder allow (fewer kernels per decision; used only without autograd). Call again after changing
+        weights; ``thaw`` undoes it."""
+        if self.site_head is not None:
+            self.site_head.freeze(self.obs_size)
+        fuse = getattr(self.encoder, "fuse_first_layer", None)
+        self._first_layer = fuse(self.fc1) if fuse is not None else None
+
+    def thaw(self) -> None:
+        """Back to computing from the weights at every call."""
+        if self.site_head is not None:
+            self.site_head.thaw()
+        self._first_layer = None
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor:
         """Zero GRU state for ``batch`` trucks."""
@@ -104,12 +128,18 @@ class AgentNetwork(nn.Module):
 
     def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: (batch, input) and (batch, hidden) -> (Q (batch, actions), new hidden)."""
-        x = self.encoder(inputs) if self.encoder is not None else inputs
-        out, h_new = self.rnn(F.relu(self.fc1(x)).unsqueeze(0), h.unsqueeze(0))
-        q = self.fc2(out[0])
+        if self._first_layer is not None and inputs.dim() == 2 and not torch.is_grad_enabled():
+            z = self._first_layer(inputs)  # a frozen, deployed policy: the fused encoder and first layer
+        else:
+            z = self.fc1(self.encoder(inputs) if self.encoder is not None else inputs)
+        # One step of the GRU as the cell kernel: the same weights and arithmetic as ``self.rnn`` (the test
+        # checks) at half its per-call cost, which is a fifth of a fleet decision at 10 trucks.
+        rnn = self.rnn
+        h_new = torch.gru_cell(F.relu(z), h, rnn.weight_ih_l0, rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
+        q = self.fc2(h_new)
         if self.site_head is not None:
-            q = q + self.site_head(out[0], inputs[..., :self.obs_size])
-        return q, h_new[0]
+            q[..., 1:] += self.site_head.action_terms(h_new, inputs[..., :self.obs_size])
+        return q, h_new
 
     def unroll(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """Whole sequences: (time, batch, input) -> Q (time, batch, actions)."""

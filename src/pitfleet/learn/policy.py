@@ -12,8 +12,7 @@ from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
 from pitfleet.learn.config import saved_config
-from pitfleet.learn.learner import build_inputs, make_agent
-from pitfleet.learn.networks import masked_argmax
+from pitfleet.learn.learner import make_agent
 
 
 class LearnedPolicy:
@@ -43,10 +42,10 @@ class LearnedPolicy:
                                 self.sites, spaces.get("k_routes"))
         self.agent.load_state_dict(checkpoint["learner"]["agent"])
         self.agent.eval()
-        if self.agent.site_head is not None:  # a policy's weights never change: precompute for speed
-            self.agent.site_head.freeze(self.obs_size)
+        self.agent.freeze()  # a policy's weights never change: precompute for speed
         self._h: torch.Tensor | None = None
-        self._last: torch.Tensor | None = None
+        self._last = np.zeros(0, dtype=np.int64)
+        self._inputs = np.zeros((0, 0), dtype=np.float32)
 
     @classmethod
     def load(cls, path: str | Path) -> LearnedPolicy:
@@ -103,20 +102,35 @@ class LearnedPolicy:
     def reset(self, n_agents: int) -> None:
         """Start an episode for a fleet of ``n_agents`` trucks."""
         self._h = self.agent.initial_state(n_agents)
-        self._last = torch.full((n_agents,), -1, dtype=torch.long)
+        self._last = np.full(n_agents, -1, dtype=np.int64)
+        extra = (self.n_actions if self.cfg.last_action else 0) + (n_agents if self.cfg.agent_id else 0)
+        self._inputs = np.zeros((n_agents, self.obs_size + extra), dtype=np.float32)
+        if self.cfg.agent_id:
+            self._inputs[:, self.obs_size + extra - n_agents:] = np.eye(n_agents, dtype=np.float32)
+
+    def agent_inputs(self, obs: np.ndarray) -> np.ndarray:
+        """The agent network's inputs for observations (n, obs) after the actions taken so far: the same
+        vector as ``learner.build_inputs``, filled into one buffer in numpy (a few microseconds; the torch
+        version's one-hot and concatenation kernels cost a tenth of a fleet decision)."""
+        if self._h is None or self._h.shape[0] != obs.shape[0]:
+            self.reset(obs.shape[0])
+        inputs = self._inputs
+        inputs[:, :self.obs_size] = obs
+        if self.cfg.last_action:
+            onehot = inputs[:, self.obs_size:self.obs_size + self.n_actions]
+            onehot.fill(0.0)
+            taken = np.flatnonzero(self._last >= 0)
+            onehot[taken, self._last[taken]] = 1.0
+        return inputs
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         """Greedy legal actions (n,) from observations (n, obs) and masks (n, actions)."""
-        if self._h is None or self._last is None or self._h.shape[0] != obs.shape[0]:
-            self.reset(obs.shape[0])
-        assert self._h is not None and self._last is not None
-        inputs = build_inputs(self.cfg, torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0),
-                              self._last.unsqueeze(0), self.n_actions)[0]
+        inputs = torch.from_numpy(self.agent_inputs(obs))
         q, self._h = self.agent(inputs, self._h)
-        actions = masked_argmax(q, torch.as_tensor(masks))
+        actions = np.where(masks != 0, q.numpy(), -np.inf).argmax(axis=-1)  # masked_argmax, in numpy
         self._last = actions
-        return actions.numpy()
+        return actions
 
     def run_episode(self, env: MineDispatchEnv, seed: int):
         """One greedy shift through the env; returns its KPIs."""
