@@ -134,8 +134,8 @@ class AgentNetwork(nn.Module):
             z = self.fc1(self.encoder(inputs) if self.encoder is not None else inputs)
         # One step of the GRU as the cell kernel: the same weights and arithmetic as ``self.rnn`` (the test
         # checks) at half its per-call cost, which is a fifth of a fleet decision at 10 trucks.
-        rnn = self.rnn
-        h_new = torch.gru_cell(F.relu(z), h, rnn.weight_ih_l0, rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
+        w_ih, w_hh, b_ih, b_hh = self.rnn.all_weights[0]
+        h_new = torch.gru_cell(F.relu(z), h, w_ih, w_hh, b_ih, b_hh)
         q = self.fc2(h_new)
         if self.site_head is not None:
             q[..., 1:] += self.site_head.action_terms(h_new, inputs[..., :self.obs_size])
