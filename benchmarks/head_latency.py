@@ -1,6 +1,7 @@
 """Fleet-decision latency of three agent networks measured interleaved (so a noisy machine's drift hits all
-alike): QMIX with the plain linear head, QMIX with the site head (the default) and GMM-QMIX; 10 trucks on
-moderate-1, one thread, ``--rounds`` rounds of ``--decisions`` decisions each. One JSON object per network.
+alike): QMIX with the plain linear head, QMIX with the site head (the default) and GMM-QMIX (its mixture
+fitted on the env's observations, as in inference_latency.py); 10 trucks on moderate-1, one thread,
+``--rounds`` rounds of ``--decisions`` decisions each. One JSON object per network.
 
     python benchmarks/head_latency.py [--rounds 5] [--decisions 2000] [--trucks 10]
 """
@@ -14,6 +15,7 @@ import numpy as np
 import torch
 
 from _common import emit, git_revision
+from inference_latency import fit_on_env
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
 from pitfleet.mine import preset
@@ -34,6 +36,8 @@ def main() -> None:
         cfg = LearnConfig(algo=algo, site_head=site_head)
         learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
                           env.obs_feature_names(), env.sites, env.config.k_routes)
+        if algo == "qmix_gmm":
+            fit_on_env(learner, env, cfg)
         checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
                       "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
                                  "sites": env.sites, "obs_features": env.obs_feature_names(),

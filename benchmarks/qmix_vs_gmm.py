@@ -8,7 +8,7 @@ uses the default config except: ``--steps`` env steps, a 1-hour training shift, 
 ``--steps // 3`` steps, so fitting costs are inside the time. One JSON object per line, then a table.
 
     python benchmarks/qmix_vs_gmm.py [--steps 3000] [--trucks 5,10,20,50] [--difficulties simple,moderate,difficult]
-        [--algos qmix,qmix_gmm] [--decisions 2000] [--plot docs/img/qmix-vs-gmm.png]
+        [--algos qmix,qmix_gmm] [--decisions 2000] [--plot docs/img/qmix-vs-gmm.png] [--jsonl rows.jsonl]
 """
 
 from __future__ import annotations
@@ -94,6 +94,10 @@ def main() -> None:
     parser.add_argument("--algos", default="qmix,qmix_gmm")
     parser.add_argument("--decisions", type=int, default=2000)
     parser.add_argument("--plot", default=None, help="PNG of train time and p95 latency against fleet size")
+    parser.add_argument("--jsonl", default=None,
+                        help="file of result rows: each row is appended when measured, cells already in it are "
+                             "not run again (an interrupted benchmark continues), and the table and plot cover "
+                             "every row of this benchmark in it")
     parser.add_argument("--cell", default=None, help=argparse.SUPPRESS)  # algo,difficulty,trucks: child mode
     args = parser.parse_args()
     if args.cell:
@@ -101,18 +105,25 @@ def main() -> None:
         print(json.dumps(cell(algo, difficulty, int(trucks), args.steps, args.decisions)))
         return
     revision = git_revision()
-    rows = []
+    rows = read_rows(Path(args.jsonl), args.steps) if args.jsonl else []
+    done = {(r["algo"], r["difficulty"], r["trucks"]) for r in rows}
     for difficulty in args.difficulties.split(","):
         for trucks in (int(t) for t in args.trucks.split(",")):
             for algo in args.algos.split(","):
+                if (algo, difficulty, trucks) in done:
+                    continue
                 out = subprocess.run([sys.executable, __file__, "--cell", f"{algo},{difficulty},{trucks}",
                                       "--steps", str(args.steps), "--decisions", str(args.decisions)],
                                      capture_output=True, text=True, cwd=ROOT)
                 if out.returncode != 0:
                     sys.exit(f"cell {algo}/{difficulty}/{trucks} failed:\n{out.stderr[-2000:]}")
-                row = {"bench": "qmix_vs_gmm", "revision": revision, **json.loads(out.stdout.strip().splitlines()[-1])}
+                row = {"bench": "qmix_vs_gmm", "revision": revision, "requested_steps": args.steps,
+                       **json.loads(out.stdout.strip().splitlines()[-1])}
                 emit(row)
                 rows.append(row)
+                if args.jsonl:
+                    with open(args.jsonl, "a", encoding="utf-8") as f:
+                        f.write(json.dumps(row) + "\n")
     from rich.console import Console
     from rich.table import Table
 
@@ -125,6 +136,26 @@ def main() -> None:
     Console(stderr=True).print(table)
     if args.plot:
         plot(rows, Path(args.plot))
+
+
+def read_rows(path: Path, steps: int) -> list[dict]:
+    """The rows of this benchmark in a JSON-lines file (none if it does not exist); rows measured with
+    another ``--steps`` are refused, since their training times are not comparable."""
+    if not path.is_file():
+        return []
+    rows = []
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        try:
+            row = json.loads(line) if line.strip() else None
+        except json.JSONDecodeError:
+            sys.exit(f"--jsonl: line {n} of {path} is not JSON; remove it or pass another file")
+        if not isinstance(row, dict) or row.get("bench") != "qmix_vs_gmm":
+            continue
+        if row.get("requested_steps", steps) != steps:
+            sys.exit(f"--jsonl: {path} holds rows of --steps {row['requested_steps']}; pass --steps "
+                     f"{row['requested_steps']} or another file")
+        rows.append(row)
+    return rows
 
 
 def plot(rows: list[dict], path: Path) -> None:
