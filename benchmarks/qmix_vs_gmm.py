@@ -151,7 +151,9 @@ def read_rows(path: Path, steps: int) -> list[dict]:
             sys.exit(f"--jsonl: line {n} of {path} is not JSON; remove it or pass another file")
         if not isinstance(row, dict) or row.get("bench") != "qmix_vs_gmm":
             continue
-        if row.get("requested_steps", steps) != steps:
+        if "requested_steps" not in row:
+            sys.exit(f"--jsonl: line {n} of {path} does not say its --steps (requested_steps); pass another file")
+        if row["requested_steps"] != steps:
             sys.exit(f"--jsonl: {path} holds rows of --steps {row['requested_steps']}; pass --steps "
                      f"{row['requested_steps']} or another file")
         rows.append(row)
