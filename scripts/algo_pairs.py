@@ -19,6 +19,8 @@ from typing import Any
 
 from pitfleet.experiments.evaluate import mean_ci, paired_text
 
+FIELDS = ("policy", "mine", "test_set", "seed", "tons_delivered")
+"""the keys of an evaluation row these tables read"""
 RUN = re.compile(r"(?:^|/)(?P<algo>[a-z_]+)-(?P<mine>[a-z0-9_]+)-seed(?P<seed>\d+)(?:/|$)")
 
 
@@ -41,6 +43,11 @@ def main() -> None:
             rows: list[dict[str, Any]] = [json.loads(line) for line in f if line.strip()]
     except (OSError, json.JSONDecodeError) as err:
         sys.exit(f"rows: cannot read {args.rows} ({err}); pass the file `pitfleet evaluate --json` wrote")
+    for n, row in enumerate(rows, start=1):
+        missing = [k for k in FIELDS if not isinstance(row, dict) or k not in row]
+        if missing:
+            sys.exit(f"rows: row {n} of {args.rows} lacks {', '.join(missing)}; pass the file "
+                     "`pitfleet evaluate --json` wrote")
     runs = {r["policy"]: run_of(r["policy"]) if r["policy"].endswith(args.checkpoint) else None for r in rows}
     for mine in sorted({r["mine"] for r in rows}):
         here = [r for r in rows if r["mine"] == mine]

@@ -50,7 +50,10 @@ def main() -> None:
         ax.set_xlabel("env steps")
         ax.set_ylabel("kt per 8-h shift")
         ax.legend(fontsize=7)
-    save_png(fig, args.output)
+    try:
+        save_png(fig, args.output)
+    except OSError as err:
+        sys.exit(f"--output: cannot write {args.output} ({err.strerror}); pass a writable path")
     print(f"wrote {args.output}")
 
 

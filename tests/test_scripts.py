@@ -31,3 +31,11 @@ def test_algo_pairs_tables(tmp_path):
     bad = subprocess.run([sys.executable, str(SCRIPTS / "algo_pairs.py"), str(tmp_path / "none.jsonl")],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "rows: cannot read" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_algo_pairs_names_a_row_without_the_fields_it_reads(tmp_path):
+    (tmp_path / "rows.jsonl").write_text('{"policy": "random"}\n3\n')
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "algo_pairs.py"), str(tmp_path / "rows.jsonl")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "row 1" in bad.stderr and "lacks mine" in bad.stderr
+    assert "Traceback" not in bad.stderr
