@@ -104,11 +104,19 @@ def main() -> None:
         algo, difficulty, trucks = args.cell.split(",")
         print(json.dumps(cell(algo, difficulty, int(trucks), args.steps, args.decisions)))
         return
+    try:
+        fleet_sizes = [int(t) for t in args.trucks.split(",")]
+    except ValueError:
+        sys.exit(f"--trucks: {args.trucks!r} is not a comma-separated list of whole numbers; e.g. --trucks 5,10")
+    unknown = sorted(set(args.difficulties.split(",")) - {"simple", "moderate", "difficult"})
+    if unknown or set(args.algos.split(",")) - {"qmix", "qmix_gmm"}:
+        sys.exit("--difficulties/--algos: use simple,moderate,difficult and qmix,qmix_gmm "
+                 f"(got {args.difficulties!r}, {args.algos!r})")
     revision = git_revision()
     rows = read_rows(Path(args.jsonl), args.steps) if args.jsonl else []
     done = {(r["algo"], r["difficulty"], r["trucks"]) for r in rows}
     for difficulty in args.difficulties.split(","):
-        for trucks in (int(t) for t in args.trucks.split(",")):
+        for trucks in fleet_sizes:
             for algo in args.algos.split(","):
                 if (algo, difficulty, trucks) in done:
                     continue
