@@ -10,13 +10,13 @@ import difflib
 import json
 import math
 import os
-import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pitfleet import _io
 from pitfleet.errors import MineError
 from pitfleet.mine.grid import (
     BLOCKED,
@@ -519,23 +519,10 @@ def load_mine(path: str | os.PathLike[str]) -> Mine:
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write a text file atomically: a temporary file in the same folder, then a rename."""
+    """Write a text file atomically, creating its folder (see :func:`pitfleet._io.atomic_write_text`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        # mkstemp creates the file private (0600); give it the permissions of any file the user creates.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    _io.atomic_write_text(path, text)
 
 
 def save_mine(mine: Mine, path: str | os.PathLike[str]) -> None:

@@ -1,0 +1,75 @@
+"""The atomic writers and the one-writer lock."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pitfleet._io import (
+    ExclusiveLock,
+    OutputLockedError,
+    atomic_write_bytes,
+    atomic_write_text,
+    remove_stale_temporaries,
+)
+
+
+def test_atomic_write_replaces_whole_file_and_leaves_no_temporary(tmp_path: Path) -> None:
+    target = tmp_path / "a.txt"
+    atomic_write_text(target, "one")
+    atomic_write_text(target, "two")
+    assert target.read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+def test_atomic_write_private_mode(tmp_path: Path) -> None:
+    target = tmp_path / "secret.bin"
+    atomic_write_bytes(target, b"x", private=True)
+    assert target.stat().st_mode & 0o777 == 0o600
+    atomic_write_bytes(target, b"y")
+    assert target.stat().st_mode & 0o077 != 0  # group/other bits follow the umask again
+
+
+def test_atomic_write_into_missing_folder_fails_and_leaves_nothing(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        atomic_write_text(tmp_path / "no" / "x.txt", "x")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_remove_stale_temporaries_only_touches_the_targets_own(tmp_path: Path) -> None:
+    target = tmp_path / "last.pt"
+    (tmp_path / ".last.pt.abc123.tmp").write_text("partial")
+    (tmp_path / ".best.pt.abc123.tmp").write_text("other target")
+    (tmp_path / "last.pt.keep").write_text("user file")
+    removed = remove_stale_temporaries(target)
+    assert [p.name for p in removed] == [".last.pt.abc123.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".best.pt.abc123.tmp", "last.pt.keep"]
+
+
+def test_second_lock_is_refused_with_the_holders_pid(tmp_path: Path) -> None:
+    lock_file = tmp_path / ".lock"
+    with (ExclusiveLock(lock_file, "run folder r"),
+          pytest.raises(OutputLockedError, match=rf"run folder r is in use by pid {os.getpid()}")):
+        ExclusiveLock(lock_file, "run folder r").acquire()
+    with ExclusiveLock(lock_file, "run folder r") as again:  # released on exit
+        assert again.held
+
+
+def test_lock_of_a_killed_process_is_free(tmp_path: Path) -> None:
+    lock_file = tmp_path / ".lock"
+    code = ("import sys, time; from pitfleet._io import ExclusiveLock; "
+            f"ExclusiveLock({str(lock_file)!r}, 'x').acquire(); print('held', flush=True); time.sleep(60)")
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "held"
+        with pytest.raises(OutputLockedError, match=f"pid {child.pid}"):
+            ExclusiveLock(lock_file, "x").acquire()
+    finally:
+        child.kill()
+        child.wait(timeout=10)
+    with ExclusiveLock(lock_file, "x"):
+        pass
