@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pitfleet.mine.sites import LoadingPoint
 from pitfleet.sim.queueing import bay_free_times
 from pitfleet.sim.state import WAIT, Decision
 from pitfleet.sim.view import SimView
@@ -37,6 +38,17 @@ def candidates(view: SimView, index: int) -> list[str]:
     """Loaders (empty truck) or dumps of its material (loaded), reachable now; fuel bays are automatic."""
     bays = {bay.symbol for bay in view.mine.fuel_bays}
     return [s for s in view.legal_sites(index) if s not in bays]
+
+
+def nearest(view: SimView, index: int, options: Sequence[str]) -> str | None:
+    """The site of ``options`` this truck reaches soonest (``None`` when there are none): every dispatcher's
+    fallback when its own rule finds nothing."""
+    return min(options, key=lambda s: view.travel_time_s(index, s), default=None)
+
+
+def loader_trips_per_h(loader: LoadingPoint, payload_t: float) -> float:
+    """Truck loads a loader serves per hour over all its bays at nominal spot and load times."""
+    return loader.bays * 3600.0 / (loader.spot_time_s + loader.load_time_s(payload_t))
 
 
 def service_s(view: SimView, index: int, symbol: str) -> float:
@@ -101,7 +113,7 @@ class SPTF:
             options = candidates(view, index)
             best = min(options, key=lambda s: self.score(view, index, s), default=None)
             if best is not None and not math.isfinite(self.score(view, index, best)):
-                best = min(options, key=lambda s: view.travel_time_s(index, s))  # every site broken: nearest
+                best = nearest(view, index, options)  # every site broken
             out[index] = WAIT if best is None else Decision(best, 0)
         return out
 
@@ -139,8 +151,7 @@ class MTCT:
                 if t + haul < best_t:
                     best, best_t = s, t + haul
             if best is None:
-                options = candidates(view, index)
-                best = min(options, key=lambda s: view.travel_time_s(index, s), default=None)
+                best = nearest(view, index, candidates(view, index))
             out[index] = WAIT if best is None else Decision(best, 0)
         return out
 
@@ -236,7 +247,7 @@ class Fixed:
             loaders = list(view.mine.loaders)
             fleet = view.mine.fleet_types()
             payload = sum(t.payload_t for t in fleet) / len(fleet)
-            rates = np.array([lp.bays / (lp.spot_time_s + lp.load_time_s(payload)) for lp in loaders])
+            rates = np.array([loader_trips_per_h(lp, payload) for lp in loaders])
             share = rates / rates.sum() * len(fleet)
             counts = np.floor(share).astype(int)
             for i in np.argsort(-(share - counts), kind="stable")[: len(fleet) - counts.sum()]:
@@ -255,7 +266,7 @@ class Fixed:
         for index in trucks:
             legal = candidates(view, index)
             if view.truck(index).loaded:
-                best = min(legal, key=lambda s: view.travel_time_s(index, s), default=None)
+                best = nearest(view, index, legal)
             else:
                 best = plan.get(index) if plan.get(index) in legal else None
             out[index] = WAIT if best is None else Decision(best, 0)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pitfleet.dispatch.heuristics import candidates, expected_wait_s
+from pitfleet.dispatch.heuristics import candidates, expected_wait_s, loader_trips_per_h, nearest
 from pitfleet.errors import RouteError
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
@@ -112,7 +112,7 @@ def solve_flow(mine: Mine, router: Router | None = None, k_routes: int = 3, truc
                     continue
                 paths.append((loader.symbol, dump.symbol, r))
                 cycles.append(load_s + mean_loaded + dump.dump_time_s + mean_back)
-    loader_rate = {lp.symbol: lp.bays * 3600.0 / (lp.spot_time_s + lp.load_time_s(payload)) for lp in mine.loaders}
+    loader_rate = {lp.symbol: loader_trips_per_h(lp, payload) for lp in mine.loaders}
     if not paths:
         return FlowPlan([], np.zeros(0), np.zeros(0), 0.0, payload, loader_rate, [])
     cycle = np.array(cycles)
@@ -217,7 +217,8 @@ class LPDispatcher:
                 if loss < best_loss:
                     best, best_loss, best_arrival = s, loss, arrival
             if best is None:
-                best = min(legal, key=lambda s: view.travel_time_s(index, s))
+                best = nearest(view, index, legal)
+            assert best is not None  # legal is not empty
             flow = plan.loader_flow(best)
             if flow > 0:
                 start = max(best_arrival, self._next_need.get(best, -math.inf))
@@ -237,8 +238,9 @@ class LPDispatcher:
                 if dump not in routes or x > routes[dump][0]:
                     routes[dump] = (x, r)
         if not flows:
-            best = min(legal, key=lambda s: view.travel_time_s(index, s))
-            return Decision(best, 0)
+            fallback = nearest(view, index, legal)
+            assert fallback is not None  # legal is not empty
+            return Decision(fallback, 0)
         assert loader is not None
         total_flow = sum(flows.values())
         sent = sum(self._sent.get((loader, d), 0) for d in flows)
