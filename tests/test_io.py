@@ -73,3 +73,30 @@ def test_lock_of_a_killed_process_is_free(tmp_path: Path) -> None:
         child.wait(timeout=10)
     with ExclusiveLock(lock_file, "x"):
         pass
+
+
+def test_lru_cache_evicts_the_least_recently_used() -> None:
+    from pitfleet._lru import LRUCache
+
+    cache: LRUCache[int] = LRUCache(2)
+    cache.put("a", 1)
+    cache.put("b", 2)
+    assert cache.get("a") == 1  # "b" is now the least recently used
+    cache.put("c", 3)
+    assert "b" not in cache and cache.get("a") == 1 and cache.get("c") == 3 and len(cache) == 2
+    with pytest.raises(ValueError, match="at least 1"):
+        LRUCache(0)
+
+
+def test_router_route_cache_is_bounded() -> None:
+    from pitfleet.mine import routing
+    from pitfleet.mine.presets import preset
+
+    mine = preset("simple", 1)
+    router = routing.Router(mine)
+    router._routes = routing.LRUCache(3)
+    truck = mine.fleet_types()[0]
+    sites = [site.symbol for site in mine.sites]
+    for closed_row in range(6):  # six different closure states, one route list each
+        router.routes(sites[0], sites[1], truck, False, 2, closed_cells=[(closed_row, 0)])
+    assert len(router._routes) == 3

@@ -17,12 +17,19 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from pitfleet._lru import LRUCache
 from pitfleet.errors import RouteError
 from pitfleet.mine.grid import DIRECTIONS, Grid
 from pitfleet.mine.model import Mine
 from pitfleet.mine.physics import MoveCosts, move_costs
 from pitfleet.mine.roadgraph import RoadGraph, compile_road_graph
 from pitfleet.mine.trucks import TruckType
+
+ROUTE_CACHE_SIZE = 8192
+"""route lists a Router keeps (per origin, destination, truck type, load and set of closed cells), least
+recently used first out"""
+CELL_GRAPH_CACHE_SIZE = 16
+"""cell-level graphs (grid mode; one per truck type, load and set of closed cells) a Router keeps"""
 
 MAX_SHARED_FRACTION = 0.8
 """two routes are alternatives only if they share at most this fraction of the shorter one's cells"""
@@ -83,8 +90,9 @@ class Router:
         self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
         self._move_costs: dict[tuple[str, bool], MoveCosts] = {}
         self._edge_costs: dict[tuple[str, bool], _EdgeCosts] = {}
-        self._routes: dict[tuple, tuple[int, list[Route]]] = {}
-        self._cell_graphs: dict[tuple, csr_matrix] = {}
+        # Keyed by closures too, so bounded: a long evaluation or a service meets ever new closure states.
+        self._routes: LRUCache[tuple[int, list[Route]]] = LRUCache(ROUTE_CACHE_SIZE)
+        self._cell_graphs: LRUCache[csr_matrix] = LRUCache(CELL_GRAPH_CACHE_SIZE)
         graph = self.graph
         # Flat indices into the (4, rows, cols) move arrays for every move of every directed edge.
         flat: list[np.ndarray] = []
@@ -260,7 +268,7 @@ class Router:
             # Reversed edges: one search from the target gives the time from every cell to it.
             matrix = csr_matrix((np.concatenate(weights), (np.concatenate(heads), np.concatenate(tails))),
                                 shape=(rows * cols, rows * cols))
-            self._cell_graphs[key] = matrix
+            self._cell_graphs.put(key, matrix)
         target = int(cell[0]) * cols + int(cell[1])
         return dijkstra(matrix, directed=True, indices=target).reshape(rows, cols)
 
@@ -305,7 +313,7 @@ class Router:
         # A list computed for a larger k starts with the answer for a smaller one (Yen's order is fixed).
         if cached is None or (cached[0] < k and len(cached[1]) == cached[0]):
             cached = (k, self._compute_routes(source, target, truck, loaded, k, closed))
-            self._routes[key] = cached
+            self._routes.put(key, cached)
         return cached[1][:k]
 
     def shortest_route(
