@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pitfleet.console import printable, safe
 from pitfleet.errors import PitfleetError, one_line
 
 EXIT_USAGE = 2
@@ -55,8 +56,8 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     # Piped output has no terminal width; do not fold tables at rich's default of 80 columns.
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160)
     grid = mine.grid
-    console.print(f"[bold]{mine.name}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
-                  + (f"  - {mine.description}" if mine.description else ""))
+    console.print(f"[bold]{safe(mine.name)}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
+                  + (f"  - {safe(mine.description)}" if mine.description else ""))
     console.file.flush()
     print(ascii_map(mine), flush=True)  # the map is printed as is: one character per cell, never folded
 
@@ -64,25 +65,31 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     for column in ("symbol", "name", "kind", "row", "col", "elevation m", "details"):
         sites.add_column(column, overflow="fold")
     for s in mine.loaders:
-        rate = f"{s.pass_time_s:g} s/pass" if s.pass_time_s is not None else f"{s.dig_rate_tph:g} t/h"
-        details = f"{s.material}, {s.bucket_t:g} t bucket, {rate}, {s.bays} bay(s), spot {s.spot_time_s:g} s"
-        sites.add_row(s.symbol, s.name, "loader", *_where(mine, s.cell), details)
+        # a loader is given by bucket size and pass time, or by a dig rate (its bucket size is then optional)
+        rate = [] if s.bucket_t is None else [f"{s.bucket_t:g} t bucket"]
+        if s.pass_time_s is not None:
+            rate.append(f"{s.pass_time_s:g} s/pass")
+        elif s.dig_rate_tph is not None:
+            rate.append(f"{s.dig_rate_tph:g} t/h")
+        details = ", ".join([safe(s.material), *rate, f"{s.bays} bay(s)", f"spot {s.spot_time_s:g} s"])
+        sites.add_row(safe(s.symbol), safe(s.name), "loader", *_where(mine, s.cell), details)
     for s in mine.dumps:
         limit = f", {s.throughput_tph:g} t/h max" if s.throughput_tph else ""
-        sites.add_row(s.symbol, s.name, s.kind, *_where(mine, s.cell), f"{s.dump_time_s:g} s, {s.bays} bay(s){limit}")
+        sites.add_row(safe(s.symbol), safe(s.name), safe(s.kind), *_where(mine, s.cell),
+                      f"{s.dump_time_s:g} s, {s.bays} bay(s){limit}")
     for s in mine.fuel_bays:
-        sites.add_row(s.symbol, s.name, "fuel bay", *_where(mine, s.cell), f"{s.refuel_rate_lpm:g} L/min")
+        sites.add_row(safe(s.symbol), safe(s.name), "fuel bay", *_where(mine, s.cell), f"{s.refuel_rate_lpm:g} L/min")
     if mine.depot:
-        sites.add_row(mine.depot.symbol, mine.depot.name, "depot", *_where(mine, mine.depot.cell), "")
+        sites.add_row(safe(mine.depot.symbol), safe(mine.depot.name), "depot", *_where(mine, mine.depot.cell), "")
     console.print(sites)
 
     fleet = Table(title=f"Fleet: {mine.n_trucks} trucks")
-    fleet.add_column("type", no_wrap=True, min_width=max(len(e.truck_type) for e in mine.fleet))
+    fleet.add_column("type", no_wrap=True, min_width=max(len(printable(e.truck_type)) for e in mine.fleet))
     for column in ("count", "payload t", "empty t", "power kW", "max km/h", "max grade %", "tank L"):
         fleet.add_column(column, overflow="fold")
     for entry in mine.fleet:
         t = mine.truck_type(entry.truck_type)
-        fleet.add_row(t.name, str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
+        fleet.add_row(safe(t.name), str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
                       f"{t.max_speed_kmh:g}", f"{t.max_grade_pct:g}", f"{t.fuel_tank_l:g}")
     console.print(fleet)
 
