@@ -336,3 +336,75 @@ def test_version_and_help(capsys):
     assert code == 0 and out.startswith("pitfleet ")
     code, out, _ = run_main(["mine", "export", "--help"], capsys)
     assert code == 0 and "--force" in out
+
+
+# --- names from a file are printed as text, never as rich markup or raw control characters ---------------------
+EVIL_MINE = 'Evil [/bold] quarry\\nline two \\u001b[31mred'
+"""TOML basic-string text of a hostile mine name: a closing markup tag, a newline and an ANSI colour escape"""
+EVIL_SITE = 'Face [/x] shovel\\nA \\u001b[31m'
+EVIL_TRUCK = 'class [/b]\\u001b[1m90t'
+SHOWN_MINE = "Evil [/bold] quarry\\nline two \\x1b[31mred"
+"""how the hostile mine name prints: the tag as text, the newline and ESC as visible escapes"""
+SHOWN_SITE = "Face [/x] shovel\\nA \\x1b[31m"
+SHOWN_TRUCK = "class [/b]\\x1b[1m90t"
+
+
+def hostile_mine_text() -> str:
+    """The small-quarry example with a hostile mine name, site name and truck type name."""
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "examples" / "small-quarry.toml").read_text(encoding="utf-8")
+    for old, new in (('name = "Small quarry"', f'name = "{EVIL_MINE}"'),
+                     ('name = "Face shovel A"', f'name = "{EVIL_SITE}"'),
+                     ('"class_90t"', f'"{EVIL_TRUCK}"')):
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
+def assert_printed_as_text(out: str, *shown: str) -> None:
+    assert "\x1b" not in out, out
+    for text in shown:
+        assert text in out, out
+
+
+@pytest.fixture
+def hostile(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A folder whose name holds markup, with the hostile mine file in it; the current directory is tmp_path."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "250")
+    folder = tmp_path / "d[" / "x]"  # the path d[/x]/evil.toml
+    folder.mkdir(parents=True)
+    (folder / "evil.toml").write_text(hostile_mine_text(), encoding="utf-8")
+    return folder / "evil.toml"
+
+
+def test_show_prints_hostile_names_as_text(hostile, capsys):
+    code, out, err = run_main(["mine", "show", "d[/x]/evil.toml"], capsys)
+    assert (code, err) == (0, "")
+    assert_printed_as_text(out, SHOWN_MINE, SHOWN_SITE, SHOWN_TRUCK)
+
+
+def test_validate_prints_hostile_names_as_text(hostile, capsys):
+    code, out, err = run_main(["mine", "validate", "d[/x]/evil.toml"], capsys)
+    assert (code, err) == (0, "")
+    assert "\x1b" not in out and out.count("\n") == 1, out
+    assert out.startswith("d[/x]/evil.toml: valid mine")
+
+
+def test_evaluate_prints_hostile_names_as_text(hostile, capsys):
+    code, out, err = run_main(["evaluate", "--policy", "greedy,random", "--mine", "d[/x]/evil.toml", "--seeds", "0",
+                               "--hours", "0.2", "--workers", "1", "--json", "rows.jsonl"], capsys)
+    assert code == 0, err
+    assert_printed_as_text(out, "d[/x]/evil.toml: mine file")
+    assert len((hostile.parents[2] / "rows.jsonl").read_text(encoding="utf-8").splitlines()) == 2
+
+
+def test_an_error_naming_a_hostile_path_stays_one_visible_line(hostile, capsys):
+    code, out, err = run_main(["mine", "validate", "d[/x]/\x1b[31mmissing\n.toml"], capsys)
+    assert (code, out) == (2, "")
+    assert_one_line_error(err, "d[/x]/\\x1b[31mmissing\\n.toml", "no such file")
+    assert "\x1b" not in err
+    code, out, err = run_main(["mine", "show", "simple", "--bogus\x1b[2J"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--bogus\\x1b[2J")
+    assert "\x1b" not in err

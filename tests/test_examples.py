@@ -41,13 +41,13 @@ def test_example_validates(example, capsys):
 
 
 def test_example_renders(example, capsys, tmp_path):
-    code, out, err = run_main(["mine", "render", str(example), "-o", "map.png"], capsys)
+    code, _, err = run_main(["mine", "render", str(example), "-o", "map.png"], capsys)
     assert (code, err) == (0, "")
     assert (tmp_path / "map.png").read_bytes()[:8] == PNG_SIGNATURE
 
 
 def test_example_simulates(example, capsys, tmp_path):
-    code, out, err = run_main(["simulate", "--mine", str(example), "--hours", "1", "--json", "k.json"], capsys)
+    code, _, err = run_main(["simulate", "--mine", str(example), "--hours", "1", "--json", "k.json"], capsys)
     assert (code, err) == (0, "")
     data = json.loads((tmp_path / "k.json").read_text(encoding="utf-8"))
     assert data["hours"] == 1 and data["tons_delivered"] > 0

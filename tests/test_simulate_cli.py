@@ -10,7 +10,16 @@ import pytest
 
 from pitfleet.mine import dumps_mine, preset
 
-from .test_cli import PNG_SIGNATURE, assert_one_line_error, run_cli, run_main
+from .test_cli import (
+    PNG_SIGNATURE,
+    SHOWN_MINE,
+    SHOWN_SITE,
+    assert_one_line_error,
+    assert_printed_as_text,
+    hostile_mine_text,
+    run_cli,
+    run_main,
+)
 
 KEYS = {
     "tons_delivered", "ore_tons", "waste_tons", "cycles", "loads_by_site", "dumps_by_site", "arrivals_by_site",
@@ -110,3 +119,30 @@ def test_simulate_subprocess_does_not_import_torch(tmp_path):
     proc = run_cli("simulate", "--mine", "simple", "--policy", "nope", cwd=tmp_path)
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, "nope")
+
+
+def test_simulate_prints_hostile_names_as_text(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "250")
+    Path("evil.toml").write_text(hostile_mine_text(), encoding="utf-8")
+    code, out, err = run_main(["simulate", "--mine", "evil.toml", "--hours", "0.5", "--json", "k.json"], capsys)
+    assert (code, err) == (0, ""), err
+    assert_printed_as_text(out, SHOWN_MINE, "wrote k.json")
+    assert json.loads(Path("k.json").read_text(encoding="utf-8"))["hours"] == 0.5
+    assert SHOWN_SITE not in out  # the site table names sites by symbol
+
+
+def test_simulate_writes_its_outputs_before_printing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    from rich.console import Console
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("the console broke")
+
+    monkeypatch.setattr(Console, "print", fail)
+    with pytest.raises(RuntimeError, match="the console broke"):
+        run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "k.json", "--render", "end.png",
+                  "--trace", "t.npz"], capsys)
+    assert json.loads(Path("k.json").read_text(encoding="utf-8"))["hours"] == 0.2
+    assert Path("end.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert np.load("t.npz")["time_s"].shape[0] > 0

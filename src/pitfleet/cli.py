@@ -23,7 +23,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line naming the fix."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
 
 
 def _test_set(text: str) -> int:
@@ -127,7 +127,7 @@ def cmd_mine_validate(args: argparse.Namespace) -> int:
     from pitfleet.mine import load_mine
 
     mine = load_mine(args.file)
-    print(f"{args.file}: valid mine {mine.name!r}: {mine.grid.shape[0]} x {mine.grid.shape[1]} cells, "
+    print(f"{printable(args.file)}: valid mine {mine.name!r}: {mine.grid.shape[0]} x {mine.grid.shape[1]} cells, "
           f"{len(mine.loaders)} loaders, {len(mine.dumps)} dumps, {mine.n_trucks} trucks")
     return 0
 
@@ -138,7 +138,7 @@ def cmd_mine_render(args: argparse.Namespace) -> int:
     mine = resolve_mine(args.mine, args.test_set)
     out = _output_path(args.output, ".png")
     render_png(mine, out)
-    print(f"wrote {out}")
+    print(f"wrote {printable(out)}")
     return 0
 
 
@@ -152,7 +152,7 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise PitfleetError(f"-o: {out} already exists; choose another path or pass --force to overwrite it")
     save_mine(preset(args.preset, args.test_set), out)
-    print(f"wrote {out}")
+    print(f"wrote {printable(out)}")
     return 0
 
 
@@ -260,17 +260,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
     if args.spawn == "depot" and mine.depot is None:
-        raise PitfleetError(f"--spawn: {mine.name} has no depot; use --spawn random or add a [depot] table")
+        raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)
     interval = args.trace_interval if trace else 0.0
     config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
     engines: list = []
     result = simulate(mine, dispatcher, config, engine_out=engines)
     engine = engines[0]
+    # the outputs first: a shift that ran is never lost to a failure while printing
+    wrote = []
+    if json_path:
+        atomic_write_text(json_path, result.to_json() + "\n")
+        wrote.append(json_path)
+    if render:
+        render_shift_png(engine, render)
+        wrote.append(render)
+    if trace:
+        save_trace(engine, trace)
+        wrote.append(trace)
 
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 120)
-    table = Table(title=f"{mine.name}: {result.trucks} trucks, {result.hours:g} h, policy {result.policy}, "
-                        f"seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
+    table = Table(title=f"{safe(mine.name)}: {result.trucks} trucks, {result.hours:g} h, policy "
+                        f"{safe(result.policy)}, seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
     table.add_column("KPI (json key)")
     table.add_column("value", justify="right")
     table.add_column("unit")
@@ -283,22 +294,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for symbol, arrivals in result.arrivals_by_site.items():
         util = result.shovel_utilisation.get(symbol)
         idle = result.shovel_idle_min.get(symbol)
-        sites.add_row(symbol, str(arrivals), str(result.loads_by_site.get(symbol, "")),
+        sites.add_row(safe(symbol), str(arrivals), str(result.loads_by_site.get(symbol, "")),
                       str(result.dumps_by_site.get(symbol, "")), "" if util is None else f"{util:.1%}",
                       "" if idle is None else f"{idle:.0f}")
     console.print(sites)
     if args.ascii:
         print(shift_ascii(engine))
         print(ASCII_LEGEND)
-    if json_path:
-        atomic_write_text(json_path, result.to_json() + "\n")
-        print(f"wrote {json_path}")
-    if render:
-        render_shift_png(engine, render)
-        print(f"wrote {render}")
-    if trace:
-        save_trace(engine, trace)
-        print(f"wrote {trace}")
+    for path in wrote:
+        print(f"wrote {printable(path)}")
     return 0
 
 
@@ -387,10 +391,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for mine in mines:
         mine_rows = [r for r in rows if r["mine"] == mine]
         sets = f"test sets {test_sets_text}" if mine in DIFFICULTIES else "mine file"
-        table = Table(title=f"{mine}: {sets}, seeds {args.seeds}, {args.hours:g} h, {mine_rows[0]['trucks']} trucks "
-                            f"- mean ± 95% CI over {len(mine_rows) // len(policies)} shifts")
+        table = Table(title=f"{safe(mine)}: {sets}, seeds {safe(args.seeds)}, {args.hours:g} h, "
+                            f"{mine_rows[0]['trucks']} trucks - mean ± 95% CI over {len(mine_rows) // len(policies)} "
+                            "shifts")
         for column in ("policy", "tons delivered", "cycles", "wait min/cycle", "truck util", "shovel util",
-                       "L/t", "CO2 kg/t", "% of bound", f"Δ tons vs {baseline}"):
+                       "L/t", "CO2 kg/t", "% of bound", f"Δ tons vs {safe(baseline)}"):
             table.add_column(column, justify="left" if column == "policy" else "right")
         summaries = sorted(summarise(mine_rows, ("policy",)), key=lambda s: -s["tons_delivered"])
         for s in summaries:
@@ -398,7 +403,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             verdict = "" if s["policy"] == baseline else (" beats" if half == half and diff - half > 0 else
                                                           " worse" if half == half and diff + half < 0 else " tie")
             table.add_row(
-                s["policy"], _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
+                safe(s["policy"]), _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
                 _pm(s["cycles"], s["cycles_ci"], ".1f"),
                 _pm(s["wait_min_per_cycle"], s["wait_min_per_cycle_ci"], ".2f"),
                 _pm(100 * s["truck_utilisation"], 100 * s["truck_utilisation_ci"], ".1f"),
@@ -410,7 +415,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
         console.print(table)
     if json_path:
-        print(f"wrote {len(rows)} rows to {json_path}")
+        print(f"wrote {len(rows)} rows to {printable(json_path)}")
     return 0
 
 
@@ -554,7 +559,8 @@ def cmd_gmm_inspect(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise PitfleetError(f"gmm inspect: {one_line(str(err))}; try a longer shift (--hours) or another "
                             "seed") from None
-    table = Table(title=f"GMM components of {path} on {mine.name}: labelled on seed {args.seed}, agreement on "
+    table = Table(title=f"GMM components of {safe(path)} on {safe(mine.name)}: labelled on seed {args.seed}, "
+                        "agreement on "
                         f"seed {args.seed + 1} ({len(report.truth):,} truck observations)")
     # one column per component: K is small, the feature list is not
     table.add_column("component")
@@ -657,7 +663,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"GMM-QMIX component-count sweep on {args.mine} (greedy evaluation tons)")
+    table = Table(title=f"GMM-QMIX component-count sweep on {safe(args.mine)} (greedy evaluation tons)")
     for col in ("K", "seeds", "best eval tons (mean)", "final eval tons (mean)"):
         table.add_column(col, justify="right")
     for k in ks:
@@ -829,11 +835,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args))
     except PitfleetError as err:
-        print(f"pitfleet: error: {one_line(str(err))}", file=sys.stderr)
+        print(f"pitfleet: error: {printable(one_line(str(err)))}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as err:  # a path the user gave cannot be read or written
-        where = f": {err.filename}" if err.filename else ""
-        print(f"pitfleet: error: {err.strerror or err}{where}; check the path and its folder", file=sys.stderr)
+        where = f": {printable(err.filename)}" if err.filename else ""
+        print(f"pitfleet: error: {printable(err.strerror or err)}{where}; check the path and its folder",
+              file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("pitfleet: interrupted", file=sys.stderr)
