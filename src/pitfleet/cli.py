@@ -480,7 +480,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
                                    f"-seed{cfg.seed}")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
-                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine, teacher=teacher,
+                   force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
                    make_suggester=make_suggester)
     print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
@@ -656,7 +656,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
         resume = args.resume and (run_dir / "checkpoints" / "last.pt").is_file()
         print(f"k={k} seed={seed}: {'resuming' if resume else 'training into'} {run_dir}")
         # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
-        train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=sys.stderr.isatty(),
+        train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=True,
               mine_spec=args.mine, resume=resume, force=args.resume and not resume)
     plot = plot_runs([r for _, _, r in runs], out / "sweep.png")
     print(f"wrote {plot}")
