@@ -191,6 +191,7 @@ def test_validate_good_file_subprocess(workdir):
 
 # --- mine render -------------------------------------------------------------------------------------------
 def test_render_preset_writes_png(workdir, capsys):
+    (workdir / "tmp").mkdir()  # an output's folder is never created (see test_output_folder_must_exist)
     code, out, err = run_main(["mine", "render", "moderate", "-o", "tmp/x.png"], capsys)
     assert (code, err) == (0, "")
     png = workdir / "tmp" / "x.png"
@@ -208,6 +209,7 @@ def test_render_mine_file_writes_png(workdir, capsys):
 
 # --- mine export -------------------------------------------------------------------------------------------
 def test_export_round_trips_preset(workdir, capsys):
+    (workdir / "tmp").mkdir()
     code, out, err = run_main(["mine", "export", "simple", "--test-set", "3", "-o", "tmp/m.toml"], capsys)
     assert (code, err) == (0, "")
     assert out.strip() == "wrote tmp/m.toml"
@@ -408,3 +410,63 @@ def test_an_error_naming_a_hostile_path_stays_one_visible_line(hostile, capsys):
     assert code == 2
     assert_one_line_error(err, "--bogus\\x1b[2J")
     assert "\x1b" not in err
+
+
+# --- output paths: one rule for every output flag ----------------------------------------------------------
+OUTPUT_FLAGS = [
+    pytest.param(["mine", "render", "simple", "-o", "{}.png"], "-o", ".png", id="render-o"),
+    pytest.param(["mine", "export", "simple", "-o", "{}.toml"], "-o", ".toml", id="export-o"),
+    pytest.param(["simulate", "--mine", "simple", "--hours", "0.1", "--json", "{}.json"], "--json", ".json",
+                 id="simulate-json"),
+    pytest.param(["simulate", "--mine", "simple", "--hours", "0.1", "--render", "{}.png"], "--render", ".png",
+                 id="simulate-render"),
+    pytest.param(["simulate", "--mine", "simple", "--hours", "0.1", "--trace", "{}.npz"], "--trace", ".npz",
+                 id="simulate-trace"),
+    pytest.param(["evaluate", "--policy", "greedy", "--mine", "simple", "--test-sets", "1", "--seeds", "0",
+                  "--hours", "0.1", "--json", "{}.jsonl"], "--json", ".jsonl", id="evaluate-json"),
+    pytest.param(["plot", "folder", "-o", "{}.png"], "-o", ".png", id="plot-o"),
+    pytest.param(["gmm", "inspect", "run.pt", "-o", "{}.png"], "-o", ".png", id="gmm-inspect-o"),
+    pytest.param(["gmm", "inspect", "run.pt", "--json", "{}.json"], "--json", ".json", id="gmm-inspect-json"),
+]
+
+
+@pytest.mark.parametrize(("argv", "flag", "suffix"), OUTPUT_FLAGS)
+def test_output_folder_must_exist(workdir, capsys, argv, flag, suffix):
+    code, out, err = run_main([a.format("no/dir/x") for a in argv], capsys)
+    assert (code, out) == (2, "")
+    assert_one_line_error(err, f"{flag}: folder no/dir does not exist", "create it first")
+    assert not (workdir / "no").exists()
+
+
+@pytest.mark.parametrize(("argv", "flag", "suffix"), OUTPUT_FLAGS)
+def test_output_path_that_is_a_folder_is_refused(workdir, capsys, argv, flag, suffix):
+    (workdir / f"dir{suffix}").mkdir()
+    code, out, err = run_main([a.format("dir") for a in argv], capsys)
+    assert (code, out) == (2, "")
+    assert_one_line_error(err, f"{flag}: dir{suffix} is a folder")
+
+
+@pytest.mark.parametrize(("argv", "flag", "suffix"), OUTPUT_FLAGS)
+def test_output_folder_must_be_writable(workdir, capsys, monkeypatch, argv, flag, suffix):
+    (workdir / "locked").mkdir()
+    real_access = os.access
+
+    def access(path, mode, *args, **kwargs):  # the test may run as root, who can write anywhere
+        return False if Path(path).name == "locked" else real_access(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", access)
+    code, out, err = run_main([a.format("locked/x") for a in argv], capsys)
+    assert (code, out) == (2, "")
+    assert_one_line_error(err, f"{flag}: folder locked is not writable")
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="POSIX modes; root writes anywhere")
+def test_output_folder_without_write_permission(workdir, capsys):
+    locked = workdir / "locked"
+    locked.mkdir(mode=0o555)
+    try:
+        code, _, err = run_main(["mine", "export", "simple", "-o", "locked/m.toml"], capsys)
+    finally:
+        locked.chmod(0o755)
+    assert code == 2
+    assert_one_line_error(err, "-o: folder locked is not writable")

@@ -48,9 +48,10 @@ def test_simulate_prints_table_and_writes_json_png_trace(tmp_path, capsys, monke
     code, _, _ = run_main(["simulate", "--mine", "moderate", "--hours", "2", "--seed", "3", "--json", "k2.json"],
                           capsys)
     assert code == 0 and json.loads(Path("k2.json").read_text()) == data
-    # missing folders of an output path are made
-    code, _, _ = run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "new/dir/k.json"], capsys)
-    assert code == 0 and Path("new/dir/k.json").is_file()
+    # the folder of an output path must exist: one rule for every output flag (issue 11), refused before the shift
+    code, out, err = run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "new/dir/k.json"], capsys)
+    assert (code, out) == (2, "") and not Path("new").exists()
+    assert_one_line_error(err, "--json", "folder new/dir does not exist", "create it first")
 
 
 def test_simulate_grid_mode_and_fleet_rescale(tmp_path, capsys, monkeypatch):

@@ -157,6 +157,11 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
 
 
 def _output_path(text: str, suffix: str, flag: str = "-o") -> Path:
+    """An output file of ``flag``, checked before any work is done.
+
+    One rule for every output flag: the file goes into a folder that exists and is writable (a missing folder
+    is refused, never created), the path is not a folder itself, and it ends in ``suffix``.
+    """
     out = Path(text)
     for parent in out.parents:
         if parent.exists():
@@ -165,8 +170,16 @@ def _output_path(text: str, suffix: str, flag: str = "-o") -> Path:
             break
     if out.is_dir():
         raise PitfleetError(f"{flag}: {out} is a folder; give a file path ending in {suffix}")
+    folder = out.parent
+    if not folder.is_dir():
+        raise PitfleetError(f"{flag}: folder {folder} does not exist; create it first (mkdir -p {folder}) or "
+                            "write into an existing folder")
     if out.suffix.lower() != suffix:
         raise PitfleetError(f"{flag}: {out} should end in {suffix}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PitfleetError(f"{flag}: folder {folder} is not writable; write into a folder you can write to")
+    if out.exists() and not out.is_file():
+        raise PitfleetError(f"{flag}: {out} exists and is not a regular file; give another path")
     return out
 
 
