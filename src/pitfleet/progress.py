@@ -49,11 +49,12 @@ def progress_interval(interval_s: float | None = None) -> float:
     """
     source = "interval_s"
     value: Any = interval_s
+    shown = repr(value)
     if value is None:
         text = os.environ.get(INTERVAL_ENV, "").strip()
         if not text:
             return DEFAULT_INTERVAL_S
-        source = INTERVAL_ENV
+        source, shown = INTERVAL_ENV, text
         try:
             value = float(text)
         except ValueError:
@@ -61,7 +62,7 @@ def progress_interval(interval_s: float | None = None) -> float:
                               "it") from None
     if not (isinstance(value, int | float) and math.isfinite(value) and MIN_INTERVAL_S <= value <= MAX_INTERVAL_S):
         raise ConfigError(f"{source}: progress interval must be {MIN_INTERVAL_S:g}..{MAX_INTERVAL_S:g} seconds, got "
-                          f"{value!r}; set it in that range, or unset {INTERVAL_ENV} for the default "
+                          f"{shown}; set it in that range, or unset {INTERVAL_ENV} for the default "
                           f"{DEFAULT_INTERVAL_S:g} s")
     return float(value)
 
