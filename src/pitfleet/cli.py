@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pitfleet.console import printable, safe
 from pitfleet.errors import PitfleetError, one_line
 
 EXIT_USAGE = 2
@@ -22,7 +23,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line naming the fix."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
 
 
 def _test_set(text: str) -> int:
@@ -55,8 +56,8 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     # Piped output has no terminal width; do not fold tables at rich's default of 80 columns.
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160)
     grid = mine.grid
-    console.print(f"[bold]{mine.name}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
-                  + (f"  - {mine.description}" if mine.description else ""))
+    console.print(f"[bold]{safe(mine.name)}[/bold]  {grid.shape[0]} x {grid.shape[1]} cells of {grid.cell_size_m:g} m"
+                  + (f"  - {safe(mine.description)}" if mine.description else ""))
     console.file.flush()
     print(ascii_map(mine), flush=True)  # the map is printed as is: one character per cell, never folded
 
@@ -64,25 +65,31 @@ def cmd_mine_show(args: argparse.Namespace) -> int:
     for column in ("symbol", "name", "kind", "row", "col", "elevation m", "details"):
         sites.add_column(column, overflow="fold")
     for s in mine.loaders:
-        rate = f"{s.pass_time_s:g} s/pass" if s.pass_time_s is not None else f"{s.dig_rate_tph:g} t/h"
-        details = f"{s.material}, {s.bucket_t:g} t bucket, {rate}, {s.bays} bay(s), spot {s.spot_time_s:g} s"
-        sites.add_row(s.symbol, s.name, "loader", *_where(mine, s.cell), details)
+        # a loader is given by bucket size and pass time, or by a dig rate (its bucket size is then optional)
+        rate = [] if s.bucket_t is None else [f"{s.bucket_t:g} t bucket"]
+        if s.pass_time_s is not None:
+            rate.append(f"{s.pass_time_s:g} s/pass")
+        elif s.dig_rate_tph is not None:
+            rate.append(f"{s.dig_rate_tph:g} t/h")
+        details = ", ".join([safe(s.material), *rate, f"{s.bays} bay(s)", f"spot {s.spot_time_s:g} s"])
+        sites.add_row(safe(s.symbol), safe(s.name), "loader", *_where(mine, s.cell), details)
     for s in mine.dumps:
         limit = f", {s.throughput_tph:g} t/h max" if s.throughput_tph else ""
-        sites.add_row(s.symbol, s.name, s.kind, *_where(mine, s.cell), f"{s.dump_time_s:g} s, {s.bays} bay(s){limit}")
+        sites.add_row(safe(s.symbol), safe(s.name), safe(s.kind), *_where(mine, s.cell),
+                      f"{s.dump_time_s:g} s, {s.bays} bay(s){limit}")
     for s in mine.fuel_bays:
-        sites.add_row(s.symbol, s.name, "fuel bay", *_where(mine, s.cell), f"{s.refuel_rate_lpm:g} L/min")
+        sites.add_row(safe(s.symbol), safe(s.name), "fuel bay", *_where(mine, s.cell), f"{s.refuel_rate_lpm:g} L/min")
     if mine.depot:
-        sites.add_row(mine.depot.symbol, mine.depot.name, "depot", *_where(mine, mine.depot.cell), "")
+        sites.add_row(safe(mine.depot.symbol), safe(mine.depot.name), "depot", *_where(mine, mine.depot.cell), "")
     console.print(sites)
 
     fleet = Table(title=f"Fleet: {mine.n_trucks} trucks")
-    fleet.add_column("type", no_wrap=True, min_width=max(len(e.truck_type) for e in mine.fleet))
+    fleet.add_column("type", no_wrap=True, min_width=max(len(printable(e.truck_type)) for e in mine.fleet))
     for column in ("count", "payload t", "empty t", "power kW", "max km/h", "max grade %", "tank L"):
         fleet.add_column(column, overflow="fold")
     for entry in mine.fleet:
         t = mine.truck_type(entry.truck_type)
-        fleet.add_row(t.name, str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
+        fleet.add_row(safe(t.name), str(entry.count), f"{t.payload_t:g}", f"{t.empty_mass_t:g}", f"{t.power_kw:g}",
                       f"{t.max_speed_kmh:g}", f"{t.max_grade_pct:g}", f"{t.fuel_tank_l:g}")
     console.print(fleet)
 
@@ -120,7 +127,7 @@ def cmd_mine_validate(args: argparse.Namespace) -> int:
     from pitfleet.mine import load_mine
 
     mine = load_mine(args.file)
-    print(f"{args.file}: valid mine {mine.name!r}: {mine.grid.shape[0]} x {mine.grid.shape[1]} cells, "
+    print(f"{printable(args.file)}: valid mine {mine.name!r}: {mine.grid.shape[0]} x {mine.grid.shape[1]} cells, "
           f"{len(mine.loaders)} loaders, {len(mine.dumps)} dumps, {mine.n_trucks} trucks")
     return 0
 
@@ -131,7 +138,7 @@ def cmd_mine_render(args: argparse.Namespace) -> int:
     mine = resolve_mine(args.mine, args.test_set)
     out = _output_path(args.output, ".png")
     render_png(mine, out)
-    print(f"wrote {out}")
+    print(f"wrote {printable(out)}")
     return 0
 
 
@@ -145,11 +152,16 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise PitfleetError(f"-o: {out} already exists; choose another path or pass --force to overwrite it")
     save_mine(preset(args.preset, args.test_set), out)
-    print(f"wrote {out}")
+    print(f"wrote {printable(out)}")
     return 0
 
 
 def _output_path(text: str, suffix: str, flag: str = "-o") -> Path:
+    """An output file of ``flag``, checked before any work is done.
+
+    One rule for every output flag: the file goes into a folder that exists and is writable (a missing folder
+    is refused, never created), the path is not a folder itself, and it ends in ``suffix``.
+    """
     out = Path(text)
     for parent in out.parents:
         if parent.exists():
@@ -158,8 +170,16 @@ def _output_path(text: str, suffix: str, flag: str = "-o") -> Path:
             break
     if out.is_dir():
         raise PitfleetError(f"{flag}: {out} is a folder; give a file path ending in {suffix}")
+    folder = out.parent
+    if not folder.is_dir():
+        raise PitfleetError(f"{flag}: folder {folder} does not exist; create it first (mkdir -p {folder}) or "
+                            "write into an existing folder")
     if out.suffix.lower() != suffix:
         raise PitfleetError(f"{flag}: {out} should end in {suffix}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PitfleetError(f"{flag}: folder {folder} is not writable; write into a folder you can write to")
+    if out.exists() and not out.is_file():
+        raise PitfleetError(f"{flag}: {out} exists and is not a regular file; give another path")
     return out
 
 
@@ -253,17 +273,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
     if args.spawn == "depot" and mine.depot is None:
-        raise PitfleetError(f"--spawn: {mine.name} has no depot; use --spawn random or add a [depot] table")
+        raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)
     interval = args.trace_interval if trace else 0.0
     config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
     engines: list = []
     result = simulate(mine, dispatcher, config, engine_out=engines)
     engine = engines[0]
+    # the outputs first: a shift that ran is never lost to a failure while printing
+    wrote = []
+    if json_path:
+        atomic_write_text(json_path, result.to_json() + "\n")
+        wrote.append(json_path)
+    if render:
+        render_shift_png(engine, render)
+        wrote.append(render)
+    if trace:
+        save_trace(engine, trace)
+        wrote.append(trace)
 
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 120)
-    table = Table(title=f"{mine.name}: {result.trucks} trucks, {result.hours:g} h, policy {result.policy}, "
-                        f"seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
+    table = Table(title=f"{safe(mine.name)}: {result.trucks} trucks, {result.hours:g} h, policy "
+                        f"{safe(result.policy)}, seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
     table.add_column("KPI (json key)")
     table.add_column("value", justify="right")
     table.add_column("unit")
@@ -276,22 +307,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for symbol, arrivals in result.arrivals_by_site.items():
         util = result.shovel_utilisation.get(symbol)
         idle = result.shovel_idle_min.get(symbol)
-        sites.add_row(symbol, str(arrivals), str(result.loads_by_site.get(symbol, "")),
+        sites.add_row(safe(symbol), str(arrivals), str(result.loads_by_site.get(symbol, "")),
                       str(result.dumps_by_site.get(symbol, "")), "" if util is None else f"{util:.1%}",
                       "" if idle is None else f"{idle:.0f}")
     console.print(sites)
     if args.ascii:
         print(shift_ascii(engine))
         print(ASCII_LEGEND)
-    if json_path:
-        atomic_write_text(json_path, result.to_json() + "\n")
-        print(f"wrote {json_path}")
-    if render:
-        render_shift_png(engine, render)
-        print(f"wrote {render}")
-    if trace:
-        save_trace(engine, trace)
-        print(f"wrote {trace}")
+    for path in wrote:
+        print(f"wrote {printable(path)}")
     return 0
 
 
@@ -380,10 +404,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for mine in mines:
         mine_rows = [r for r in rows if r["mine"] == mine]
         sets = f"test sets {test_sets_text}" if mine in DIFFICULTIES else "mine file"
-        table = Table(title=f"{mine}: {sets}, seeds {args.seeds}, {args.hours:g} h, {mine_rows[0]['trucks']} trucks "
-                            f"- mean ± 95% CI over {len(mine_rows) // len(policies)} shifts")
+        table = Table(title=f"{safe(mine)}: {sets}, seeds {safe(args.seeds)}, {args.hours:g} h, "
+                            f"{mine_rows[0]['trucks']} trucks - mean ± 95% CI over {len(mine_rows) // len(policies)} "
+                            "shifts")
         for column in ("policy", "tons delivered", "cycles", "wait min/cycle", "truck util", "shovel util",
-                       "L/t", "CO2 kg/t", "% of bound", f"Δ tons vs {baseline}"):
+                       "L/t", "CO2 kg/t", "% of bound", f"Δ tons vs {safe(baseline)}"):
             table.add_column(column, justify="left" if column == "policy" else "right")
         summaries = sorted(summarise(mine_rows, ("policy",)), key=lambda s: -s["tons_delivered"])
         for s in summaries:
@@ -391,7 +416,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             verdict = "" if s["policy"] == baseline else (" beats" if half == half and diff - half > 0 else
                                                           " worse" if half == half and diff + half < 0 else " tie")
             table.add_row(
-                s["policy"], _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
+                safe(s["policy"]), _pm(s["tons_delivered"], s["tons_delivered_ci"], ",.0f"),
                 _pm(s["cycles"], s["cycles_ci"], ".1f"),
                 _pm(s["wait_min_per_cycle"], s["wait_min_per_cycle_ci"], ".2f"),
                 _pm(100 * s["truck_utilisation"], 100 * s["truck_utilisation_ci"], ".1f"),
@@ -403,7 +428,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
         console.print(table)
     if json_path:
-        print(f"wrote {len(rows)} rows to {json_path}")
+        print(f"wrote {len(rows)} rows to {printable(json_path)}")
     return 0
 
 
@@ -468,7 +493,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
                                    f"-seed{cfg.seed}")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
-                   force=args.force, progress=sys.stderr.isatty(), mine_spec=args.mine, teacher=teacher,
+                   force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
                    make_suggester=make_suggester)
     print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
@@ -547,7 +572,8 @@ def cmd_gmm_inspect(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise PitfleetError(f"gmm inspect: {one_line(str(err))}; try a longer shift (--hours) or another "
                             "seed") from None
-    table = Table(title=f"GMM components of {path} on {mine.name}: labelled on seed {args.seed}, agreement on "
+    table = Table(title=f"GMM components of {safe(path)} on {safe(mine.name)}: labelled on seed {args.seed}, "
+                        "agreement on "
                         f"seed {args.seed + 1} ({len(report.truth):,} truck observations)")
     # one column per component: K is small, the feature list is not
     table.add_column("component")
@@ -643,14 +669,14 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
         resume = args.resume and (run_dir / "checkpoints" / "last.pt").is_file()
         print(f"k={k} seed={seed}: {'resuming' if resume else 'training into'} {run_dir}")
         # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
-        train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=sys.stderr.isatty(),
+        train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=True,
               mine_spec=args.mine, resume=resume, force=args.resume and not resume)
     plot = plot_runs([r for _, _, r in runs], out / "sweep.png")
     print(f"wrote {plot}")
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"GMM-QMIX component-count sweep on {args.mine} (greedy evaluation tons)")
+    table = Table(title=f"GMM-QMIX component-count sweep on {safe(args.mine)} (greedy evaluation tons)")
     for col in ("K", "seeds", "best eval tons (mean)", "final eval tons (mean)"):
         table.add_column(col, justify="right")
     for k in ks:
@@ -822,11 +848,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args))
     except PitfleetError as err:
-        print(f"pitfleet: error: {one_line(str(err))}", file=sys.stderr)
+        print(f"pitfleet: error: {printable(one_line(str(err)))}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as err:  # a path the user gave cannot be read or written
-        where = f": {err.filename}" if err.filename else ""
-        print(f"pitfleet: error: {err.strerror or err}{where}; check the path and its folder", file=sys.stderr)
+        where = f": {printable(err.filename)}" if err.filename else ""
+        print(f"pitfleet: error: {printable(err.strerror or err)}{where}; check the path and its folder",
+              file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("pitfleet: interrupted", file=sys.stderr)
