@@ -180,6 +180,8 @@ MAX_SHIFTS = 100_000
 """the most shifts one `pitfleet evaluate` runs (100,000 8-hour shifts take about 1.6 hours on 2 cores)"""
 MAX_TRUCKS = 2000
 """the largest fleet --trucks accepts (the largest open-pit fleets run a few hundred trucks)"""
+MAX_WORKERS = 64
+"""the most processes `pitfleet evaluate --workers` starts (each holds its own copy of the mines, ~100 MB)"""
 
 
 def _positive_int(flag: str, minimum: int = 1, maximum: int | None = None):
@@ -303,15 +305,15 @@ def _pm(mean: float, half: float, fmt: str) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    import json
+    import contextlib
 
     from rich.console import Console
     from rich.table import Table
 
     from pitfleet.dispatch import dispatcher_names, make_dispatcher
+    from pitfleet.experiments import EVAL_KEY, EvaluationInterrupted, RowFile, evaluation_grid
     from pitfleet.experiments.evaluate import default_workers, evaluate, make_tasks, paired_difference, summarise
     from pitfleet.mine import DIFFICULTIES, resolve_mine
-    from pitfleet.mine.files import atomic_write_text
     from pitfleet.ranges import parse_range
 
     policies = dispatcher_names() if args.policy == "all" else [p.strip() for p in args.policy.split(",")]
@@ -358,6 +360,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if json_path.suffix.lower() not in (".jsonl", ".json"):
             raise PitfleetError(f"--json: {json_path} should end in .jsonl (JSON lines)")
         json_path = _output_path(args.json, json_path.suffix.lower(), "--json")
+    elif args.resume or args.force:
+        raise PitfleetError(f"{'--resume' if args.resume else '--force'}: applies to the rows of --json FILE; "
+                            "give --json")
     baseline = args.baseline or ("greedy" if "greedy" in policies else policies[0])
     if baseline not in policies:
         raise PitfleetError(f"--baseline: {baseline} is not among --policy {','.join(policies)}; add it there")
@@ -366,17 +371,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise PitfleetError(f"--seeds: {shifts:,} shifts asked for (policies x mines x test sets x seeds), "
                             f"more than {MAX_SHIFTS:,}; use fewer seeds or test sets, or split the run")
     tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
-    workers = min(args.workers or default_workers(), len(tasks))
+    workers = min(args.workers or min(default_workers(), MAX_WORKERS), len(tasks))
     console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200)
     from pitfleet.progress import progress_bar
 
-    with progress_bar("shifts", transient=True) as bar:
-        job = bar.add_task("evaluate", total=len(tasks))
-        rows = evaluate(tasks, workers, progress=lambda done, total: bar.update(job, completed=done))
-    if json_path:
-        revision = _revision()
-        text = "".join(json.dumps({**row, "revision": revision}) + "\n" for row in rows)
-        atomic_write_text(json_path, text)
+    out = None
+    if json_path:  # written row by row as shifts finish (see pitfleet.experiments.rows)
+        out = RowFile(json_path, EVAL_KEY, evaluation_grid(policies, mines, test_sets, seeds, args.hours, args.trucks),
+                      resume=args.resume, force=args.force, extra={"revision": _revision()}, what="--json")
+    try:
+        with contextlib.nullcontext() if out is None else out, progress_bar("shifts", transient=True) as bar:
+            job = bar.add_task("evaluate", total=len(tasks))
+            rows = evaluate(tasks, workers, progress=lambda done, total: bar.update(job, completed=done), out=out)
+    except EvaluationInterrupted as stop:
+        print(f"pitfleet: {one_line(str(stop))}", file=sys.stderr)
+        return 130
     for mine in mines:
         mine_rows = [r for r in rows if r["mine"] == mine]
         sets = f"test sets {test_sets_text}" if mine in DIFFICULTIES else "mine file"
@@ -402,8 +411,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 "-" if s["policy"] == baseline else _pm(diff, half, ",.0f") + verdict,
             )
         console.print(table)
-    if json_path:
-        print(f"wrote {len(rows)} rows to {json_path}")
+    if out is not None:
+        resumed = f" ({out.resumed} of them kept from before)" if out.resumed else ""
+        print(f"wrote {len(rows)} rows{resumed} to {json_path}")
     return 0
 
 
@@ -744,11 +754,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
     ev.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                     help="rescale every fleet to N trucks keeping its mix of types")
-    ev.add_argument("--workers", type=_positive_int("--workers"), default=None,
-                    help="processes (default: every CPU)")
+    ev.add_argument("--workers", type=_positive_int("--workers", maximum=MAX_WORKERS), default=None,
+                    help=f"processes (default: every CPU, at most {MAX_WORKERS})")
     ev.add_argument("--baseline", default=None, help="policy the paired differences are taken against "
                     "(default greedy, if listed)")
-    ev.add_argument("--json", default=None, help="write one JSON line per (policy, mine, test set, seed)")
+    ev.add_argument("--json", default=None, help="write one JSON line per (policy, mine, test set, seed), "
+                    "each as soon as its shift is done")
+    again = ev.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="keep the rows --json FILE holds (same settings) and "
+                       "run only the missing ones")
+    again.add_argument("--force", action="store_true", help="replace an existing --json FILE")
     ev.set_defaults(handler=cmd_evaluate)
 
     tr = commands.add_parser("train", help="train a QMIX, VDN or DQN fleet policy")

@@ -10,13 +10,16 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pitfleet.errors import PitfleetError
+from pitfleet.experiments.rows import RowFile, file_digest
 from pitfleet.experiments.stats import mean_ci
+from pitfleet.experiments.workers import run_in_processes
 
 # KPIs copied into every row, with the names of `pitfleet simulate --json`
 ROW_KPIS = (
@@ -90,29 +93,105 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     return row
 
 
+EVAL_KEY = ("policy", "mine", "test_set", "seed")
+"""the fields that identify an evaluation row"""
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`evaluate`: its workers are stopped and the rows written so far are kept.
+
+    Attributes:
+        kept: rows done (resumed and new); in ``path`` when a row file was given.
+        total: rows of the whole grid.
+        path: the row file, or None.
+    """
+
+    def __init__(self, kept: int, total: int, path: Path | None) -> None:
+        self.kept, self.total, self.path = kept, total, path
+        if path is None:
+            text = f"interrupted after {kept:,} of {total:,} shifts; nothing kept (give --json FILE to keep rows)"
+        else:
+            text = (f"interrupted: {kept:,} of {total:,} rows kept in {path}; run the same command with --resume "
+                    "to run the rest")
+        super().__init__(text)
+
+
+def task_key(task: EvalTask) -> tuple[Any, ...]:
+    """The key (:data:`EVAL_KEY`) of the row a task gives."""
+    return (task.policy, task.mine, task.test_set, task.seed)
+
+
+def evaluation_grid(policies: Sequence[str], mines: Sequence[str], test_sets: Sequence[int] | None,
+                    seeds: Sequence[int], hours: float, trucks: int | None) -> dict[str, Any]:
+    """The settings an evaluation's rows carry (see :class:`~pitfleet.experiments.rows.RowFile`).
+
+    A checkpoint or a mine file is identified by its name and the SHA-256 of its contents, so a file changed
+    between an interrupted run and its resumption is refused; the order of the policies and mines does not count.
+    """
+    from pitfleet.mine import DIFFICULTIES
+
+    def identity(spec: str) -> list[Any]:
+        is_file = spec not in DIFFICULTIES and Path(spec).is_file()
+        return [spec, file_digest(spec) if is_file else None]
+
+    return {"hours": float(hours), "trucks": trucks, "policies": sorted(identity(p) for p in policies),
+            "mines": sorted(identity(m) for m in mines), "test_sets": sorted(test_sets or []),
+            "seeds": sorted(seeds)}
+
+
 def evaluate(tasks: Sequence[EvalTask], workers: int = 1,
-             progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+             progress: Callable[[int, int], None] | None = None,
+             out: RowFile | None = None) -> list[dict[str, Any]]:
     """Run every task (in ``workers`` processes); rows come back in task order.
 
     Args:
         tasks: the shifts to run.
-        workers: processes; 1 runs in this process.
-        progress: called with (done, total) after each shift.
+        workers: processes; 1 runs in this process. Workers die with this process (SIGKILL included) and do not
+            hold the row file's lock.
+        progress: called with (done, total) after each shift (done counts the rows ``out`` already held).
+        out: the row file: each row is written there as soon as it is done, the rows it already holds (a
+            resumed file, :data:`EVAL_KEY`) are not run again, and a complete run leaves them in task order.
+
+    Returns:
+        One row per task, in task order (as written to ``out``, when given).
+
+    Raises:
+        EvaluationInterrupted: on Ctrl-C (SIGINT), once the workers are stopped; the rows written are kept.
+        PitfleetError: ``out`` holds a row of a key that is not among the tasks.
     """
-    rows: list[dict[str, Any]] = []
-    if workers <= 1 or len(tasks) <= 1:
-        for i, task in enumerate(tasks):
-            rows.append(run_task(task))
-            if progress:
-                progress(i + 1, len(tasks))
-        return rows
-    # Tasks of one mine go to the same chunk so each process builds a mine's router once.
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for i, row in enumerate(pool.map(run_task, tasks, chunksize=max(1, min(16, len(tasks) // (4 * workers))))):
-            rows.append(row)
-            if progress:
-                progress(i + 1, len(tasks))
-    return rows
+    keys = [task_key(task) for task in tasks]
+    if len(set(keys)) != len(keys):
+        raise ValueError("evaluate() got the same (policy, mine, test set, seed) twice")
+    done: dict[tuple[Any, ...], dict[str, Any]] = {}
+    if out is not None:
+        wanted = set(keys)
+        stray = next((key for key in out.rows if key not in wanted), None)
+        if stray is not None:
+            raise PitfleetError(f"{out.what}: {out.path} holds a row ({dict(zip(EVAL_KEY, stray, strict=True))}) "
+                                "outside this grid; pass --force to replace it, or write to another file")
+        done.update(out.rows)
+    todo = [task for task, key in zip(tasks, keys, strict=True) if key not in done]
+    if progress and done:
+        progress(len(done), len(tasks))
+
+    def finished(task: EvalTask, row: dict[str, Any]) -> None:
+        done[task_key(task)] = out.write(row) if out is not None else row
+        if progress:
+            progress(len(done), len(tasks))
+
+    try:
+        if workers <= 1 or len(todo) <= 1:
+            for task in todo:
+                finished(task, run_task(task))
+        else:
+            run_in_processes(run_task, todo, workers, finished, release=out.held_files() if out else ())
+    except EvaluationInterrupted:
+        raise
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(len(done), len(tasks), out.path if out is not None else None) from None
+    if out is not None:
+        out.finish(keys)
+    return [done[key] for key in keys]
 
 
 def make_tasks(policies: Iterable[str], mines: Iterable[str], test_sets: Iterable[int] | None,
