@@ -95,14 +95,14 @@ def test_a_repeated_row_is_refused(tmp_path):
     path = tmp_path / "rows.jsonl"
     write_all(path, rows_of(2))
     path.write_bytes(path.read_bytes() * 2)
-    with pytest.raises(PitfleetError, match="line 3 .* repeats the row of line 1"):
+    with pytest.raises(PitfleetError, match=r"line 3 .* repeats the row of line 1"):
         open_rows(path, resume=True).open()
 
 
 def test_an_existing_file_needs_resume_or_force(tmp_path):
     path = tmp_path / "rows.jsonl"
     write_all(path, rows_of(3))
-    with pytest.raises(PitfleetError, match="exists; pass --resume .* or --force"):
+    with pytest.raises(PitfleetError, match=r"exists; pass --resume .* or --force"):
         open_rows(path).open()
     write_all(path, rows_of(1), force=True)
     assert len(path.read_text().splitlines()) == 1
@@ -115,7 +115,7 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path):
     path = tmp_path / "rows.jsonl"
     with open_rows(path) as out:
         out.write(rows_of(1)[0])
-        with pytest.raises(OutputLockedError, match=f"--json .*rows.jsonl is in use by pid {os.getpid()}"):
+        with pytest.raises(OutputLockedError, match=rf"--json .*rows.jsonl is in use by pid {os.getpid()}"):
             open_rows(path, resume=True).open()
     with open_rows(path, resume=True) as out:  # released on close
         assert out.resumed == 1
