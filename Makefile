@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/pitfleet simulate --mine moderate --test-set 1 --hours 8 --seed 0 --json out/moderate-1-greedy.json \
 		--render out/moderate-1-end.png
 	$(BIN)/pitfleet evaluate --policy all --mine moderate --test-sets 1-3 --seeds 0-2 --hours 8 \
-		--json out/moderate-dispatchers.jsonl
+		--json out/moderate-dispatchers.jsonl --force
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts

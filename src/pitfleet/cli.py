@@ -181,7 +181,8 @@ MAX_SHIFTS = 100_000
 MAX_TRUCKS = 2000
 """the largest fleet --trucks accepts (the largest open-pit fleets run a few hundred trucks)"""
 MAX_WORKERS = 64
-"""the most processes `pitfleet evaluate --workers` starts (each holds its own copy of the mines, ~100 MB)"""
+"""the most processes `pitfleet evaluate --workers` starts (each is a Python process of about 90 MB, 30 MB of it its
+own, with its own copy of the mines; more processes than CPUs only add memory and start-up time)"""
 
 
 def _positive_int(flag: str, minimum: int = 1, maximum: int | None = None):
