@@ -3,6 +3,11 @@
 Common random numbers: a seed fixes spawn points, service-time draws, breakdowns and closures, so the
 difference between two policies on one (mine, test set, seed) is due to the policies alone, and paired
 differences give tight confidence intervals.
+
+With a :class:`~pitfleet.experiments.rows.RowFile`, each row is written as its shift finishes, a resumed run
+runs only the rows the file lacks, and the finished file lists the rows in task order, so it is the same
+whatever the worker count and however often the run was interrupted. Workers die with the parent (see
+:mod:`pitfleet.experiments.workers`); Ctrl-C stops them and raises :class:`EvaluationInterrupted`.
 """
 
 from __future__ import annotations
