@@ -59,7 +59,9 @@ def test_gymnasium_registration_and_check_env():
     n = env.unwrapped.n_agents
     assert isinstance(env.action_space, gymnasium.spaces.Tuple) and len(env.action_space) == n
     assert isinstance(env.observation_space, gymnasium.spaces.Tuple) and len(obs) == n
-    assert info["action_mask"].shape == (n, env.unwrapped.core.n_actions)
+    assert info == {}  # numbers only: the masks and the state are methods
+    assert env.unwrapped.get_avail_actions().shape == (n, env.unwrapped.core.n_actions)
+    assert env.unwrapped.get_state().shape == (env.unwrapped.core.state_size,)
     # external code that ignores masks: masked-out actions act as NOOP and are counted
     total_invalid = 0
     for _ in range(30):
@@ -80,7 +82,7 @@ def test_every_masked_in_action_is_executable():
         _, steps, info = random_episode(env, rng)
         assert steps > 10
         assert env.invalid_actions == 0
-        assert "kpis" in info and info["kpis"].tons_delivered > 0
+        assert "kpis" not in info and env.kpis().tons_delivered > 0
 
 
 def test_masks_never_all_zero_and_only_noop_for_trucks_not_deciding():
@@ -121,7 +123,7 @@ def test_same_seed_same_episode_and_another_seed_differs():
         env = MineDispatchEnv(preset("difficult", 2), EnvConfig(hours=1))
         env.reset(seed=seed)
         total, steps, info = random_episode(env, np.random.default_rng(7))
-        return total, steps, info["kpis"].to_json(), env.get_obs_array().tobytes(), env.get_state().tobytes()
+        return total, steps, env.kpis().to_json(), env.get_obs_array().tobytes(), env.get_state().tobytes()
 
     assert run(5) == run(5)
     assert run(5)[2] != run(6)[2]
@@ -139,7 +141,7 @@ def test_a_dispatcher_through_the_env_matches_the_direct_simulation():
         if done:
             break
     assert env.invalid_actions == 0
-    through_env = info["kpis"]
+    through_env = env.kpis()
     assert through_env.tons_delivered == direct.tons_delivered
     assert through_env.cycles == direct.cycles
 
@@ -164,7 +166,7 @@ def test_decision_window_makes_trucks_decide_together_and_plans_are_carried_out(
             steps += 1
             if done:
                 break
-        stats[window] = (steps, deciders / steps, planned, info["kpis"].tons_delivered)
+        stats[window] = (steps, deciders / steps, planned, env.kpis().tons_delivered)
     assert stats[0.0][2] == 0
     assert stats[120.0][2] > 0
     assert stats[120.0][1] > stats[0.0][1] * 1.3  # more trucks per decision step

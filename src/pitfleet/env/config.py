@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 from pitfleet.errors import ConfigError
+
+AUTO = "auto"
+"""``episode_limit = AUTO``: truncate at the realistic step bound of the mine and settings (``step_bound``)."""
 
 
 @dataclass(frozen=True)
@@ -24,7 +28,11 @@ class EnvConfig:
             dispatcher here ever holds a free truck, and the held minutes only cost tons.
         decision_window_s: trucks whose load or dump ends within this many seconds of a decision step decide
             in that step too; their choice is carried out when they are free (if still legal). 0 turns it off.
-        episode_limit: a cap on env steps (truncation); None for none.
+        episode_limit: a cap on env steps (truncation). ``"auto"`` (the default): the realistic bound of this
+            mine and these settings, twice the longest of three shifts under random legal actions and at least
+            50 steps (``pitfleet.env.step_bound``; what ``learn`` caps its training episodes at). A number: that
+            many steps. None: no cap (a whole shift, for evaluation; ``get_env_info()["episode_limit"]`` is
+            then the worst case, trucks x shift seconds / min(wait_s, 20 s)).
         spawn: ``random`` road cells (the paper's setting) or ``depot``.
         sensing_radius_cells: a truck sees queues and inbound counts only at sites within this many cells
             (straight-line); farther sites read as unseen. inf for full observation.
@@ -42,7 +50,7 @@ class EnvConfig:
     wait_s: float = 60.0
     wait_action: bool = True
     decision_window_s: float = 30.0
-    episode_limit: int | None = None
+    episode_limit: int | str | None = AUTO
     spawn: str = "random"
     sensing_radius_cells: float = 20.0
     patch_radius: int = 2
@@ -63,8 +71,11 @@ class EnvConfig:
             raise ConfigError(f"wait_s: must be positive, got {self.wait_s}")
         if not self.decision_window_s >= 0:
             raise ConfigError(f"decision_window_s: must be 0 or more, got {self.decision_window_s}")
-        if self.episode_limit is not None and not self.episode_limit >= 1:
-            raise ConfigError(f"episode_limit: must be a positive number of steps or None, got {self.episode_limit}")
+        limit = self.episode_limit
+        if not (limit is None or limit == AUTO
+                or (isinstance(limit, int) and not isinstance(limit, bool) and limit >= 1)):
+            raise ConfigError(f"episode_limit: must be a positive number of steps, 'auto' or None (no cap), "
+                              f"got {limit!r}")
         if not (self.sensing_radius_cells > 0 or math.isinf(self.sensing_radius_cells)):
             raise ConfigError(f"sensing_radius_cells: must be positive, got {self.sensing_radius_cells}")
         if not (isinstance(self.patch_radius, int) and 0 <= self.patch_radius <= 10):
@@ -72,3 +83,26 @@ class EnvConfig:
         for name in ("reward_per_ton", "penalty_per_wait_min", "penalty_per_litre", "penalty_per_invalid"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> EnvConfig:
+        """A named set of settings (see ``ENV_PRESETS``), with any field overridden by keyword.
+
+        Raises:
+            ConfigError: an unknown preset name or setting.
+        """
+        if name not in ENV_PRESETS:
+            raise ConfigError(f"preset: no env preset {name!r}; known presets are {sorted(ENV_PRESETS)}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ConfigError(f"{unknown[0]}: not an env setting; known settings are {sorted(names)}")
+        return replace(ENV_PRESETS[name], **overrides)
+
+
+ENV_PRESETS: dict[str, EnvConfig] = {
+    "default": EnvConfig(),
+    # What pitfleet's learners train on (LearnConfig's defaults; LearnConfig.env_config() builds it from a run's
+    # settings): 2-hour shifts, no wait action, full sensing, queueing costing 0.05 per truck-minute.
+    "learner": EnvConfig(hours=2.0, wait_action=False, sensing_radius_cells=math.inf, penalty_per_wait_min=0.05),
+}

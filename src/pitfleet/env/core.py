@@ -4,16 +4,21 @@ A step advances simulated time to the next moment at which at least one truck mu
 not deciding have only ``NOOP`` (action 0). With ``decision_window_s`` > 0, trucks whose load or dump ends
 within that window decide in the same step ("planning ahead"); their choice is carried out the moment they
 are free, if it is still legal then, so simultaneous decisions - what a mixing network is for - occur.
+
+Seeding follows Gymnasium: ``reset(seed=s)`` re-seeds the env's generator and plays shift ``s``; ``reset()``
+continues the generator (the next shift's seed, and with several mines which one, are drawn from it). A new
+env starts as if ``reset(seed=0)`` had been called.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from pitfleet.env.config import EnvConfig
+from pitfleet.env.config import AUTO, EnvConfig
 from pitfleet.env.observe import Observer
 from pitfleet.errors import ConfigError
 from pitfleet.mine.grid import DIRECTIONS
@@ -28,33 +33,57 @@ from pitfleet.sim.view import SimView
 
 NOOP = 0
 GRID_ACTIONS = ("stay", "north", "east", "south", "west")
+BOUND_SEEDS = (0, 1, 2)  # the shifts the realistic step bound is measured on
+BOUND_FACTOR = 2  # ... times the longest of them
+BOUND_FLOOR = 50  # ... and at least this many steps
+BOUND_ACTION_SEED = 1  # the random actions' generator (learn/train.py passes its run seed + 1; 1 for seed 0)
 
 
 class MineDispatchEnv:
     """One shift of a mine as a cooperative multi-agent problem (centralised training, decentralised acting).
 
     Args:
-        mine: a validated mine.
+        mine: a validated mine, or several of one layout (the same sites and fleet size, e.g. the test sets of
+            a preset): each episode plays one, drawn from the env's generator (``mine_index``).
         config: env settings (see ``EnvConfig``).
-        router: a router of this mine to reuse across episodes (its route caches survive).
+        router: a router of this mine to reuse across episodes (its route caches survive); with several mines,
+            of the one it was built for.
         suggest: heuristic guidance (off by default): a dispatcher object whose choice for each deciding truck
             is appended to that truck's observation as a one-hot over the non-NOOP actions (``suggest_*``
             features). It is reset with the shift's policy seed at every ``reset``.
+
+    Raises:
+        ConfigError: no mine, or mines of different layouts.
     """
 
-    def __init__(self, mine: Mine, config: EnvConfig | None = None, router: Router | None = None,
+    def __init__(self, mine: Mine | Sequence[Mine], config: EnvConfig | None = None, router: Router | None = None,
                  suggest: Any = None) -> None:
-        self.mine = mine
+        self.mines: list[Mine] = [mine] if isinstance(mine, Mine) else list(mine)
+        if not self.mines:
+            raise ConfigError("mine: give at least one mine")
+        self.mine = self.mines[0]
         self.suggest = suggest
         self.config = config or EnvConfig()
-        self.router = router or Router(mine)
-        self.n_agents = len(mine.fleet_types())
-        self.sites = [loader.symbol for loader in mine.loaders] + [dump.symbol for dump in mine.dumps]
+        self.routers = [router if router is not None and router.mine is m else Router(m) for m in self.mines]
+        self.router = self.routers[0]
+        self.n_agents = len(self.mine.fleet_types())
+        self.sites = [loader.symbol for loader in self.mine.loaders] + [dump.symbol for dump in self.mine.dumps]
+        for other in self.mines[1:]:
+            sites = [loader.symbol for loader in other.loaders] + [dump.symbol for dump in other.dumps]
+            if sites != self.sites or len(other.fleet_types()) != self.n_agents:
+                raise ConfigError(f"mine: {other.name} has sites {''.join(sites)} and {len(other.fleet_types())} "
+                                  f"trucks, {self.mine.name} {''.join(self.sites)} and {self.n_agents}; give "
+                                  "mines of one layout and fleet size")
         k = self.config.k_routes
         self.n_actions = len(GRID_ACTIONS) if self.config.mode == "grid" else 1 + len(self.sites) * k
         self.engine: Engine | None = None
         self.observer: Observer | None = None
+        self._observers: dict[int, Observer] = {}
+        self._mask_caches: dict[int, dict[tuple, np.ndarray]] = {}
+        self._rng = np.random.default_rng(0)
         self._seed = 0
+        self.mine_index = 0
+        self._bound: int | None = None
         self.steps = 0
         self.invalid_actions = 0
         self._deciding: list[int] = []
@@ -72,19 +101,33 @@ class MineDispatchEnv:
 
     # --- episode ---------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
-        """Start a new shift; the seed fixes spawn points, service times, breakdowns and closures."""
+        """Start a new shift; the seed fixes spawn points, service times, breakdowns and closures.
+
+        Args:
+            seed: re-seeds the env's generator and plays this shift (with several mines, the mine is drawn
+                from the re-seeded generator). None: the next shift of the generator (its seed drawn from it),
+                so repeated ``reset()`` calls play different shifts.
+        """
         if seed is not None:
-            if not isinstance(seed, int | np.integer) or seed < 0:
+            if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
                 raise ConfigError(f"seed: must be a whole number >= 0, got {seed!r}")
-            self._seed = int(seed)
+            self._rng = np.random.default_rng(int(seed))
+        if len(self.mines) > 1:
+            self.mine_index = int(self._rng.integers(len(self.mines)))
+        self._seed = int(seed) if seed is not None else int(self._rng.integers(2**31 - 1))
+        self.mine = self.mines[self.mine_index]
+        self.router = self.routers[self.mine_index]
         cfg = self.config
         sim = SimConfig(hours=cfg.hours, seed=self._seed, k_routes=cfg.k_routes, wait_s=cfg.wait_s,
                         spawn=cfg.spawn, mode=cfg.mode)
         self.engine = make_engine(self.mine, sim, self.router)
-        if self.observer is None:
-            self.observer = Observer(self.engine, cfg)
+        observer = self._observers.get(self.mine_index)
+        if observer is None:
+            observer = self._observers[self.mine_index] = Observer(self.engine, cfg)
         else:
-            self.observer.engine = self.engine
+            observer.engine = self.engine
+        self.observer = observer
+        self._mask_cache = self._mask_caches.setdefault(self.mine_index, {})
         if self.suggest is not None:
             self._suggest_view = SimView(self.engine)
             self.suggest.reset(np.random.default_rng(self.engine.policy_seed))
@@ -97,8 +140,9 @@ class MineDispatchEnv:
         """Apply one action per truck, run to the next decision; return (reward, terminated, truncated, info).
 
         ``terminated``: the shift has ended. ``truncated``: the step cap (``episode_limit``) was hit first.
-        ``info`` holds ``episode_limit`` (True when truncated), ``invalid_actions`` (this step), ``tons``
-        (delivered this step), ``deciding`` (trucks asked next) and, at the end, ``kpis``.
+        ``info`` holds numbers only: ``episode_limit`` (True when truncated), ``invalid_actions`` (this step),
+        ``tons`` (delivered this step) and ``dt_s`` (simulated seconds the step covered). The trucks asked
+        next are ``deciding`` and ``planning``; the shift's KPIs are ``kpis()``.
 
         Raises:
             ValueError: wrong number of actions, or (``strict=True``) a masked-out action.
@@ -109,6 +153,7 @@ class MineDispatchEnv:
         actions = np.array(actions, dtype=np.int64).reshape(-1)  # a copy: invalid entries become NOOP
         if actions.shape[0] != self.n_agents:
             raise ValueError(f"actions: expected {self.n_agents} (one per truck), got {actions.shape[0]}")
+        before = engine.now
         # Only deciding and planning trucks have more than NOOP; anything else non-zero is invalid.
         invalid = 0
         decisions: dict[int, Decision] = {}
@@ -152,12 +197,19 @@ class MineDispatchEnv:
         reward = (cfg.reward_per_ton * d_tons - cfg.penalty_per_wait_min * d_wait
                   - cfg.penalty_per_litre * d_fuel - cfg.penalty_per_invalid * invalid)
         terminated = engine.done
-        truncated = (not terminated and cfg.episode_limit is not None and self.steps >= cfg.episode_limit)
-        info: dict[str, Any] = {"episode_limit": truncated, "invalid_actions": invalid,
-                                "tons": d_tons, "deciding": list(self._deciding)}
-        if terminated or truncated:
-            info["kpis"] = self.kpis()
+        truncated = not terminated and self._at_cap()
+        info: dict[str, Any] = {"episode_limit": truncated, "invalid_actions": invalid, "tons": d_tons,
+                                "dt_s": float(engine.now - before)}
         return float(reward), bool(terminated), bool(truncated), info
+
+    def _at_cap(self) -> bool:
+        limit = self.config.episode_limit
+        if limit is None:
+            return False
+        if limit == AUTO:
+            # The bound is at least BOUND_FLOOR steps: measure it only once an episode gets that far.
+            return self.steps >= BOUND_FLOOR and self.steps >= self.episode_limit
+        return self.steps >= int(limit)
 
     def close(self) -> None:
         """Release the shift."""
@@ -210,13 +262,20 @@ class MineDispatchEnv:
     def get_env_info(self) -> dict[str, Any]:
         """Sizes for a learner: n_agents, n_actions, obs_shape, state_shape, episode_limit."""
         return {"n_agents": self.n_agents, "n_actions": self.n_actions, "obs_shape": self.obs_size,
-                "state_shape": self.state_size, "episode_limit": self.episode_limit()}
+                "state_shape": self.state_size, "episode_limit": self.episode_limit}
 
+    @property
     def episode_limit(self) -> int:
-        """The step cap, or (no cap set) a bound on the steps of a shift: every deciding truck holds at least
-        ``min(wait_s, 20 s)`` between decisions."""
-        if self.config.episode_limit is not None:
-            return self.config.episode_limit
+        """The step cap an episode is truncated at: ``EnvConfig.episode_limit``, or for ``"auto"`` the realistic
+        bound of the (first) mine and these settings (``step_bound``, measured once), or with no cap (None) the
+        worst case: every deciding truck holds at least ``min(wait_s, 20 s)`` between decisions."""
+        limit = self.config.episode_limit
+        if limit == AUTO:
+            if self._bound is None:
+                self._bound = step_bound(self.mines[0], self.config, self.routers[0])
+            return self._bound
+        if limit is not None:
+            return int(limit)
         if self.config.mode == "grid":
             return int(self.config.hours * 3600 / 1.0) + 1
         return int(self.n_agents * self.config.hours * 3600 / min(self.config.wait_s, 20.0)) + 1
@@ -248,6 +307,11 @@ class MineDispatchEnv:
     def kpis(self, policy: str = "env") -> ShiftResult:
         """The shift's KPIs so far (the full shift once terminated)."""
         return shift_result(self._engine(), policy)
+
+    @property
+    def shift_seed(self) -> int:
+        """The seed of the shift being played (given to ``reset`` or drawn from the env's generator)."""
+        return self._seed
 
     # --- actions ---------------------------------------------------------------------------------------
     def decode(self, agent_id: int, action: int) -> Decision:
@@ -357,3 +421,44 @@ class MineDispatchEnv:
         assert self.observer is not None
         return self.observer
 
+
+
+def step_bound(mine: Mine, config: EnvConfig, router: Router | None = None, *,
+               seeds: Sequence[int] = BOUND_SEEDS, action_seed: int = BOUND_ACTION_SEED) -> int:
+    """A realistic cap on the steps of an episode: twice the longest of a few shifts played with uniformly
+    random legal actions, and at least 50 steps.
+
+    The count depends on everything that sets how often trucks decide: the mine and its fleet, the shift
+    length, the decision window, ``wait_action`` and ``wait_s``. The shifts run side by side and draw their
+    actions as the learners' epsilon-greedy choice does at epsilon 1, so ``learn`` caps its training episodes
+    at exactly this number (with ``action_seed`` = its run seed + 1).
+
+    Args:
+        mine: the mine.
+        config: the env settings (its own ``episode_limit`` is ignored).
+        router: a router of ``mine`` to reuse.
+        seeds: the shifts played.
+        action_seed: seed of the random actions' generator.
+    """
+    cfg = replace(config, episode_limit=None, strict=False)
+    router = router if router is not None and router.mine is mine else Router(mine)
+    envs = [MineDispatchEnv(mine, cfg, router) for _ in seeds]
+    for env, seed in zip(envs, seeds, strict=True):
+        env.reset(int(seed))
+    rng = np.random.default_rng(action_seed)
+    avail = np.stack([env.get_avail_actions() for env in envs])
+    steps = [0] * len(envs)
+    active = [True] * len(envs)
+    while any(active):
+        actions = np.where(avail > 0, rng.random(avail.shape), -1.0).argmax(axis=-1)
+        rng.random(actions.shape)  # the exploration draw of epsilon-greedy (always explores at epsilon 1)
+        for i, env in enumerate(envs):
+            if not active[i]:
+                continue
+            _, terminated, truncated, _ = env.step(actions[i])
+            steps[i] += 1
+            if terminated or truncated:
+                active[i] = False
+            else:
+                avail[i] = env.get_avail_actions()
+    return max(BOUND_FLOOR, BOUND_FACTOR * max(steps))

@@ -11,23 +11,26 @@ from pettingzoo import ParallelEnv
 
 from pitfleet.env.config import EnvConfig
 from pitfleet.env.core import MineDispatchEnv
-from pitfleet.env.make import build_config, build_mine
+from pitfleet.env.make import build_config, build_mines
 from pitfleet.mine.model import Mine
+from pitfleet.sim.kpis import ShiftResult
 
 
 class MineParallelEnv(ParallelEnv):
     """A shift as a PettingZoo parallel env.
 
     ``obs[agent] = {"observation": float32[obs_size], "action_mask": int8[n_actions]}``; every agent gets the
-    team reward; ``infos[agent]`` has ``invalid_action`` and ``deciding``; ``state()`` is the global state.
-    The shift's end terminates every agent; a step cap (``episode_limit``) truncates them.
+    team reward; ``infos[agent]`` has ``invalid_action``, ``deciding`` and ``dt_s`` (simulated seconds the
+    step covered); ``state()`` is the global state, ``kpis()`` the shift's KPIs. The shift's end terminates
+    every agent; the step cap (``episode_limit``) truncates them. ``reset()`` without a seed plays the env
+    generator's next shift; ``test_sets=[...]`` draws one of several test sets per episode.
     """
 
     metadata: ClassVar[dict] = {"name": "pitfleet_mine_dispatch_v0", "render_modes": []}
 
     def __init__(self, mine: str | Mine = "moderate", test_set: int | None = None, trucks: int | None = None,
-                 config: EnvConfig | None = None, **settings: Any) -> None:
-        self.core = MineDispatchEnv(build_mine(mine, test_set, trucks), build_config(config, settings))
+                 config: EnvConfig | None = None, test_sets: list[int] | None = None, **settings: Any) -> None:
+        self.core = MineDispatchEnv(build_mines(mine, test_set, trucks, test_sets), build_config(config, settings))
         self.possible_agents = [f"truck_{i}" for i in range(self.core.n_agents)]
         self.agents: list[str] = []
         self.render_mode = None
@@ -66,14 +69,14 @@ class MineParallelEnv(ParallelEnv):
             a = int(actions.get(agent, 0))
             chosen[i] = a
             invalid[agent] = not (0 <= a < self.core.n_actions and masks[i, a])
-        reward, terminated, truncated, _info = self.core.step(chosen)
+        reward, terminated, truncated, info = self.core.step(chosen)
         agents = self.agents
         obs = self._observations()
         rewards = {agent: reward for agent in agents}
         terminations = {agent: terminated for agent in agents}
         truncations = {agent: truncated for agent in agents}
         deciding = set(self.core.deciding) | set(self.core.planning)
-        infos = {agent: {"invalid_action": invalid[agent], "deciding": i in deciding}
+        infos = {agent: {"invalid_action": invalid[agent], "deciding": i in deciding, "dt_s": info["dt_s"]}
                  for i, agent in enumerate(agents)}
         if terminated or truncated:
             self.agents = []
@@ -82,6 +85,10 @@ class MineParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state for centralised training."""
         return self.core.get_state()
+
+    def kpis(self) -> ShiftResult:
+        """The shift's KPIs so far (the full shift once it has ended)."""
+        return self.core.kpis()
 
     def close(self) -> None:
         """Nothing to release."""
@@ -97,6 +104,8 @@ class MineParallelEnv(ParallelEnv):
 
 
 def parallel_env(mine: str | Mine = "moderate", test_set: int | None = None, trucks: int | None = None,
-                 config: EnvConfig | None = None, **settings: Any) -> MineParallelEnv:
-    """A PettingZoo parallel env of a preset or mine file; keyword settings override ``EnvConfig`` fields."""
-    return MineParallelEnv(mine, test_set, trucks, config, **settings)
+                 config: EnvConfig | None = None, test_sets: list[int] | None = None,
+                 **settings: Any) -> MineParallelEnv:
+    """A PettingZoo parallel env of a preset or mine file; keyword settings override ``EnvConfig`` fields
+    (``preset="learner"`` starts from a named preset)."""
+    return MineParallelEnv(mine, test_set, trucks, config, test_sets, **settings)
