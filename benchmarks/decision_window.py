@@ -27,7 +27,7 @@ def main() -> None:
     for window in (0.0, 30.0, 120.0):
         steps, per_step, tons, planned = [], [], [], []
         for seed in range(args.seeds):
-            env = MineDispatchEnv(mine, EnvConfig(hours=8, decision_window_s=window), router)
+            env = MineDispatchEnv(mine, EnvConfig(hours=8, decision_window_s=window, episode_limit=None), router)
             env.reset(seed)
             rng = np.random.default_rng(seed)
             n = deciders = ahead = 0
@@ -36,13 +36,13 @@ def main() -> None:
                 deciders += len(env.deciding) + len(env.planning)
                 actions = [int(rng.choice(np.flatnonzero(m))) for m in masks]
                 ahead += sum(1 for i in env.planning if actions[i] != 0)
-                _, done, _, info = env.step(actions)
+                _, done, _, _ = env.step(actions)
                 n += 1
                 if done:
                     break
             steps.append(n)
             per_step.append(deciders / n)
-            tons.append(info["kpis"].tons_delivered)
+            tons.append(env.kpis().tons_delivered)
             planned.append(ahead)
         emit({"bench": "decision_window", "revision": git_revision(), "mine": "moderate-1", "trucks": 10,
               "hours": 8, "decision_window_s": window, "seeds": args.seeds, "steps": float(np.mean(steps)),

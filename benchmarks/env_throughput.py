@@ -27,7 +27,8 @@ from pitfleet.sim import SimConfig, simulate
 
 def env_episode(mine, hours: float, seed: int, observe: bool, router: Router | None = None) -> int:
     """The same shift as ``simulate(random)``: the random dispatcher's decisions, fed through the env."""
-    env = MineDispatchEnv(mine, EnvConfig(hours=hours, decision_window_s=0.0), router or Router(mine))
+    env = MineDispatchEnv(mine, EnvConfig(hours=hours, decision_window_s=0.0, episode_limit=None),  # whole shift
+                          router or Router(mine))
     env.reset(seed)
     policy = DispatcherPolicy(make_dispatcher("random"))
     policy.reset(env)

@@ -122,7 +122,7 @@ def test_same_seed_same_episode_and_another_seed_differs():
     def run(seed):
         env = MineDispatchEnv(preset("difficult", 2), EnvConfig(hours=1))
         env.reset(seed=seed)
-        total, steps, info = random_episode(env, np.random.default_rng(7))
+        total, steps, _ = random_episode(env, np.random.default_rng(7))
         return total, steps, env.kpis().to_json(), env.get_obs_array().tobytes(), env.get_state().tobytes()
 
     assert run(5) == run(5)
@@ -137,7 +137,7 @@ def test_a_dispatcher_through_the_env_matches_the_direct_simulation():
     policy = DispatcherPolicy(make_dispatcher("sptf"))
     policy.reset(env)
     while True:
-        _, done, _, info = env.step(policy.actions(env))
+        _, done, _, _ = env.step(policy.actions(env))
         if done:
             break
     assert env.invalid_actions == 0
@@ -162,7 +162,7 @@ def test_decision_window_makes_trucks_decide_together_and_plans_are_carried_out(
                 legal = np.flatnonzero(m)
                 actions.append(int(rng.choice(legal[legal != NOOP])) if len(legal) > 1 else NOOP)
             planned += sum(1 for i in env.planning if actions[i] != NOOP)
-            _, done, _, info = env.step(actions)
+            _, done, _, _ = env.step(actions)
             steps += 1
             if done:
                 break

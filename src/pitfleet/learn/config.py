@@ -6,9 +6,12 @@ import math
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pitfleet.errors import ConfigError
+
+if TYPE_CHECKING:
+    from pitfleet.env.config import EnvConfig
 
 ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
 ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
@@ -247,6 +250,23 @@ class LearnConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (tuples as lists), for checkpoints and config.toml."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def env_config(self, **overrides: Any) -> EnvConfig:
+        """The env settings this run trains with: the ``learner`` env preset with this config's shift length,
+        decision window, step cap (0: ``"auto"``), sensing radius, ``wait_action`` and reward weights, then
+        any ``EnvConfig`` field given by keyword (e.g. ``hours=cfg.eval_hours, episode_limit=None``).
+
+        Raises:
+            ConfigError: an unknown env setting.
+        """
+        from pitfleet.env.config import AUTO, EnvConfig
+
+        return EnvConfig.preset("learner", **{
+            "hours": self.hours, "decision_window_s": self.decision_window_s,
+            "episode_limit": self.episode_limit or AUTO, "sensing_radius_cells": self.sensing_radius_cells,
+            "wait_action": self.wait_action, "reward_per_ton": self.reward_per_ton,
+            "penalty_per_wait_min": self.penalty_per_wait_min, "penalty_per_litre": self.penalty_per_litre,
+            **overrides})
 
 
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,

@@ -33,12 +33,11 @@ def teacher_episodes(teacher, make_env: Callable[[int | None], MineDispatchEnv],
             mask = np.zeros(env.n_agents, dtype=bool)
             mask[env.deciding] = True
             who.append(mask)
-            before = env._engine().now
-            reward, terminated, truncated, _ = env.step(actions)
+            reward, terminated, truncated, info = env.step(actions)
             log["actions"].append(actions)
             log["rewards"].append(reward)
             log["terminated"].append(float(terminated))
-            log["dt"].append(env._engine().now - before)
+            log["dt"].append(info["dt_s"])
             if terminated or truncated:
                 log["obs"].append(env.get_obs_array())
                 log["state"].append(env.get_state())

@@ -69,7 +69,6 @@ class Runner:
         tons = np.zeros(k)
         obs = np.stack([env.get_obs_array() for env in envs])
         avail = np.stack([env.get_avail_actions() for env in envs])
-        limit = [env.config.episode_limit for env in envs]
         while any(active):
             inputs = build_inputs(self.cfg, torch.as_tensor(obs, device=self.device), last.to(self.device),
                                   n_actions)
@@ -84,7 +83,6 @@ class Runner:
                     log["state"].append(env.get_state())
                     log["avail"].append(avail[i])
                     log["actions"].append(actions[i])
-                before = env._engine().now
                 reward, terminated, truncated, info = env.step(actions[i])
                 totals[i] += reward
                 steps[i] += 1
@@ -92,8 +90,8 @@ class Runner:
                 if record:
                     log["rewards"].append(reward)
                     log["terminated"].append(float(terminated))
-                    log["dt"].append(env._engine().now - before)
-                done = terminated or truncated or (limit[i] is not None and steps[i] >= limit[i])
+                    log["dt"].append(info["dt_s"])
+                done = terminated or truncated  # the env truncates at its own step cap
                 if done:
                     active[i] = False
                     tons[i] = env.kpis().tons_delivered

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.env import MineDispatchEnv, step_bound
 from pitfleet.errors import ConfigError
 from pitfleet.learn.buffer import EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -134,10 +134,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     torch.manual_seed(cfg.seed)
 
     def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
-        settings = EnvConfig(hours=hours, decision_window_s=cfg.decision_window_s, episode_limit=limit,
-                             sensing_radius_cells=cfg.sensing_radius_cells, wait_action=cfg.wait_action,
-                             reward_per_ton=cfg.reward_per_ton, penalty_per_wait_min=cfg.penalty_per_wait_min,
-                             penalty_per_litre=cfg.penalty_per_litre)
+        settings = cfg.env_config(hours=hours, episode_limit=limit)
         suggester = make_suggester() if cfg.suggest and make_suggester is not None else None
         return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
 
@@ -161,10 +158,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     limit = cfg.episode_limit
     if limit == 0:
         # Twice the longest of a few random shifts: episodes are cut (and bootstrapped) only in odd cases.
-        probe_runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, None, mines), device)
-        lengths = [r.steps for r in probe_runner.run([0, 1, 2], [train_sets[0]] * 3, 1.0,
-                                                    np.random.default_rng(cfg.seed + 1), record=False)]
-        limit = max(50, 2 * max(lengths))
+        limit = step_bound(mines[train_sets[0]], cfg.env_config(episode_limit=None), routers[train_sets[0]],
+                           action_seed=cfg.seed + 1)
     buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size, probe.n_actions,
                            np.random.default_rng(cfg.seed + 2))
     runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines), device)
