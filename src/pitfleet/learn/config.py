@@ -17,6 +17,28 @@ ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
 _GMM_FEATURES = ("loaded", "max_speed", "fuel", "terrain_road", "terrain_normal", "terrain_hill", "terrain_mud",
                  "target_travel_time", "target_queue")
 
+# Upper bounds of the sizes a user can set (see docs/guide/limits.md): each is far above any useful run and low
+# enough that the size, multiplied by the others, cannot overflow or exhaust memory before the estimate of
+# ``pitfleet.learn.memory`` refuses the run.
+MAX_STEPS = 10**10
+"""env steps (and intervals counted in them): 10 billion, thousands of GPU-days at today's rates"""
+MAX_EPISODE_STEPS = 1_000_000
+"""steps of one episode, window or burn-in (a 2-hour shift at 10 trucks is about 380 steps)"""
+MAX_BATCH = 4096
+"""episodes or windows per update"""
+MAX_BUFFER_MB = 1_048_576.0
+"""replay budget: 1 TiB (the memory estimate then checks what is really free)"""
+MAX_WIDTH = 4096
+"""width of any layer (hidden, embeddings, attention)"""
+MAX_GMM_K = 64
+"""mixture components (as ``gmm sweep --k``)"""
+MAX_GMM_SAMPLES = 10_000_000
+"""truck observations per GMM fit (a full-covariance EM pass over them is already minutes)"""
+MAX_MINUTES = 525_600.0
+"""wall-time budget: a year"""
+MAX_SEED = 2**31 - 1
+"""seeds (as ``--seed``)"""
+
 
 @dataclass(frozen=True)
 class LearnConfig:
@@ -184,61 +206,66 @@ class LearnConfig:
         object.__setattr__(self, "algo", ALGO_ALIASES.get(self.algo, self.algo))
         checks = [
             ("algo", self.algo in ALGOS, f"one of {', '.join(ALGOS)}"),
-            ("gmm_k", self.gmm_k >= 1, "at least 1"),
+            ("seed", 0 <= self.seed <= MAX_SEED, f"a whole number in 0..{MAX_SEED}"),
+            ("decision_window_s", 0 <= self.decision_window_s <= 3600, "0 to 3,600 s"),
+            ("gmm_k", 1 <= self.gmm_k <= MAX_GMM_K, f"1 to {MAX_GMM_K}"),
             ("gmm_covariance", self.gmm_covariance in ("full", "diag", "tied", "spherical"),
              "full, diag, tied or spherical"),
             ("gmm_reg", self.gmm_reg >= 0, "0 or more"),
-            ("gmm_max_iter", self.gmm_max_iter >= 1, "at least 1"),
-            ("gmm_features", len(self.gmm_features) >= 1 and len(set(self.gmm_features)) == len(self.gmm_features),
-             "a non-empty list of distinct observation feature names"),
+            ("gmm_max_iter", 1 <= self.gmm_max_iter <= 100_000, "1 to 100,000"),
+            ("gmm_features", 1 <= len(self.gmm_features) <= 1000 and len(set(self.gmm_features)) == len(self.gmm_features),
+             "a non-empty list of at most 1,000 distinct observation feature names"),
             ("gmm_encoder", self.gmm_encoder in ("posterior", "posterior+raw"), "posterior or posterior+raw"),
-            ("gmm_embed", self.gmm_embed >= 1, "at least 1"),
-            ("gmm_fit_after", self.gmm_fit_after >= self.gmm_k, "at least gmm_k observations"),
-            ("gmm_refit_every", self.gmm_refit_every >= 0, "0 (never) or a number of env steps"),
-            ("gmm_samples", self.gmm_samples >= self.gmm_k, "at least gmm_k observations"),
-            ("steps", self.steps >= 1, "a positive number of env steps"),
-            ("max_minutes", self.max_minutes >= 0, "0 (no limit) or positive"),
+            ("gmm_embed", 1 <= self.gmm_embed <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
+            ("gmm_fit_after", self.gmm_k <= self.gmm_fit_after <= MAX_STEPS, f"gmm_k to {MAX_STEPS:,} observations"),
+            ("gmm_refit_every", 0 <= self.gmm_refit_every <= MAX_STEPS, f"0 (never) or a number of env steps up to {MAX_STEPS:,}"),
+            ("gmm_samples", self.gmm_k <= self.gmm_samples <= MAX_GMM_SAMPLES,
+             f"gmm_k to {MAX_GMM_SAMPLES:,} observations"),
+            ("steps", 1 <= self.steps <= MAX_STEPS, f"1 to {MAX_STEPS:,} env steps"),
+            ("max_minutes", 0 <= self.max_minutes <= MAX_MINUTES, f"0 (no limit) or up to {MAX_MINUTES:,} (a year)"),
             ("hours", 0 < self.hours <= 24 * 7, "positive and at most a week (hours)"),
-            ("episode_limit", self.episode_limit >= 0, "0 (automatic) or a positive step cap"),
-            ("n_envs", self.n_envs >= 1, "at least 1"),
-            ("buffer_mb", self.buffer_mb > 0, "positive"),
-            ("batch_size", self.batch_size >= 1, "at least 1"),
-            ("window", self.window >= 0, "0 (whole episodes) or a number of steps"),
-            ("burn_in", self.burn_in >= 0, "0 or more steps"),
-            ("updates_per_round", self.updates_per_round >= 0, "0 or more"),
+            ("episode_limit", 0 <= self.episode_limit <= MAX_EPISODE_STEPS,
+             f"0 (automatic) or a step cap up to {MAX_EPISODE_STEPS:,}"),
+            ("n_envs", 1 <= self.n_envs <= 256, "1 to 256"),
+            ("buffer_mb", 0 < self.buffer_mb <= MAX_BUFFER_MB, f"positive and at most {MAX_BUFFER_MB:,} (1 TiB)"),
+            ("batch_size", 1 <= self.batch_size <= MAX_BATCH, f"1 to {MAX_BATCH:,}"),
+            ("window", 0 <= self.window <= MAX_EPISODE_STEPS, f"0 (whole episodes) or up to {MAX_EPISODE_STEPS:,} steps"),
+            ("burn_in", 0 <= self.burn_in <= MAX_EPISODE_STEPS, f"0 to {MAX_EPISODE_STEPS:,} steps"),
+            ("updates_per_round", 0 <= self.updates_per_round <= 10_000, "0 to 10,000"),
             ("lr", self.lr > 0, "positive"),
             ("grad_clip", self.grad_clip > 0, "positive"),
             ("gamma", 0 < self.gamma <= 1, "in (0, 1]"),
             ("discount", self.discount in ("step", "time"), "step or time"),
-            ("time_unit_s", self.time_unit_s > 0, "positive"),
+            ("time_unit_s", 0 < self.time_unit_s <= 86_400, "positive and at most a day (86,400 s)"),
             ("td_lambda", 0 <= self.td_lambda <= 1, "in [0, 1]"),
             ("target_update", self.target_update in ("hard", "soft"), "hard or soft"),
-            ("target_interval", self.target_interval >= 1, "at least 1"),
+            ("target_interval", 1 <= self.target_interval <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("tau", 0 < self.tau <= 1, "in (0, 1]"),
             ("eps_end", 0 <= self.eps_end <= self.eps_start <= 1, "0 <= eps_end <= eps_start <= 1"),
-            ("eps_anneal_steps", self.eps_anneal_steps >= 1, "at least 1"),
+            ("eps_anneal_steps", 1 <= self.eps_anneal_steps <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("mixer_attention", not self.mixer_attention or self.algo in ("qmix", "qmix_gmm"),
              "false for vdn and dqn (they have no hypernetworks to feed)"),
-            ("hidden", self.hidden >= 1, "at least 1"),
-            ("site_head_width", self.site_head_width >= 1, "at least 1"),
-            ("mixer_embed", self.mixer_embed >= 1, "at least 1"),
-            ("attention_heads", self.attention_heads >= 1, "at least 1"),
-            ("attention_dim", self.attention_dim >= 1 and self.attention_dim % max(1, self.attention_heads) == 0,
-             "a positive multiple of attention_heads"),
+            ("hidden", 1 <= self.hidden <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
+            ("site_head_width", 1 <= self.site_head_width <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
+            ("mixer_embed", 1 <= self.mixer_embed <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
+            ("attention_heads", 1 <= self.attention_heads <= 64, "1 to 64"),
+            ("attention_dim", 1 <= self.attention_dim <= MAX_WIDTH and self.attention_dim % max(1, self.attention_heads) == 0,
+             f"a positive multiple of attention_heads up to {MAX_WIDTH:,}"),
             ("hypernet_layers", self.hypernet_layers in (1, 2), "1 or 2"),
-            ("bc_episodes", self.bc_episodes >= 0, "0 or more"),
-            ("bc_epochs", self.bc_epochs >= 1, "at least 1"),
+            ("bc_episodes", 0 <= self.bc_episodes <= 10_000, "0 to 10,000"),
+            ("bc_epochs", 1 <= self.bc_epochs <= 10_000, "1 to 10,000"),
             ("bc_lr", self.bc_lr > 0, "positive"),
-            ("eval_every", self.eval_every >= 1, "at least 1"),
+            ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
-            ("eval_seeds", len(self.eval_seeds) >= 1 and all(s >= 0 for s in self.eval_seeds),
-             "a non-empty list of seeds >= 0"),
-            ("eval_test_sets", all(1 <= t <= 12 for t in self.eval_test_sets), "test sets in 1..12"),
-            ("hypernet_embed", self.hypernet_embed >= 1, "at least 1"),
+            ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),
+             f"a non-empty list of at most 1,000 seeds in 0..{MAX_SEED}"),
+            ("eval_test_sets", len(self.eval_test_sets) <= 12 and all(1 <= t <= 12 for t in self.eval_test_sets),
+             "at most 12 test sets in 1..12"),
+            ("hypernet_embed", 1 <= self.hypernet_embed <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
             ("sensing_radius_cells", self.sensing_radius_cells > 0, "positive (inf for full observation)"),
             ("time_unit_s", math.isfinite(self.time_unit_s), "finite"),
             ("device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
-            ("threads", self.threads >= 1, "at least 1"),
+            ("threads", 1 <= self.threads <= 1024, "1 to 1,024"),
         ]
         for name, ok, want in checks:
             if not ok:

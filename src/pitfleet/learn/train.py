@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import io
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -20,15 +18,12 @@ from pitfleet.learn.buffer import EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
+from pitfleet.learn.memory import check_training_memory
+from pitfleet.learn.run_dir import METRICS, RUN_FILES, RunFolder, kept_metrics, metrics_header, open_run
 from pitfleet.learn.runner import Runner
 from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
-
-RUN_FILES = ("config.toml", "metrics.csv", "tb", "checkpoints")
-"""what a run folder holds; --force removes these and nothing else"""
-METRICS = ("step", "episodes", "updates", "epsilon", "return", "tons", "loss", "q_taken", "grad_norm",
-           "eval_tons", "wall_s")
 
 
 @dataclass
@@ -87,32 +82,26 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
 
     Returns:
         The run's summary.
+
+    Raises:
+        pitfleet._io.OutputLockedError: another process is writing to ``run_dir`` (see ``run_dir.open_run``).
     """
+    with open_run(run_dir, resume=resume, force=force) as run:
+        return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
+                      progress=progress, mine_spec=mine_spec, stop_after_rounds=stop_after_rounds, teacher=teacher,
+                      make_suggester=make_suggester, log=log)
+
+
+def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, train_sets: Sequence[int | None],
+           eval_mines: dict[int | None, Mine] | None, resume: bool, progress: bool, mine_spec: str,
+           stop_after_rounds: int | None, teacher: Any, make_suggester: Callable[[], Any] | None,
+           log: Callable[[str], None] | None) -> TrainResult:
+    """``train`` in a run folder already opened (and locked)."""
     say = log or print
-    run_dir = Path(run_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"--run-dir: {run_dir} is a file; give a folder for the run")
-    existing = run_dir.is_dir() and any(run_dir.iterdir())
-    if resume:
-        if not last_path.is_file():
-            raise ConfigError(f"--run-dir: {run_dir} has no checkpoints/last.pt to resume; drop --resume")
-    elif existing:
-        foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_FILES)
-        if foreign:
-            # Never delete what a run did not write: --force replaces runs, not arbitrary folders.
-            raise ConfigError(f"--run-dir: {run_dir} holds files that are not a pitfleet run ({', '.join(foreign[:3])}"
-                              f"{', ...' if len(foreign) > 3 else ''}); give an empty or new folder")
-        if not force:
-            raise ConfigError(f"--run-dir: {run_dir} already holds a run; use --resume to continue it or --force "
-                              "to replace it")
-        for name in RUN_FILES:
-            path = run_dir / name
-            if path.is_dir():
-                shutil.rmtree(path)
-            elif path.exists():
-                path.unlink()
+    run_dir = run.path
+    last_path, best_path = run.last, run.best
+    if run.removed:
+        say(f"removed {len(run.removed)} temporary file(s) an interrupted run left in {run_dir}")
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     if eval_mines is None:
@@ -151,6 +140,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
                               f"{train_sets[0]}; train on mines of one layout family")
 
+    # before the networks exist: the QMIX mixer alone grows with trucks x state size (8 GB at 2,000 trucks)
+    check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, cfg.episode_limit or None,
+                          device)
     learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device,
                       probe.obs_feature_names(), probe.sites, spaces["k_routes"])
     gmm = None
@@ -165,6 +157,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         lengths = [r.steps for r in probe_runner.run([0, 1, 2], [train_sets[0]] * 3, 1.0,
                                                     np.random.default_rng(cfg.seed + 1), record=False)]
         limit = max(50, 2 * max(lengths))
+    check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, limit, device)
     buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size, probe.n_actions,
                            np.random.default_rng(cfg.seed + 2))
     runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines), device)
@@ -175,7 +168,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     best_eval, last_eval = -np.inf, float("nan")
     next_eval = cfg.eval_every
     losses: list[float] = []
-    metrics_path = run_dir / "metrics.csv"
+    metrics_path = run.metrics
+    wall0 = 0.0  # wall time of the run before this process (carried over on resume: --minutes is the run's)
     if resume:
         data = load_checkpoint(last_path)
         saved = data.get("spaces", {})
@@ -204,12 +198,13 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         losses = list(data["losses"])
         if gmm is not None:
             gmm.load_state_dict(data["gmm"])
-        _truncate_metrics(metrics_path, steps)
+        kept, kept_wall = kept_metrics(metrics_path, steps)
+        atomic_write_text(metrics_path, kept)
+        wall0 = float(data.get("wall_s", kept_wall or 0.0))
         say(f"resuming {run_dir} at step {steps:,} ({episodes} episodes)")
     else:
-        run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run_dir / "config.toml", dumps_config(cfg))
-        atomic_write_text(metrics_path, ",".join(METRICS) + "\n")
+        atomic_write_text(metrics_path, metrics_header())
     say(f"replay: {buffer.capacity} episodes of up to {limit} steps, {buffer.megabytes:.0f} MB "
         f"(buffer_mb = {cfg.buffer_mb:g}); {n_agents} trucks, {probe.n_actions} actions, obs {probe.obs_size}, "
         f"state {probe.state_size}; device {device}")
@@ -239,7 +234,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                 "learner": learner.state_dict(), "rng": rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
                 "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
-                "episode_limit": limit}
+                "episode_limit": limit, "wall_s": time.perf_counter() - start}
         if gmm is not None:
             data["gmm"] = gmm.state_dict()
         if with_buffer:
@@ -252,7 +247,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         evals = eval_runner.run(seeds_e, keys_e, 0.0, np.random.default_rng(0), record=False)
         return float(np.mean([r.tons for r in evals]))
 
-    start = time.perf_counter()
+    start = time.perf_counter() - wall0
     bar = _progress(progress)
     task = bar.add_task("train", total=cfg.steps, completed=steps) if bar else None
     try:
@@ -322,22 +317,6 @@ def _append_metrics(path: Path, row: dict[str, Any]) -> None:
         csv.DictWriter(f, fieldnames=METRICS).writerow(row)
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop rows logged after the checkpoint we resume from (that work is redone)."""
-    if not path.is_file():
-        atomic_write_text(path, ",".join(METRICS) + "\n")
-        return
-    with path.open(encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    out = io.StringIO()
-    w = csv.DictWriter(out, fieldnames=METRICS)
-    w.writeheader()
-    for row in rows:
-        if int(row["step"]) <= step:
-            w.writerow(row)
-    atomic_write_text(path, out.getvalue())
-
-
 def _tensorboard(path: Path):
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -354,4 +333,4 @@ def _progress(enabled: bool):
     return progress_bar("steps")
 
 
-__all__ = ["TrainResult", "epsilon_at", "resolve_device", "train"]
+__all__ = ["METRICS", "RUN_FILES", "TrainResult", "epsilon_at", "resolve_device", "train"]
