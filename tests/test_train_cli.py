@@ -168,3 +168,95 @@ def test_gmm_train_inspect_and_sweep(tiny, capsys):
     assert_one_line_error(err, "--out", "--resume")
     code, out, err = run_main([*argv, "--resume"], capsys)
     assert code == 0 and out.count("kept") == 2, err
+
+
+class _Payload:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_checkpoints_never_run_code_and_old_ones_upgrade_on_request(tiny, capsys):
+    import numpy as np
+    import torch
+
+    torch.save({"format": "pitfleet-checkpoint-1", "config": _Payload(tiny / "marker")}, "evil.pt")
+    for argv in (["evaluate", "--policy", "evil.pt", "--mine", "simple", "--seeds", "0"],
+                 ["gmm", "inspect", "evil.pt"]):
+        code, _, err = run_main(argv, capsys)
+        assert code == 2 and not (tiny / "marker").exists(), argv
+        assert_one_line_error(err, "evil.pt", "does not load")
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml", "--run-dir",
+                             "r"], capsys)
+    assert code == 0, err
+    data = torch.load("r/checkpoints/best.pt", weights_only=True)
+    data["format"], data["best_eval"] = "pitfleet-checkpoint-1", np.float64(data["best_eval"])
+    torch.save(data, "old.pt")  # as pitfleet wrote it before: numpy values inside
+    code, _, err = run_main(["evaluate", "--policy", "old.pt", "--mine", "simple", "--seeds", "0"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "old.pt", "pitfleet checkpoint upgrade old.pt")
+    code, out, err = run_main(["checkpoint", "upgrade", "old.pt"], capsys)
+    assert code == 0 and "old.upgraded.pt" in out, err
+    code, _, err = run_main(["checkpoint", "upgrade", "old.pt"], capsys)  # never overwrites unasked
+    assert code == 2
+    assert_one_line_error(err, "old.upgraded.pt", "--force")
+    code, _, err = run_main(["checkpoint", "upgrade", "old.pt", "-o", "old.pt", "--force"], capsys)
+    assert code == 0, err
+    code, _, err = run_main(["evaluate", "--policy", "old.pt,old.upgraded.pt", "--mine", "simple", "--test-sets",
+                             "8", "--seeds", "0", "--hours", "0.3", "--workers", "1"], capsys)
+    assert code == 0, err
+    code, _, err = run_main(["checkpoint", "upgrade", "evil.pt", "-o", "x.pt"], capsys)
+    assert code == 2 and (tiny / "marker").exists()  # the explicit command does run the pickle, as it says
+    assert "weights_only=False" in " ".join(build_help("checkpoint", "upgrade").split())
+
+
+def build_help(*argv: str) -> str:
+    import contextlib
+    import io
+
+    from pitfleet.cli import main
+
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer), contextlib.suppress(SystemExit):
+        main([*argv, "--help"])
+    return buffer.getvalue()
+
+
+def test_a_second_writer_on_a_run_folder_is_refused_naming_the_holder(tiny, capsys):
+    import os
+
+    from pitfleet._io import ExclusiveLock
+
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml", "--run-dir",
+                             "r"], capsys)
+    assert code == 0, err
+    before = Path("r/metrics.csv").read_text()
+    with ExclusiveLock("r/.lock", "test"):
+        for extra in (["--force"], ["--resume", "--steps", "400"]):
+            code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml",
+                                     "--run-dir", "r", *extra], capsys)
+            assert code == 2, extra
+            assert_one_line_error(err, "run folder r", f"pid {os.getpid()}")
+        Path("sw/k2-seed0").mkdir(parents=True)
+        with ExclusiveLock("sw/k2-seed0/.lock", "test"):
+            Path("sweep.toml").write_text(TINY_TOML.replace("steps = 200", "steps = 50"))
+            code, _, err = run_main(["gmm", "sweep", "--mine", "simple", "--k", "2", "--seeds", "0", "--config",
+                                     "sweep.toml", "--out", "sw"], capsys)
+            assert code == 2
+            assert_one_line_error(err, "sw/k2-seed0", f"pid {os.getpid()}")
+    assert Path("r/metrics.csv").read_text() == before and Path("r/checkpoints/last.pt").is_file()
+
+
+@pytest.mark.slow
+def test_train_too_big_for_memory_is_one_line(tiny, capsys, monkeypatch):
+    import pitfleet.learn.memory as memory
+
+    monkeypatch.setattr(memory, "available_memory", lambda: 16 * 2**30)
+    Path("one.toml").write_text("eval_test_sets = [7]\n")  # two mines of 2,000 trucks, not twelve
+    code, _, err = run_main(["train", "--mine", "simple", "--trucks", "2000", "--steps", "10", "--run-dir", "big",
+                             "--test-set", "1", "--config", "one.toml"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--trucks", "2000 trucks", "GiB")
+    assert not Path("big").exists()

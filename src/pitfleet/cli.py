@@ -619,9 +619,10 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
 
     mines, eval_mines = _training_mines(args.mine, train_sets, eval_sets, args.trucks)
     runs = []
+    from pitfleet.learn.run_dir import holds_run
+
     if not args.resume:  # never replace a user's runs: refuse before training anything
-        taken = [out / f"k{k}-seed{s}" for k in ks for s in seeds
-                 if (out / f"k{k}-seed{s}").is_dir() and any((out / f"k{k}-seed{s}").iterdir())]
+        taken = [out / f"k{k}-seed{s}" for k in ks for s in seeds if holds_run(out / f"k{k}-seed{s}")]
         if taken:
             raise PitfleetError(f"--out: {taken[0]} already holds a run; use --resume to keep it and train the "
                                 "missing ones, or another --out")
@@ -665,6 +666,22 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
         table.add_row(str(k), str(len(best)), f"{np.mean(best):,.0f}" if best else "-",
                       f"{np.mean(final):,.0f}" if final else "-")
     Console().print(table)
+    return 0
+
+
+def cmd_checkpoint_upgrade(args: argparse.Namespace) -> int:
+    from pitfleet.learn.checkpoint import upgrade_checkpoint
+
+    source = Path(args.file)
+    target = Path(args.output) if args.output else source.with_name(f"{source.stem}.upgraded.pt")
+    if target.suffix != ".pt":
+        raise PitfleetError(f"-o: {target} should end in .pt")
+    if not target.parent.is_dir():
+        raise PitfleetError(f"-o: {target.parent} does not exist; create the folder first")
+    if target.exists() and not args.force:
+        raise PitfleetError(f"-o: {target} already exists; choose another path or pass --force to replace it")
+    upgrade_checkpoint(source, target)
+    print(f"wrote {target} (checkpoint format 2: loads without running code)")
     return 0
 
 
@@ -801,6 +818,20 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--resume", action="store_true", help="keep the runs already in --out and train only the "
                     "missing ones")
     sw.set_defaults(handler=cmd_gmm_sweep)
+
+    ck = commands.add_parser("checkpoint", help="convert checkpoints written by an older pitfleet")
+    ck_commands = ck.add_subparsers(dest="checkpoint_command", required=True, metavar="COMMAND")
+    up = ck_commands.add_parser("upgrade", help="rewrite an old checkpoint in the current format; this LOADS THE "
+                                "FILE WITH PICKLE, which can run code embedded in it: upgrade only files you trust",
+                                description="Rewrite a checkpoint of an older pitfleet (format 1, numpy arrays "
+                                "inside) in the current format, which pitfleet loads without running code. This "
+                                "command loads FILE with torch.load(weights_only=False), i.e. with pickle, which "
+                                "runs any code embedded in the file: upgrade only checkpoints you trust (your own).")
+    up.add_argument("file", help="the old checkpoint (.pt)")
+    up.add_argument("-o", "--output", default=None, help="where to write it (default FILE.upgraded.pt beside it)")
+    up.add_argument("--force", action="store_true", help="replace --output if it exists (-o FILE --force "
+                    "upgrades in place)")
+    up.set_defaults(handler=cmd_checkpoint_upgrade)
 
     pl = commands.add_parser("plot", help="loss, return and evaluation curves of runs, overlaid")
     pl.add_argument("runs", nargs="+", help="run folders (with metrics.csv)")

@@ -37,12 +37,12 @@ def to_plain(value: Any) -> Any:
     Dicts, lists and tuples keep their type; tensors and plain values pass through. Anything else is a
     ``TypeError``: it would not load under ``weights_only=True``.
     """
+    if isinstance(value, np.generic):  # before float: np.float64 is a float subclass that pickles as numpy
+        return value.item()
     if isinstance(value, torch.Tensor) or value is None or isinstance(value, bool | int | float | str | bytes):
         return value
     if isinstance(value, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(value).copy())
-    if isinstance(value, np.generic):
-        return value.item()
     if isinstance(value, dict):
         return {k: to_plain(v) for k, v in value.items()}
     if isinstance(value, list):

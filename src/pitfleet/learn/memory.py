@@ -160,7 +160,9 @@ def check_training_memory(cfg: LearnConfig, n_agents: int, obs_size: int, state_
     for what, need, have in checks:
         total = sum(need.values())
         if total > HEADROOM * have:
-            worst = max(need, key=lambda k: need[k])
+            # the networks alone not fitting is the fleet's doing: no batch or buffer setting helps then
+            networks_alone = need.get("networks", 0) > HEADROOM * have
+            worst = "networks" if networks_alone else max(need, key=lambda k: need[k])
             detail = ", ".join(f"{k} {_gib(v)}" for k, v in need.items())
             setting, fix = FIXES[worst]
             raise ConfigError(f"{setting}: training {n_agents} trucks needs about {_gib(total)} of {what} ({detail}) "

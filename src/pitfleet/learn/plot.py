@@ -15,14 +15,16 @@ def read_metrics(run: Path) -> dict[str, list[tuple[float, float]]]:
         raise ConfigError(f"plot: {run} has no metrics.csv; give a run folder written by pitfleet train")
     columns: dict[str, list[tuple[float, float]]] = {}
     try:
-        with path.open(encoding="utf-8", newline="") as f:
-            for line, row in enumerate(csv.DictReader(f), start=2):
-                if None in row or "step" not in row:
-                    raise ValueError(f"line {line} does not match the header")
-                step = float(row["step"])
-                for key, value in row.items():
-                    if key != "step" and value not in ("", None):
-                        columns.setdefault(key, []).append((step, float(value)))
+        lines = path.read_bytes().decode("utf-8").splitlines(keepends=True)
+        if lines and not lines[-1].endswith("\n"):
+            lines.pop()  # a row a live (or killed) run is writing: not a row yet
+        for line, row in enumerate(csv.DictReader(lines), start=2):
+            if None in row or "step" not in row:
+                raise ValueError(f"line {line} does not match the header")
+            step = float(row["step"])
+            for key, value in row.items():
+                if key != "step" and value not in ("", None):
+                    columns.setdefault(key, []).append((step, float(value)))
     except (ValueError, TypeError, UnicodeDecodeError) as err:
         raise ConfigError(f"plot: {path} is not a pitfleet metrics file ({err}); give a run folder written by "
                           "pitfleet train") from None
