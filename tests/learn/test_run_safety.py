@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from pitfleet._io import ExclusiveLock, OutputLockedError
+from pitfleet._io import OutputLockedError
 from pitfleet.errors import ConfigError
 from pitfleet.learn import LearnConfig, LearnedPolicy, train
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, upgrade_checkpoint
@@ -116,6 +116,7 @@ class Payload:
         return (open, (str(self.marker), "w"))
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
 def test_a_checkpoint_carrying_code_is_refused_without_running_it(tmp_path):
     marker = tmp_path / "marker"
     evil = tmp_path / "evil.pt"
@@ -129,7 +130,7 @@ def test_a_checkpoint_carrying_code_is_refused_without_running_it(tmp_path):
     assert not marker.exists()
     raw = tmp_path / "raw.pt"  # a plain pickle, not a torch zip
     raw.write_bytes(pickle.dumps(Payload(marker)))
-    with pytest.raises(CheckpointError, match="raw.pt"):
+    with pytest.raises(CheckpointError, match=r"raw\.pt"):
         load_checkpoint(raw)
     assert not marker.exists()
 
@@ -266,10 +267,10 @@ def test_the_memory_estimate_refuses_a_run_that_will_not_fit(mines):
     # where the networks fit, the update's work tensors are what to cut
     with pytest.raises(ConfigError, match=r"^batch_size: .*networks 38\.2 GiB.*or --trucks"):
         check_training_memory(cfg, 2000, 133, 32021, 16, None, torch.device("cpu"), available=64 * 2**30)
-    with pytest.raises(ConfigError, match="^buffer_mb"):
+    with pytest.raises(ConfigError, match=r"^buffer_mb"):
         check_training_memory(replace(cfg, buffer_mb=60_000), 10, 133, 181, 16, None, torch.device("cpu"),
                               available=16 * 2**30)
-    with pytest.raises(ConfigError, match="^batch_size"):
+    with pytest.raises(ConfigError, match=r"^batch_size"):
         check_training_memory(replace(cfg, batch_size=4096, window=4096), 100, 133, 1621, 16, 5000,
                               torch.device("cpu"), available=16 * 2**30)
     check_training_memory(cfg, 10, 133, 181, 16, 800, torch.device("cpu"), available=2 * 2**30)  # the default fits
@@ -283,6 +284,7 @@ def test_train_refuses_a_fleet_too_big_for_memory_before_allocating(tmp_path, mo
 
     monkeypatch.setattr(memory, "available_memory", lambda: 16 * 2**30)
     big = {1: preset("simple", 1).with_fleet_size(2000)}
-    with pytest.raises(ConfigError, match="^--trucks: training 2000 trucks"):
-        train(replace(TINY, algo="qmix"), big, tmp_path / "big", **quiet({7: preset("simple", 7).with_fleet_size(2000)}))
+    with pytest.raises(ConfigError, match=r"^--trucks: training 2000 trucks"):
+        train(replace(TINY, algo="qmix"), big, tmp_path / "big",
+              **quiet({7: preset("simple", 7).with_fleet_size(2000)}))
     assert not (tmp_path / "big").exists()
