@@ -10,6 +10,7 @@ import difflib
 import json
 import math
 import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,15 @@ from pitfleet.mine.grid import (
     TERRAIN_CHARS,
     Grid,
     Terrain,
+)
+from pitfleet.mine.limits import (
+    MAX_FILE_BYTES,
+    MAX_TRUCK_TYPES,
+    RANGES,
+    check_fleet_total,
+    check_grid_size,
+    check_range,
+    format_value,
 )
 from pitfleet.mine.model import Events, Mine
 from pitfleet.mine.sites import DUMP_KINDS, MATERIALS, Depot, DumpPoint, FuelBay, LoadingPoint
@@ -83,7 +93,8 @@ class _Table:
             raise MineError(self.field(key), f"must be a finite number, got {value!r}")
         return value
 
-    def number(self, key: str, default: Any = _REQUIRED, *, positive: bool = False, minimum: float | None = None):
+    def number(self, key: str, default: Any = _REQUIRED, *, positive: bool = False, minimum: float | None = None,
+               ranged: bool = True):
         value = self.get(key, float, default)
         if value is None:
             return None
@@ -91,14 +102,23 @@ class _Table:
             raise MineError(self.field(key), f"must be positive, got {value:g}", "give a value above 0")
         if minimum is not None and value < minimum:
             raise MineError(self.field(key), f"must be at least {minimum:g}, got {value:g}")
+        if ranged:
+            self.check_range(key, value)
         return value
 
     def integer(self, key: str, default: Any = _REQUIRED, *, minimum: int = 1) -> int:
         value = self.get(key, int, default)
         if value < minimum:
-            raise MineError(self.field(key), f"must be at least {minimum}, got {value}",
+            raise MineError(self.field(key), f"must be at least {minimum}, got {format_value(value)}",
                             f"give a whole number of {minimum} or more")
+        self.check_range(key, value)
         return int(value)
+
+    def check_range(self, key: str, value: float) -> None:
+        """Refuse a value outside the plausible range of this field, if ``limits.RANGES`` gives one."""
+        name = f"{self.path.partition('[')[0]}.{key}"
+        if name in RANGES:
+            check_range(name, self.field(key), value)
 
     def finish(self) -> None:
         unknown = [key for key in self.data if key not in self.used]
@@ -123,14 +143,18 @@ def _table_list(root: _Table, key: str, required: bool) -> list[_Table]:
 
 # --- map layers ----------------------------------------------------------------------------------------
 def _rows(text: str, field: str) -> list[str]:
+    # Refuse an oversized map from its row count and its first row, before any per-row or per-cell work.
+    body = text.strip()
+    if body:
+        check_grid_size(body.count("\n") + 1, len(body.split("\n", 1)[0].strip()), field)
     lines = [line.rstrip("\r") for line in text.split("\n")]
     while lines and not lines[-1].strip():
         lines.pop()
     while lines and not lines[0].strip():
         lines.pop(0)
-    lines = [line.strip() for line in lines]
     if not lines:
         raise MineError(field, "is empty", "draw the map, one character per cell, one line per row")
+    lines = [line.strip() for line in lines]
     width = len(lines[0])
     for i, line in enumerate(lines):
         if len(line) != width:
@@ -197,6 +221,10 @@ def _parse_terrain(text: str | None, kind: np.ndarray) -> np.ndarray:
     return terrain
 
 
+_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+"""an elevation as a plain decimal number: no underscores, no inf/nan, no hexadecimal, no non-ASCII digits"""
+
+
 def _parse_elevation(text: str | None, shape: tuple[int, int]) -> np.ndarray:
     if text is None:
         return np.zeros(shape)
@@ -215,12 +243,20 @@ def _parse_elevation(text: str | None, shape: tuple[int, int]) -> np.ndarray:
                 "give one number per cell, separated by spaces",
             )
         for c, item in enumerate(items):
-            try:
-                value = float(item)
-            except ValueError:
-                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a number") from None
+            if _PLAIN_NUMBER.fullmatch(item) is None:
+                try:
+                    value = float(item)
+                except ValueError:
+                    raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a number",
+                                    "give metres as plain numbers such as 12 or -3.5") from None
+                problem = "is not a finite number" if not math.isfinite(value) else "is not a plain number"
+                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} {problem}",
+                                "give metres as plain numbers such as 12 or -3.5 (no underscores)")
+            value = float(item)
             if not math.isfinite(value):
-                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a finite number")
+                raise MineError("map.elevation_m", f"row {r}, column {c}: {item!r} is not a finite number",
+                                "give metres as plain numbers such as 12 or -3.5")
+            check_range("map.elevation_m", f"map.elevation_m row {r}, column {c}", value)
             out[r, c] = value
     return out
 
@@ -335,13 +371,19 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         )
 
     truck_types = []
-    for t in _table_list(root, "truck_types", required=True):
-        efficiency = t.number("efficiency", 0.85, positive=True)
+    type_tables = _table_list(root, "truck_types", required=True)
+    if len(type_tables) > MAX_TRUCK_TYPES:
+        raise MineError("truck_types", f"has {len(type_tables)} tables, more than the limit of {MAX_TRUCK_TYPES}",
+                        "keep the truck types the fleet uses")
+    for t in type_tables:
+        efficiency = t.number("efficiency", 0.85, positive=True, ranged=False)
         if efficiency > 1.0:
             raise MineError(t.field("efficiency"), f"must be at most 1, got {efficiency:g}", "use e.g. 0.85")
-        threshold = t.number("refuel_threshold_pct", 20.0, minimum=0.0)
+        t.check_range("efficiency", efficiency)
+        threshold = t.number("refuel_threshold_pct", 20.0, minimum=0.0, ranged=False)
         if threshold >= 100.0:
             raise MineError(t.field("refuel_threshold_pct"), f"must be below 100, got {threshold:g}")
+        t.check_range("refuel_threshold_pct", threshold)
         truck_types.append(
             TruckType(
                 name=t.get("name", str), payload_t=t.number("payload_t", positive=True),
@@ -370,6 +412,7 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
             raise MineError(t.field("truck_type"), f"unknown truck type {type_name!r}", hint)
         fleet.append(FleetEntry(type_name, t.integer("count", minimum=1)))
         t.finish()
+    check_fleet_total(sum(entry.count for entry in fleet))
 
     root.used.update({"fuel_bays", "depot", "events"})  # optional tables: known even when absent
     events = Events()
@@ -481,8 +524,29 @@ def dumps_mine(mine: Mine) -> str:
     return "\n".join(parts)
 
 
+_BOM = "\ufeff"
+_PRESCAN_CHARS = 1 << 20
+"""texts longer than this have their map's size checked before the TOML is parsed (parsing 16 MB of TOML takes about a second)"""
+_CELLS_START = re.compile(r"^[ \t]*cells[ \t]*=[ \t]*(\"\"\"|\'\'\')", re.MULTILINE)
+
+
+def _prescan_map(text: str) -> None:
+    """Refuse an oversized map in a long text from the raw ``cells = \"\"\"...\"\"\"`` block, before parsing."""
+    if len(text) < _PRESCAN_CHARS:
+        return
+    start = _CELLS_START.search(text)
+    if start is None:
+        return
+    end = text.find(start.group(1), start.end())
+    body = text[start.end():end if end >= 0 else len(text)].strip()
+    if body:
+        check_grid_size(body.count("\n") + 1, len(body.split("\n", 1)[0].strip()))
+
+
 def loads_mine(text: str, source: str = "<string>") -> Mine:
     """Parse and validate the text of a mine file.
+
+    A UTF-8 byte-order mark at the start (some Windows editors write one) is ignored.
 
     Args:
         text: TOML text.
@@ -493,10 +557,18 @@ def loads_mine(text: str, source: str = "<string>") -> Mine:
     """
     from pitfleet.mine.validate import validate
 
+    text = text.removeprefix(_BOM)
+    if len(text) > MAX_FILE_BYTES:
+        raise MineError(source, f"has {len(text):,} characters, more than the limit of {MAX_FILE_BYTES:,}",
+                        "a mine file at the map-size limit is about 10 MB; check that this is a mine file")
+    _prescan_map(text)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise MineError(source, f"is not valid TOML ({err})", "fix the syntax at that line") from None
+    except ValueError:  # Python refuses to convert integers of more than 4,300 digits
+        raise MineError(source, "holds an integer of more than 4,300 digits",
+                        "give every number with a plausible size (see docs/guide/limits.md)") from None
     mine = mine_from_dict(data)
     validate(mine)
     return mine
@@ -510,6 +582,10 @@ def load_mine(path: str | os.PathLike[str]) -> Mine:
     """
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise MineError(str(path), f"is {size:,} bytes, more than the limit of {MAX_FILE_BYTES:,}",
+                            "a mine file at the map-size limit is about 10 MB; check that this is a mine file")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MineError(str(path), "no such file", "give the path of a .toml mine file") from None

@@ -97,8 +97,11 @@ def compile_road_graph(grid: Grid, site_cells: list[tuple[int, int]]) -> RoadGra
     segments: list[Segment] = []
     seen_moves: set[tuple[int, int, int]] = set()
 
+    node_list: list[tuple[int, int]] = []  # cell of each node, so no node lookup scans the whole grid
+
     def add_node(r: int, c: int) -> None:
-        node_of_cell[r, c] = int(node_of_cell.max()) + 1
+        node_of_cell[r, c] = len(node_list)
+        node_list.append((r, c))
 
     for r, c in zip(*np.nonzero(is_node), strict=True):
         add_node(int(r), int(c))
@@ -133,8 +136,8 @@ def compile_road_graph(grid: Grid, site_cells: list[tuple[int, int]]) -> RoadGra
         )
 
     def trace_all() -> None:
-        for n in range(int(node_of_cell.max()) + 1):
-            r, c = (int(v) for v in np.argwhere(node_of_cell == n)[0])
+        for n in range(len(node_list)):
+            r, c = node_list[n]
             for d, (dr, dc) in enumerate(DIRECTIONS):
                 if (r, c, d) in seen_moves or not grid.is_road(r + dr, c + dc):
                     continue

@@ -6,6 +6,14 @@ import numpy as np
 
 from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
+from pitfleet.mine.limits import (
+    MAX_ROAD_NODES,
+    MAX_TRUCK_TYPES,
+    RANGES,
+    check_fleet_total,
+    check_grid_size,
+    check_range,
+)
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
@@ -109,6 +117,59 @@ def _check_values(mine: Mine) -> None:
         raise MineError("events.closure_duration_min", "must be positive when closures are on", "give minutes")
 
 
+def _check_ranges(mine: Mine) -> None:
+    """Every field with a plausible range in ``limits.RANGES`` lies in it (a Mine built in code, too)."""
+    grid = mine.grid
+    check_grid_size(*grid.shape)
+    check_range("mine.cell_size_m", "mine.cell_size_m", grid.cell_size_m)
+    low, high = RANGES["map.elevation_m"].low, RANGES["map.elevation_m"].high
+    outside = (grid.elevation_m < low) | (grid.elevation_m > high)
+    if np.any(outside):
+        r, c = (int(v) for v in np.argwhere(outside)[0])
+        check_range("map.elevation_m", f"map.elevation_m row {r}, column {c}", float(grid.elevation_m[r, c]))
+    groups = {"loaders": mine.loaders, "dumps": mine.dumps, "fuel_bays": mine.fuel_bays,
+              "truck_types": mine.truck_types, "fleet": mine.fleet}
+    for group, items in groups.items():
+        for i, item in enumerate(items):
+            for key, value in vars(item).items():
+                name = f"{group}.{key}"
+                if name in RANGES and value is not None:
+                    check_range(name, f"{group}[{i}].{key}", value)
+    for key, value in vars(mine.events).items():
+        check_range(f"events.{key}", f"events.{key}", value)
+    if len(mine.truck_types) > MAX_TRUCK_TYPES:
+        raise MineError("truck_types", f"has {len(mine.truck_types)} types, more than the limit of {MAX_TRUCK_TYPES}",
+                        "keep the truck types the fleet uses")
+    check_fleet_total(mine.n_trucks)
+
+
+def road_node_count(mine: Mine) -> int:
+    """Nodes the road graph of ``mine`` will have (junctions, dead ends and sites), counted without building it.
+
+    Pure loops with no junction get two nodes more each when the graph is compiled; they are not counted here.
+    """
+    grid = mine.grid
+    road = grid.road
+    degree = np.zeros(grid.shape, dtype=np.int8)
+    for d in range(4):
+        degree += grid.neighbour_shift(road, d, False).astype(np.int8)
+    is_node = road & (degree != 2)
+    for site in mine.sites:
+        if grid.inside(*site.cell):
+            is_node[site.cell] = True
+    return int(np.count_nonzero(is_node))
+
+
+def _check_road_graph_size(mine: Mine) -> None:
+    nodes = road_node_count(mine)
+    if nodes > MAX_ROAD_NODES:
+        raise MineError(
+            "map.cells",
+            f"the roads have {nodes:,} junctions, dead ends and sites, more than the limit of {MAX_ROAD_NODES:,}",
+            "draw roads as lines one cell wide rather than areas of road, or use larger cells",
+        )
+
+
 def _check_grades(mine: Mine) -> None:
     limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
     grades = mine.grid.grades_pct()
@@ -179,6 +240,8 @@ def validate(mine: Mine, router: Router | None = None) -> Router:
         MineError: the first problem found, naming the field and the fix.
     """
     _check_values(mine)
+    _check_ranges(mine)
+    _check_road_graph_size(mine)
     _check_grades(mine)
     router = router or Router(mine)
     _check_routes(mine, router)
