@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from pitfleet.errors import PitfleetError, one_line
+from pitfleet.mine.limits import MAX_SHIFT_HOURS, MAX_TRUCKS, MIN_TRACE_INTERVAL_S
 
 EXIT_USAGE = 2
 
@@ -178,8 +179,25 @@ def _positive_float(flag: str):
 
 MAX_SHIFTS = 100_000
 """the most shifts one `pitfleet evaluate` runs (100,000 8-hour shifts take about 1.6 hours on 2 cores)"""
-MAX_TRUCKS = 2000
-"""the largest fleet --trucks accepts (the largest open-pit fleets run a few hundred trucks)"""
+
+
+def _float_between(flag: str, low: float, high: float, why: str):
+    """A parser of a number in [low, high]; ``why`` ends the message of a value out of range."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"{flag} must be between {low:g} and {high:g}, got {text} ({why})")
+        return value
+
+    return parse
+
+
+_hours = _float_between("--hours", 0.01, MAX_SHIFT_HOURS, "a shift of 36 seconds to one week")
+_trace_interval = _float_between("--trace-interval", MIN_TRACE_INTERVAL_S, 3600.0, "seconds between samples")
 
 
 def _positive_int(flag: str, minimum: int = 1, maximum: int | None = None):
@@ -719,7 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--test-set", type=_test_set, default=None, help="preset test set 1..12 (default 1)")
     sim.add_argument("--policy", default="greedy", help=f"dispatcher: {', '.join(dispatcher_names())} "
                      "(default greedy; nearest is an alias)")
-    sim.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    sim.add_argument("--hours", type=_hours, default=8.0, help="shift length, at most 168 (default 8)")
     sim.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                      help="rescale the fleet to N trucks keeping its mix of types")
     sim.add_argument("--seed", type=_seed, default=0, help="seed of every random source (default 0)")
@@ -731,8 +749,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--render", default=None, help="draw the end of the shift to this PNG")
     sim.add_argument("--ascii", action="store_true", help="print the end of the shift as an ASCII map")
     sim.add_argument("--trace", default=None, help="record every truck's cell and state to this .npz")
-    sim.add_argument("--trace-interval", type=_positive_float("--trace-interval"), default=60.0,
-                     help="seconds between trace samples (default 60)")
+    sim.add_argument("--trace-interval", type=_trace_interval, default=60.0,
+                     help="seconds between trace samples, 1 to 3600 (default 60)")
     sim.set_defaults(handler=cmd_simulate)
 
     ev = commands.add_parser("evaluate", help="compare dispatchers over test sets and seeds (common random numbers)")
@@ -741,7 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--mine", required=True, help="comma-separated presets or mine files")
     ev.add_argument("--test-sets", default=None, help="preset test sets, e.g. 1-12 or 7-12 (default 1-12)")
     ev.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 (default 0-9)")
-    ev.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    ev.add_argument("--hours", type=_hours, default=8.0, help="shift length, at most 168 (default 8)")
     ev.add_argument("--trucks", type=_positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                     help="rescale every fleet to N trucks keeping its mix of types")
     ev.add_argument("--workers", type=_positive_int("--workers"), default=None,
@@ -784,7 +802,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fleet size (default: the run's)")
     ins.add_argument("--seed", type=_seed, default=0, help="seed of the labelling shift; agreement is measured "
                      "on seed + 1 (default 0)")
-    ins.add_argument("--hours", type=_positive_float("--hours"), default=8.0, help="shift length (default 8)")
+    ins.add_argument("--hours", type=_hours, default=8.0, help="shift length, at most 168 (default 8)")
     ins.add_argument("-o", "--output", default=None, help="PNG of the components (default RUN/gmm.png)")
     ins.add_argument("--json", default=None, help="write the summary as JSON")
     ins.set_defaults(handler=cmd_gmm_inspect)

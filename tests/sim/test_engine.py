@@ -340,3 +340,45 @@ def test_positions_stay_on_the_road_after_the_shift_ends_with_trucks_waiting_at_
             assert engine.position(truck) == truck.cell  # it stands at the node before the lane
             checked += 1
     assert checked
+
+
+CRUSHER_ART = """
+##########
+#ZA.....D#
+##########
+"""
+
+
+def test_a_crusher_takes_no_more_than_its_throughput_from_the_first_dump():
+    # 100 t/h and 90.7 t loads: the crusher accepts a load every 90.7 / 100 h = 3,265.2 s, counting from the
+    # start of the shift, so a 2-hour shift (200 t) holds 2 loads (181.4 t; the second starts at 6,530.4 s and
+    # is tipped 50 s later). A first dump that starts free (about a minute in) makes it 3 loads, 272.1 t.
+    mine = make_mine(CRUSHER_ART, trucks=4)
+    mine = replace(
+        mine,
+        loaders=(LoadingPoint("A", "Loader A", find(CRUSHER_ART, "A"), "ore", dig_rate_tph=20000.0, bays=2,
+                              spot_time_s=10.0),),
+        dumps=(DumpPoint("D", "Crusher D", find(CRUSHER_ART, "D"), "crusher", dump_time_s=50.0,
+                         throughput_tph=100.0),),
+    )
+    engine = Engine(mine, SimConfig(hours=2.0, spawn="depot", seed=0))
+    run(engine, Always())
+    crusher = engine.sites["D"]
+    assert crusher.services == 2
+    assert crusher.tons == pytest.approx(2 * 90.7)
+    assert crusher.tons <= 100.0 * 2.0
+
+
+def test_the_small_quarry_crusher_holds_its_limit_over_a_shift():
+    # The example's 1,200 t/h crusher took 9,612.7 t in 8 hours with 12 trucks under greedy dispatch.
+    from pathlib import Path
+
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.mine import load_mine
+
+    mine = load_mine(Path(__file__).resolve().parents[2] / "examples" / "small-quarry.toml").with_fleet_size(12)
+    crusher = next(d for d in mine.dumps if d.throughput_tph)
+    assert crusher.throughput_tph == 1200.0
+    engine = Engine(mine, SimConfig(hours=8.0, seed=0))
+    run(engine, make_dispatcher("greedy"))
+    assert engine.sites[crusher.symbol].tons <= 1200.0 * 8.0

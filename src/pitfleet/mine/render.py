@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from pitfleet.mine.grid import BLOCKED, OBSTACLE, ROAD, Terrain
+from pitfleet.mine.limits import MAX_RENDER_PIXELS, MAX_RENDER_SIDE_PX
 from pitfleet.mine.model import Mine
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
 
@@ -20,6 +21,30 @@ TERRAIN_COLOURS = {
 }
 BLOCKED_COLOUR = (0.22, 0.24, 0.26)
 OBSTACLE_COLOUR = (0.05, 0.05, 0.05)
+DPI = 110
+INCHES_PER_CELL = 0.28
+"""a cell's side in the PNG (about 31 pixels) while the image stays within the pixel limits"""
+
+
+def figure_size(rows: int, cols: int) -> tuple[float, float]:
+    """Figure size in inches for a map of ``rows`` x ``cols`` cells, within ``MAX_RENDER_PIXELS`` at ``DPI``.
+
+    Small maps get ``INCHES_PER_CELL`` per cell (and a minimum size for the legend); a map too large for that
+    is drawn with fewer pixels per cell, down to a fraction of a pixel, so the image never exceeds
+    ``MAX_RENDER_PIXELS`` pixels nor ``MAX_RENDER_SIDE_PX`` on a side.
+    """
+
+    def size(per_cell: float) -> tuple[float, float]:
+        return max(6.0, cols * per_cell), max(4.5, rows * per_cell + 1.2)
+
+    side = MAX_RENDER_SIDE_PX / DPI
+    per_cell = min(INCHES_PER_CELL, side / max(cols, 1), max(side - 1.2, 0.0) / max(rows, 1),
+                   (MAX_RENDER_PIXELS / DPI**2 / max(rows * cols, 1)) ** 0.5)
+    width, height = size(per_cell)
+    while width * height * DPI**2 > MAX_RENDER_PIXELS and per_cell > 1e-6:
+        per_cell *= 0.9
+        width, height = size(per_cell)
+    return width, height
 
 
 def ascii_map(mine: Mine, markers: dict[tuple[int, int], str] | None = None) -> str:
@@ -80,7 +105,7 @@ def render_png(
 
     grid = mine.grid
     rows, cols = grid.shape
-    fig, ax = plt.subplots(figsize=(max(6.0, cols * 0.28), max(4.5, rows * 0.28 + 1.2)), dpi=110)
+    fig, ax = plt.subplots(figsize=figure_size(rows, cols), dpi=DPI)
     ax.imshow(terrain_image(mine), interpolation="nearest")
     if np.ptp(grid.elevation_m) > 0:
         levels = np.linspace(grid.elevation_m.min(), grid.elevation_m.max(), 8)[1:-1]

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pitfleet.errors import ConfigError
+from pitfleet.mine.limits import MAX_TRACE_POINTS, MAX_TRUCKS, RANGES
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
@@ -119,7 +120,8 @@ class SiteQueue:
     queue: deque = field(default_factory=deque)
     busy: int = 0
     broken: bool = False
-    next_allowed: float = 0.0
+    last_accepted_s: float = 0.0
+    """when a throughput-limited dump last accepted a load (the shift's start before the first)"""
     retry_pending: bool = False
     arrivals: int = 0
     services: int = 0
@@ -175,6 +177,7 @@ class Engine:
         self._edge_data: dict[tuple[int, bool, int], tuple[list[float], list[float], list[float]]] = {}
         self._times_cache: dict[tuple[int, bool, frozenset], np.ndarray] = {}
 
+        self._check_sizes()
         root = np.random.SeedSequence(self.config.seed)
         spawn_seq, service_seq, breakdown_seq, closure_seq, policy_seq = root.spawn(5)
         self.policy_seed = policy_seq
@@ -257,6 +260,26 @@ class Engine:
         self._setup_mode()
         for truck in self.trucks:
             self._need_decision(truck)
+
+    def _check_sizes(self) -> None:
+        """Refuse a shift whose size alone would exhaust memory or run for hours, before anything is drawn."""
+        mine, config = self.mine, self.config
+        trucks = mine.n_trucks
+        if trucks > MAX_TRUCKS:
+            raise ConfigError(f"trucks: the fleet has {trucks} trucks, more than the limit of {MAX_TRUCKS}")
+        # Closures are drawn for the whole shift up front: bound the rate (the mine file's range) here too.
+        rate = RANGES["events.closure_rate_per_h"]
+        if mine.events.closure_rate_per_h > rate.high:
+            raise ConfigError(f"events.closure_rate_per_h: must be {rate.text()}, got "
+                              f"{mine.events.closure_rate_per_h:g}; {rate.fix}")
+        if config.trace_interval_s > 0:
+            samples = math.floor(config.hours * 3600.0 / config.trace_interval_s) + 1
+            if trucks * samples > MAX_TRACE_POINTS:
+                raise ConfigError(
+                    f"trace_interval_s: {trucks} trucks x {samples:,} samples of {config.trace_interval_s:g} s "
+                    f"is {trucks * samples:,} trace points, more than the limit of {MAX_TRACE_POINTS:,}; "
+                    "raise the trace interval (--trace-interval) or shorten the shift (--hours)"
+                )
 
     def _setup_mode(self) -> None:
         """Hook for engines with another decision model (grid mode), run before the first decisions."""
@@ -671,11 +694,15 @@ class Engine:
     def _serve(self, queue: SiteQueue) -> None:
         site = queue.site
         while queue.busy < site.bays and queue.queue and not queue.broken:
-            if isinstance(site, DumpPoint) and queue.next_allowed > self.now:
-                if not queue.retry_pending:
-                    queue.retry_pending = True
-                    self._push(queue.next_allowed, _SITE_RETRY, self.site_order.index(site.symbol))
-                return
+            if isinstance(site, DumpPoint) and site.throughput_tph:
+                # A load of p t is accepted p / throughput hours after the previous one, the first counted from
+                # the start of the shift: the tonnes accepted by any time t never exceed throughput x t.
+                allowed = queue.last_accepted_s + queue.queue[0].kind.payload_t / site.throughput_tph * 3600.0
+                if allowed > self.now:
+                    if not queue.retry_pending:
+                        queue.retry_pending = True
+                        self._push(allowed, _SITE_RETRY, self.site_order.index(site.symbol))
+                    return
             truck = queue.queue.popleft()
             truck.queued_at = None
             queue.busy += 1
@@ -688,8 +715,7 @@ class Engine:
             elif isinstance(site, DumpPoint):
                 self._set_state(truck, TruckState.DUMP, self.now)
                 duration = self._service_time(queue, site.dump_time_s)
-                if site.throughput_tph:
-                    queue.next_allowed = self.now + truck.kind.payload_t / site.throughput_tph * 3600.0
+                queue.last_accepted_s = self.now
                 queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
                 truck.free_at = self.now + duration
                 self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)

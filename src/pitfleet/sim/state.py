@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from pitfleet.errors import ConfigError
+from pitfleet.mine.limits import MAX_SHIFT_HOURS, MIN_TRACE_INTERVAL_S
 
 
 class TruckState(IntEnum):
@@ -85,6 +86,12 @@ class SimConfig:
             raise ConfigError(f"grid_wait_s: must be positive, got {self.grid_wait_s}")
         if not self.hours > 0:
             raise ConfigError(f"hours: must be positive, got {self.hours}")
+        if not self.hours <= MAX_SHIFT_HOURS:
+            raise ConfigError(f"hours: must be at most {MAX_SHIFT_HOURS:g} (one week), got {self.hours:g}; "
+                              "simulate a longer period as several shifts")
+        if not (self.trace_interval_s == 0 or MIN_TRACE_INTERVAL_S <= self.trace_interval_s < float("inf")):
+            raise ConfigError(f"trace_interval_s: must be 0 (no trace) or at least {MIN_TRACE_INTERVAL_S:g} s, "
+                              f"got {self.trace_interval_s:g}")
         if self.spawn not in ("random", "depot"):
             raise ConfigError(f"spawn: must be 'random' or 'depot', got {self.spawn!r}")
         if self.k_routes < 1:
