@@ -134,3 +134,14 @@ def test_a_tall_mine_renders_within_the_pixel_limit(tmp_path):
     assert image.shape[0] <= MAX_RENDER_SIDE_PX
     assert image.shape[0] * image.shape[1] <= MAX_RENDER_PIXELS
     assert np.ptp(image) > 0
+
+
+def test_the_manual_lists_every_range_as_the_errors_say_it():
+    from pathlib import Path
+
+    manual = (Path(__file__).resolve().parents[2] / "docs" / "guide" / "limits.md").read_text(encoding="utf-8")
+    for key, limit in RANGES.items():
+        assert f"| `{key}` | {limit.text()} | {limit.why} |" in manual, key
+    for value in ("16 MiB", "4,000 each", "500,000", "2,000", "| 50 |", "0.01 to 168", "1 to 3,600 s",
+                  "10,000,000", "20,000,000", "12,000 px"):
+        assert value in manual, value

@@ -526,7 +526,7 @@ def dumps_mine(mine: Mine) -> str:
 
 _BOM = "\ufeff"
 _PRESCAN_CHARS = 1 << 20
-"""texts longer than this have their map's size checked before the TOML is parsed (parsing 16 MB of TOML takes about a second)"""
+"""texts longer than this have their map size checked before parsing (16 MB of TOML parse in about a second)"""
 _CELLS_START = re.compile(r"^[ \t]*cells[ \t]*=[ \t]*(\"\"\"|\'\'\')", re.MULTILINE)
 
 
