@@ -100,3 +100,100 @@ def test_router_route_cache_is_bounded() -> None:
     for closed_row in range(6):  # six different closure states, one route list each
         router.routes(sites[0], sites[1], truck, False, 2, closed_cells=[(closed_row, 0)])
     assert len(router._routes) == 3
+
+
+# --- PNGs and the trace: rendered in memory, then one atomic write -------------------------------------------
+def _failing_savefig(self, fname, **kwargs) -> None:
+    """A savefig that writes half a file where it was told to, then fails (a full disk, a bad artist)."""
+    if hasattr(fname, "write"):
+        fname.write(b"\x89PNG half")
+    else:
+        Path(fname).write_bytes(b"\x89PNG half")
+    raise OSError("no space left on device")
+
+
+def _png_writers(tmp_path: Path):
+    """Every PNG writer of pitfleet, each as a function of its target path."""
+    from pitfleet.learn.plot import plot_runs
+    from pitfleet.mine.presets import preset
+    from pitfleet.mine.render import render_png
+    from pitfleet.sim import SimConfig
+    from pitfleet.sim.engine import Engine
+    from pitfleet.sim.render import render_shift_png
+
+    mine = preset("simple", 1)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("step,return,loss,eval_tons\n10,1.0,0.5,100\n20,2.0,0.25,\n")
+    engine = Engine(mine, SimConfig(hours=0.1))
+    return {
+        "mine": lambda path: render_png(mine, path),
+        "shift": lambda path: render_shift_png(engine, path),
+        "plot": lambda path: plot_runs([run], path),
+    }
+
+
+def test_save_png_writes_a_png_and_closes_the_figure(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pitfleet._io import save_png
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    target = tmp_path / "a.png"
+    assert save_png(fig, target, dpi=50) == target
+    assert target.read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+    assert not plt.fignum_exists(fig.number)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]
+
+
+@pytest.mark.parametrize("writer", ["mine", "shift", "plot"])
+def test_a_failing_png_save_leaves_no_temporary_and_the_old_file_whole(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, writer: str) -> None:
+    from matplotlib.figure import Figure
+
+    write = _png_writers(tmp_path)[writer]
+    out = tmp_path / "out"
+    out.mkdir()
+    target = out / "view.png"
+    write(target)
+    old = target.read_bytes()
+    assert old.startswith(b"\x89PNG\r\n\x1a\n")
+    monkeypatch.setattr(Figure, "savefig", _failing_savefig)
+    with pytest.raises(OSError, match="no space"):
+        write(target)
+    assert target.read_bytes() == old
+    assert sorted(p.name for p in out.iterdir()) == ["view.png"]
+
+
+def test_a_failing_trace_save_leaves_no_temporary_and_the_old_file_whole(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.mine.presets import preset
+    from pitfleet.sim import SimConfig, simulate
+    from pitfleet.sim.render import save_trace
+
+    engines: list = []
+    simulate(preset("simple", 1), make_dispatcher("greedy"), SimConfig(hours=0.1, trace_interval_s=60.0),
+             engine_out=engines)
+    engine = engines[0]
+    target = tmp_path / "trace.npz"
+    save_trace(engine, target)
+    old = target.read_bytes()
+    with np.load(target) as trace:
+        assert trace["cells"].shape == (len(engine.trace_times), len(engine.trucks), 2)
+
+    def half_savez(file, **arrays) -> None:
+        (file.write if hasattr(file, "write") else Path(file).write_bytes)(b"PK half")
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", half_savez)
+    with pytest.raises(OSError, match="no space"):
+        save_trace(engine, target)
+    assert target.read_bytes() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["trace.npz"]

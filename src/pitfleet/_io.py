@@ -20,6 +20,7 @@ import os
 import tempfile
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 from pitfleet.errors import PitfleetError
 
@@ -157,3 +158,30 @@ def _read_pid(fd: int) -> int | None:
     except OSError:
         return None
     return int(text) if text.isdigit() else None
+
+
+def save_png(figure: Any, path: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
+    """Write a matplotlib figure as a PNG atomically (see :func:`atomic_write_bytes`) and close the figure.
+
+    The figure is rendered in memory first, so a failure while drawing leaves no temporary file and the old file
+    (if any) as it was.
+
+    Args:
+        figure: a ``matplotlib.figure.Figure``.
+        path: the target; its folder must exist.
+        **savefig_kwargs: passed to ``figure.savefig`` (e.g. ``dpi``); the format is always PNG.
+
+    Returns:
+        The path written.
+    """
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    try:
+        figure.savefig(buffer, **{**savefig_kwargs, "format": "png"})
+    finally:
+        plt.close(figure)
+    atomic_write_bytes(path, buffer.getvalue())
+    return Path(path)

@@ -176,9 +176,9 @@ def plot_report(report: GMMReport, path: str | Path, axes: tuple[int, int] | Non
     ax.set_title(f"GMM components (K={params.k}); label agreement {100 * report.agreement:.1f}% "
                  f"(chance {100 * report.chance:.1f}%)")
     ax.legend(loc="best", fontsize=8, markerscale=3)
-    from pitfleet.learn.plot import save_png
+    from pitfleet.learn.plot import save_figure
 
-    save_png(fig, Path(path))
+    save_figure(fig, Path(path))
     return names
 
 

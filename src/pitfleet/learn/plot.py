@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any
 
+from pitfleet._io import save_png
 from pitfleet.errors import ConfigError
 
 
@@ -54,17 +56,13 @@ def plot_runs(runs: list[Path], output: Path) -> Path:
             ax.set_xlabel("env steps")
     axes[1].set_yscale("log")
     axes[0].legend(fontsize=8)
-    save_png(fig, output)
+    save_figure(fig, output)
     return output
 
 
-def save_png(fig, path: Path) -> None:
-    """Write a matplotlib figure as PNG atomically (a temporary file, then a rename) and close it."""
-    import matplotlib.pyplot as plt
-
+def save_figure(fig: Any, path: Path) -> Path:
+    """Lay out a figure of the learning plots and write it as a PNG atomically (:func:`pitfleet._io.save_png`)."""
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    return save_png(fig, path, dpi=110)
+

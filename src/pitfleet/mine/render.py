@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pitfleet._io import save_png
 from pitfleet.mine.grid import BLOCKED, OBSTACLE, ROAD, Terrain
 from pitfleet.mine.limits import MAX_RENDER_PIXELS, MAX_RENDER_SIDE_PX
 from pitfleet.mine.model import Mine
@@ -150,8 +151,4 @@ def render_png(
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_png(fig, path)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 import numpy as np
 
+from pitfleet._io import atomic_write_bytes
 from pitfleet.mine.render import ascii_map, render_png
 from pitfleet.sim.engine import Engine
 from pitfleet.sim.state import STATE_NAMES, TruckState
@@ -74,8 +76,8 @@ def save_trace(engine: Engine, path: str | os.PathLike[str]) -> Path:
     rows = np.stack(engine.trace_rows)  # (samples, trucks, 3)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez_compressed(tmp, time_s=np.array(engine.trace_times), cells=rows[:, :, :2],
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, time_s=np.array(engine.trace_times), cells=rows[:, :, :2],
                         states=rows[:, :, 2].astype(np.int8), state_names=np.array(STATE_NAMES))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buffer.getvalue())
     return path
