@@ -42,6 +42,16 @@ class LRUCache(Generic[V]):
     def __contains__(self, key: Hashable) -> bool:
         return key in self._data
 
+    def __getitem__(self, key: Hashable) -> V:
+        """The value for ``key`` (now the most recently used); ``KeyError`` if absent."""
+        value = self._data[key]
+        self._data.move_to_end(key)
+        return value
+
+    def __setitem__(self, key: Hashable, value: V) -> None:
+        """Same as :meth:`put`."""
+        self.put(key, value)
+
     def clear(self) -> None:
         """Drop every entry."""
         self._data.clear()

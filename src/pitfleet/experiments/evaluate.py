@@ -12,7 +12,6 @@ whatever the worker count and however often the run was interrupted. Workers die
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -21,18 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from pitfleet._lru import LRUCache
 from pitfleet.errors import PitfleetError
 from pitfleet.experiments.rows import RowFile, file_digest
 from pitfleet.experiments.stats import mean_ci
 from pitfleet.experiments.workers import run_in_processes
-
-# KPIs copied into every row, with the names of `pitfleet simulate --json`
-ROW_KPIS = (
-    "tons_delivered", "ore_tons", "waste_tons", "cycles", "wait_load_min", "wait_dump_min", "wait_congestion_min",
-    "wait_total_min", "wait_min_per_cycle", "truck_utilisation", "truck_availability", "match_factor_observed",
-    "fuel_l", "litres_per_ton", "co2_kg_per_ton", "distance_km", "truck_breakdowns", "shovel_breakdowns",
-    "road_closures", "deadlocks_resolved",
-)
 
 
 @dataclass(frozen=True)
@@ -48,7 +40,10 @@ class EvalTask:
     trucks: int | None
 
 
-_CACHE: dict[tuple, Any] = {}
+EVAL_CACHE_SIZE = 64
+"""mines (with their router and throughput bound) and loaded policies a process keeps between shifts, least
+recently used first out: more than the 36 (difficulty, test set) presets, so a preset grid builds each once"""
+_CACHE: LRUCache[Any] = LRUCache(EVAL_CACHE_SIZE)
 
 
 def _mine_and_bound(spec: str, test_set: int | None, trucks: int | None, hours: float):
@@ -88,9 +83,7 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
                            "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
                            "trucks": result.trucks}
-    for key in ROW_KPIS:
-        value = getattr(result, key)
-        row[key] = None if isinstance(value, float) and not math.isfinite(value) else value
+    row.update(result.row_values())  # the KPIs of ShiftResult.KPIS, with the names of `pitfleet simulate --json`
     util = list(result.shovel_utilisation.values())
     row["shovel_utilisation"] = float(np.mean(util)) if util else None
     row["upper_bound_tons"] = bound

@@ -30,20 +30,23 @@ import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
+from pitfleet._lru import LRUCache
 from pitfleet.errors import ConfigError
 from pitfleet.mine.limits import MAX_TRACE_POINTS, MAX_TRUCKS, RANGES
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
 from pitfleet.mine.trucks import TruckType
-from pitfleet.sim.state import Decision, SimConfig, TruckState
+from pitfleet.sim.state import Decision, EventKind, SimConfig, TruckState
 
-# Event kinds
-_EDGE_EXIT, _SPOT_DONE, _SERVICE_DONE, _WAIT_DONE, _TRUCK_FAIL, _TRUCK_REPAIR = range(6)
-_SHOVEL_FAIL, _SHOVEL_REPAIR, _CLOSURE_START, _CLOSURE_END, _SITE_RETRY, _TRACE = range(6, 12)
+TIMES_CACHE_STATES = 4
+"""closure states for which an engine keeps the all-pairs node travel times of each truck type and load (an
+(nodes, nodes) matrix each): at most ``2 x truck types x TIMES_CACHE_STATES`` matrices, least recently used first
+out; a shift whose closures come and go recomputes an evicted state's matrix (the same numbers)"""
 
 _IDLE_BURN = frozenset({TruckState.IDLE, TruckState.QUEUE_LOAD, TruckState.SPOT, TruckState.LOAD,
                         TruckState.QUEUE_DUMP, TruckState.DUMP, TruckState.QUEUE_FUEL})
@@ -99,16 +102,6 @@ class Truck:
     breakdowns: int = 0
     ran_dry: int = 0
     rng: np.random.Generator | None = None
-    # grid mode only
-    grid_target: tuple[int, int] | None = None
-    """the cell the truck is driving into"""
-    request: tuple[int, int] | None = None
-    """the full cell the truck waits to drive into"""
-    banned: tuple[int, int] | None = None
-    """a cell the truck may not request at its next decision (it backed off from it to break a deadlock)"""
-    needs_fuel: bool = False
-    grid_left: bool = False
-    """its cell was handed on as it set off (a deadlock rotation), so arriving frees nothing"""
 
 
 @dataclass(eq=False)
@@ -153,6 +146,9 @@ class Engine:
         router: a router of this mine to reuse (its route caches survive across shifts).
     """
 
+    truck_class: ClassVar[type[Truck]] = Truck
+    """the record each truck gets (an engine with another decision model may keep more per truck)"""
+
     def __init__(self, mine: Mine, config: SimConfig | None = None, router: Router | None = None) -> None:
         self.mine = mine
         self.config = config or SimConfig()
@@ -171,11 +167,13 @@ class Engine:
         """truck-seconds of finished waits (queues at sites, traffic) so far"""
         self._queued_n = 0
         self._queued_since_sum = 0.0
-        self._heap: list[tuple[float, int, int, int, int]] = []
+        self._heap: list[tuple[float, int, EventKind, int, int]] = []
+        """(time s, sequence number, kind, a, b): simultaneous events pop in the order they were pushed"""
         self._seq = 0
         self._pending: list[Truck] = []
         self._edge_data: dict[tuple[int, bool, int], tuple[list[float], list[float], list[float]]] = {}
-        self._times_cache: dict[tuple[int, bool, frozenset], np.ndarray] = {}
+        self._times_cache: LRUCache[np.ndarray] = LRUCache(2 * len(mine.truck_types) * TIMES_CACHE_STATES)
+        """(truck type, load, closed cells) -> node travel times; bounded, see ``TIMES_CACHE_STATES``"""
 
         self._check_sizes()
         root = np.random.SeedSequence(self.config.seed)
@@ -211,7 +209,7 @@ class Engine:
                 r, c = road_cells[int(spawn_rng.integers(len(road_cells)))]
                 cell = (int(r), int(c))
             low, high = self.config.initial_fuel
-            truck = Truck(
+            truck = self.truck_class(
                 index=i, kind=kind, kind_index=kinds.index(kind), cell=cell,
                 fuel_l=float(spawn_rng.uniform(low, high)) * kind.fuel_tank_l,
                 rng=np.random.default_rng(fail_seqs[i]),
@@ -235,8 +233,8 @@ class Engine:
             for loader in mine.loaders:
                 queue = self.sites[loader.symbol]
                 assert queue.fail_rng is not None
-                self._push(float(queue.fail_rng.exponential(events.shovel_mtbf_h * 3600.0)), _SHOVEL_FAIL,
-                           self.site_order.index(loader.symbol))
+                self._push(float(queue.fail_rng.exponential(events.shovel_mtbf_h * 3600.0)),
+                           EventKind.SHOVEL_FAIL, self.site_order.index(loader.symbol))
         # A closure shuts a segment's interior cells; its end nodes (junctions, sites) stay open.
         self._closure_segments = [seg.index for seg in self.graph.segments if len(seg.cells) > 2]
         self.closure_schedule: list[tuple[float, float, int]] = []
@@ -251,12 +249,12 @@ class Engine:
                 seg = self._closure_segments[int(closure_rng.integers(len(self._closure_segments)))]
                 duration = float(closure_rng.exponential(events.closure_duration_min * 60.0))
                 self.closure_schedule.append((t, t + duration, seg))
-                self._push(t, _CLOSURE_START, seg)
-                self._push(t + duration, _CLOSURE_END, seg)
+                self._push(t, EventKind.CLOSURE_START, seg)
+                self._push(t + duration, EventKind.CLOSURE_END, seg)
         self.trace_times: list[float] = []
         self.trace_rows: list[np.ndarray] = []
         if self.config.trace_interval_s > 0:
-            self._push(0.0, _TRACE, 0)
+            self._push(0.0, EventKind.TRACE, 0)
         self._setup_mode()
         for truck in self.trucks:
             self._need_decision(truck)
@@ -285,7 +283,7 @@ class Engine:
         """Hook for engines with another decision model (grid mode), run before the first decisions."""
 
     # --- scheduling ------------------------------------------------------------------------------------
-    def _push(self, t: float, kind: int, a: int, b: int = 0) -> None:
+    def _push(self, t: float, kind: EventKind, a: int, b: int = 0) -> None:
         self._seq += 1
         heapq.heappush(self._heap, (t, self._seq, kind, a, b))
 
@@ -301,7 +299,7 @@ class Engine:
         assert truck.rng is not None
         truck.fail_epoch += 1
         gap = float(truck.rng.exponential(self.mine.events.truck_mtbf_h * 3600.0))
-        self._push(t + gap, _TRUCK_FAIL, truck.index, truck.fail_epoch)
+        self._push(t + gap, EventKind.TRUCK_FAIL, truck.index, truck.fail_epoch)
 
     # --- state bookkeeping -----------------------------------------------------------------------------
     def _set_state(self, truck: Truck, state: TruckState, t: float) -> None:
@@ -379,7 +377,7 @@ class Engine:
         times = self._times_cache.get(key)
         if times is None:
             times = self.router.travel_times_s(truck.kind, loaded, self._closed_cells)
-            self._times_cache[key] = times
+            self._times_cache.put(key, times)
         return times
 
     def _spawn_starts(self, truck: Truck) -> list[tuple[int, int, float]]:
@@ -453,7 +451,7 @@ class Engine:
                 self._finish()
                 break
             self.now = t
-            if kind != _TRACE:  # sampling the trace is bookkeeping, not an event of the shift
+            if kind != EventKind.TRACE:  # sampling the trace is bookkeeping, not an event of the shift
                 self.events_processed += 1
             self._handle(kind, a, b)
         return [truck.index for truck in self._pending]
@@ -501,7 +499,7 @@ class Engine:
     def _carry_out(self, truck: Truck, decision: Decision) -> None:
         if decision.site is None:
             truck.epoch += 1
-            self._push(self.now + self.config.wait_s, _WAIT_DONE, truck.index, truck.epoch)
+            self._push(self.now + self.config.wait_s, EventKind.WAIT_DONE, truck.index, truck.epoch)
         else:
             self._start_leg(truck, decision.site, decision.route)
 
@@ -613,14 +611,14 @@ class Engine:
         lane.occupants += 1
         lane.direction = direction
         truck.hop_times = cell_times
-        self._push(cell_times[-1], _EDGE_EXIT, truck.index, truck.epoch)
+        self._push(cell_times[-1], EventKind.EDGE_EXIT, truck.index, truck.epoch)
 
     def _drive_free(self, truck: Truck, edge: int, start: int, t: float) -> None:
         cell_times = [t]
         for move in self.edge_data(truck, truck.loaded, edge)[0][start:]:
             cell_times.append(cell_times[-1] + move)
         truck.hop_times = cell_times
-        self._push(cell_times[-1], _EDGE_EXIT, truck.index, truck.epoch)
+        self._push(cell_times[-1], EventKind.EDGE_EXIT, truck.index, truck.epoch)
 
     def _on_edge_exit(self, truck: Truck) -> None:
         edge, start = truck.hops[truck.hop_i]
@@ -701,7 +699,7 @@ class Engine:
                 if allowed > self.now:
                     if not queue.retry_pending:
                         queue.retry_pending = True
-                        self._push(allowed, _SITE_RETRY, self.site_order.index(site.symbol))
+                        self._push(allowed, EventKind.SITE_RETRY, self.site_order.index(site.symbol))
                     return
             truck = queue.queue.popleft()
             truck.queued_at = None
@@ -711,20 +709,20 @@ class Engine:
                 self._set_state(truck, TruckState.SPOT, self.now)
                 duration = self._service_time(queue, site.spot_time_s)
                 queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
-                self._push(self.now + duration, _SPOT_DONE, truck.index, truck.epoch)
+                self._push(self.now + duration, EventKind.SPOT_DONE, truck.index, truck.epoch)
             elif isinstance(site, DumpPoint):
                 self._set_state(truck, TruckState.DUMP, self.now)
                 duration = self._service_time(queue, site.dump_time_s)
                 queue.last_accepted_s = self.now
                 queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
                 truck.free_at = self.now + duration
-                self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)
+                self._push(self.now + duration, EventKind.SERVICE_DONE, truck.index, truck.epoch)
             else:
                 self._set_state(truck, TruckState.REFUEL, self.now)
                 litres = truck.kind.fuel_tank_l - truck.fuel_l
                 duration = site.setup_time_s + litres / site.refuel_rate_lpm * 60.0
                 queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
-                self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)
+                self._push(self.now + duration, EventKind.SERVICE_DONE, truck.index, truck.epoch)
 
     def _on_spot_done(self, truck: Truck) -> None:
         assert truck.destination is not None
@@ -735,7 +733,7 @@ class Engine:
         duration = self._service_time(queue, site.load_time_s(truck.kind.payload_t))
         queue.busy_s += max(0.0, min(duration, self.end_s - self.now))
         truck.free_at = self.now + duration
-        self._push(self.now + duration, _SERVICE_DONE, truck.index, truck.epoch)
+        self._push(self.now + duration, EventKind.SERVICE_DONE, truck.index, truck.epoch)
 
     def _on_service_done(self, truck: Truck) -> None:
         assert truck.destination is not None
@@ -775,7 +773,8 @@ class Engine:
         self._set_state(truck, TruckState.BROKEN, self.now)
         mttr = self.mine.events.truck_mttr_h * 3600.0
         assert truck.rng is not None
-        self._push(self.now + float(truck.rng.exponential(mttr)), _TRUCK_REPAIR, truck.index, truck.epoch)
+        repair = float(truck.rng.exponential(mttr))
+        self._push(self.now + repair, EventKind.TRUCK_REPAIR, truck.index, truck.epoch)
 
     def _on_truck_fail(self, truck: Truck) -> None:
         if truck.state == TruckState.BROKEN:
@@ -808,7 +807,7 @@ class Engine:
         queue.broken_since = self.now
         assert queue.fail_rng is not None
         repair = float(queue.fail_rng.exponential(self.mine.events.shovel_mttr_h * 3600.0))
-        self._push(self.now + repair, _SHOVEL_REPAIR, self.site_order.index(queue.site.symbol))
+        self._push(self.now + repair, EventKind.SHOVEL_REPAIR, self.site_order.index(queue.site.symbol))
         waiting, queue.queue = queue.queue, deque()
         for truck in waiting:
             truck.queued_at = None
@@ -819,7 +818,7 @@ class Engine:
         queue.broken_s += self.now - queue.broken_since
         assert queue.fail_rng is not None
         gap = float(queue.fail_rng.exponential(self.mine.events.shovel_mtbf_h * 3600.0))
-        self._push(self.now + gap, _SHOVEL_FAIL, self.site_order.index(queue.site.symbol))
+        self._push(self.now + gap, EventKind.SHOVEL_FAIL, self.site_order.index(queue.site.symbol))
         self._serve(queue)
 
     def _update_closed_cells(self) -> None:
@@ -849,40 +848,46 @@ class Engine:
         self._update_closed_cells()
 
     # --- dispatch of events ----------------------------------------------------------------------------
-    def _handle(self, kind: int, a: int, b: int) -> None:
-        if kind <= _TRUCK_REPAIR:
-            truck = self.trucks[a]
-            if kind == _TRUCK_FAIL:
-                if b == truck.fail_epoch:
+    def _handle(self, kind: EventKind, a: int, b: int) -> None:
+        """Carry out one event: ``a`` is a truck, site or segment index (by kind), ``b`` the epoch it was set in."""
+        match kind:
+            case EventKind.EDGE_EXIT | EventKind.SPOT_DONE | EventKind.SERVICE_DONE | EventKind.WAIT_DONE \
+                    | EventKind.TRUCK_REPAIR:
+                truck = self.trucks[a]
+                if b != truck.epoch:
+                    return  # a plan that was cancelled
+                match kind:
+                    case EventKind.EDGE_EXIT:
+                        self._on_edge_exit(truck)
+                    case EventKind.SPOT_DONE:
+                        self._on_spot_done(truck)
+                    case EventKind.SERVICE_DONE:
+                        self._on_service_done(truck)
+                    case EventKind.WAIT_DONE:
+                        self._need_decision(truck)
+                    case EventKind.TRUCK_REPAIR:
+                        self._on_truck_repair(truck)
+            case EventKind.TRUCK_FAIL:
+                truck = self.trucks[a]
+                if b == truck.fail_epoch:  # else a failure drawn before the truck's last repair
                     self._on_truck_fail(truck)
-                return
-            if b != truck.epoch:
-                return  # a plan that was cancelled
-            if kind == _EDGE_EXIT:
-                self._on_edge_exit(truck)
-            elif kind == _SPOT_DONE:
-                self._on_spot_done(truck)
-            elif kind == _SERVICE_DONE:
-                self._on_service_done(truck)
-            elif kind == _WAIT_DONE:
-                self._need_decision(truck)
-            else:
-                self._on_truck_repair(truck)
-        elif kind == _SHOVEL_FAIL:
-            self._on_shovel_fail(self.sites[self.site_order[a]])
-        elif kind == _SHOVEL_REPAIR:
-            self._on_shovel_repair(self.sites[self.site_order[a]])
-        elif kind == _CLOSURE_START:
-            self._on_closure_start(a)
-        elif kind == _CLOSURE_END:
-            self._on_closure_end(a)
-        elif kind == _SITE_RETRY:
-            queue = self.sites[self.site_order[a]]
-            queue.retry_pending = False
-            self._serve(queue)
-        else:
-            self._record_trace()
-            self._push(self.now + self.config.trace_interval_s, _TRACE, 0)
+            case EventKind.SHOVEL_FAIL:
+                self._on_shovel_fail(self.sites[self.site_order[a]])
+            case EventKind.SHOVEL_REPAIR:
+                self._on_shovel_repair(self.sites[self.site_order[a]])
+            case EventKind.CLOSURE_START:
+                self._on_closure_start(a)
+            case EventKind.CLOSURE_END:
+                self._on_closure_end(a)
+            case EventKind.SITE_RETRY:
+                queue = self.sites[self.site_order[a]]
+                queue.retry_pending = False
+                self._serve(queue)
+            case EventKind.TRACE:
+                self._record_trace()
+                self._push(self.now + self.config.trace_interval_s, EventKind.TRACE, 0)
+            case _:
+                raise ValueError(f"{type(self).__name__} has no handler for event kind {kind!r}")
 
     # --- positions, trace, end of shift ---------------------------------------------------------------
     def position(self, truck: Truck, t: float | None = None) -> tuple[int, int]:

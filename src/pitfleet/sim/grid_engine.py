@@ -18,31 +18,57 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
+from pitfleet._lru import LRUCache
 from pitfleet.errors import ConfigError
 from pitfleet.mine.grid import DIRECTIONS
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
-from pitfleet.sim.engine import _WAIT_DONE, Engine, Truck
-from pitfleet.sim.state import Decision, TruckState
+from pitfleet.sim.engine import TIMES_CACHE_STATES, Engine, Truck
+from pitfleet.sim.state import Decision, EventKind, TruckState
 
-_GRID_ARRIVE = 100
 _UNLIMITED = 1 << 30
+
+
+@dataclass(eq=False)
+class GridTruck(Truck):
+    """A truck of grid mode: the dispatch-mode record and what moving cell by cell needs."""
+
+    grid_target: tuple[int, int] | None = None
+    """the cell the truck is driving into"""
+    request: tuple[int, int] | None = None
+    """the full cell the truck waits to drive into"""
+    banned: tuple[int, int] | None = None
+    """a cell the truck may not request at its next decision (it backed off from it to break a deadlock)"""
+    needs_fuel: bool = False
+    grid_left: bool = False
+    """its cell was handed on as it set off (a deadlock rotation), so arriving frees nothing"""
 
 
 class GridEngine(Engine):
     """An Engine whose trucks decide cell by cell (``SimConfig(mode="grid")``)."""
 
+    truck_class = GridTruck
+
     def _setup_mode(self) -> None:
+        self.grid_trucks: list[GridTruck] = []
+        """the trucks (the same objects as ``trucks``), typed as grid trucks"""
+        for truck in self.trucks:
+            assert isinstance(truck, GridTruck)
+            self.grid_trucks.append(truck)
         grid = self.mine.grid
         self.occupancy = np.zeros(grid.shape, dtype=np.int64)
         self.capacity = np.where(grid.road, grid.lanes, 0).astype(np.int64)
         for r, c in self.graph.node_cells:
             self.capacity[r, c] = _UNLIMITED
         self._site_at = {site.cell: symbol for symbol, queue in self.sites.items() for site in (queue.site,)}
-        self._waiters: dict[tuple[int, int], deque[Truck]] = {}
-        self._field_cache: dict[tuple, np.ndarray] = {}
+        self._waiters: dict[tuple[int, int], deque[GridTruck]] = {}
+        self._field_cache: LRUCache[np.ndarray] = LRUCache(
+            2 * len(self.mine.truck_types) * len(self.mine.sites) * TIMES_CACHE_STATES)
+        """(truck type, load, site, closed cells) -> cell travel times to the site, for at most
+        ``TIMES_CACHE_STATES`` closure states per truck type, load and site (least recently used first out)"""
         for truck in self.trucks:
             truck.node = -1
             truck.spawn_segment = None
@@ -83,10 +109,10 @@ class GridEngine(Engine):
         if field is None:
             field = self.router.cell_times_to(self.mine.site(symbol).cell, truck.kind, truck.loaded,
                                               self._closed_cells)
-            self._field_cache[key] = field
+            self._field_cache.put(key, field)
         return field
 
-    def _fuel_move(self, truck: Truck) -> tuple[int, int] | None:
+    def _fuel_move(self, truck: GridTruck) -> tuple[int, int] | None:
         best, best_time = None, math.inf
         cells = [cell for cell in self._drivable(truck) if cell != truck.banned]
         for bay in self.mine.fuel_bays:
@@ -109,10 +135,11 @@ class GridEngine(Engine):
 
     def legal_moves(self, truck: Truck) -> list[tuple[int, int]]:
         """Neighbouring cells this truck may drive into now (full ones too: it then waits for them)."""
-        if truck.needs_fuel:
-            move = self._fuel_move(truck)
+        grid_truck = self.grid_trucks[truck.index]
+        if grid_truck.needs_fuel:
+            move = self._fuel_move(grid_truck)
             return [] if move is None else [move]
-        return [cell for cell in self._drivable(truck) if cell != truck.banned]
+        return [cell for cell in self._drivable(truck) if cell != grid_truck.banned]
 
     def legal_sites(self, truck: Truck) -> list[str]:
         """Grid mode has no site decisions."""
@@ -127,7 +154,7 @@ class GridEngine(Engine):
         self._set_state(truck, TruckState.IDLE, self.now)
         truck.destination = None
         # Unlike dispatch mode, a loaded truck refuels too: a grid policy may keep it driving loaded for long.
-        truck.needs_fuel = bool(
+        self.grid_trucks[truck.index].needs_fuel = bool(
             self.mine.fuel_bays
             and truck.fuel_l < truck.kind.refuel_threshold_pct / 100.0 * truck.kind.fuel_tank_l
         )
@@ -151,12 +178,12 @@ class GridEngine(Engine):
     def _carry_out(self, truck: Truck, decision: Decision) -> None:
         if decision.cell is None:
             truck.epoch += 1
-            self._push(self.now + self.config.grid_wait_s, _WAIT_DONE, truck.index, truck.epoch)
+            self._push(self.now + self.config.grid_wait_s, EventKind.WAIT_DONE, truck.index, truck.epoch)
         else:
-            self._request(truck, (int(decision.cell[0]), int(decision.cell[1])))
+            self._request(self.grid_trucks[truck.index], (int(decision.cell[0]), int(decision.cell[1])))
 
     # --- movement --------------------------------------------------------------------------------------
-    def _request(self, truck: Truck, cell: tuple[int, int]) -> None:
+    def _request(self, truck: GridTruck, cell: tuple[int, int]) -> None:
         self._set_state(truck, TruckState.TRAVEL_LOADED if truck.loaded else TruckState.TRAVEL_EMPTY, self.now)
         if self.occupancy[cell] < self.capacity[cell]:
             self._start_move(truck, cell)
@@ -166,13 +193,13 @@ class GridEngine(Engine):
         self._waiters.setdefault(cell, deque()).append(truck)
         self._resolve_deadlock()
 
-    def _start_move(self, truck: Truck, cell: tuple[int, int]) -> None:
+    def _start_move(self, truck: GridTruck, cell: tuple[int, int]) -> None:
         truck.banned = None
         truck.grid_target = cell
         self.occupancy[cell] += 1
-        self._push(self.now + self.move_time_s(truck, cell), _GRID_ARRIVE, truck.index, truck.epoch)
+        self._push(self.now + self.move_time_s(truck, cell), EventKind.GRID_ARRIVE, truck.index, truck.epoch)
 
-    def _on_grid_arrive(self, truck: Truck) -> None:
+    def _on_grid_arrive(self, truck: GridTruck) -> None:
         source, cell = truck.cell, truck.grid_target
         assert cell is not None
         moves = self.router.move_costs(truck.kind, truck.loaded)
@@ -211,7 +238,7 @@ class GridEngine(Engine):
             self._end_lane_wait(truck)
             self._start_move(truck, cell)
 
-    def _cancel_request(self, truck: Truck) -> None:
+    def _cancel_request(self, truck: GridTruck) -> None:
         if truck.request is not None:
             waiting = self._waiters.get(truck.request)
             if waiting and truck in waiting:
@@ -228,11 +255,11 @@ class GridEngine(Engine):
         one leaves it. For two trucks nose to nose that means squeezing past each other, as at a passing bay:
         the last resort that keeps the shift from stalling, counted in ``deadlocks_resolved`` like the rest.
         """
-        waiting = {t.index for t in self.trucks if t.request is not None}
+        waiting = {t.index for t in self.grid_trucks if t.request is not None}
         if not waiting:
             return
         holders: dict[tuple[int, int], list[int]] = {}
-        for t in self.trucks:
+        for t in self.grid_trucks:
             holders.setdefault(t.cell, []).append(t.index)
             if t.grid_target is not None:
                 holders.setdefault(t.grid_target, []).append(-1)  # on its way in: it will arrive
@@ -240,7 +267,7 @@ class GridEngine(Engine):
         while changed and waiting:
             changed = False
             for index in list(waiting):
-                request = self.trucks[index].request
+                request = self.grid_trucks[index].request
                 assert request is not None
                 if any(h not in waiting for h in holders.get(request, [])):
                     waiting.discard(index)  # someone in that cell will move on: the wait will end
@@ -254,10 +281,10 @@ class GridEngine(Engine):
         while index not in seen:
             seen[index] = len(path)
             path.append(index)
-            request = self.trucks[index].request
+            request = self.grid_trucks[index].request
             assert request is not None
             index = min(holders[request])
-        cycle = [self.trucks[i] for i in path[seen[index]:]]
+        cycle = [self.grid_trucks[i] for i in path[seen[index]:]]
         self.deadlocks_resolved += 1
         for truck in sorted(cycle, key=lambda t: t.index):
             free = [cell for cell in self._drivable(truck)
@@ -279,24 +306,25 @@ class GridEngine(Engine):
             self._start_move(truck, cell)
 
     # --- events ----------------------------------------------------------------------------------------
-    def _handle(self, kind: int, a: int, b: int) -> None:
-        if kind == _GRID_ARRIVE:
-            truck = self.trucks[a]
+    def _handle(self, kind: EventKind, a: int, b: int) -> None:
+        if kind == EventKind.GRID_ARRIVE:
+            truck = self.grid_trucks[a]
             if b == truck.epoch:
                 self._on_grid_arrive(truck)
             return
         super()._handle(kind, a, b)
 
     def _on_truck_fail(self, truck: Truck) -> None:
-        if truck.request is not None and truck.state != TruckState.BROKEN:
-            self._cancel_request(truck)
+        grid_truck = self.grid_trucks[truck.index]
+        if grid_truck.request is not None and truck.state != TruckState.BROKEN:
+            self._cancel_request(grid_truck)
             self._break(truck)
             return
         super()._on_truck_fail(truck)
 
     def _on_closure_start(self, seg: int) -> None:
         super()._on_closure_start(seg)
-        for truck in self.trucks:
+        for truck in self.grid_trucks:
             if truck.request is not None and truck.request in self._closed_cells:
                 self._cancel_request(truck)
                 self._need_decision(truck)

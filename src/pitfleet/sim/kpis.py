@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -17,8 +18,76 @@ from pitfleet.sim.state import TruckState
 
 
 @dataclass(frozen=True)
+class KPI:
+    """One number of a shift's result: its key, what it means, its unit and how it is printed.
+
+    Attributes:
+        name: the attribute of :class:`ShiftResult` and the JSON key; ``a.b`` is entry ``b`` of the dict ``a``
+            (``cycle_min.queue``).
+        label: what it measures, in a few words.
+        unit: the unit as the ``simulate`` table prints it (empty for a count).
+        fmt: the format spec of its value (``format(value, fmt)``), e.g. ``",.0f"`` or ``".1%"``.
+        table: printed in the ``pitfleet simulate`` table.
+        row: copied into every ``pitfleet evaluate`` row (under ``name``).
+    """
+
+    name: str
+    label: str
+    unit: str
+    fmt: str
+    table: bool = True
+    row: bool = True
+
+    def value(self, result: ShiftResult) -> Any:
+        """This KPI's value in ``result``."""
+        name, _, part = self.name.partition(".")
+        value = getattr(result, name)
+        return value[part] if part else value
+
+    def text(self, result: ShiftResult) -> str:
+        """This KPI's value in ``result``, formatted (``nan`` where it is undefined, e.g. per cycle of none)."""
+        return format(self.value(result), self.fmt)
+
+
+CYCLE_PARTS = ("queue", "spot", "load", "haul", "dump", "return")
+"""the parts of a haul cycle in :attr:`ShiftResult.cycle_min`, in order"""
+
+
+@dataclass(frozen=True)
 class ShiftResult:
-    """KPIs of one simulated shift. Times in minutes unless the name says otherwise."""
+    """KPIs of one simulated shift. Times in minutes unless the name says otherwise.
+
+    :attr:`KPIS` lists the KPIs that the ``simulate`` table prints and the ``evaluate`` rows carry, in order.
+    """
+
+    KPIS: ClassVar[tuple[KPI, ...]] = (
+        KPI("tons_delivered", "tonnes dumped", "t", ",.0f"),
+        KPI("ore_tons", "ore tonnes dumped", "t", ",.0f"),
+        KPI("waste_tons", "waste tonnes dumped", "t", ",.0f"),
+        KPI("cycles", "completed haul cycles", "loads dumped", ""),
+        KPI("wait_load_min", "queueing at loaders", "truck-min queued at loaders", ",.1f"),
+        KPI("wait_dump_min", "queueing at dumps", "truck-min queued at dumps", ",.1f"),
+        KPI("wait_fuel_min", "queueing at fuel bays", "truck-min queued at fuel bays", ",.1f"),
+        KPI("wait_congestion_min", "delays on roads", "truck-min delayed on roads", ",.1f"),
+        KPI("wait_total_min", "all waiting", "truck-min", ",.1f", table=False),
+        KPI("wait_min_per_cycle", "waiting per cycle", "min", ".2f"),
+        *(KPI(f"cycle_min.{part}", f"{part} time per cycle", "min per cycle", ".2f", row=False)
+          for part in CYCLE_PARTS),
+        KPI("truck_utilisation", "productive share of truck time", "of truck time", ".1%"),
+        KPI("truck_availability", "share of truck time not broken down", "of truck time", ".1%"),
+        KPI("match_factor_static", "match factor from nominal figures", "trucks x load time / (loaders x cycle)",
+            ".2f"),
+        KPI("match_factor_observed", "match factor from the shift", "same, from the shift", ".2f"),
+        KPI("fuel_l", "fuel burnt", "L", ",.0f"),
+        KPI("litres_per_ton", "fuel per tonne", "L/t", ".3f"),
+        KPI("co2_kg_per_ton", "CO2 per tonne", "kg/t", ".3f"),
+        KPI("distance_km", "distance driven by the fleet", "km", ",.1f"),
+        KPI("truck_breakdowns", "truck breakdowns", "", ""),
+        KPI("shovel_breakdowns", "shovel breakdowns", "", ""),
+        KPI("road_closures", "road closures", "", ""),
+        KPI("refuels", "refuels", "", ""),
+        KPI("deadlocks_resolved", "deadlocks broken", "", ""),
+    )
 
     mine: str
     policy: str
@@ -70,6 +139,14 @@ class ShiftResult:
     def to_json(self) -> str:
         """JSON text of every KPI, NaN written as null."""
         return json.dumps(_clean(self.to_dict()), indent=2, sort_keys=False)
+
+    def kpi_rows(self) -> list[tuple[str, str, str]]:
+        """(key, value text, unit) of every KPI the ``simulate`` table prints, in :attr:`KPIS` order."""
+        return [(kpi.name, kpi.text(self), kpi.unit) for kpi in self.KPIS if kpi.table]
+
+    def row_values(self) -> dict[str, Any]:
+        """Key -> value of every KPI an ``evaluate`` row carries, NaN as None (JSON-ready)."""
+        return {kpi.name: _clean(kpi.value(self)) for kpi in self.KPIS if kpi.row}
 
 
 def _clean(value):

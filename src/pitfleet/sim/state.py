@@ -26,6 +26,37 @@ class TruckState(IntEnum):
     BROKEN = 10
 
 
+class EventKind(IntEnum):
+    """What a scheduled event of the shift does when its time comes.
+
+    The values only name the kinds: simultaneous events are handled in the order they were scheduled (the event
+    queue orders by time, then by a sequence number), never by kind.
+    """
+
+    EDGE_EXIT = 0
+    """a truck reaches the end node of the segment it drives on"""
+    SPOT_DONE = 1
+    """a truck has spotted under a loader: loading starts"""
+    SERVICE_DONE = 2
+    """a load, dump or refuel ends"""
+    WAIT_DONE = 3
+    """a truck that chose to wait decides again"""
+    TRUCK_FAIL = 4
+    """a truck breaks down (where it is, or at its next node or service end)"""
+    TRUCK_REPAIR = 5
+    SHOVEL_FAIL = 6
+    SHOVEL_REPAIR = 7
+    CLOSURE_START = 8
+    """a road segment closes"""
+    CLOSURE_END = 9
+    SITE_RETRY = 10
+    """a throughput-limited dump may accept the next load"""
+    TRACE = 11
+    """sample every truck's cell and state (bookkeeping: not counted as an event of the shift)"""
+    GRID_ARRIVE = 12
+    """grid mode: a truck arrives in the cell it drove into"""
+
+
 STATE_NAMES = tuple(state.name.lower() for state in TruckState)
 PRODUCTIVE_STATES = (TruckState.TRAVEL_EMPTY, TruckState.SPOT, TruckState.LOAD, TruckState.TRAVEL_LOADED,
                      TruckState.DUMP)
