@@ -88,6 +88,19 @@ def test_lru_cache_evicts_the_least_recently_used() -> None:
         LRUCache(0)
 
 
+def test_lru_cache_item_access_counts_as_use() -> None:
+    from pitfleet._lru import LRUCache
+
+    cache: LRUCache[int] = LRUCache(2)
+    cache["a"] = 1
+    cache["b"] = 2
+    assert cache["a"] == 1  # "b" is now the least recently used
+    cache["c"] = 3
+    assert "b" not in cache and len(cache) == 2
+    with pytest.raises(KeyError):
+        cache["b"]
+
+
 def test_router_route_cache_is_bounded() -> None:
     from pitfleet.mine import routing
     from pitfleet.mine.presets import preset

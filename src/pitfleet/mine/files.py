@@ -6,6 +6,7 @@ documented in ``docs/mines.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 import math
@@ -48,6 +49,14 @@ TERRAIN_FROM_CHAR = {char: int(terrain) for terrain, char in TERRAIN_CHARS.items
 NO_TERRAIN_CHAR = "-"
 
 _REQUIRED = object()
+
+
+def _default(cls: type, name: str) -> Any:
+    """The default of field ``name`` of the dataclass ``cls``: a mine file leaves out what the model defaults."""
+    for item in dataclasses.fields(cls):
+        if item.name == name and item.default is not dataclasses.MISSING:
+            return item.default
+    raise KeyError(f"{cls.__name__}.{name} has no default")
 TOP_LEVEL_TABLES = ("mine", "map", "loaders", "dumps", "fuel_bays", "depot", "truck_types", "fleet", "events")
 
 
@@ -305,12 +314,12 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         material = t.get("material", str)
         if material not in MATERIALS:
             raise MineError(t.field("material"), f"unknown material {material!r}", "use ore or waste")
-        pass_time = t.number("pass_time_s", None, positive=True)
-        dig_rate = t.number("dig_rate_tph", None, positive=True)
-        bucket = t.number("bucket_t", None, positive=True)
+        pass_time = t.number("pass_time_s", _default(LoadingPoint, "pass_time_s"), positive=True)
+        dig_rate = t.number("dig_rate_tph", _default(LoadingPoint, "dig_rate_tph"), positive=True)
+        bucket = t.number("bucket_t", _default(LoadingPoint, "bucket_t"), positive=True)
         loader_name = t.get("name", str, f"Loader {symbol}")
-        bays = t.integer("bays", 1)
-        spot = t.number("spot_time_s", 30.0, minimum=0.0)
+        bays = t.integer("bays", _default(LoadingPoint, "bays"))
+        spot = t.number("spot_time_s", _default(LoadingPoint, "spot_time_s"), minimum=0.0)
         t.finish()  # a misspelt field (bucket = 40) is reported before the checks that depend on it
         if pass_time is not None and bucket is None:
             raise MineError(t.field("bucket_t"), "is missing", "give tonnes per bucket pass (pass_time_s needs it)")
@@ -336,8 +345,9 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         dumps.append(
             DumpPoint(
                 symbol=symbol, name=t.get("name", str, f"Dump {symbol}"), cell=cell, kind=dump_kind,
-                dump_time_s=t.number("dump_time_s", 60.0, positive=True), bays=t.integer("bays", 1),
-                throughput_tph=t.number("throughput_tph", None, positive=True),
+                dump_time_s=t.number("dump_time_s", _default(DumpPoint, "dump_time_s"), positive=True),
+                bays=t.integer("bays", _default(DumpPoint, "bays")),
+                throughput_tph=t.number("throughput_tph", _default(DumpPoint, "throughput_tph"), positive=True),
             )
         )
         t.finish()
@@ -348,8 +358,9 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         fuel_bays.append(
             FuelBay(
                 symbol=symbol, name=t.get("name", str, f"Fuel bay {symbol}"), cell=cell,
-                bays=t.integer("bays", 1), refuel_rate_lpm=t.number("refuel_rate_lpm", 500.0, positive=True),
-                setup_time_s=t.number("setup_time_s", 120.0, minimum=0.0),
+                bays=t.integer("bays", _default(FuelBay, "bays")),
+                refuel_rate_lpm=t.number("refuel_rate_lpm", _default(FuelBay, "refuel_rate_lpm"), positive=True),
+                setup_time_s=t.number("setup_time_s", _default(FuelBay, "setup_time_s"), minimum=0.0),
             )
         )
         t.finish()
@@ -376,11 +387,12 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         raise MineError("truck_types", f"has {len(type_tables)} tables, more than the limit of {MAX_TRUCK_TYPES}",
                         "keep the truck types the fleet uses")
     for t in type_tables:
-        efficiency = t.number("efficiency", 0.85, positive=True, ranged=False)
+        efficiency = t.number("efficiency", _default(TruckType, "efficiency"), positive=True, ranged=False)
         if efficiency > 1.0:
             raise MineError(t.field("efficiency"), f"must be at most 1, got {efficiency:g}", "use e.g. 0.85")
         t.check_range("efficiency", efficiency)
-        threshold = t.number("refuel_threshold_pct", 20.0, minimum=0.0, ranged=False)
+        threshold = t.number("refuel_threshold_pct", _default(TruckType, "refuel_threshold_pct"), minimum=0.0,
+                             ranged=False)
         if threshold >= 100.0:
             raise MineError(t.field("refuel_threshold_pct"), f"must be below 100, got {threshold:g}")
         t.check_range("refuel_threshold_pct", threshold)
@@ -392,8 +404,8 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
                 max_grade_pct=t.number("max_grade_pct", positive=True),
                 fuel_tank_l=t.number("fuel_tank_l", positive=True),
                 idle_burn_lph=t.number("idle_burn_lph", minimum=0.0), efficiency=efficiency,
-                retarder_kw=t.number("retarder_kw", 0.0, minimum=0.0),
-                bsfc_g_per_kwh=t.number("bsfc_g_per_kwh", 210.0, positive=True),
+                retarder_kw=t.number("retarder_kw", _default(TruckType, "retarder_kw"), minimum=0.0),
+                bsfc_g_per_kwh=t.number("bsfc_g_per_kwh", _default(TruckType, "bsfc_g_per_kwh"), positive=True),
                 refuel_threshold_pct=threshold,
             )
         )
@@ -418,9 +430,8 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
     events = Events()
     if "events" in root.data:
         t = _Table(root.get("events", dict), "events")
-        events = Events(
-            **{key: t.number(key, getattr(events, key), minimum=0.0) for key in Events.__dataclass_fields__}
-        )
+        events = Events(**{item.name: t.number(item.name, _default(Events, item.name), minimum=0.0)
+                           for item in dataclasses.fields(Events)})
         t.finish()
     root.finish()
     return Mine(
