@@ -4,24 +4,15 @@ from __future__ import annotations
 
 import json
 import statistics
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from pitfleet._io import git_revision
+
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def git_revision() -> str:
-    """Short git revision of the checkout, with ``+dirty`` if it has uncommitted changes."""
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return rev + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+__all__ = ["ROOT", "emit", "git_revision", "median_time"]
 
 
 def median_time(fn: Callable[[], object], repeat: int) -> tuple[float, object]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import subprocess
 import tempfile
 from pathlib import Path
 from types import TracebackType
@@ -157,3 +158,25 @@ def _read_pid(fd: int) -> int | None:
     except OSError:
         return None
     return int(text) if text.isdigit() else None
+
+
+def git_revision(where: str | os.PathLike[str] | None = None) -> str:
+    """The short git revision of the checkout that holds ``where``, with ``+dirty`` if tracked files changed.
+
+    Args:
+        where: a folder inside the checkout (default: this package's folder, i.e. the checkout pitfleet runs from).
+
+    Returns:
+        e.g. ``abc1234`` or ``abc1234+dirty``; ``unknown`` outside a git checkout or without git.
+    """
+    folder = Path(where) if where is not None else Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=folder, capture_output=True, text=True,
+                             check=True, timeout=5).stdout.strip()
+        if not rev:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=folder,
+                               capture_output=True, text=True, check=True, timeout=5).stdout.strip()
+        return rev + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

@@ -49,13 +49,13 @@ def canonical_name(name: str) -> str:
     return _ALIASES.get(name, name)
 
 
-def make_dispatcher(name: str) -> Dispatcher:
-    """A new dispatcher by name or alias.
+def make_dispatcher(name: str, setting: str = "policy") -> Dispatcher:
+    """A new dispatcher by name or alias; an unknown name is an error of ``setting`` (e.g. ``teacher``).
 
     Raises:
         ConfigError: the name is unknown (the message lists the known ones).
     """
     key = _ALIASES.get(name, name)
     if key not in _REGISTRY:
-        raise ConfigError(f"--policy: unknown dispatcher {name!r}; choose one of {', '.join(dispatcher_names())}")
+        raise ConfigError(f"{setting}: unknown dispatcher {name!r}; choose one of {', '.join(dispatcher_names())}")
     return _REGISTRY[key]()

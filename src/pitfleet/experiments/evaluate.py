@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from pitfleet.errors import PitfleetError
+from pitfleet.experiments.policies import is_checkpoint, resolve_policy
 from pitfleet.experiments.rows import RowFile, file_digest
 from pitfleet.experiments.stats import mean_ci
 from pitfleet.experiments.workers import run_in_processes
@@ -69,22 +70,15 @@ def _mine_and_bound(spec: str, test_set: int | None, trucks: int | None, hours: 
 
 def run_task(task: EvalTask) -> dict[str, Any]:
     """Run one shift; the result row (JSON-ready)."""
-    from pitfleet.dispatch import make_dispatcher
-    from pitfleet.sim import SimConfig, simulate
-
     mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
-    if task.policy.lower().endswith(".pt"):
-        # A trained policy runs through the env, on the same seed (same world) as the dispatchers.
+    if is_checkpoint(task.policy):
         cache_key = ("policy", task.policy)
         if cache_key not in _CACHE:
-            from pitfleet.learn import LearnedPolicy
-
-            _CACHE[cache_key] = LearnedPolicy.load(task.policy)
+            _CACHE[cache_key] = resolve_policy(task.policy)
         policy = _CACHE[cache_key]
-        suggester = make_dispatcher(policy.suggest) if policy.suggest else None
-        result = policy.run_episode(policy.make_env(mine, task.hours, suggester), task.seed)
     else:
-        result = simulate(mine, make_dispatcher(task.policy), SimConfig(hours=task.hours, seed=task.seed), router)
+        policy = resolve_policy(task.policy)
+    result = policy.run(mine, task.hours, task.seed, router)
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
                            "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
                            "trucks": result.trucks}

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pitfleet.errors import ConfigError
+from pitfleet.mine.presets import EVAL_TEST_SETS, N_TEST_SETS
 
 if TYPE_CHECKING:
     from pitfleet.env.config import EnvConfig
@@ -200,7 +201,7 @@ class LearnConfig:
     gmm_samples: int = 20_000
     eval_every: int = 25_000
     eval_seeds: tuple[int, ...] = (0, 1)
-    eval_test_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
+    eval_test_sets: tuple[int, ...] = EVAL_TEST_SETS
     eval_hours: float = 8.0
     device: str = "cpu"
     threads: int = 1
@@ -266,8 +267,9 @@ class LearnConfig:
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
             ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),
              f"a non-empty list of at most 1,000 seeds in 0..{MAX_SEED}"),
-            ("eval_test_sets", len(self.eval_test_sets) <= 12 and all(1 <= t <= 12 for t in self.eval_test_sets),
-             "at most 12 test sets in 1..12"),
+            ("eval_test_sets", len(self.eval_test_sets) <= N_TEST_SETS
+             and all(1 <= t <= N_TEST_SETS for t in self.eval_test_sets),
+             f"at most {N_TEST_SETS} test sets in 1..{N_TEST_SETS}"),
             ("hypernet_embed", 1 <= self.hypernet_embed <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
             ("sensing_radius_cells", self.sensing_radius_cells > 0, "positive (inf for full observation)"),
             ("time_unit_s", math.isfinite(self.time_unit_s), "finite"),
@@ -360,13 +362,13 @@ def load_config(path: str | Path, base: LearnConfig | None = None, saved: bool =
     try:
         values = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"--config: {path} does not exist; give the path of a TOML file") from None
+        raise ConfigError(f"config: {path} does not exist; give the path of a TOML file") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"--config: {path} is not UTF-8 text; save it as UTF-8 TOML") from None
+        raise ConfigError(f"config: {path} is not UTF-8 text; save it as UTF-8 TOML") from None
     except IsADirectoryError:
-        raise ConfigError(f"--config: {path} is a folder; give a TOML file") from None
+        raise ConfigError(f"config: {path} is a folder; give a TOML file") from None
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"--config: {path} is not valid TOML ({err}); fix the file") from None
+        raise ConfigError(f"config: {path} is not valid TOML ({err}); fix the file") from None
     if saved:
         values = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in values}, **values}
     return config_from_dict(values, base, source=str(path))

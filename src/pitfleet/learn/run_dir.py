@@ -96,9 +96,9 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
     """
     path = Path(run_dir)
     if path.exists() and not path.is_dir():
-        raise ConfigError(f"--run-dir: {path} is a file; give a folder for the run")
+        raise ConfigError(f"run_dir: {path} is a file; give a folder for the run")
     if resume and not path.is_dir():
-        raise ConfigError(f"--run-dir: {path} has no checkpoints/last.pt to resume; drop --resume")
+        raise ConfigError(f"run_dir: {path} has no checkpoints/last.pt to resume; drop `resume`")
     created = not path.exists()
     path.mkdir(parents=True, exist_ok=True)
     lock = _io.ExclusiveLock(path / LOCK_NAME, f"run folder {path}")
@@ -111,16 +111,16 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
         folder = RunFolder(path, lock, created, removed)
         if resume:
             if not folder.last.is_file():
-                raise ConfigError(f"--run-dir: {path} has no checkpoints/last.pt to resume; drop --resume")
+                raise ConfigError(f"run_dir: {path} has no checkpoints/last.pt to resume; drop `resume`")
         elif holds_run(path):
             foreign = sorted(p.name for p in path.iterdir() if p.name not in (*RUN_FILES, LOCK_NAME))
             if foreign:
                 # Never delete what a run did not write: --force replaces runs, not arbitrary folders.
-                raise ConfigError(f"--run-dir: {path} holds files that are not a pitfleet run "
+                raise ConfigError(f"run_dir: {path} holds files that are not a pitfleet run "
                                   f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); give an empty "
                                   "or new folder")
             if not force:
-                raise ConfigError(f"--run-dir: {path} already holds a run; use --resume to continue it or --force "
+                raise ConfigError(f"run_dir: {path} already holds a run; use `resume` to continue it or `force` "
                                   "to replace it")
             for name in RUN_FILES:
                 target = path / name
@@ -162,7 +162,7 @@ def kept_metrics(path: Path, step: int) -> tuple[str, float | None]:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise ConfigError(f"--resume: {path} is not UTF-8 text; restore the run's metrics.csv or delete it "
+        raise ConfigError(f"resume: {path} is not UTF-8 text; restore the run's metrics.csv or delete it "
                           "(its rows are lost, the checkpoint is not)") from None
     lines = text.splitlines(keepends=True)
     if lines and not lines[-1].endswith("\n"):
@@ -170,7 +170,7 @@ def kept_metrics(path: Path, step: int) -> tuple[str, float | None]:
     if not lines:
         return metrics_header(), None
     if lines[0].rstrip("\r\n") != ",".join(METRICS):
-        raise ConfigError(f"--resume: {path} line 1 is not the metrics header; restore the run's metrics.csv or "
+        raise ConfigError(f"resume: {path} line 1 is not the metrics header; restore the run's metrics.csv or "
                           "delete it (its rows are lost, the checkpoint is not)")
     out = io.StringIO()
     out.write(metrics_header())
@@ -178,7 +178,7 @@ def kept_metrics(path: Path, step: int) -> tuple[str, float | None]:
     for number, line in enumerate(lines[1:], start=2):
         row = _parse_row(line, METRICS)
         if row is None or int(row["step"]) <= previous:
-            raise ConfigError(f"--resume: {path} line {number} is damaged ({line.strip()[:40]!r}); delete that line "
+            raise ConfigError(f"resume: {path} line {number} is damaged ({line.strip()[:40]!r}); delete that line "
                               "(or the file) and resume again")
         previous = int(row["step"])
         if previous <= step:

@@ -114,7 +114,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     for mine in {**mines, **eval_mines}.values():
         if len(mine.fleet_types()) != n_agents:
             raise ConfigError(f"mine: {mine.name} has {len(mine.fleet_types())} trucks, the others {n_agents}; "
-                              "use --trucks to give every mine one fleet size")
+                              "use `trucks` to give every mine one fleet size")
 
     if cfg.suggest and make_suggester is None:
         raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
@@ -170,18 +170,18 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
         saved = data.get("spaces", {})
         for field_name in ("n_agents", "obs_size", "state_size", "n_actions", "sites"):
             if saved.get(field_name) != spaces[field_name]:
-                raise CheckpointError(f"--resume: {last_path} was trained with {field_name} "
+                raise CheckpointError(f"resume: {last_path} was trained with {field_name} "
                                       f"{saved.get(field_name)!r}, this mine gives {spaces[field_name]!r}; resume "
-                                      "with the same --mine and --trucks")
+                                      "with the same `mine` and `trucks`")
         if list(data.get("mine", {}).get("train_sets", [])) != list(train_sets):
-            raise CheckpointError(f"--resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
-                                  "resume with the same --test-set")
+            raise CheckpointError(f"resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
+                                  "resume with the same `test_set`")
         old_cfg = saved_config(data.get("config", {}), source=str(last_path)).to_dict()
         # What may change on resume: how long to go on and where to run; everything else shapes the run.
         free = {"steps", "max_minutes", "device", "threads"}
         changed = sorted(k for k, v in cfg.to_dict().items() if k not in free and old_cfg.get(k) != v)
         if changed:
-            raise CheckpointError(f"--resume: {', '.join(changed)} differ from the run's config.toml "
+            raise CheckpointError(f"resume: {', '.join(changed)} differ from the run's config.toml "
                                   f"({changed[0]} was {old_cfg.get(changed[0])!r}); resume with the run's settings "
                                   "(only steps, max_minutes, device and threads may change)")
         learner.load_state_dict(data["learner"])
@@ -206,7 +206,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     bc_losses: list[float] = []
     if cfg.bc_episodes and not resume:
         if teacher is None:
-            raise ConfigError("bc_episodes: a warm start needs a teacher; pass --teacher NAME (e.g. lp_dispatch)")
+            raise ConfigError("bc_episodes: a warm start needs a teacher; pass `teacher` NAME (e.g. lp_dispatch)")
         from pitfleet.learn.imitation import clone, teacher_episodes
 
         bc_sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.bc_episodes)]

@@ -348,7 +348,8 @@ def preset(difficulty: str, test_set: int = 1) -> Mine:
     if difficulty not in SPECS:
         raise MineError("mine", f"unknown preset {difficulty!r}", f"use one of {', '.join(DIFFICULTIES)}")
     if isinstance(test_set, bool) or not isinstance(test_set, int) or not 1 <= test_set <= N_TEST_SETS:
-        raise MineError("test_set", f"must be 1..{N_TEST_SETS}, got {test_set!r}", "pick a test set from 1 to 12")
+        raise MineError("test_set", f"must be 1..{N_TEST_SETS}, got {test_set!r}",
+                        f"pick a test set from 1 to {N_TEST_SETS}")
     last_error: MineError | None = None
     for attempt in range(_MAX_ATTEMPTS):
         try:

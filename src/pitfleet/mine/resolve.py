@@ -22,7 +22,7 @@ def resolve_mine(spec: str, test_set: int | None = None) -> Mine:
     path = Path(spec)
     if path.is_file():
         if test_set is not None:
-            raise MineError("--test-set", f"applies to presets only, but {spec} is a mine file", "drop --test-set")
+            raise MineError("test_set", f"applies to presets only, but {spec} is a mine file", "drop `test_set`")
         return load_mine(path)
     raise MineError(
         "mine", f"{spec!r} is neither a preset nor a mine file", f"use {', '.join(DIFFICULTIES)} or a .toml path"

@@ -38,7 +38,7 @@ def simulate(mine: Mine, dispatcher, config: SimConfig | None = None, router: Ro
     modes = getattr(dispatcher, "modes", ("dispatch",))
     if config.mode not in modes:
         name = getattr(dispatcher, "name", type(dispatcher).__name__)
-        raise ConfigError(f"--policy: {name} decides in {' and '.join(modes)} mode only, not {config.mode} mode; "
+        raise ConfigError(f"policy: {name} decides in {' and '.join(modes)} mode only, not {config.mode} mode; "
                           "use greedy or random in grid mode")
     engine = make_engine(mine, config, router)
     view = SimView(engine)

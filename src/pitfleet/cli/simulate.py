@@ -1,0 +1,110 @@
+"""``pitfleet simulate``: one shift of a mine under a dispatcher; its KPIs, and on request JSON, PNG, trace, map."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from pitfleet.cli import tables
+from pitfleet.cli.args import (
+    HOURS_HELP,
+    MINE_HELP,
+    TEST_SET_HELP,
+    hours,
+    output_path,
+    positive_int,
+    seed,
+    test_set,
+    trace_interval,
+)
+from pitfleet.console import printable, safe
+from pitfleet.errors import PitfleetError
+from pitfleet.mine.limits import MAX_TRUCKS
+
+
+def add_commands(commands: Any) -> None:
+    """Add ``simulate`` to the top-level subparsers."""
+    from pitfleet.dispatch import dispatcher_names
+
+    sim = commands.add_parser("simulate", help="simulate a shift and print its KPIs")
+    sim.add_argument("--mine", required=True, help=MINE_HELP)
+    sim.add_argument("--test-set", type=test_set, default=None, help=TEST_SET_HELP)
+    sim.add_argument("--policy", default="greedy", help=f"dispatcher: {', '.join(dispatcher_names())} "
+                     "(default greedy; nearest is an alias)")
+    sim.add_argument("--hours", type=hours, default=8.0, help=HOURS_HELP)
+    sim.add_argument("--trucks", type=positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
+                     help="rescale the fleet to N trucks keeping its mix of types")
+    sim.add_argument("--seed", type=seed, default=0, help="seed of every random source (default 0)")
+    sim.add_argument("--spawn", choices=("random", "depot"), default="random",
+                     help="trucks start on random road cells (default) or at the depot")
+    sim.add_argument("--mode", choices=("dispatch", "grid"), default="dispatch",
+                     help="trucks pick a site and route when free (default) or their next cell at every cell")
+    sim.add_argument("--json", default=None, help="write the KPIs to this JSON file")
+    sim.add_argument("--render", default=None, help="draw the end of the shift to this PNG")
+    sim.add_argument("--ascii", action="store_true", help="print the end of the shift as an ASCII map")
+    sim.add_argument("--trace", default=None, help="record every truck's cell and state to this .npz")
+    sim.add_argument("--trace-interval", type=trace_interval, default=60.0,
+                     help="seconds between trace samples, 1 to 3600 (default 60)")
+    sim.set_defaults(handler=cmd_simulate)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from pitfleet._io import atomic_write_text
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.mine import resolve_mine
+    from pitfleet.sim import SimConfig, simulate
+    from pitfleet.sim.render import ASCII_LEGEND, render_shift_png, save_trace, shift_ascii
+
+    render = output_path(args.render, ".png", "--render") if args.render else None
+    json_path = output_path(args.json, ".json", "--json") if args.json else None
+    trace = output_path(args.trace, ".npz", "--trace") if args.trace else None
+    mine = resolve_mine(args.mine, args.test_set)
+    if args.trucks is not None:
+        mine = mine.with_fleet_size(args.trucks)
+    if args.spawn == "depot" and mine.depot is None:
+        raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
+    dispatcher = make_dispatcher(args.policy)
+    interval = args.trace_interval if trace else 0.0
+    config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
+    engines: list = []
+    result = simulate(mine, dispatcher, config, engine_out=engines)
+    engine = engines[0]
+    # the outputs first: a shift that ran is never lost to a failure while printing
+    wrote = []
+    if json_path:
+        atomic_write_text(json_path, result.to_json() + "\n")
+        wrote.append(json_path)
+    if render:
+        render_shift_png(engine, render)
+        wrote.append(render)
+    if trace:
+        save_trace(engine, trace)
+        wrote.append(trace)
+
+    console = tables.console()
+    table = Table(title=f"{safe(mine.name)}: {result.trucks} trucks, {result.hours:g} h, policy "
+                        f"{safe(result.policy)}, seed {result.seed}" + (", grid mode" if args.mode == "grid" else ""))
+    table.add_column("KPI (json key)")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for key, value, unit in tables.kpi_rows(result):
+        table.add_row(key, value, unit)
+    console.print(table)
+    sites = Table(title="Sites")
+    for column in ("site", "arrivals", "loads", "dumps", "shovel utilisation", "shovel idle min"):
+        sites.add_column(column, justify="right")
+    for symbol, arrivals in result.arrivals_by_site.items():
+        util = result.shovel_utilisation.get(symbol)
+        idle = result.shovel_idle_min.get(symbol)
+        sites.add_row(safe(symbol), str(arrivals), str(result.loads_by_site.get(symbol, "")),
+                      str(result.dumps_by_site.get(symbol, "")), "" if util is None else f"{util:.1%}",
+                      "" if idle is None else f"{idle:.0f}")
+    console.print(sites)
+    if args.ascii:
+        print(shift_ascii(engine))
+        print(ASCII_LEGEND)
+    for path in wrote:
+        print(f"wrote {printable(path)}")
+    return 0
