@@ -9,7 +9,7 @@ import pytest
 
 from pitfleet.mine import load_mine
 
-from .test_cli import PNG_SIGNATURE, run_main
+from .cli.test_cli import PNG_SIGNATURE, run_main
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
 

@@ -16,7 +16,7 @@ from rich.progress import Progress
 from pitfleet.errors import ConfigError
 from pitfleet.progress import INTERVAL_ENV, PlainProgress, duration, progress_bar, progress_interval
 
-from .test_train_cli import TINY_TOML
+from .cli.test_train_cli import TINY_TOML
 
 LINE = re.compile(r"^evaluate: (\d+)/(\d+) shifts, \S+ elapsed, ETA \S+$")
 

@@ -134,10 +134,6 @@ def assert_one_line_error(err: MineError, field: str, phrase: str) -> None:
     assert isinstance(err, PitfleetError)
 
 
-def bug(reason: str):
-    return pytest.mark.xfail(reason=f"BUG: {reason}", strict=True)
-
-
 def test_tiny_mine_is_valid():
     mine = loads_mine(TINY)
     assert mine.name == "tiny"

@@ -17,7 +17,7 @@ from pitfleet.mine import dumps_mine, preset
 from .test_cli import assert_one_line_error, broken_mine_text, run_main
 from .test_simulate_cli import _without_depot
 
-CORPUS = Path(__file__).resolve().parent / "corpus" / "cli_cases.toml"
+CORPUS = Path(__file__).resolve().parents[1] / "corpus" / "cli_cases.toml"
 CASES = tomllib.loads(CORPUS.read_text(encoding="utf-8"))["case"]
 
 

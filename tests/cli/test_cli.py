@@ -18,10 +18,6 @@ from pitfleet.mine import Terrain, ascii_map, dumps_mine, load_mine, preset
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def bug(reason: str):
-    return pytest.mark.xfail(reason=f"BUG: {reason}", strict=True)
-
-
 def run_main(argv: Sequence[str], capsys) -> tuple[int, str, str]:
     """Call ``main`` in-process; argparse errors leave through SystemExit, so catch that too."""
     try:
@@ -353,7 +349,7 @@ SHOWN_TRUCK = "class [/b]\\x1b[1m90t"
 
 def hostile_mine_text() -> str:
     """The small-quarry example with a hostile mine name, site name and truck type name."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     text = (root / "examples" / "small-quarry.toml").read_text(encoding="utf-8")
     for old, new in (('name = "Small quarry"', f'name = "{EVIL_MINE}"'),
                      ('name = "Face shovel A"', f'name = "{EVIL_SITE}"'),

@@ -66,7 +66,7 @@ def test_simulate_grid_mode_and_fleet_rescale(tmp_path, capsys, monkeypatch):
 
 def test_simulate_mine_file_and_depot_spawn(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     code, out, err = run_main(["simulate", "--mine", str(root / "examples" / "small-quarry.toml"), "--hours", "1",
                                "--spawn", "depot", "--policy", "random"], capsys)
     assert code == 0, err

@@ -73,7 +73,7 @@ def test_evaluate_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, ar
 def test_evaluate_a_mine_file_and_every_dispatcher_in_simulate(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("COLUMNS", "220")
-    quarry = str(Path(__file__).resolve().parents[1] / "examples" / "small-quarry.toml")
+    quarry = str(Path(__file__).resolve().parents[2] / "examples" / "small-quarry.toml")
     code, out, err = run_main(["evaluate", "--policy", "random,lp_dispatch", "--mine", quarry, "--seeds", "0-2",
                                "--hours", "1", "--workers", "1", "--baseline", "random", "--json", "q.jsonl"], capsys)
     assert code == 0, err
@@ -90,7 +90,7 @@ def test_evaluate_a_mine_file_and_every_dispatcher_in_simulate(tmp_path, capsys,
 
 def test_test_sets_are_refused_when_every_mine_is_a_file(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    quarry = str(Path(__file__).resolve().parents[1] / "examples" / "small-quarry.toml")
+    quarry = str(Path(__file__).resolve().parents[2] / "examples" / "small-quarry.toml")
     code, _, err = run_main(["evaluate", "--policy", "greedy", "--mine", quarry, "--test-sets", "1-3"], capsys)
     assert code == 2
     assert_one_line_error(err, "--test-sets", "presets only")

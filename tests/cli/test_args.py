@@ -1,0 +1,96 @@
+"""The CLI's shared pieces: settings named as flags in one place, one family of validators, one console width."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from pitfleet.cli import args, tables
+from pitfleet.cli.main import error_line
+from pitfleet.errors import ConfigError, MineError, PitfleetError
+from pitfleet.mine.presets import N_TEST_SETS
+
+CLI_DIR = Path(args.__file__).resolve().parent
+
+
+@pytest.mark.parametrize(("library", "printed"), [
+    ("policy: unknown dispatcher 'x'; choose one of greedy", "--policy: unknown dispatcher 'x'; choose one of greedy"),
+    ("run_dir: runs/a already holds a run; use `resume` to continue it or `force` to replace it",
+     "--run-dir: runs/a already holds a run; use --resume to continue it or --force to replace it"),
+    ("resume: a.pt was trained with n_agents 3; resume with the same `mine` and `trucks`",
+     "--resume: a.pt was trained with n_agents 3; resume with the same --mine and --trucks"),
+    ("test_set: applies to presets only, but a.toml is a mine file; drop `test_set`",
+     "--test-set: applies to presets only, but a.toml is a mine file; drop --test-set"),
+    ("config: a.toml does not exist; give the path of a TOML file",
+     "--config: a.toml does not exist; give the path of a TOML file"),
+    # a field that is not a flag keeps its name: a mine file's fields, a config's fields
+    ("mine: 'x.toml' is neither a preset nor a mine file", "mine: 'x.toml' is neither a preset nor a mine file"),
+    ("lr: must be positive", "lr: must be positive"),
+    ("trucks: the fleet has 9000 trucks", "trucks: the fleet has 9000 trucks"),
+])
+def test_settings_print_as_their_flags(library: str, printed: str):
+    assert args.as_flags(library) == printed
+    assert error_line(PitfleetError(library)) == f"pitfleet: error: {printed}"
+
+
+def test_library_errors_name_settings_not_flags(tmp_path):
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.learn import load_config
+    from pitfleet.learn.run_dir import open_run
+    from pitfleet.mine import dumps_mine, preset, resolve_mine
+
+    with pytest.raises(ConfigError, match=r"^policy: unknown dispatcher 'nope'"):
+        make_dispatcher("nope")
+    with pytest.raises(ConfigError, match=r"^teacher: unknown dispatcher 'nope'"):
+        make_dispatcher("nope", "teacher")
+    with pytest.raises(ConfigError, match=r"^config: .* does not exist"):
+        load_config(tmp_path / "missing.toml")
+    file = tmp_path / "m.toml"
+    file.write_text(dumps_mine(preset("simple", 1)), encoding="utf-8")
+    with pytest.raises(MineError) as info:
+        resolve_mine(str(file), 3)
+    assert info.value.field == "test_set" and "--" not in str(info.value), str(info.value)
+    with pytest.raises(ConfigError, match=r"^run_dir: .* to resume; drop `resume`$"), \
+            open_run(tmp_path / "none", resume=True, force=False):
+        pass
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "metrics.csv").write_text("step\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"^run_dir: .* use `resume` to continue it or `force`"), \
+            open_run(tmp_path / "taken", resume=False, force=False):
+        pass
+
+
+def test_one_family_of_whole_number_validators():
+    test_set, seed, trucks = args.test_set, args.seed, args.positive_int("--trucks", maximum=2000)
+    assert test_set("12") == N_TEST_SETS and seed("0") == 0 and trucks("2000") == 2000
+    for parse, text, message in ((test_set, "13", "--test-set must be 1..12, got 13"),
+                                 (test_set, "0", "--test-set must be 1..12, got 0"),
+                                 (test_set, "x", "--test-set must be an integer 1..12, got 'x'"),
+                                 (seed, "-3", "--seed must be 0 or more, got -3"),
+                                 (seed, "x", "--seed must be a whole number, got 'x'"),
+                                 (trucks, "0", "--trucks must be at least 1, got 0"),
+                                 (trucks, "2001", "--trucks must be at most 2000, got 2001")):
+        with pytest.raises(argparse.ArgumentTypeError) as info:
+            parse(text)
+        assert str(info.value) == message
+
+
+def test_one_console_width_for_piped_output(monkeypatch):
+    monkeypatch.delenv("COLUMNS", raising=False)
+    assert tables.console().width == tables.PIPED_WIDTH
+    monkeypatch.setenv("COLUMNS", "97")
+    assert tables.console().width == 97
+
+
+def test_commands_are_thin_modules_with_one_console_rule():
+    modules = sorted(CLI_DIR.glob("*.py"))
+    assert {p.name for p in modules} >= {"__init__.py", "__main__.py", "main.py", "args.py", "tables.py", "mine.py",
+                                         "simulate.py", "evaluate.py", "train.py", "gmm.py", "checkpoint.py"}
+    for path in modules:
+        text = path.read_text(encoding="utf-8")
+        assert len(text.splitlines()) <= 350, f"{path.name} has {len(text.splitlines())} lines"
+        if path.name != "tables.py":
+            assert "Console(" not in text, f"{path.name} builds its own console; use tables.console()"
+        assert ".replace(\"--" not in text, f"{path.name} rewrites a library message; name the setting instead"
