@@ -1,4 +1,4 @@
-"""Turn `pitfleet evaluate --json` rows into the markdown tables of docs/baselines.md.
+"""Turn `pitfleet evaluate --json` rows into the markdown tables of docs/results/baselines.md.
 
     python scripts/baselines_md.py rows.jsonl > tables.md
 """

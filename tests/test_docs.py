@@ -90,3 +90,21 @@ def test_the_guide_lists_every_learner_setting_with_its_default():
         assert row, f"{field.name} is not in the settings table"
         if field.name != "gmm_features":
             assert row.group(1).strip() == f"`{_toml(getattr(default, field.name))}`", field.name
+
+
+def test_every_docs_path_in_the_code_exists():
+    cited = re.compile(r"docs/[\w/]+\.md(?:#[\w-]+)?")
+    files = [*(ROOT / "src").rglob("*.py"), *(ROOT / "benchmarks").glob("*.py"), *(ROOT / "scripts").glob("*.py"),
+             *(ROOT / "tests").rglob("*.py")]
+    found = 0
+    for file in files:
+        if file.name == "test_docs.py":
+            continue
+        for ref in cited.findall(file.read_text(encoding="utf-8")):
+            if file.name == "files.py" and ref == "docs/mines.md":
+                continue  # the header of written mine files: changing it changes every pinned preset digest
+            found += 1
+            path, _, anchor = ref.partition("#")
+            assert (ROOT / path).is_file(), f"{file.name}: {ref}"
+            assert not anchor or anchor in anchors(ROOT / path), f"{file.name}: {ref}"
+    assert found >= 10

@@ -1,7 +1,7 @@
 """Learning sanity: on the two-shovel coordination toy every learner must beat ``random`` by a margin.
 
 Slow (a short training run per learner); the margin and step count come from ``scripts/coordination.py``
-runs recorded in docs/learning.md.
+runs recorded in docs/results/learning.md.
 """
 
 from pathlib import Path

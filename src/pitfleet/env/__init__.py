@@ -2,7 +2,7 @@
 
 ``MineDispatchEnv`` is the PyMARL-style core; ``parallel_env`` wraps it as a PettingZoo ``ParallelEnv``;
 ``pitfleet/MineDispatch-v0`` is a Gymnasium registration for external MARL code; ``pymarl.PyMARLEnv`` is a
-PyMARL ``MultiAgentEnv`` (see docs/env.md).
+PyMARL ``MultiAgentEnv`` (see docs/guide/env.md).
 Nothing here imports torch.
 """
 

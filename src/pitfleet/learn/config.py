@@ -56,35 +56,35 @@ class LearnConfig:
         seed: seed of every random source of the run.
         hours: shift length of a training episode (an 8-hour shift at 10 trucks is a few MB in replay; train
             on shorter shifts).
-        decision_window_s: the env's decision window (see docs/env.md).
+        decision_window_s: the env's decision window (see docs/guide/env.md; chosen by measurement:
+            docs/results/benchmarks.md#decision-window).
         episode_limit: step cap of a training episode; 0 = twice the longest of a few random shifts.
         n_envs: environments run side by side in one process, their agent forward pass batched.
         buffer_mb: replay capacity in megabytes (whole episodes, padded).
         batch_size: episodes (or windows of them) per update.
-        window: train on windows of this many steps drawn from stored episodes (0: whole episodes). A 2-hour
-            episode at 10 trucks is about 380 steps, so whole episodes make each update several times dearer
-            and leave few updates per env step; windows give many more updates in the same wall time.
+        window: train on windows of this many steps drawn from stored episodes (0: whole episodes); windows
+            give more updates per env step than whole episodes (chosen by measurement:
+            docs/results/learning.md#windows-instead-of-whole-episodes).
         burn_in: steps before a window run through the GRU, outside the loss, to warm its state up.
         updates_per_round: gradient updates after each round of ``n_envs`` episodes.
         lr: Adam learning rate.
         grad_clip: gradient-norm clip.
         gamma: discount per decision step (``discount = "step"``), or per ``time_unit_s`` of simulated time.
-        discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP). Time
-            is the default: with per-step discounting a ton delivered later costs nothing extra (steps are
-            other trucks' decisions), and QMIX learned to take slow routes to dodge queue penalties.
-        sensing_radius_cells: the env's sensing radius (inf: every truck sees every site's queue, as a fleet
-            management system does). Inf by default: with the env's 20 cells, a truck at moderate's crusher
-            cannot see the waste shovel or dumps across the pit, and an unseen site reads as an empty one
-            (QMIX's evaluation at 25k steps on moderate: 38.0 kt at 20 cells, 48.9 kt at inf).
-        wait_action: the env's ``wait_action``: whether a free truck may choose NOOP (hold a minute). Off: a
-            learned policy once held free trucks for 327 of 379 decisions of a 2-hour shift.
+        discount: ``step`` (gamma per step) or ``time`` (gamma ** (elapsed s / time_unit_s): semi-MDP, so a
+            ton delivered later is worth less however many decisions other trucks make meanwhile; chosen by
+            measurement: docs/results/learning.md#discounting-by-simulated-time).
+        sensing_radius_cells: the env's sensing radius during training (inf: every truck sees every site's
+            queue, as a fleet management system does; chosen by measurement:
+            docs/results/learning.md#full-observation).
+        wait_action: the env's ``wait_action`` during training: whether a free truck may choose NOOP (hold a
+            minute) (chosen by measurement: docs/results/learning.md#free-trucks-may-not-hold).
         reward_per_ton, penalty_per_wait_min, penalty_per_litre: the env's reward weights during training
-            (see docs/env.md). A truck-minute spent queueing or held in traffic costs 0.05 (about the tons a
-            truck hauls in a minute, 0.01 per ton): the tons a wait delays alone arrive many steps later,
-            amid every other truck's deliveries, and 10-truck QMIX did not learn to avoid queues from them
-            (docs/learning.md).
+            (see docs/guide/env.md): reward per ton delivered, cost per truck-minute spent queueing or held in
+            traffic, cost per litre of fuel (the waiting cost was chosen by measurement:
+            docs/results/learning.md#a-cost-for-waiting).
         time_unit_s: the time unit of the semi-MDP discount.
-        td_lambda: 0 for one-step targets, else TD(lambda) returns.
+        td_lambda: 0 for one-step targets, else TD(lambda) returns (chosen by measurement:
+            docs/results/learning.md#td-lambda-and-frequent-target-copies).
         double_q: double-Q targets (online argmax, target evaluation, both masked).
         target_update: ``hard`` (copy every ``target_interval`` updates) or ``soft`` (Polyak with ``tau``).
         target_interval: updates between hard target copies.
@@ -92,7 +92,8 @@ class LearnConfig:
         eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps.
         hidden: agent network width (Linear -> ReLU -> GRUCell -> Linear).
         site_head: add to the linear Q head a term per dispatch action computed from that action's site
-            features by one MLP shared by all sites (``networks.SiteHead``); off: the linear head alone.
+            features by one MLP shared by all sites (``networks.SiteHead``); off: the linear head alone
+            (chosen by measurement: docs/results/learning.md#the-site-head).
         site_head_width: hidden width of that MLP.
         mixer_embed: QMIX mixing width.
         mixer_attention: QMIX and GMM-QMIX: multi-head self-attention over the trucks' agent-network outputs
@@ -100,7 +101,8 @@ class LearnConfig:
             and mixing). Training only: acting runs the agent network alone.
         attention_heads, attention_dim: heads and width of that attention (``attention_dim`` must divide by
             the heads).
-        hypernet_layers: 1 or 2 layers in the hypernetworks.
+        hypernet_layers: 1 or 2 layers in the hypernetworks (chosen by measurement:
+            docs/results/learning.md#one-layer-hypernetworks).
         hypernet_embed: hidden width of 2-layer hypernetworks.
         agent_id: append a one-hot agent id to the input (off: one network serves any fleet size).
         last_action: append the truck's previous action (one-hot) to the input.
@@ -116,7 +118,8 @@ class LearnConfig:
             suggestions drift when the policy deviates; trucks deciding ahead (the decision window) get no
             suggestion.
         bc_lr: learning rate of the warm start.
-        gmm_k: mixture components (latent operational modes) of ``qmix_gmm``.
+        gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
+            sweep: docs/results/gmm_qmix.md#component-count).
         gmm_covariance: ``full``, ``diag``, ``tied`` or ``spherical``.
         gmm_reg: added to each covariance's diagonal (keeps near-constant features invertible).
         gmm_max_iter: EM iterations per fit.

@@ -1,7 +1,7 @@
 """Mine files: TOML with the map as ASCII art and optional terrain and elevation layers.
 
 ``load_mine`` reads and validates; ``save_mine`` writes atomically; the two round-trip exactly. The format is
-documented in ``docs/mines.md``.
+documented in ``docs/guide/mines.md``.
 """
 
 from __future__ import annotations

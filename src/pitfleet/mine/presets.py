@@ -8,7 +8,7 @@ the changelog, because it invalidates earlier results.
 
 Difficulty grows by terrain restrictions (more mud, less prepared road), slope restrictions (steeper pit walls
 than the largest trucks may drive), truck speed differences (mixed classes, wider parameter spread), obstacles,
-single-lane stretches, breakdowns and road closures; ``docs/mines.md`` tabulates the parameters.
+single-lane stretches, breakdowns and road closures; ``docs/guide/mines.md`` tabulates the parameters.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ _MAX_ATTEMPTS = 64
 
 @dataclass(frozen=True)
 class PresetSpec:
-    """Parameters of one difficulty level (documented in docs/mines.md)."""
+    """Parameters of one difficulty level (documented in docs/guide/mines.md)."""
 
     lattice: tuple[int, int]
     """waypoints of the road lattice, (rows, cols)"""

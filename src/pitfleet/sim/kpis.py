@@ -1,6 +1,6 @@
 """Key performance indicators of a shift, as a typed result that serialises to JSON.
 
-Key names are documented in docs/simulation.md; they are stable (reports and result files use them).
+Key names are documented in docs/guide/simulation.md; they are stable (reports and result files use them).
 """
 
 from __future__ import annotations
