@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+from matplotlib.image import imread
 
 from pitfleet.mine import load_mine
 
@@ -44,6 +46,11 @@ def test_example_renders(example, capsys, tmp_path):
     code, _, err = run_main(["mine", "render", str(example), "-o", "map.png"], capsys)
     assert (code, err) == (0, "")
     assert (tmp_path / "map.png").read_bytes()[:8] == PNG_SIGNATURE
+    image = imread(tmp_path / "map.png")
+    mine = load_mine(example)
+    rows, cols = mine.grid.shape
+    assert image.shape[0] >= rows and image.shape[1] >= cols  # at least a pixel per cell
+    assert len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) >= 4  # terrain, roads, sites: not blank
 
 
 def test_example_simulates(example, capsys, tmp_path):

@@ -15,12 +15,13 @@ from pitfleet.learn import (
     Learner,
     QMixer,
     config_from_dict,
+    load_config,
     masked_argmax,
     select_actions,
     td_lambda_targets,
     train,
 )
-from pitfleet.learn.checkpoint import CheckpointError
+from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
 from pitfleet.mine import preset
 
 TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_round=2, hidden=16, mixer_embed=8,
@@ -131,6 +132,10 @@ def test_tiny_training_run_writes_logs_and_checkpoints(tmp_path, simple_mines, a
     run = tmp_path / algo
     assert (run / "config.toml").is_file() and (run / "checkpoints" / "last.pt").is_file()
     assert (run / "checkpoints" / "best.pt").is_file()
+    assert load_config(run / "config.toml") == cfg  # the run folder's config is the run's, every field
+    last = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert last["config"] == cfg.to_dict() and last["steps"] == result.steps and "buffer" in last
+    assert "buffer" not in load_checkpoint(run / "checkpoints" / "best.pt")  # networks only
     lines = (run / "metrics.csv").read_text().splitlines()
     assert lines[0].startswith("step,") and len(lines) > 2
     policy = LearnedPolicy.load(run / "checkpoints" / "best.pt")

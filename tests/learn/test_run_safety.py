@@ -19,7 +19,7 @@ from pitfleet._io import OutputLockedError
 from pitfleet.errors import ConfigError
 from pitfleet.learn import LearnConfig, LearnedPolicy, train
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, upgrade_checkpoint
-from pitfleet.learn.config import config_from_dict
+from pitfleet.learn.config import config_from_dict, load_config
 from pitfleet.learn.memory import check_training_memory, estimate_training_memory
 from pitfleet.learn.run_dir import kept_metrics, metrics_header, open_run
 from pitfleet.mine import preset
@@ -73,6 +73,8 @@ def test_force_on_a_live_run_is_refused_naming_its_pid_and_deletes_nothing(tmp_p
                     open_run(run, resume=resume, force=force):
                 pass
         assert (run / "config.toml").is_file() and (run / "checkpoints" / "last.pt").is_file()
+        assert (run / "config.toml").read_text() == "seed = 0\n"  # untouched, not rewritten
+        assert (run / "checkpoints" / "last.pt").read_bytes() == b"x"
     finally:
         holder.kill()
         holder.wait()
@@ -93,6 +95,7 @@ def test_a_training_run_holds_its_folder_for_the_whole_run(tmp_path, mines):
     train(replace(TINY, steps=20, eval_every=10**6), mines[0], tmp_path / "r", **{**quiet(mines[1]), "log": log})
     assert seen and all(f"in use by pid {os.getpid()}" in s for s in seen)
     assert (tmp_path / "r" / "config.toml").is_file()  # the second writer deleted nothing
+    assert load_config(tmp_path / "r" / "config.toml") == replace(TINY, steps=20, eval_every=10**6)
     train(replace(TINY, steps=20, eval_every=10**6), mines[0], tmp_path / "r", **quiet(mines[1], force=True))
 
 
