@@ -34,14 +34,11 @@ def main() -> None:
     policies = {}
     for name, algo, site_head in NETWORKS:
         cfg = LearnConfig(algo=algo, site_head=site_head)
-        learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
-                          env.obs_feature_names(), env.sites, env.config.k_routes)
+        learner = Learner(cfg, env.spec, torch.device("cpu"))
         if algo == "qmix_gmm":
             fit_on_env(learner, env, cfg)
         checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
-                      "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
-                                 "sites": env.sites, "obs_features": env.obs_feature_names(),
-                                 "k_routes": env.config.k_routes}}
+                      "spec": env.spec.to_dict()}
         policies[name] = LearnedPolicy(checkpoint, name)
     obs, masks = env.get_obs_array(), env.get_avail_actions()
     times: dict[str, list[float]] = {name: [] for name in policies}

@@ -55,14 +55,11 @@ def main() -> None:
         for trucks in (5, 10, 20, 50, 100):
             env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(trucks), EnvConfig(hours=1.0))
             cfg = LearnConfig(algo=algo)
-            learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
-                              env.obs_feature_names(), env.sites, env.config.k_routes)
+            learner = Learner(cfg, env.spec, torch.device("cpu"))
             if cfg.algo == "qmix_gmm":
                 fit_on_env(learner, env, cfg)
             checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
-                          "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
-                                     "sites": env.sites, "obs_features": env.obs_feature_names(),
-                                     "k_routes": env.config.k_routes}}
+                          "spec": env.spec.to_dict()}
             policy = LearnedPolicy(checkpoint, f"{algo}-benchmark")
             obs, masks = env.get_obs_array(), env.get_avail_actions()
             policy.reset(trucks)

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 
 from _common import emit, git_revision
-from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.env import EnvConfig, EnvSpec, MineDispatchEnv
 from pitfleet.learn import Episode, EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.runner import Runner
 from pitfleet.mine import preset
@@ -61,8 +62,7 @@ def rollout_case(trucks: int, revision: str) -> None:
                                           router))
 
     probe = MineDispatchEnv(mine, EnvConfig(hours=cfg.hours), router)
-    learner = Learner(cfg, probe.n_agents, probe.obs_size, probe.state_size, probe.n_actions, torch.device("cpu"),
-                      probe.obs_feature_names(), probe.sites, probe.config.k_routes)
+    learner = Learner(cfg, probe.spec, torch.device("cpu"))
     runner = Runner(cfg, learner.agent, make, torch.device("cpu"))
     rng = np.random.default_rng(0)
     runner.run(list(range(cfg.n_envs)), [None] * cfg.n_envs, 1.0, rng)  # warm routes and caches
@@ -110,19 +110,21 @@ def update_case(repeat: int, revision: str) -> None:
     for i, site in enumerate(sites):
         for j, f in enumerate(("travel_time", "seen", "queue", "inbound", "busy", "wait")):
             names[6 * i + j] = f"{f}_{site}"
+    sizes = EnvSpec(n_agents=n, obs_size=obs, state_size=state, n_actions=actions, sites=())
+    named = replace(sizes, sites=tuple(sites), obs_features=tuple(names), k_routes=3)
     for _ in range(repeat):
         torch.manual_seed(0)
-        learner = Learner(LearnConfig(), n, obs, state, actions, torch.device("cpu"), names, sites, 3)
+        learner = Learner(LearnConfig(), named, torch.device("cpu"))
         t = time.perf_counter()
         learner.update(batch)
         defaults.append(time.perf_counter() - t)
         torch.manual_seed(0)
-        learner = Learner(cfg, n, obs, state, actions, torch.device("cpu"))
+        learner = Learner(cfg, sizes, torch.device("cpu"))
         t = time.perf_counter()
         learner.update(batch)
         ours.append(time.perf_counter() - t)
         torch.manual_seed(0)
-        learner = Learner(cfg, n, obs, state, actions, torch.device("cpu"))
+        learner = Learner(cfg, sizes, torch.device("cpu"))
         t = time.perf_counter()
         reference_update(learner, batch)
         ref.append(time.perf_counter() - t)

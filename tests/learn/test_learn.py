@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from pitfleet.env import EnvSpec
 from pitfleet.errors import ConfigError
 from pitfleet.learn import (
     Episode,
@@ -23,6 +24,8 @@ from pitfleet.learn import (
 from pitfleet.learn.checkpoint import CheckpointError
 from pitfleet.mine import preset
 
+SIZES_3456 = EnvSpec(n_agents=3, obs_size=4, state_size=5, n_actions=6, sites=())
+"""3 trucks, observations of 4, a state of 5, 6 actions (the fake episodes' sizes)"""
 TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_round=2, hidden=16, mixer_embed=8,
                    hypernet_embed=16, eval_every=200, eval_seeds=(0,), eval_hours=0.3, eps_anneal_steps=300,
                    buffer_mb=8, target_interval=2)
@@ -31,8 +34,9 @@ TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_rou
 @pytest.mark.parametrize(("layers", "heads"), [(1, 0), (2, 0), (1, 2)])
 def test_qmix_is_monotone_in_every_agent_q(layers, heads):
     torch.manual_seed(0)
-    mixer = QMixer(n_agents=5, state_size=7, embed=8, hypernet_layers=layers, hypernet_embed=16,
-                   attention_heads=heads, agent_embed=6, attention_dim=8)
+    mixer = QMixer(EnvSpec(n_agents=5, obs_size=1, state_size=7, n_actions=1, sites=()),
+                   LearnConfig(mixer_embed=8, hypernet_layers=layers, hypernet_embed=16, mixer_attention=heads > 0,
+                               attention_heads=max(heads, 1), hidden=6, attention_dim=8))
     for _ in range(20):
         qs = (torch.randn(64, 5) * 10).requires_grad_(True)
         states = torch.randn(64, 7) * 3
@@ -100,7 +104,7 @@ def test_padding_never_enters_the_loss():
     cfg = replace(TINY, hidden=8)
     for algo in ("qmix", "vdn", "dqn"):
         torch.manual_seed(0)
-        learner = Learner(replace(cfg, algo=algo), 3, 4, 5, 6, torch.device("cpu"))
+        learner = Learner(replace(cfg, algo=algo), SIZES_3456, torch.device("cpu"))
         buffer = EpisodeBuffer(1, 10, 3, 4, 5, 6, np.random.default_rng(0))
         buffer.insert(fake_episode(4, seed=1))
         buffer.insert(fake_episode(9, seed=2))
@@ -286,7 +290,7 @@ def test_windows_cover_episode_steps_and_keep_burn_in_out_of_the_loss():
         first = t0 - steps[0]
         want_last = e.actions[first - 1] if first > 0 else np.full(3, -1)
         assert np.array_equal(batch["last0"][b], want_last)
-    learner = Learner(replace(TINY, algo="qmix"), 3, 4, 5, 6, torch.device("cpu"))
+    learner = Learner(replace(TINY, algo="qmix"), SIZES_3456, torch.device("cpu"))
     loss, _ = learner.loss(batch)
     garbage = {k: v.copy() for k, v in batch.items()}
     garbage["rewards"][batch["filled"] == 0] = 1e6  # burn-in and after-window rewards never enter the loss
@@ -299,10 +303,10 @@ def test_site_head_scores_every_site_with_the_same_weights():
 
     env = MineDispatchEnv(preset("simple", 2))
     names, sites = env.obs_feature_names(), env.sites
-    agent = make_agent(LearnConfig(), env.obs_size, env.n_actions, env.n_agents, names, sites)
+    agent = make_agent(LearnConfig(), env.spec)
     head = agent.site_head
     assert head is not None and head.index.shape == (env.n_actions - 1, 6)
-    plain = make_agent(LearnConfig(site_head=False), env.obs_size, env.n_actions, env.n_agents, names, sites)
+    plain = make_agent(LearnConfig(site_head=False), env.spec)
     assert plain.site_head is None
     obs = torch.as_tensor(env.get_obs_array())
     h = torch.randn(obs.shape[0], LearnConfig().hidden)
@@ -335,6 +339,46 @@ def test_checkpoints_from_before_the_site_head_still_load(tmp_path, simple_mines
     assert policy.cfg.site_head is False and policy.agent.site_head is None
 
 
+def test_checkpoints_with_the_old_spaces_dict_still_load_and_resume(tmp_path, simple_mines):
+    """Before EnvSpec, train wrote the env's shape as a ``spaces`` dict: such checkpoints load and resume."""
+    from pitfleet.learn.checkpoint import load_checkpoint, save_checkpoint
+
+    mines, evals = simple_mines
+    cfg = replace(TINY, steps=120, eval_every=1, eval_hours=0.1)
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    full = train(cfg, mines, tmp_path / "a", **quiet)
+    train(cfg, mines, tmp_path / "r", stop_after_rounds=1, **quiet)
+    checkpoints = tmp_path / "r" / "checkpoints"
+    for name in ("best.pt", "last.pt"):
+        data = load_checkpoint(checkpoints / name)
+        spec = data.pop("spec")
+        data["spaces"] = {"n_agents": spec["n_agents"], "obs_size": spec["obs_size"],
+                          "state_size": spec["state_size"], "n_actions": spec["n_actions"],
+                          "sites": list(spec["sites"]), "obs_features": list(spec["obs_features"]),
+                          "k_routes": spec["k_routes"]}
+        save_checkpoint(data, checkpoints / name)
+    assert "spec" not in load_checkpoint(checkpoints / "last.pt")
+    policy = LearnedPolicy.load(checkpoints / "best.pt")
+    env = policy.make_env(preset("simple", 9), hours=0.3)
+    assert policy.spec == env.spec and policy.agent.site_head is not None
+    bigger = {1: preset("simple", 1).with_fleet_size(9)}
+    with pytest.raises(CheckpointError, match="was trained with n_agents 6, this mine gives 9"):
+        train(cfg, bigger, tmp_path / "r", resume=True, **{**quiet, "eval_mines": bigger})
+    resumed = train(cfg, mines, tmp_path / "r", resume=True, **quiet)
+    assert resumed.losses == full.losses and resumed.steps == full.steps
+    assert "spaces" not in load_checkpoint(checkpoints / "last.pt")  # written anew with its spec
+
+
+def test_a_checkpoint_without_an_env_spec_is_incomplete():
+    from pitfleet.learn.checkpoint import checkpoint_spec
+
+    with pytest.raises(CheckpointError, match=r"old\.pt is incomplete \(KeyError: 'spec'\)"):
+        checkpoint_spec({"config": {}}, "old.pt")
+    with pytest.raises(CheckpointError, match=r"incomplete .*sites must be a list of names"):
+        LearnedPolicy({"config": {}, "spaces": {"n_agents": 1, "obs_size": 1, "state_size": 1, "n_actions": 1,
+                                                "sites": "ABC"}}, "old.pt")
+
+
 def test_site_head_acting_path_equals_the_training_path():
     from pitfleet.learn.networks import SiteHead
 
@@ -365,8 +409,7 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
 
     env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=0.5))
     cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3)
-    learner = Learner(cfg, env.n_agents, env.obs_size, env.state_size, env.n_actions, torch.device("cpu"),
-                      env.obs_feature_names(), env.sites, env.config.k_routes)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
     if algo == "qmix_gmm":  # a real fit, so the posterior is not the unfitted constant 1/K
         from pitfleet.learn.gmm import GMMSettings, fit_gmm
 
@@ -375,9 +418,7 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
         sample = rng.normal(size=(300, len(encoder.features)))
         encoder.load_params(fit_gmm(sample, GMMSettings(k=cfg.gmm_k)))
     checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
-                  "spaces": {"obs_size": env.obs_size, "n_actions": env.n_actions, "n_agents": env.n_agents,
-                             "sites": env.sites, "obs_features": env.obs_feature_names(),
-                             "k_routes": env.config.k_routes}}
+                  "spec": env.spec.to_dict()}
     policy = LearnedPolicy(checkpoint, "test")
     reference = copy.deepcopy(learner.agent).eval()
     env.reset(1)

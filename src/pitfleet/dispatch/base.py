@@ -1,32 +1,14 @@
-"""The dispatcher protocol and the registry that makes dispatchers selectable by name."""
+"""The registry that makes dispatchers selectable by name, and the dispatcher protocol (defined in
+``pitfleet.sim.dispatcher``, re-exported here)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Protocol, runtime_checkable
-
-import numpy as np
 
 from pitfleet.errors import ConfigError
-from pitfleet.sim.state import Decision
-from pitfleet.sim.view import SimView
+from pitfleet.sim.dispatcher import Dispatcher
 
-
-@runtime_checkable
-class Dispatcher(Protocol):
-    """Anything that decides where free trucks go.
-
-    ``reset`` is called once per shift with the shift's policy generator (so a seeded shift is reproducible);
-    ``decide`` gets the read-only view and the indices of the trucks that must decide now, and returns a
-    Decision for each of them.
-    """
-
-    name: str
-
-    def reset(self, rng: np.random.Generator) -> None: ...
-
-    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]: ...
-
+__all__ = ["Dispatcher", "canonical_name", "dispatcher_names", "make_dispatcher", "register"]
 
 _REGISTRY: dict[str, Callable[[], Dispatcher]] = {}
 _ALIASES: dict[str, str] = {}

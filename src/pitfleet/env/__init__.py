@@ -1,6 +1,7 @@
 """The multi-agent interface over the simulator: per-truck observations, global state, masks, team reward.
 
-``MineDispatchEnv`` is the PyMARL-style core; ``parallel_env`` wraps it as a PettingZoo ``ParallelEnv``;
+``MineDispatchEnv`` is the PyMARL-style core (its shape is one ``EnvSpec``, ``env.spec``);
+``parallel_env`` wraps it as a PettingZoo ``ParallelEnv``;
 ``pitfleet/MineDispatch-v0`` is a Gymnasium registration for external MARL code; ``pymarl.PyMARLEnv`` is a
 PyMARL ``MultiAgentEnv`` (see docs/env.md).
 Nothing here imports torch.
@@ -13,11 +14,13 @@ from pitfleet.env.gym_env import ENV_ID, MineDispatchGymEnv, register
 from pitfleet.env.observe import Observer, target_sites
 from pitfleet.env.parallel import MineParallelEnv, parallel_env
 from pitfleet.env.pymarl import PyMARLEnv
+from pitfleet.env.spec import EnvSpec
 
 register()
 
 __all__ = [
-    "AUTO", "ENV_ID", "ENV_PRESETS", "GRID_ACTIONS", "NOOP", "DispatcherPolicy", "EnvConfig", "MineDispatchEnv",
+    "AUTO", "ENV_ID", "ENV_PRESETS", "GRID_ACTIONS", "NOOP", "DispatcherPolicy", "EnvConfig", "EnvSpec",
+    "MineDispatchEnv",
     "MineDispatchGymEnv", "MineParallelEnv", "Observer", "PyMARLEnv", "parallel_env", "register", "step_bound",
     "target_sites",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pitfleet.env.core import NOOP, MineDispatchEnv
+from pitfleet.sim.dispatcher import Dispatcher
 from pitfleet.sim.view import SimView
 
 
@@ -15,24 +16,22 @@ class DispatcherPolicy:
     are free, from what it sees then. Call ``reset(env)`` after every ``env.reset``.
 
     Args:
-        dispatcher: any object with the dispatcher protocol.
+        dispatcher: any object with the ``Dispatcher`` protocol.
     """
 
-    def __init__(self, dispatcher) -> None:
+    def __init__(self, dispatcher: Dispatcher) -> None:
         self.dispatcher = dispatcher
         self.name = getattr(dispatcher, "name", type(dispatcher).__name__)
         self._view: SimView | None = None
 
     def reset(self, env: MineDispatchEnv) -> None:
         """Start an episode: the dispatcher gets the shift's policy generator, as in ``simulate``."""
-        engine = env._engine()
-        self._view = SimView(engine)
-        self.dispatcher.reset(np.random.default_rng(engine.policy_seed))
+        self._view = env.view
+        self.dispatcher.reset(np.random.default_rng(env.policy_seed))
 
     def actions(self, env: MineDispatchEnv) -> np.ndarray:
         """One action per truck for the env's current step."""
-        engine = env._engine()
-        if self._view is None or self._view._engine is not engine:
+        if self._view is None or self._view is not env.view:
             raise ValueError("DispatcherPolicy.reset(env) was not called after env.reset()")
         out = np.full(env.n_agents, NOOP, dtype=np.int64)
         deciding = env.deciding

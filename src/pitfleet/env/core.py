@@ -20,10 +20,12 @@ import numpy as np
 
 from pitfleet.env.config import AUTO, EnvConfig
 from pitfleet.env.observe import Observer
+from pitfleet.env.spec import EnvSpec
 from pitfleet.errors import ConfigError
 from pitfleet.mine.grid import DIRECTIONS
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
+from pitfleet.sim.dispatcher import Dispatcher
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
@@ -57,7 +59,7 @@ class MineDispatchEnv:
     """
 
     def __init__(self, mine: Mine | Sequence[Mine], config: EnvConfig | None = None, router: Router | None = None,
-                 suggest: Any = None) -> None:
+                 suggest: Dispatcher | None = None) -> None:
         self.mines: list[Mine] = [mine] if isinstance(mine, Mine) else list(mine)
         if not self.mines:
             raise ConfigError("mine: give at least one mine")
@@ -93,11 +95,16 @@ class MineDispatchEnv:
         self._last = (0.0, 0.0, 0.0)
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._suggested = np.zeros(self.n_agents, dtype=np.int64)
-        self._suggest_view: SimView | None = None
+        self._view: SimView | None = None
         self.reset(0)
         assert self.observer is not None
         self.obs_size: int = self.observer.obs_size + (self.n_actions - 1 if suggest is not None else 0)
         self.state_size: int = self.observer.state_size
+        self.spec: EnvSpec = EnvSpec(n_agents=self.n_agents, obs_size=self.obs_size, state_size=self.state_size,
+                                     n_actions=self.n_actions, sites=tuple(self.sites),
+                                     obs_features=tuple(self.obs_feature_names()),
+                                     k_routes=self.config.k_routes if self.config.mode == "dispatch" else 0)
+        """the env's shape (sizes, sites, feature names): what a learner, its mixer and a checkpoint need"""
 
     # --- episode ---------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
@@ -128,8 +135,8 @@ class MineDispatchEnv:
             observer.engine = self.engine
         self.observer = observer
         self._mask_cache = self._mask_caches.setdefault(self.mine_index, {})
+        self._view = SimView(self.engine)
         if self.suggest is not None:
-            self._suggest_view = SimView(self.engine)
             self.suggest.reset(np.random.default_rng(self.engine.policy_seed))
         self.steps = 0
         self.invalid_actions = 0
@@ -309,6 +316,20 @@ class MineDispatchEnv:
         return shift_result(self._engine(), policy)
 
     @property
+    def view(self) -> SimView:
+        """The read-only view of the shift being played (a new one at every ``reset``): what a dispatcher
+        deciding for this env's trucks reads."""
+        self._engine()
+        assert self._view is not None
+        return self._view
+
+    @property
+    def policy_seed(self) -> np.random.SeedSequence:
+        """The seed a dispatcher acting in this shift is reset with (``reset(np.random.default_rng(seed))``), as
+        ``simulate`` does."""
+        return self._engine().policy_seed
+
+    @property
     def shift_seed(self) -> int:
         """The seed of the shift being played (given to ``reset`` or drawn from the env's generator)."""
         return self._seed
@@ -342,7 +363,7 @@ class MineDispatchEnv:
         # In dispatch mode a mask depends only on where the truck stands, its type, load and the closures.
         key = None
         if not isinstance(engine, GridEngine) and truck.node >= 0:
-            key = (truck.node, truck.kind_index, truck.loaded, truck.material, engine._closed_cells)
+            key = (truck.node, truck.kind_index, truck.loaded, truck.material, self.view.closed_cells)
             cached = self._mask_cache.get(key)
             if cached is not None:
                 return cached
@@ -395,9 +416,9 @@ class MineDispatchEnv:
         """The guiding dispatcher's choice for every deciding truck (NOOP for the others, and for a choice
         the mask forbids)."""
         self._suggested[:] = NOOP
-        if not self._deciding or self._suggest_view is None:
+        if not self._deciding or self.suggest is None:
             return
-        for i, decision in self.suggest.decide(self._suggest_view, self._deciding).items():
+        for i, decision in self.suggest.decide(self.view, self._deciding).items():
             try:
                 a = self.encode(i, decision)
             except ValueError:  # a site the action space does not name (a fuel bay)

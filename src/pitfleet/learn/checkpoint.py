@@ -6,12 +6,16 @@ weights_only=True)``, which refuses any other Python object instead of building 
 Checkpoints written before this (``pitfleet-checkpoint-1``) held numpy arrays; they are refused with the
 command that converts one the user trusts (``pitfleet checkpoint upgrade``, the only place that loads a file
 with ``weights_only=False``).
+
+The env a checkpoint was trained on is its ``spec`` (``EnvSpec.to_dict()``); checkpoints written before held the
+same values as a ``spaces`` dict, which ``checkpoint_spec`` reads too.
 """
 
 from __future__ import annotations
 
 import io
 import pickle
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +23,7 @@ import numpy as np
 import torch
 
 from pitfleet import _io
+from pitfleet.env.spec import EnvSpec
 from pitfleet.errors import PitfleetError
 
 FORMAT = "pitfleet-checkpoint-2"
@@ -52,6 +57,22 @@ def to_plain(value: Any) -> Any:
     if isinstance(value, torch.dtype | torch.device | torch.Size):
         return value
     raise TypeError(f"checkpoint: cannot store a {type(value).__name__}; use tensors and plain values")
+
+
+def checkpoint_spec(data: Mapping[str, Any], source: str = "checkpoint") -> EnvSpec:
+    """The env spec a loaded checkpoint was trained on: its ``spec``, or the ``spaces`` dict of earlier ones.
+
+    Raises:
+        CheckpointError: it records neither, or one with missing or malformed values.
+    """
+    raw = data.get("spec", data.get("spaces"))
+    try:
+        if raw is None:
+            raise KeyError("spec")
+        return EnvSpec.from_dict(raw)
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"checkpoint: {source} is incomplete ({type(err).__name__}: {err}); "
+                              "use another checkpoint") from None
 
 
 def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:

@@ -77,7 +77,8 @@ def collect(policy: LearnedPolicy, env: Any, seed: int) -> tuple[np.ndarray, np.
     while True:
         obs = env.get_obs_array()
         xs.append(obs[:, index])
-        phases.append([_PHASE_OF.get(t.state, -1) for t in env.engine.trucks])
+        view = env.view
+        phases.append([_PHASE_OF.get(view.truck(i).state, -1) for i in range(view.n_trucks)])
         _, terminated, truncated, _ = env.step(policy.act(obs, env.get_avail_actions()))
         if terminated or truncated:
             break

@@ -12,10 +12,12 @@ from torch.nn import functional as F
 from pitfleet.env import DispatcherPolicy, MineDispatchEnv
 from pitfleet.learn.buffer import Episode
 from pitfleet.learn.learner import Learner
+from pitfleet.learn.runner import EpisodeLog
+from pitfleet.sim.dispatcher import Dispatcher
 
 
-def teacher_episodes(teacher, make_env: Callable[[int | None], MineDispatchEnv], test_sets: Sequence[int | None],
-                     seeds: Sequence[int]) -> tuple[list[Episode], list[np.ndarray]]:
+def teacher_episodes(teacher: Dispatcher, make_env: Callable[[int | None], MineDispatchEnv],
+                     test_sets: Sequence[int | None], seeds: Sequence[int]) -> tuple[list[Episode], list[np.ndarray]]:
     """Run the teacher (any dispatcher) through the env; episodes plus, per episode, (T, n) deciding masks."""
     policy = DispatcherPolicy(teacher)
     episodes, deciding = [], []
@@ -23,31 +25,21 @@ def teacher_episodes(teacher, make_env: Callable[[int | None], MineDispatchEnv],
         env = make_env(test_set)
         env.reset(int(seed))
         policy.reset(env)
-        log: dict[str, list] = {k: [] for k in ("obs", "state", "avail", "actions", "rewards", "terminated", "dt")}
+        log = EpisodeLog()
         who = []
         while True:
-            log["obs"].append(env.get_obs_array())
-            log["state"].append(env.get_state())
-            log["avail"].append(env.get_avail_actions())
+            obs, state, avail = env.get_obs_array(), env.get_state(), env.get_avail_actions()
             actions = policy.actions(env)
+            log.before(obs, state, avail, actions)
             mask = np.zeros(env.n_agents, dtype=bool)
             mask[env.deciding] = True
             who.append(mask)
             reward, terminated, truncated, info = env.step(actions)
-            log["actions"].append(actions)
-            log["rewards"].append(reward)
-            log["terminated"].append(float(terminated))
-            log["dt"].append(info["dt_s"])
+            log.after(reward, terminated, info)
             if terminated or truncated:
-                log["obs"].append(env.get_obs_array())
-                log["state"].append(env.get_state())
-                log["avail"].append(env.get_avail_actions())
+                log.finish(env)
                 break
-        episodes.append(Episode(
-            obs=np.asarray(log["obs"], np.float32), state=np.asarray(log["state"], np.float32),
-            avail=np.asarray(log["avail"], np.int8), actions=np.asarray(log["actions"], np.int64),
-            rewards=np.asarray(log["rewards"], np.float32), terminated=np.asarray(log["terminated"], np.float32),
-            dt=np.asarray(log["dt"], np.float32)))
+        episodes.append(log.episode())
         deciding.append(np.asarray(who))
     return episodes, deciding
 

@@ -16,14 +16,15 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from pitfleet.env.spec import EnvSpec
 from pitfleet.learn.config import LearnConfig
 from pitfleet.learn.networks import SITE_FEATURES, AgentNetwork, QMixer, SiteHead, VDNMixer, masked_argmax
 from pitfleet.learn.targets import td_lambda_targets
 
 
-def agent_input_size(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int) -> int:
+def agent_input_size(cfg: LearnConfig, spec: EnvSpec) -> int:
     """Length of the agent network's input: observation, last action one-hot, agent id one-hot."""
-    return obs_size + (n_actions if cfg.last_action else 0) + (n_agents if cfg.agent_id else 0)
+    return spec.obs_size + (spec.n_actions if cfg.last_action else 0) + (spec.n_agents if cfg.agent_id else 0)
 
 
 def build_inputs(cfg: LearnConfig, obs: torch.Tensor, last_actions: torch.Tensor, n_actions: int) -> torch.Tensor:
@@ -39,13 +40,14 @@ def build_inputs(cfg: LearnConfig, obs: torch.Tensor, last_actions: torch.Tensor
     return torch.cat(parts, dim=-1)
 
 
-def site_head_for(cfg: LearnConfig, n_actions: int, obs_features: list[str] | None,
-                  sites: list[str] | None, k_routes: int | None = None) -> SiteHead | None:
+def site_head_for(cfg: LearnConfig, spec: EnvSpec) -> SiteHead | None:
     """The site head of a dispatch-mode action space (None when off, or when actions are not site x route).
 
-    ``k_routes``: routes per site of the action space (0: not a site x route space, e.g. grid mode; None:
-    inferred from the sizes, for checkpoints that do not record it).
+    It finds each site's features by name (``spec.obs_features``); ``spec.k_routes`` is the routes per site of
+    the action space (0: not a site x route space, e.g. grid mode; None: inferred from the sizes, for
+    checkpoints that do not record it).
     """
+    n_actions, obs_features, sites, k_routes = spec.n_actions, spec.obs_features, spec.sites, spec.k_routes
     if not cfg.site_head or not obs_features or not sites or k_routes == 0:
         return None
     if k_routes is None:
@@ -72,33 +74,27 @@ def site_head_for(cfg: LearnConfig, n_actions: int, obs_features: list[str] | No
     return SiteHead(cfg.hidden, torch.tensor(index), torch.tensor(extra), cfg.site_head_width)
 
 
-def make_agent(cfg: LearnConfig, obs_size: int, n_actions: int, n_agents: int,
-               obs_features: list[str] | None = None, sites: list[str] | None = None,
-               k_routes: int | None = None) -> AgentNetwork:
+def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
     """The agent network of ``cfg.algo``: plain, or (``qmix_gmm``) behind a GMM posterior encoder.
 
     Args:
         cfg: the run's settings.
-        obs_size, n_actions, n_agents: the env's sizes.
-        obs_features: the observation's feature names (``qmix_gmm`` picks ``cfg.gmm_features`` by name; the
-            site head finds each site's features by name).
-        sites: the env's target sites in action order (for the site head).
-        k_routes: routes per site in the action space (0 in grid mode; None: inferred).
+        spec: the env's shape; ``qmix_gmm`` picks ``cfg.gmm_features`` from ``spec.obs_features`` by name, the
+            site head each site's features (and ``spec.sites``, ``spec.k_routes``).
 
     Raises:
         ConfigError: a GMM feature is not in the observation.
     """
-    size = agent_input_size(cfg, obs_size, n_actions, n_agents)
+    size = agent_input_size(cfg, spec)
     encoder = None
     if cfg.algo == "qmix_gmm":
         from pitfleet.learn.gmm import GMMEncoder, feature_indices
 
-        if obs_features is None:
+        if spec.obs_features is None:
             raise ValueError("qmix_gmm needs the observation's feature names")
-        encoder = GMMEncoder(size, obs_size, feature_indices(obs_features, cfg.gmm_features), cfg.gmm_k,
-                             cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
-    return AgentNetwork(size, cfg.hidden, n_actions, encoder,
-                        site_head_for(cfg, n_actions, obs_features, sites, k_routes), obs_size)
+        encoder = GMMEncoder(size, spec.obs_size, feature_indices(list(spec.obs_features), cfg.gmm_features),
+                             cfg.gmm_k, cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
+    return AgentNetwork(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size)
 
 
 class Learner:
@@ -106,25 +102,21 @@ class Learner:
 
     Args:
         cfg: the run's settings.
-        n_agents, obs_size, state_size, n_actions: the env's sizes.
+        spec: the env's shape (``env.spec``): sizes, and the feature names and sites ``qmix_gmm`` and the site
+            head find their inputs by.
         device: torch device.
-        obs_features: the observation's feature names (needed by ``qmix_gmm`` and the site head).
-        sites: the env's target sites in action order (needed by the site head).
-        k_routes: routes per site of the action space (0 in grid mode).
     """
 
-    def __init__(self, cfg: LearnConfig, n_agents: int, obs_size: int, state_size: int, n_actions: int,
-                 device: torch.device, obs_features: list[str] | None = None,
-                 sites: list[str] | None = None, k_routes: int | None = None) -> None:
+    def __init__(self, cfg: LearnConfig, spec: EnvSpec, device: torch.device) -> None:
         self.cfg = cfg
-        self.n_agents, self.obs_size, self.state_size, self.n_actions = n_agents, obs_size, state_size, n_actions
+        self.spec = spec
+        self.n_agents, self.obs_size = spec.n_agents, spec.obs_size
+        self.state_size, self.n_actions = spec.state_size, spec.n_actions
         self.device = device
-        self.agent = make_agent(cfg, obs_size, n_actions, n_agents, obs_features, sites, k_routes).to(device)
+        self.agent = make_agent(cfg, spec).to(device)
         self.mixer: nn.Module | None
         if cfg.algo in ("qmix", "qmix_gmm"):
-            self.mixer = QMixer(n_agents, state_size, cfg.mixer_embed, cfg.hypernet_layers, cfg.hypernet_embed,
-                                cfg.attention_heads if cfg.mixer_attention else 0, cfg.hidden,
-                                cfg.attention_dim).to(device)
+            self.mixer = QMixer(spec, cfg).to(device)
         elif cfg.algo == "vdn":
             self.mixer = VDNMixer().to(device)
         else:

@@ -8,6 +8,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from pitfleet.env.spec import EnvSpec
+from pitfleet.learn.config import LearnConfig
+
 SITE_FEATURES = ("travel_time", "seen", "queue", "inbound", "busy", "wait", "suggest")
 """per-site observation features (``{name}_{site}``) the site head reads for each dispatch action"""
 
@@ -159,28 +162,25 @@ class QMixer(nn.Module):
     """Monotonic mixing network: Q_tot = w_final . ELU(W1 q + b1) + V(s), with W1, w_final = |hypernet(s)|.
 
     Args:
-        n_agents: trucks.
-        state_size: global state length.
-        embed: mixing width.
-        hypernet_layers: 1 (linear) or 2 (Linear -> ReLU -> Linear) hypernetworks.
-        hypernet_embed: hidden width of 2-layer hypernetworks.
-        attention_heads: 0 for none; else multi-head self-attention over the trucks' embeddings (their agent
-            networks' recurrent outputs), mean-pooled and fed to the hypernetworks beside the state. It lives
-            in the mixer, which only training uses, so acting stays decentralised.
-        agent_embed: width of those embeddings (the agent network's ``hidden``).
-        attention_dim: width of the attention.
+        spec: the env's shape: its trucks (``n_agents``) and global state length (``state_size``).
+        cfg: the run's settings: the mixing width (``mixer_embed``), 1 (linear) or 2 (Linear -> ReLU ->
+            Linear) hypernetworks (``hypernet_layers``) of hidden width ``hypernet_embed``, and, with
+            ``mixer_attention``, multi-head self-attention (``attention_heads`` heads of width
+            ``attention_dim``) over the trucks' embeddings (their agent networks' recurrent outputs, of width
+            ``hidden``), mean-pooled and fed to the hypernetworks beside the state. It lives in the mixer,
+            which only training uses, so acting stays decentralised.
     """
 
-    def __init__(self, n_agents: int, state_size: int, embed: int = 32, hypernet_layers: int = 2,
-                 hypernet_embed: int = 64, attention_heads: int = 0, agent_embed: int = 64,
-                 attention_dim: int = 32) -> None:
+    def __init__(self, spec: EnvSpec, cfg: LearnConfig) -> None:
         super().__init__()
+        n_agents, state_size = spec.n_agents, spec.state_size
+        embed, hypernet_layers, hypernet_embed = cfg.mixer_embed, cfg.hypernet_layers, cfg.hypernet_embed
         self.n_agents, self.embed = n_agents, embed
         self.attention: nn.MultiheadAttention | None = None
-        if attention_heads:
-            self.attn_in = nn.Linear(agent_embed, attention_dim)
-            self.attention = nn.MultiheadAttention(attention_dim, attention_heads, batch_first=True)
-            state_size = state_size + attention_dim
+        if cfg.mixer_attention and cfg.attention_heads:
+            self.attn_in = nn.Linear(cfg.hidden, cfg.attention_dim)
+            self.attention = nn.MultiheadAttention(cfg.attention_dim, cfg.attention_heads, batch_first=True)
+            state_size = state_size + cfg.attention_dim
 
         def hyper(out: int) -> nn.Module:
             if hypernet_layers == 1:

@@ -10,7 +10,7 @@ import torch
 
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import PitfleetError, one_line
-from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
+from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint
 from pitfleet.learn.config import saved_config
 from pitfleet.learn.learner import make_agent
 
@@ -26,20 +26,19 @@ class LearnedPolicy:
     def __init__(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         self.source = source
         self.cfg = saved_config(checkpoint["config"], source=source)
-        spaces = checkpoint["spaces"]
-        self.obs_size, self.n_actions, self.n_agents = spaces["obs_size"], spaces["n_actions"], spaces["n_agents"]
-        self.sites = spaces["sites"]
-        if not (isinstance(self.sites, list) and all(isinstance(x, str) for x in self.sites)):
-            raise TypeError("spaces.sites must be a list of site symbols")
+        self.spec = checkpoint_spec(checkpoint, source)
+        """the env the policy was trained on"""
+        spec = self.spec
+        self.obs_size, self.n_actions, self.n_agents = spec.obs_size, spec.n_actions, spec.n_agents
+        self.sites = list(spec.sites)
         self.env_settings = checkpoint["env_config"]
         if not isinstance(self.env_settings, dict):
             raise TypeError("env_config must be a table")
         self.suggest: str = str(self.env_settings.get("suggest", "") or "")
         """the dispatcher whose suggestions the policy was trained to read (empty: none)"""
         self.name = f"{self.cfg.algo}:{Path(source).name}"
-        self.obs_features = spaces.get("obs_features")
-        self.agent = make_agent(self.cfg, self.obs_size, self.n_actions, self.n_agents, self.obs_features,
-                                self.sites, spaces.get("k_routes"))
+        self.obs_features = None if spec.obs_features is None else list(spec.obs_features)
+        self.agent = make_agent(self.cfg, spec)
         self.agent.load_state_dict(checkpoint["learner"]["agent"])
         self.agent.eval()
         self.agent.freeze()  # a policy's weights never change: precompute for speed
@@ -57,21 +56,21 @@ class LearnedPolicy:
         """The policy of a checkpoint already loaded; an incomplete one is a CheckpointError."""
         try:
             return cls(data, str(path))
+        except CheckpointError:
+            raise
         except (KeyError, RuntimeError, TypeError, ValueError, PitfleetError) as err:
             raise CheckpointError(f"checkpoint: {path} is incomplete ({type(err).__name__}: {err}); "
                                   "use another checkpoint") from None
 
     def check_env(self, env: MineDispatchEnv) -> None:
-        """Raise CheckpointError if the env's spaces differ from the ones it was trained on."""
-        problems = []
-        if env.obs_size != self.obs_size:
-            problems.append(f"observation size {env.obs_size} (trained {self.obs_size})")
-        if env.n_actions != self.n_actions:
-            problems.append(f"{env.n_actions} actions (trained {self.n_actions})")
-        if env.sites != self.sites:
-            problems.append(f"sites {''.join(env.sites)} (trained {''.join(self.sites)})")
-        if self.cfg.agent_id and env.n_agents != self.n_agents:
-            problems.append(f"{env.n_agents} trucks (trained with agent ids for {self.n_agents})")
+        """Raise CheckpointError if the env's spec differs from the one it was trained on (in its observation
+        size, actions or sites; in its trucks too when the policy reads agent ids)."""
+        names = ("obs_size", "n_actions", "sites") + (("n_agents",) if self.cfg.agent_id else ())
+        say = {"obs_size": lambda now, was: f"observation size {now} (trained {was})",
+               "n_actions": lambda now, was: f"{now} actions (trained {was})",
+               "sites": lambda now, was: f"sites {''.join(now)} (trained {''.join(was)})",
+               "n_agents": lambda now, was: f"{now} trucks (trained with agent ids for {was})"}
+        problems = [say[name](now, was) for name, now, was in env.spec.differences(self.spec, names)]
         if problems:
             raise CheckpointError(f"checkpoint: {self.source} does not fit mine {env.mine.name}: "
                                   f"{'; '.join(problems)}; evaluate it on a mine like the one it was trained on")

@@ -26,6 +26,51 @@ class EpisodeResult:
     invalid: int
 
 
+class EpisodeLog:
+    """One episode's steps as they are played, then its ``Episode`` (rollouts and the teacher's episodes).
+
+    Per step: ``before`` with what the agents saw and did, ``after`` with what the env answered; once the
+    episode ends, ``finish`` with the env, for the state after the last step (a truncated episode is
+    bootstrapped from it). The arrays given are kept as they are, not copied.
+    """
+
+    def __init__(self) -> None:
+        self.obs: list[np.ndarray] = []
+        self.state: list[np.ndarray] = []
+        self.avail: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.terminated: list[float] = []
+        self.dt: list[float] = []
+
+    def before(self, obs: np.ndarray, state: np.ndarray, avail: np.ndarray, actions: np.ndarray) -> None:
+        """A step's (n, obs) observations, state, (n, actions) masks and (n,) actions."""
+        self.obs.append(obs)
+        self.state.append(state)
+        self.avail.append(avail)
+        self.actions.append(actions)
+
+    def after(self, reward: float, terminated: bool, info: dict) -> None:
+        """The step's reward, whether the shift ended, and its ``info`` (``dt_s``: simulated seconds)."""
+        self.rewards.append(reward)
+        self.terminated.append(float(terminated))
+        self.dt.append(info["dt_s"])
+
+    def finish(self, env: MineDispatchEnv) -> None:
+        """The observations, state and masks after the last step."""
+        self.obs.append(env.get_obs_array())
+        self.state.append(env.get_state())
+        self.avail.append(env.get_avail_actions())
+
+    def episode(self) -> Episode:
+        """The episode as one ``Episode`` of arrays."""
+        return Episode(
+            obs=np.asarray(self.obs, dtype=np.float32), state=np.asarray(self.state, dtype=np.float32),
+            avail=np.asarray(self.avail, dtype=np.int8), actions=np.asarray(self.actions, dtype=np.int64),
+            rewards=np.asarray(self.rewards, dtype=np.float32),
+            terminated=np.asarray(self.terminated, dtype=np.float32), dt=np.asarray(self.dt, dtype=np.float32))
+
+
 class Runner:
     """Runs rounds of episodes, one per env slot, with one batched forward pass per step.
 
@@ -61,8 +106,7 @@ class Runner:
         h = self.agent.initial_state(k * n, self.device)
         last = torch.full((k, n), -1, dtype=torch.long)
         active = [True] * k
-        logs: list[dict[str, list]] = [{"obs": [], "state": [], "avail": [], "actions": [], "rewards": [],
-                                        "terminated": [], "dt": []} for _ in range(k)]
+        logs = [EpisodeLog() for _ in range(k)]
         totals = np.zeros(k)
         steps = np.zeros(k, dtype=np.int64)
         invalid = np.zeros(k, dtype=np.int64)
@@ -77,28 +121,20 @@ class Runner:
             for i, env in enumerate(envs):
                 if not active[i]:
                     continue
-                log = logs[i]
                 if record:
-                    log["obs"].append(obs[i])
-                    log["state"].append(env.get_state())
-                    log["avail"].append(avail[i])
-                    log["actions"].append(actions[i])
+                    logs[i].before(obs[i], env.get_state(), avail[i], actions[i])
                 reward, terminated, truncated, info = env.step(actions[i])
                 totals[i] += reward
                 steps[i] += 1
                 invalid[i] += info["invalid_actions"]
                 if record:
-                    log["rewards"].append(reward)
-                    log["terminated"].append(float(terminated))
-                    log["dt"].append(info["dt_s"])
+                    logs[i].after(reward, terminated, info)
                 done = terminated or truncated  # the env truncates at its own step cap
                 if done:
                     active[i] = False
                     tons[i] = env.kpis().tons_delivered
-                    if record:  # the state after the last step, for bootstrapping a truncated episode
-                        log["obs"].append(env.get_obs_array())
-                        log["state"].append(env.get_state())
-                        log["avail"].append(env.get_avail_actions())
+                    if record:
+                        logs[i].finish(env)
                 else:
                     obs[i] = env.get_obs_array()
                     avail[i] = env.get_avail_actions()
@@ -106,13 +142,6 @@ class Runner:
         self.env_steps += int(steps.sum())
         results = []
         for i in range(k):
-            log = logs[i]
-            episode = Episode(
-                obs=np.asarray(log["obs"], dtype=np.float32), state=np.asarray(log["state"], dtype=np.float32),
-                avail=np.asarray(log["avail"], dtype=np.int8), actions=np.asarray(log["actions"], dtype=np.int64),
-                rewards=np.asarray(log["rewards"], dtype=np.float32),
-                terminated=np.asarray(log["terminated"], dtype=np.float32),
-                dt=np.asarray(log["dt"], dtype=np.float32),
-            ) if record else Episode(*(np.zeros(0),) * 7)
+            episode = logs[i].episode() if record else Episode(*(np.zeros(0),) * 7)
             results.append(EpisodeResult(episode, float(totals[i]), float(tons[i]), int(steps[i]), int(invalid[i])))
         return results

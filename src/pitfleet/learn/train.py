@@ -13,9 +13,10 @@ import numpy as np
 import torch
 
 from pitfleet.env import MineDispatchEnv, step_bound
+from pitfleet.env.spec import SHAPE_FIELDS
 from pitfleet.errors import ConfigError
 from pitfleet.learn.buffer import EpisodeBuffer
-from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint, save_checkpoint
 from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
 from pitfleet.learn.memory import check_training_memory
@@ -24,6 +25,7 @@ from pitfleet.learn.runner import Runner
 from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
+from pitfleet.sim.dispatcher import Dispatcher
 
 
 @dataclass
@@ -59,8 +61,8 @@ def epsilon_at(cfg: LearnConfig, step: int) -> float:
 def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, *,
           train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None = None,
           resume: bool = False, force: bool = False, progress: bool = True, mine_spec: str = "",
-          stop_after_rounds: int | None = None, teacher: Any = None,
-          make_suggester: Callable[[], Any] | None = None,
+          stop_after_rounds: int | None = None, teacher: Dispatcher | None = None,
+          make_suggester: Callable[[], Dispatcher] | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -94,7 +96,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
 
 def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, train_sets: Sequence[int | None],
            eval_mines: dict[int | None, Mine] | None, resume: bool, progress: bool, mine_spec: str,
-           stop_after_rounds: int | None, teacher: Any, make_suggester: Callable[[], Any] | None,
+           stop_after_rounds: int | None, teacher: Dispatcher | None,
+           make_suggester: Callable[[], Dispatcher] | None,
            log: Callable[[str], None] | None) -> TrainResult:
     """``train`` in a run folder already opened (and locked)."""
     say = log or print
@@ -128,20 +131,17 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
         return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
 
     probe = env_for(train_sets[0], cfg.hours, None, mines)
-    spaces: dict[str, Any] = {"n_agents": probe.n_agents, "obs_size": probe.obs_size, "state_size": probe.state_size,
-              "n_actions": probe.n_actions, "sites": probe.sites, "obs_features": probe.obs_feature_names(),
-              "k_routes": probe.config.k_routes if probe.config.mode == "dispatch" else 0}
+    spec = probe.spec
     for key in {**mines, **eval_mines}:
         other = env_for(key, cfg.hours, None, {**mines, **eval_mines})
-        if (other.obs_size, other.n_actions, other.sites) != (probe.obs_size, probe.n_actions, probe.sites):
+        if other.spec.differences(spec, ("obs_size", "n_actions", "sites")):
             raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
                               f"{train_sets[0]}; train on mines of one layout family")
 
     # before the networks exist: the QMIX mixer alone grows with trucks x state size (8 GB at 2,000 trucks)
-    check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, cfg.episode_limit or None,
+    check_training_memory(cfg, n_agents, spec.obs_size, spec.state_size, spec.n_actions, cfg.episode_limit or None,
                           device)
-    learner = Learner(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, device,
-                      probe.obs_feature_names(), probe.sites, spaces["k_routes"])
+    learner = Learner(cfg, spec, device)
     gmm = None
     if cfg.algo == "qmix_gmm":
         from pitfleet.learn.gmm import GMMSchedule
@@ -167,12 +167,12 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     wall0 = 0.0  # wall time of the run before this process (carried over on resume: --minutes is the run's)
     if resume:
         data = load_checkpoint(last_path)
-        saved = data.get("spaces", {})
-        for field_name in ("n_agents", "obs_size", "state_size", "n_actions", "sites"):
-            if saved.get(field_name) != spaces[field_name]:
-                raise CheckpointError(f"--resume: {last_path} was trained with {field_name} "
-                                      f"{saved.get(field_name)!r}, this mine gives {spaces[field_name]!r}; resume "
-                                      "with the same --mine and --trucks")
+        mismatch = checkpoint_spec(data, str(last_path)).differences(spec, SHAPE_FIELDS)  # or its old ``spaces``
+        if mismatch:
+            field_name, was, now = mismatch[0]
+            raise CheckpointError(f"--resume: {last_path} was trained with {field_name} "
+                                  f"{was!r}, this mine gives {now!r}; resume "
+                                  "with the same --mine and --trucks")
         if list(data.get("mine", {}).get("train_sets", [])) != list(train_sets):
             raise CheckpointError(f"--resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
                                   "resume with the same --test-set")
@@ -221,7 +221,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     writer = _tensorboard(run_dir / "tb")
 
     def checkpoint(path: Path, with_buffer: bool) -> None:
-        data = {"config": cfg.to_dict(), "spaces": spaces, "mine": {"spec": mine_spec, "names": {
+        data = {"config": cfg.to_dict(), "spec": spec.to_dict(), "mine": {"spec": mine_spec, "names": {
                     str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
                 "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
                                "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action,

@@ -3,6 +3,7 @@
 Nothing here imports torch or the environment.
 """
 
+from pitfleet.sim.dispatcher import Dispatcher
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
@@ -11,6 +12,6 @@ from pitfleet.sim.state import STATE_NAMES, WAIT, Decision, SimConfig, TruckStat
 from pitfleet.sim.view import SimView, SiteInfo, TruckInfo
 
 __all__ = [
-    "STATE_NAMES", "WAIT", "Decision", "Engine", "GridEngine", "ShiftResult", "SimConfig", "SimView", "SiteInfo",
-    "Truck", "TruckInfo", "TruckState", "make_engine", "shift_result", "simulate",
+    "STATE_NAMES", "WAIT", "Decision", "Dispatcher", "Engine", "GridEngine", "ShiftResult", "SimConfig", "SimView",
+    "SiteInfo", "Truck", "TruckInfo", "TruckState", "make_engine", "shift_result", "simulate",
 ]

@@ -7,6 +7,7 @@ import numpy as np
 from pitfleet.errors import ConfigError
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
+from pitfleet.sim.dispatcher import Dispatcher
 from pitfleet.sim.engine import Engine
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.kpis import ShiftResult, shift_result
@@ -20,13 +21,13 @@ def make_engine(mine: Mine, config: SimConfig | None = None, router: Router | No
     return GridEngine(mine, config, router) if config.mode == "grid" else Engine(mine, config, router)
 
 
-def simulate(mine: Mine, dispatcher, config: SimConfig | None = None, router: Router | None = None,
+def simulate(mine: Mine, dispatcher: Dispatcher, config: SimConfig | None = None, router: Router | None = None,
              engine_out: list | None = None) -> ShiftResult:
     """Simulate one shift of ``mine`` under ``dispatcher``.
 
     Args:
         mine: a validated mine.
-        dispatcher: an object with ``reset(rng)`` and ``decide(view, trucks) -> {truck: Decision}``.
+        dispatcher: a ``Dispatcher``: ``reset(rng)`` and ``decide(view, trucks) -> {truck: Decision}``.
         config: shift settings; the seed makes the run reproducible.
         router: a router of this mine to reuse across shifts.
         engine_out: if given, the finished Engine is appended to it (for rendering and traces).
