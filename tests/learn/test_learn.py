@@ -438,3 +438,27 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
             if terminated or truncated:
                 break
     assert steps > 20
+
+
+def test_recorded_rollouts_hold_what_the_agents_saw_at_every_step():
+    """A rollout's stored observations and masks are those of each step, not the last step's repeated (the
+    runner steps several envs through one reused array)."""
+    from pitfleet.env import EnvConfig, MineDispatchEnv
+    from pitfleet.learn.runner import Runner
+
+    mine = preset("simple", 1)
+    cfg = replace(TINY, hidden=8)
+    learner = Learner(cfg, MineDispatchEnv(mine, EnvConfig(hours=0.3)).spec, torch.device("cpu"))
+    runner = Runner(cfg, learner.agent, lambda slot, t: MineDispatchEnv(mine, EnvConfig(hours=0.3)),
+                    torch.device("cpu"))
+    results = runner.run([1, 2], [None, None], 1.0, np.random.default_rng(0))
+    for seed, result in zip((1, 2), results, strict=True):
+        e = result.episode
+        replay = MineDispatchEnv(mine, EnvConfig(hours=0.3))
+        replay.reset(seed)
+        for t in range(len(e.actions)):
+            np.testing.assert_array_equal(e.obs[t], replay.get_obs_array())
+            np.testing.assert_array_equal(e.avail[t], replay.get_avail_actions())
+            np.testing.assert_array_equal(e.state[t], replay.get_state())
+            replay.step(e.actions[t])
+        np.testing.assert_array_equal(e.obs[-1], replay.get_obs_array())

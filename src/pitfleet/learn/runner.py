@@ -31,7 +31,7 @@ class EpisodeLog:
 
     Per step: ``before`` with what the agents saw and did, ``after`` with what the env answered; once the
     episode ends, ``finish`` with the env, for the state after the last step (a truncated episode is
-    bootstrapped from it). The arrays given are kept as they are, not copied.
+    bootstrapped from it). The arrays given are kept, not copied: give arrays nothing writes to afterwards.
     """
 
     def __init__(self) -> None:
@@ -121,8 +121,8 @@ class Runner:
             for i, env in enumerate(envs):
                 if not active[i]:
                     continue
-                if record:
-                    logs[i].before(obs[i], env.get_state(), avail[i], actions[i])
+                if record:  # copies: obs and avail are overwritten in place with the next step's
+                    logs[i].before(obs[i].copy(), env.get_state(), avail[i].copy(), actions[i])
                 reward, terminated, truncated, info = env.step(actions[i])
                 totals[i] += reward
                 steps[i] += 1
