@@ -101,8 +101,6 @@ def test_every_docs_path_in_the_code_exists():
         if file.name == "test_docs.py":
             continue
         for ref in cited.findall(file.read_text(encoding="utf-8")):
-            if file.name == "files.py" and ref == "docs/mines.md":
-                continue  # the header of written mine files: changing it changes every pinned preset digest
             found += 1
             path, _, anchor = ref.partition("#")
             assert (ROOT / path).is_file(), f"{file.name}: {ref}"

@@ -10,49 +10,51 @@ import pytest
 from pitfleet.errors import MineError
 from pitfleet.mine import DIFFICULTIES, Router, dumps_mine, load_mine, loads_mine, preset, save_mine
 from pitfleet.mine.grid import ROAD, Terrain
+from pitfleet.mine.files import _HEADER as FILE_HEADER
 from pitfleet.mine.presets import GENERATOR_VERSION
 
 ALL = [(d, t) for d in DIFFICULTIES for t in range(1, 13)]
 
 # The generator is frozen (sets 1-6 train, 7-12 evaluate): a change here invalidates published results.
-# If you change the generator on purpose, bump GENERATOR_VERSION and regenerate these digests.
+# If you change the generator on purpose, bump GENERATOR_VERSION and regenerate these digests (sha256 of the
+# dumped file after its comment header).
 DIGESTS = {
-    ("simple", 1): "ae4ec35a328e4ab3",
-    ("simple", 2): "6b4db6e9d3effb0e",
-    ("simple", 3): "5fda52117f883855",
-    ("simple", 4): "c0658daa9e0fa6d1",
-    ("simple", 5): "568d0d1b602dc4ef",
-    ("simple", 6): "84c4379cd0b43b97",
-    ("simple", 7): "f2792d6d5f10c010",
-    ("simple", 8): "f0c264b18512af21",
-    ("simple", 9): "6aa775cc6adad22c",
-    ("simple", 10): "e33f25d1f88e4d48",
-    ("simple", 11): "c2d3a42b49d5b44f",
-    ("simple", 12): "e90de7907f893abd",
-    ("moderate", 1): "8e61f173a7efe98b",
-    ("moderate", 2): "6aa7267df3646c1f",
-    ("moderate", 3): "dc9f3884830a977e",
-    ("moderate", 4): "bf09d8368d8a05e2",
-    ("moderate", 5): "7af55de537440f8e",
-    ("moderate", 6): "099ea084d7f73ae2",
-    ("moderate", 7): "31fa111d6be31fca",
-    ("moderate", 8): "6d75adcd1bcf2ce2",
-    ("moderate", 9): "0769ee85e58284a3",
-    ("moderate", 10): "4721f3aa95646804",
-    ("moderate", 11): "f068383b5b740fc4",
-    ("moderate", 12): "35368699d3afb9dc",
-    ("difficult", 1): "69526503fe09231d",
-    ("difficult", 2): "158ae7a1fedccf9a",
-    ("difficult", 3): "6dcb286efa9e7a39",
-    ("difficult", 4): "9a85354bffe343db",
-    ("difficult", 5): "96518fd3d41b297f",
-    ("difficult", 6): "10c9cba4a6d3f885",
-    ("difficult", 7): "4b9288248ba7ebdf",
-    ("difficult", 8): "9971937ba3e62610",
-    ("difficult", 9): "980ab09ede2a47c8",
-    ("difficult", 10): "4118d34a4b9db460",
-    ("difficult", 11): "fc01b873db71faa2",
-    ("difficult", 12): "5197378446539397",
+    ("simple", 1): "1dbafddd655b2f3f",
+    ("simple", 2): "e39f2c8b29a251db",
+    ("simple", 3): "37e6d9cee0932f0f",
+    ("simple", 4): "35c110993bad3d7d",
+    ("simple", 5): "10b67de070c180d1",
+    ("simple", 6): "bec0c3f308c6fa50",
+    ("simple", 7): "0eb64f43b7e9f3d0",
+    ("simple", 8): "df52985ba371552f",
+    ("simple", 9): "a6f8d478500bf18f",
+    ("simple", 10): "3f874f163ba14a35",
+    ("simple", 11): "b19aa0d6186c5448",
+    ("simple", 12): "75588e383c7537f8",
+    ("moderate", 1): "f6e694ca8e34c01e",
+    ("moderate", 2): "f30ba18659ad0167",
+    ("moderate", 3): "630a1a0d40279816",
+    ("moderate", 4): "845edf0506125b54",
+    ("moderate", 5): "69a45ee4151e76ff",
+    ("moderate", 6): "4cdeffbb808697dd",
+    ("moderate", 7): "024d0f0fe5d7cf7f",
+    ("moderate", 8): "3dea765513372506",
+    ("moderate", 9): "f5eff51eca69c431",
+    ("moderate", 10): "bb3bfb8387899103",
+    ("moderate", 11): "cf48a0b5953c14bc",
+    ("moderate", 12): "e91520f1d2c53c56",
+    ("difficult", 1): "3239871476f744a1",
+    ("difficult", 2): "5f1dfff66fd7e4f1",
+    ("difficult", 3): "b4219fcf1f45854a",
+    ("difficult", 4): "e2cc79a791df88cd",
+    ("difficult", 5): "f3e2a083c793976d",
+    ("difficult", 6): "476682c26aaf3f31",
+    ("difficult", 7): "500bbc6d54c46b79",
+    ("difficult", 8): "cfc3b1d426255fd0",
+    ("difficult", 9): "26e3e100602b0bfd",
+    ("difficult", 10): "ff184c233d4260ec",
+    ("difficult", 11): "05789c35ad2c1fc7",
+    ("difficult", 12): "d528a2da6a12ee24",
 }
 
 
@@ -64,7 +66,9 @@ def test_generator_version_matches_the_pinned_digests():
 def test_preset_is_frozen_and_round_trips(difficulty, test_set):
     mine = preset(difficulty, test_set)
     text = dumps_mine(mine)
-    assert hashlib.sha256(text.encode()).hexdigest()[:16] == DIGESTS[(difficulty, test_set)]
+    # the digest covers the mine, not the file's comment header (which names the format's manual page)
+    assert text.startswith(FILE_HEADER)
+    assert hashlib.sha256(text[len(FILE_HEADER):].encode()).hexdigest()[:16] == DIGESTS[(difficulty, test_set)]
     again = loads_mine(text)  # validates too
     assert again == mine
     assert dumps_mine(again) == text

@@ -498,7 +498,7 @@ def mine_to_dict(mine: Mine) -> dict[str, Any]:
 
 
 _HEADER = """\
-# pitfleet mine file (format: docs/mines.md)
+# pitfleet mine file (format: docs/guide/mines.md)
 # map.cells: # blocked, * obstacle, . road (two-way), : single-lane road, letters/digits mark sites.
 # map.terrain: r road, n normal, h hill, m mud, - off the road. map.elevation_m: metres, one row per line.
 """
