@@ -9,8 +9,8 @@ import pytest
 
 from pitfleet.errors import MineError
 from pitfleet.mine import DIFFICULTIES, Router, dumps_mine, load_mine, loads_mine, preset, save_mine
-from pitfleet.mine.grid import ROAD, Terrain
 from pitfleet.mine.files import _HEADER as FILE_HEADER
+from pitfleet.mine.grid import ROAD, Terrain
 from pitfleet.mine.presets import GENERATOR_VERSION
 
 ALL = [(d, t) for d in DIFFICULTIES for t in range(1, 13)]
