@@ -68,7 +68,7 @@ def test_a_file_of_another_grid_is_refused_and_left_as_it_was(tmp_path):
         open_rows(path, resume=True, grid={**GRID, "hours": 0.5}).open()
     with pytest.raises(PitfleetError, match=r"another grid \(seeds differ\)"):
         open_rows(path, resume=True, grid={**GRID, "seeds": [0, 1]}).open()
-    with pytest.raises(PitfleetError, match="--force"):
+    with pytest.raises(PitfleetError, match="`force`"):
         open_rows(path, resume=True, grid={**GRID, "mines": ["x"]}).open()
     assert path.read_bytes() == before
     # and the lock is not left held by a refused open
@@ -102,7 +102,7 @@ def test_a_repeated_row_is_refused(tmp_path):
 def test_an_existing_file_needs_resume_or_force(tmp_path):
     path = tmp_path / "rows.jsonl"
     write_all(path, rows_of(3))
-    with pytest.raises(PitfleetError, match=r"exists; pass --resume .* or --force"):
+    with pytest.raises(PitfleetError, match=r"exists; pass `resume` .* or `force`"):
         open_rows(path).open()
     write_all(path, rows_of(1), force=True)
     assert len(path.read_text().splitlines()) == 1

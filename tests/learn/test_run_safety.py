@@ -265,10 +265,10 @@ def test_the_memory_estimate_refuses_a_run_that_will_not_fit(mines):
     # the case: 2,000 trucks on simple (obs 133, state 32,021, 16 actions): the mixer alone is 8 GB
     est = estimate_training_memory(cfg, 2000, 133, 32021, 16, None)
     assert est.networks > 5 * 8e9
-    with pytest.raises(ConfigError, match=r"^--trucks: training 2000 trucks needs about .* GiB of memory"):
+    with pytest.raises(ConfigError, match=r"^`trucks`: training 2000 trucks needs about .* GiB of memory"):
         check_training_memory(cfg, 2000, 133, 32021, 16, None, torch.device("cpu"), available=16 * 2**30)
     # where the networks fit, the update's work tensors are what to cut
-    with pytest.raises(ConfigError, match=r"^batch_size: .*networks 38\.2 GiB.*or --trucks"):
+    with pytest.raises(ConfigError, match=r"^batch_size: .*networks 38\.2 GiB.*or `trucks`"):
         check_training_memory(cfg, 2000, 133, 32021, 16, None, torch.device("cpu"), available=64 * 2**30)
     with pytest.raises(ConfigError, match=r"^buffer_mb"):
         check_training_memory(replace(cfg, buffer_mb=60_000), 10, 133, 181, 16, None, torch.device("cpu"),
@@ -287,7 +287,7 @@ def test_train_refuses_a_fleet_too_big_for_memory_before_allocating(tmp_path, mo
 
     monkeypatch.setattr(memory, "available_memory", lambda: 16 * 2**30)
     big = {1: preset("simple", 1).with_fleet_size(2000)}
-    with pytest.raises(ConfigError, match=r"^--trucks: training 2000 trucks"):
+    with pytest.raises(ConfigError, match=r"^`trucks`: training 2000 trucks"):
         train(replace(TINY, algo="qmix"), big, tmp_path / "big",
               **quiet({7: preset("simple", 7).with_fleet_size(2000)}))
     assert not (tmp_path / "big").exists()

@@ -143,8 +143,8 @@ class RowFile:
                 elif self.resume:
                     self._load()
                 else:
-                    raise PitfleetError(f"{self.what}: {self.path} exists; pass --resume to run only the rows it "
-                                        "lacks, or --force to replace it")
+                    raise PitfleetError(f"{self.what}: {self.path} exists; pass `resume` to run only the rows it "
+                                        "lacks, or `force` to replace it")
         except BaseException:
             self._lock.release()
             raise
@@ -184,16 +184,16 @@ class RowFile:
             raise self._damaged(number, f"no {', '.join(missing)}")
         if "grid" not in row:
             raise PitfleetError(f"{self.what}: {self.path} was not written by a resumable run (line {number} has no "
-                                "grid field); pass --force to replace it, or write to another file")
+                                "grid field); pass `force` to replace it, or write to another file")
         if row["grid"] != self.grid:
             raise PitfleetError(f"{self.what}: {self.path} holds rows of another grid ({self._difference(row['grid'])}"
-                                "); resume with the same settings, pass --force to replace it, or write to another "
+                                "); resume with the same settings, pass `force` to replace it, or write to another "
                                 "file")
         return row
 
     def _damaged(self, number: int, why: str) -> PitfleetError:
         return PitfleetError(f"{self.what}: line {number} of {self.path} is not a row ({why}); remove that line, "
-                             "or pass --force to start over")
+                             "or pass `force` to start over")
 
     def _difference(self, theirs: Any) -> str:
         if not isinstance(theirs, dict):
@@ -217,7 +217,7 @@ class RowFile:
         values = tuple(row[field] for field in self.key_fields)
         if not all(isinstance(value, _SCALARS) for value in values):
             raise PitfleetError(f"{self.what}: a row of {self.path} has a key field that is not a number or text "
-                                f"({dict(zip(self.key_fields, values, strict=True))}); pass --force to start over")
+                                f"({dict(zip(self.key_fields, values, strict=True))}); pass `force` to start over")
         return values
 
     def __contains__(self, key: object) -> bool:

@@ -123,10 +123,10 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB"
 
 
-FIXES = {"networks": ("--trucks", "lower --trucks (the QMIX mixer grows with trucks squared) or mixer_embed, or "
+FIXES = {"networks": ("`trucks`", "lower `trucks` (the QMIX mixer grows with trucks squared) or mixer_embed, or "
                                   "train --algo vdn"),
-         "replay": ("buffer_mb", "lower buffer_mb (or --trucks, hours, episode_limit: one episode must fit)"),
-         "updates": ("batch_size", "lower batch_size or window/burn_in (or --trucks)")}
+         "replay": ("buffer_mb", "lower buffer_mb (or `trucks`, hours, episode_limit: one episode must fit)"),
+         "updates": ("batch_size", "lower batch_size or window/burn_in (or `trucks`)")}
 """what to lower for each part"""
 
 

@@ -48,7 +48,7 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device: cuda was asked for but no CUDA device is available; use --device cpu or auto")
+        raise ConfigError("device: cuda was asked for but no CUDA device is available; use `device` cpu or auto")
     return torch.device(name)
 
 
@@ -121,7 +121,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
 
     if cfg.suggest and make_suggester is None:
         raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
-                          "(the CLI does this for --suggest NAME)")
+                          "(the CLI does this for `suggest`)")
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
 
