@@ -22,7 +22,7 @@ import numpy as np
 
 from pitfleet._lru import LRUCache
 from pitfleet.errors import PitfleetError
-from pitfleet.experiments.policies import is_checkpoint, resolve_policy
+from pitfleet.experiments.policies import ResolvedPolicy, is_checkpoint, resolve_policy
 from pitfleet.experiments.rows import RowFile, file_digest
 from pitfleet.experiments.stats import mean_ci
 from pitfleet.experiments.workers import run_in_processes
@@ -65,7 +65,6 @@ def _mine_and_bound(spec: str, test_set: int | None, trucks: int | None, hours: 
 
 def run_task(task: EvalTask) -> dict[str, Any]:
     """Run one shift; the result row (JSON-ready)."""
-    mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
     if is_checkpoint(task.policy):
         cache_key = ("policy", task.policy)
         if cache_key not in _CACHE:
@@ -73,6 +72,12 @@ def run_task(task: EvalTask) -> dict[str, Any]:
         policy = _CACHE[cache_key]
     else:
         policy = resolve_policy(task.policy)
+    return _shift_row(policy, task)
+
+
+def _shift_row(policy: ResolvedPolicy, task: EvalTask) -> dict[str, Any]:
+    """Run the shift of ``task`` with a resolved policy; the result row, named ``task.policy``."""
+    mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
     result = policy.run(mine, task.hours, task.seed, router)
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
                            "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
@@ -83,6 +88,39 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     row["upper_bound_tons"] = bound
     row["pct_of_upper_bound"] = 100.0 * result.tons_delivered / bound if bound > 0 else None
     return row
+
+
+def evaluate_policy(policy: Any, mines: Sequence[str] = ("moderate",), test_sets: Iterable[int] | None = None,
+                    seeds: Iterable[int] = range(10), hours: float = 8.0, trucks: int | None = None,
+                    name: str | None = None, env_config: Any = None) -> list[dict[str, Any]]:
+    """Evaluate any policy from Python, in this process, on the rows ``pitfleet evaluate`` writes.
+
+    ``policy`` is what :func:`resolve_policy` takes: a dispatcher name, a checkpoint path, a loaded
+    ``LearnedPolicy``, a dispatcher object (``reset(rng)``, ``decide(view, trucks)``) or an env policy
+    (``reset(n_agents)``, ``act(obs, masks) -> actions``: e.g. an outside learner's agent, run through the env
+    with the learners' settings or ``env_config``). Shifts use the same seeds (common random numbers) as every
+    other policy's, so the rows pair with ``pitfleet evaluate``'s rows of the same grid.
+
+    Args:
+        policy: the policy.
+        mines: presets or mine files.
+        test_sets: preset test sets (default: the evaluation sets 7-12); ignored for mine files.
+        seeds: shift seeds.
+        hours: shift length.
+        trucks: fleet size (default: each mine's own).
+        name: the rows' ``policy`` field (default: the name the policy resolves to).
+        env_config: the env settings of an env policy object.
+
+    Returns:
+        One row per (mine, test set, seed), in that order.
+    """
+    from pitfleet.mine.presets import EVAL_TEST_SETS
+
+    resolved = resolve_policy(policy, name, env_config=env_config)
+    label = name or resolved.name
+    sets = list(EVAL_TEST_SETS if test_sets is None else test_sets)
+    tasks = make_tasks([label], mines, sets, seeds, hours, trucks)
+    return [_shift_row(resolved, task) for task in tasks]
 
 
 EVAL_KEY = ("policy", "mine", "test_set", "seed")
