@@ -21,6 +21,6 @@ from pitfleet.experiments.training import training_mines
 from pitfleet.experiments.workers import run_in_processes
 
 __all__ = ["EVAL_KEY", "EvalTask", "EvaluationInterrupted", "ResolvedPolicy", "RowFile", "SweepResult", "SweepRow",
-           "SweepRun", "evaluate", "evaluate_policy", "evaluation_grid", "file_digest", "gmm_sweep", "grid_record", "is_checkpoint",
-           "make_tasks", "mean_ci", "paired_difference", "resolve_policy", "run_finished", "run_in_processes",
-           "run_task", "summarise", "task_key", "training_mines"]
+           "SweepRun", "evaluate", "evaluate_policy", "evaluation_grid", "file_digest", "gmm_sweep", "grid_record",
+           "is_checkpoint", "make_tasks", "mean_ci", "paired_difference", "resolve_policy", "run_finished",
+           "run_in_processes", "run_task", "summarise", "task_key", "training_mines"]

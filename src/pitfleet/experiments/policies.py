@@ -5,8 +5,9 @@ A policy is a dispatcher name (``greedy``, ``sptf``, an alias such as ``nearest`
 checkpoint's suggester is built with it. From Python it may also be any object with a policy interface: a
 dispatcher object (``reset(rng)``, ``decide(view, trucks)``), run on the simulator like the built-in ones, or an
 env policy (``reset(n_agents)``, ``act(obs, masks) -> actions``, e.g. an outside learner's agent), run through
-the env with the learners' settings (``EnvConfig.preset("learner")``) or the ``env_config`` it carries. ``pitfleet evaluate``, ``pitfleet gmm inspect`` and
-:func:`pitfleet.experiments.run_task` all resolve policies here.
+the env with the learners' settings (``EnvConfig.preset("learner")``) or the ``env_config`` it carries.
+``pitfleet evaluate``, ``pitfleet gmm inspect``, :func:`pitfleet.experiments.run_task` and
+:func:`pitfleet.experiments.evaluate_policy` all resolve policies here.
 """
 
 from __future__ import annotations
