@@ -18,6 +18,17 @@ from pitfleet.mine import Terrain, ascii_map, dumps_mine, load_mine, preset
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+def assert_png_picture(path: Path | str, min_width: int = 100, min_height: int = 100) -> None:
+    """The file is a PNG that decodes to a picture of at least that size with something drawn on it."""
+    from matplotlib import image
+
+    assert Path(path).read_bytes()[:8] == PNG_SIGNATURE, path
+    pixels = image.imread(path)
+    assert pixels.shape[0] >= min_height and pixels.shape[1] >= min_width, pixels.shape
+    colours = np.unique(pixels.reshape(-1, pixels.shape[-1]), axis=0)
+    assert len(colours) >= 4, f"{path}: only {len(colours)} colours, a blank picture"
+
+
 def run_main(argv: Sequence[str], capsys) -> tuple[int, str, str]:
     """Call ``main`` in-process; argparse errors leave through SystemExit, so catch that too."""
     try:
@@ -191,8 +202,7 @@ def test_render_preset_writes_png(workdir, capsys):
     code, out, err = run_main(["mine", "render", "moderate", "-o", "tmp/x.png"], capsys)
     assert (code, err) == (0, "")
     png = workdir / "tmp" / "x.png"
-    assert png.read_bytes()[:8] == PNG_SIGNATURE
-    assert png.stat().st_size > 1000
+    assert_png_picture(png, preset("moderate", 1).grid.shape[1], preset("moderate", 1).grid.shape[0])
     assert out.strip() == "wrote tmp/x.png"
     assert sorted(p.name for p in png.parent.iterdir()) == ["x.png"]  # no temporary file left behind
 
@@ -200,7 +210,7 @@ def test_render_preset_writes_png(workdir, capsys):
 def test_render_mine_file_writes_png(workdir, capsys):
     code, _, err = run_main(["mine", "render", "good.toml", "--output", "good.png"], capsys)
     assert (code, err) == (0, "")
-    assert (workdir / "good.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert_png_picture(workdir / "good.png", 10, 10)
 
 
 # --- mine export -------------------------------------------------------------------------------------------

@@ -11,10 +11,10 @@ import pytest
 from pitfleet.mine import dumps_mine, preset
 
 from .test_cli import (
-    PNG_SIGNATURE,
     SHOWN_MINE,
     SHOWN_SITE,
     assert_one_line_error,
+    assert_png_picture,
     assert_printed_as_text,
     hostile_mine_text,
     run_cli,
@@ -41,7 +41,7 @@ def test_simulate_prints_table_and_writes_json_png_trace(tmp_path, capsys, monke
     assert data["seed"] == 3 and data["hours"] == 2 and data["policy"] == "greedy"
     assert data["tons_delivered"] == pytest.approx(data["ore_tons"] + data["waste_tons"])
     assert set(data["cycle_min"]) >= {"queue", "spot", "load", "haul", "dump", "return"}
-    assert Path("end.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert_png_picture("end.png")
     trace = np.load("t.npz")
     assert trace["time_s"].shape[0] == trace["cells"].shape[0] == 60  # 2 h every 120 s
     # the same seed gives the same KPIs
@@ -145,5 +145,5 @@ def test_simulate_writes_its_outputs_before_printing(tmp_path, capsys, monkeypat
         run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "k.json", "--render", "end.png",
                   "--trace", "t.npz"], capsys)
     assert json.loads(Path("k.json").read_text(encoding="utf-8"))["hours"] == 0.2
-    assert Path("end.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert_png_picture("end.png")
     assert np.load("t.npz")["time_s"].shape[0] > 0

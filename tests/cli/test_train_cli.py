@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from .test_cli import PNG_SIGNATURE, assert_one_line_error, run_main
+from pitfleet.learn.checkpoint import load_checkpoint
+
+from .test_cli import PNG_SIGNATURE, assert_one_line_error, assert_png_picture, run_main
 
 TINY_TOML = """
 steps = 200
@@ -38,11 +40,13 @@ def test_train_plot_and_evaluate_a_checkpoint(tiny, capsys):
     code, out, err = run_main(["train", "--algo", "vdn", "--mine", "simple", "--test-set", "1-2", "--config",
                                "tiny.toml", "--run-dir", "runs/v", "--seed", "3"], capsys)
     assert code == 0, err
-    assert "runs/v" in out and Path("runs/v/checkpoints/best.pt").is_file()
+    assert "runs/v" in out
+    best = load_checkpoint("runs/v/checkpoints/best.pt")
+    assert best["config"]["algo"] == "vdn" and best["config"]["seed"] == 3 and "learner" in best
     assert "seed = 3" in Path("runs/v/config.toml").read_text()
     code, out, err = run_main(["plot", "runs/v", "-o", "curves.png"], capsys)
     assert code == 0, err
-    assert Path("curves.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert_png_picture("curves.png")
     code, out, err = run_main(["evaluate", "--policy", "greedy,runs/v/checkpoints/best.pt", "--mine", "simple",
                                "--test-sets", "8", "--seeds", "0-1", "--hours", "0.3", "--workers", "1",
                                "--json", "rows.jsonl"], capsys)
@@ -162,7 +166,9 @@ def test_gmm_train_inspect_and_sweep(tiny, capsys):
             "--out", "sw", "--trucks", "4"]
     code, out, err = run_main(argv, capsys)
     assert code == 0, err
-    assert Path("sw/k2-seed0/checkpoints/best.pt").is_file() and Path("sw/sweep.png").is_file()
+    assert load_checkpoint("sw/k2-seed0/checkpoints/best.pt")["config"]["gmm_k"] == 2
+    assert load_checkpoint("sw/k3-seed0/checkpoints/best.pt")["config"]["gmm_k"] == 3
+    assert_png_picture("sw/sweep.png")
     code, _, err = run_main(argv, capsys)  # never replaces the runs it made
     assert code == 2
     assert_one_line_error(err, "--out", "--resume")
