@@ -25,6 +25,7 @@ How the world works here, and why:
 
 from __future__ import annotations
 
+import copy
 import heapq
 import math
 from collections import deque
@@ -136,6 +137,13 @@ class _Lane:
     """per direction: (start position, cell times) of the last truck that entered"""
     waiting: list = field(default_factory=lambda: [deque(), deque()])
 
+    def __deepcopy__(self, memo: dict) -> _Lane:
+        """A fork's copy, made fast (a mine has hundreds of lanes): ``last`` holds tuples never changed."""
+        if not (self.occupants or self.waiting[0] or self.waiting[1]):
+            return _Lane(self.single, 0, self.direction, list(self.last))
+        waiting = [deque(copy.deepcopy(truck, memo) for truck in trucks) for trucks in self.waiting]
+        return _Lane(self.single, self.occupants, self.direction, list(self.last), waiting)
+
 
 class Engine:
     """One simulated shift. Drive it with ``run_until_decision`` and ``apply``, or use ``pitfleet.sim.simulate``.
@@ -239,18 +247,7 @@ class Engine:
         self._closure_segments = [seg.index for seg in self.graph.segments if len(seg.cells) > 2]
         self.closure_schedule: list[tuple[float, float, int]] = []
         """(start s, end s, segment) of every road closure this shift, drawn up front from the closure stream"""
-        if events.closure_rate_per_h > 0 and self._closure_segments:
-            closure_rng = np.random.default_rng(closure_seq)
-            t = 0.0
-            while True:
-                t += float(closure_rng.exponential(3600.0 / events.closure_rate_per_h))
-                if t >= self.end_s:
-                    break
-                seg = self._closure_segments[int(closure_rng.integers(len(self._closure_segments)))]
-                duration = float(closure_rng.exponential(events.closure_duration_min * 60.0))
-                self.closure_schedule.append((t, t + duration, seg))
-                self._push(t, EventKind.CLOSURE_START, seg)
-                self._push(t + duration, EventKind.CLOSURE_END, seg)
+        self._draw_closures(np.random.default_rng(closure_seq), 0.0)
         self.trace_times: list[float] = []
         self.trace_rows: list[np.ndarray] = []
         if self.config.trace_interval_s > 0:
@@ -258,6 +255,103 @@ class Engine:
         self._setup_mode()
         for truck in self.trucks:
             self._need_decision(truck)
+
+    def _draw_closures(self, rng: np.random.Generator, start_s: float) -> None:
+        """Schedule the road closures that start after ``start_s`` (a Poisson process) until the shift ends."""
+        events = self.mine.events
+        if not (events.closure_rate_per_h > 0 and self._closure_segments):
+            return
+        t = start_s
+        while True:
+            t += float(rng.exponential(3600.0 / events.closure_rate_per_h))
+            if t >= self.end_s:
+                break
+            seg = self._closure_segments[int(rng.integers(len(self._closure_segments)))]
+            duration = float(rng.exponential(events.closure_duration_min * 60.0))
+            self.closure_schedule.append((t, t + duration, seg))
+            self._push(t, EventKind.CLOSURE_START, seg)  # its end is pushed next: sequence number + 1
+            self._push(t + duration, EventKind.CLOSURE_END, seg)
+
+    # --- forks -----------------------------------------------------------------------------------------
+    def fork(self, seed: int | None = None, horizon_s: float | None = None) -> Engine:
+        """An independent copy of this running shift, to simulate ahead from here (the original is unchanged).
+
+        The copy shares only what no shift changes (the mine, its sites and truck types, the config, the
+        router and the route and travel-time caches, whose entries are pure functions of their keys) and
+        deep-copies everything else (trucks, queues, lanes, the event queue, the random generators).
+
+        Args:
+            seed: ``None`` keeps the random streams: continued with the same decisions, the copy gives exactly
+                the original's result. An integer re-seeds every random stream (service times, breakdowns,
+                repairs; spawns are past) and redraws every breakdown and closure that has not started yet from
+                the new streams, so the copy does not know the original's future. Events in progress keep their
+                known end (a truck or shovel under repair, a closed road): a fleet system knows those.
+            horizon_s: if given, the copy's shift ends this many seconds from now (or at the shift's end, if
+                sooner), so ``run_until_decision`` stops there.
+
+        Returns:
+            The copy, at the same time and with the same trucks pending.
+        """
+        memo: dict[int, object] = {}
+        shared: list[object] = [self.mine, self.router, self.graph, self.config, self._edge_data,
+                                self._times_cache, self._closed_cells, self._closure_segments, self.policy_seed,
+                                *self.mine.truck_types, *(queue.site for queue in self.sites.values())]
+        # Lists the engine replaces but never changes in place: a truck's route legs and cell times, and the
+        # (start, cell times) each lane remembers of its last entrant.
+        for truck in self.trucks:
+            shared.extend((truck.kind, truck.hops, truck.hop_times))
+        shared.extend(last for lane in self.lanes for last in lane.last if last is not None)
+        if seed is not None:  # every generator is replaced by a new one: copying them would be wasted work
+            shared.extend(truck.rng for truck in self.trucks)
+            shared.extend(rng for queue in self.sites.values() for rng in (queue.rng, queue.fail_rng))
+        for obj in shared:
+            memo[id(obj)] = obj
+        memo[id(self.trace_rows)] = list(self.trace_rows)  # recorded rows never change: share the arrays
+        memo[id(self._heap)] = list(self._heap)  # events and closures are tuples of numbers
+        memo[id(self.closure_schedule)] = list(self.closure_schedule)
+        clone = copy.deepcopy(self, memo)
+        if horizon_s is not None:
+            clone.end_s = min(clone.end_s, clone.now + max(0.0, horizon_s))
+        if seed is not None:
+            clone._reseed(seed)
+        return clone
+
+    def _reseed(self, seed: int) -> None:
+        """New random streams from ``seed``; breakdowns and closures not started yet are redrawn from them.
+
+        Failures are exponential (memoryless), so a working truck's or shovel's next failure redrawn from now has
+        the same law as the one it replaces; closures are a Poisson process, redrawn from now to the end.
+        """
+        service_seq, breakdown_seq, closure_seq = np.random.SeedSequence(seed).spawn(3)
+        queues = [self.sites[symbol] for symbol in self.site_order]
+        for queue, seq in zip(queues, service_seq.spawn(len(queues)), strict=True):
+            queue.rng = np.random.default_rng(seq)
+        fail_seqs = breakdown_seq.spawn(len(self.trucks) + len(queues))
+        for truck, seq in zip(self.trucks, fail_seqs[:len(self.trucks)], strict=True):
+            truck.rng = np.random.default_rng(seq)
+        for queue, seq in zip(queues, fail_seqs[len(self.trucks):], strict=True):
+            queue.fail_rng = np.random.default_rng(seq)
+        # Drop the failures and closures the old streams drew ahead (repairs and closure ends in progress stay).
+        removed_ends = {seq for _t, seq, kind, _a, _b in self._heap if kind == EventKind.CLOSURE_START}
+        removed = {(t, a) for t, _seq, kind, a, _b in self._heap if kind == EventKind.CLOSURE_START}
+        self._heap = [event for event in self._heap
+                      if event[2] not in (EventKind.TRUCK_FAIL, EventKind.SHOVEL_FAIL, EventKind.CLOSURE_START)
+                      and not (event[2] == EventKind.CLOSURE_END and event[1] - 1 in removed_ends)]
+        heapq.heapify(self._heap)
+        self.closure_schedule = [c for c in self.closure_schedule if (c[0], c[2]) not in removed]
+        events = self.mine.events
+        if events.truck_mtbf_h > 0:
+            for truck in self.trucks:
+                if truck.state != TruckState.BROKEN and not truck.pending_breakdown:
+                    self._schedule_truck_failure(truck, self.now)
+        if events.shovel_mtbf_h > 0:
+            for loader in self.mine.loaders:
+                queue = self.sites[loader.symbol]
+                if not queue.broken:
+                    assert queue.fail_rng is not None
+                    self._push(self.now + float(queue.fail_rng.exponential(events.shovel_mtbf_h * 3600.0)),
+                               EventKind.SHOVEL_FAIL, self.site_order.index(loader.symbol))
+        self._draw_closures(np.random.default_rng(closure_seq), self.now)
 
     def _check_sizes(self) -> None:
         """Refuse a shift whose size alone would exhaust memory or run for hours, before anything is drawn."""

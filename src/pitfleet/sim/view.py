@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -11,7 +13,8 @@ from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, LoadingPoint
 from pitfleet.sim.engine import Engine
 from pitfleet.sim.grid_engine import GridEngine
-from pitfleet.sim.state import TruckState
+from pitfleet.sim.kpis import ShiftResult, shift_result
+from pitfleet.sim.state import Decision, TruckState
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,17 @@ class SimView:
             out.append((same, opposing))
         return out
 
+    def fork(self, seed: int | None = None, horizon_s: float | None = None) -> ShiftFork:
+        """An independent copy of the running shift to simulate ahead on ("what if"); this shift is unchanged.
+
+        Args:
+            seed: ``None`` keeps the random streams (the copy continued with the same decisions gives the same
+                result); an integer re-seeds them and redraws the breakdowns and closures that have not started,
+                so the copy does not know this shift's future (see ``Engine.fork``).
+            horizon_s: the copy ends this many seconds from now (or at the shift's end if sooner).
+        """
+        return ShiftFork(self._engine.fork(seed, horizon_s))
+
     @property
     def router(self) -> Router:
         """The mine's router: road graph, routes and travel-time matrices."""
@@ -217,3 +231,71 @@ class SimView:
         if not isinstance(self._engine, GridEngine):
             raise TypeError("this shift runs in dispatch mode; cell moves exist only with SimConfig(mode='grid')")
         return self._engine
+
+
+class _Decides(Protocol):
+    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]: ...
+
+
+class ShiftFork:
+    """A forked shift (``SimView.fork``): an engine of its own, driven like a shift and read through ``view``.
+
+    Args:
+        engine: the forked engine (nothing else holds it).
+    """
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        self.view = SimView(engine)
+        """what a dispatcher deciding inside the fork sees"""
+
+    @property
+    def done(self) -> bool:
+        """Whether the fork has reached its end (the shift's end or its horizon)."""
+        return self._engine.done
+
+    @property
+    def end_s(self) -> float:
+        """When the fork ends, seconds since the start of the shift."""
+        return self._engine.end_s
+
+    def pending(self) -> list[int]:
+        """Trucks waiting for a decision now."""
+        return self._engine.pending()
+
+    def run_until_decision(self) -> list[int]:
+        """Advance until a truck must decide or the fork ends; the trucks that must decide."""
+        return self._engine.run_until_decision()
+
+    def apply(self, decisions: Mapping[int, Decision]) -> None:
+        """Give every pending truck its decision (as ``Engine.apply``: all of them, each legal)."""
+        self._engine.apply(decisions)
+
+    def plan(self, index: int, decision: Decision) -> None:
+        """Record a decision for a truck that is not free yet (as ``Engine.plan``)."""
+        self._engine.plan(index, decision)
+
+    def run(self, dispatcher: _Decides) -> None:
+        """Run to the fork's end with ``dispatcher`` deciding every truck that becomes free."""
+        engine = self._engine
+        while True:
+            trucks = engine.run_until_decision()
+            if engine.done:
+                return
+            engine.apply(dispatcher.decide(self.view, trucks))
+
+    def tons_delivered(self) -> float:
+        """Tonnes dumped so far in the shift (before the fork too)."""
+        return float(sum(self._engine.sites[d.symbol].tons for d in self._engine.mine.dumps))
+
+    def waiting_s(self) -> float:
+        """Truck-seconds spent waiting so far (site queues and traffic), as ``Engine.waiting_s``."""
+        return self._engine.waiting_s()
+
+    def closure_schedule(self) -> list[tuple[float, float, int]]:
+        """(start s, end s, segment) of the fork's road closures, past and future."""
+        return list(self._engine.closure_schedule)
+
+    def result(self, policy: str) -> ShiftResult:
+        """The KPIs of the fork's shift so far (the whole shift once it is done)."""
+        return shift_result(self._engine, policy)
