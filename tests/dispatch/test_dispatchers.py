@@ -134,7 +134,8 @@ def test_lp_dispatch_sends_loaded_trucks_in_the_planned_proportion():
     assert share == pytest.approx(0.75, abs=0.08)  # the plan: 30 of 40 trips/h to D
 
 
-@pytest.mark.parametrize("name", [n for n in dispatcher_names()])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "rollout" else n
+                                  for n in dispatcher_names()])  # rollout simulates ahead: minutes a shift
 def test_every_dispatcher_runs_a_shift_deterministically(name):
     mine = preset("difficult", 6)
     a = simulate(mine, make_dispatcher(name), SimConfig(hours=2, seed=3))

@@ -1,0 +1,83 @@
+"""The rollout dispatcher: a sensible choice on a two-shovel mine, reproducible shifts, bounded settings, CLI."""
+
+import numpy as np
+import pytest
+
+from pitfleet.cli import main
+from pitfleet.dispatch import Rollout, make_dispatcher
+from pitfleet.errors import ConfigError
+from pitfleet.sim import Decision, Engine, SimConfig, SimView, simulate
+
+from .test_dispatchers import two_shovel_mine
+
+
+def queue_at_a(trucks=6):
+    """Trucks 1.. have gone to the nearer shovel A and queue there; truck 0 must decide now."""
+    engine = Engine(two_shovel_mine(trucks), SimConfig(hours=2, spawn="depot", wait_s=60.0, seed=0))
+    engine.apply({0: Decision(None), **{i: Decision("A") for i in range(1, trucks)}})
+    while engine.pending() != [0]:
+        pending = engine.run_until_decision()
+        if pending != [0]:
+            engine.apply({i: Decision("A") if i else Decision(None) for i in pending})
+    view = SimView(engine)
+    assert view.site("A").queue >= 3 and view.travel_time_s(0, "A") < view.travel_time_s(0, "B")
+    return engine, view
+
+
+def test_a_free_truck_is_sent_past_the_long_queue_to_the_idle_shovel():
+    engine, view = queue_at_a()
+    rollout = Rollout(horizon_min=20, forks=2)
+    rollout.reset(np.random.default_rng(0))
+    assert rollout.options(view, 0) == ["B", "A"]
+    decision = rollout.decide(view, [0])[0]
+    assert decision == Decision("B", 0) and rollout.fallbacks == 0
+    # the lookahead agrees: B scores higher than A on the same re-seeded futures
+    decided = {0: Decision("B")}
+    assert rollout.value(view, 0, "B", decided, 7) > rollout.value(view, 0, "A", decided, 7)
+    assert engine.pending() == [0]  # deciding forked the shift and left it where it was
+
+
+def test_the_same_seed_gives_the_same_shift_and_no_fork_fails():
+    mine = two_shovel_mine(4)
+    config = SimConfig(hours=0.5, seed=2)
+    a, b = Rollout(horizon_min=10), Rollout(horizon_min=10)
+    first, second = simulate(mine, a, config), simulate(mine, b, config)
+    assert first.to_json() == second.to_json()
+    assert first.tons_delivered > 0 and a.fallbacks == 0 and b.fallbacks == 0
+
+
+def test_top_k_bounds_the_candidates_to_sptfs_best():
+    engine, view = queue_at_a()
+    assert Rollout(top_k=1).options(view, 0) == ["B"]
+    rollout = Rollout(top_k=1)
+    rollout.reset(np.random.default_rng(0))
+    assert rollout.decide(view, [0]) == make_dispatcher("sptf").decide(view, [0])
+
+
+def test_a_failing_lookahead_falls_back_to_sptf():
+    engine, view = queue_at_a()
+    rollout = Rollout(horizon_min=10)
+    rollout.reset(np.random.default_rng(0))
+
+    def broken(*args, **kwargs):
+        raise ValueError("no fork today")
+
+    rollout.value = broken  # type: ignore[method-assign]
+    assert rollout.decide(view, [0]) == make_dispatcher("sptf").decide(view, [0])
+    assert rollout.fallbacks == 1 and "no fork today" in (rollout.last_error or "")
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"horizon_min": 0}, "horizon_min"), ({"horizon_min": 1e9}, "horizon_min"), ({"forks": 0}, "forks"),
+    ({"forks": 1000}, "forks"), ({"top_k": 0}, "top_k"), ({"queue_penalty": -1.0}, "queue_penalty"),
+])
+def test_settings_out_of_range_are_refused(kwargs, field):
+    with pytest.raises(ConfigError, match=field):
+        Rollout(**kwargs)
+
+
+def test_simulate_with_the_rollout_policy(capsys):
+    code = main(["simulate", "--mine", "simple", "--policy", "rollout", "--hours", "0.2"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "policy rollout" in out
