@@ -17,8 +17,8 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from _common import emit, git_revision
 
+from _common import emit, git_revision
 from pitfleet.dispatch import Rollout, make_dispatcher
 from pitfleet.mine import preset
 from pitfleet.sim import Decision, SimConfig, SimView, simulate

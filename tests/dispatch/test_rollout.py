@@ -47,7 +47,7 @@ def test_the_same_seed_gives_the_same_shift_and_no_fork_fails():
 
 
 def test_top_k_bounds_the_candidates_to_sptfs_best():
-    engine, view = queue_at_a()
+    _engine, view = queue_at_a()
     assert Rollout(top_k=1).options(view, 0) == ["B"]
     rollout = Rollout(top_k=1)
     rollout.reset(np.random.default_rng(0))
@@ -55,7 +55,7 @@ def test_top_k_bounds_the_candidates_to_sptfs_best():
 
 
 def test_a_failing_lookahead_falls_back_to_sptf():
-    engine, view = queue_at_a()
+    _engine, view = queue_at_a()
     rollout = Rollout(horizon_min=10)
     rollout.reset(np.random.default_rng(0))
 

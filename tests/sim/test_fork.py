@@ -62,7 +62,7 @@ def test_a_fork_leaves_the_original_untouched():
 
 
 def test_a_reseeded_fork_redraws_future_breakdowns_and_closures_and_its_seed_reproduces_it():
-    engine, view, sptf = running()
+    engine, _view, sptf = running()
     now = engine.now
     a, b, c = engine.fork(seed=11), engine.fork(seed=11), engine.fork(seed=12)
     assert future_events(a) == future_events(b)
@@ -79,7 +79,7 @@ def test_a_reseeded_fork_redraws_future_breakdowns_and_closures_and_its_seed_rep
 
 
 def test_repairs_in_progress_keep_their_known_end_in_a_reseeded_fork():
-    engine, view, sptf = running(decisions=150)
+    engine, _view, _sptf = running(decisions=150)
     repairs = sorted((t, a) for t, _s, k, a, b in engine._heap
                      if k == EventKind.TRUCK_REPAIR and b == engine.trucks[a].epoch)
     broken = [t.index for t in engine.trucks if t.state == TruckState.BROKEN]
@@ -100,7 +100,7 @@ def test_a_fork_with_a_horizon_stops_there():
 
 
 def test_a_fork_shares_only_what_no_shift_changes():
-    engine, view, sptf = running()
+    engine, _view, _sptf = running()
     fork = engine.fork(seed=5)
     assert fork.mine is engine.mine and fork.router is engine.router and fork._times_cache is engine._times_cache
     assert all(x is not y for x, y in zip(fork.trucks, engine.trucks, strict=True))

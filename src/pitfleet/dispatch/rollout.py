@@ -105,7 +105,7 @@ class Rollout:
                 continue
             try:
                 out[index] = Decision(self._best(view, index, options, {**base, **out}, seeds), 0)
-            except Exception as error:  # noqa: BLE001 - any failure of a lookahead falls back to the base rule
+            except Exception as error:
                 self.fallbacks += 1
                 self.last_error = f"{type(error).__name__}: {error}"
                 out[index] = base[index]
