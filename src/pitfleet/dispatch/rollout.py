@@ -50,10 +50,13 @@ _LOADED = (TruckState.TRAVEL_LOADED, TruckState.QUEUE_DUMP, TruckState.DUMP)
 class Rollout:
     """Choose each truck's site by simulating every candidate ahead under ``sptf`` (see the module docstring).
 
+    The defaults (10 minutes, 2 forks, the 2 best sites by ``sptf``) are the measured setting that decides
+    within the real-time budget (p99 <= 50 ms) at 10 trucks (docs/results/rollout.md).
+
     Args:
-        horizon_min: how far each fork is simulated, simulated minutes.
-        forks: re-seeded forks per candidate (their mean score decides).
-        top_k: try only the ``top_k`` candidates that ``sptf`` ranks best (``None``: all).
+        horizon_min: how far each fork is simulated, simulated minutes (default 10).
+        forks: re-seeded forks per candidate (their mean score decides; default 2).
+        top_k: try only the ``top_k`` candidates that ``sptf`` ranks best (``None``: all; default 2).
         queue_penalty: payloads of the fleet's mean truck lost per truck-hour waited within the horizon.
         margin: another candidate replaces ``sptf``'s first choice only if its mean score is higher by more than
             this many payloads of the fleet's mean truck (the forks' noise otherwise overrules the base rule).
@@ -64,7 +67,7 @@ class Rollout:
 
     name = "rollout"
 
-    def __init__(self, horizon_min: float = 30.0, forks: int = 2, top_k: int | None = None,
+    def __init__(self, horizon_min: float = 10.0, forks: int = 2, top_k: int | None = 2,
                  queue_penalty: float = 1.0, margin: float = 1.0) -> None:
         if not 0 < horizon_min <= MAX_HORIZON_MIN:
             raise ConfigError(f"horizon_min: must be in (0, {MAX_HORIZON_MIN:g}] minutes, got {horizon_min:g}")
