@@ -121,6 +121,24 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path):
         assert out.resumed == 1
 
 
+def test_a_link_to_the_file_is_the_same_output(tmp_path):
+    path = tmp_path / "rows.jsonl"
+    (tmp_path / "sub").mkdir()
+    link, deep = tmp_path / "link.jsonl", tmp_path / "sub" / "rows.jsonl"
+    link.symlink_to("rows.jsonl")
+    deep.symlink_to("../rows.jsonl")
+    with open_rows(path) as out:
+        out.write(rows_of(1)[0])
+        for other in (link, deep):  # another name of the same file: the same lock
+            with pytest.raises(OutputLockedError, match=f"pid {os.getpid()}"):
+                open_rows(other, force=True).open()
+    with open_rows(link, force=True) as out:  # replacing through the link writes the file it names
+        for row in rows_of(2):
+            out.write(row)
+        out.finish([tuple(r[f] for f in out.key_fields) for r in rows_of(2)])
+    assert link.is_symlink() and len(path.read_text().splitlines()) == 2
+
+
 def test_a_missing_folder_is_refused(tmp_path):
     with pytest.raises(PitfleetError, match="does not exist"):
         open_rows(tmp_path / "no" / "rows.jsonl").open()

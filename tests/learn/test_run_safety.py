@@ -119,7 +119,7 @@ class Payload:
         return (open, (str(self.marker), "w"))
 
 
-@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+@pytest.mark.filterwarnings("error")  # nothing but the one-line error: torch's own pickle warnings are not shown
 def test_a_checkpoint_carrying_code_is_refused_without_running_it(tmp_path):
     marker = tmp_path / "marker"
     evil = tmp_path / "evil.pt"
@@ -136,6 +136,8 @@ def test_a_checkpoint_carrying_code_is_refused_without_running_it(tmp_path):
     with pytest.raises(CheckpointError, match=r"raw\.pt"):
         load_checkpoint(raw)
     assert not marker.exists()
+    with pytest.raises(CheckpointError, match=r"is a folder, not a checkpoint file"):
+        load_checkpoint(tmp_path)
 
 
 def old_format(data: dict) -> dict:

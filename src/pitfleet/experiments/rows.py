@@ -101,6 +101,9 @@ class RowFile:
         if not key_fields:
             raise ValueError("a RowFile needs at least one key field")
         self.path = Path(path)
+        self.file = self.path.resolve()
+        """the file the rows go to: ``path`` with every symbolic link resolved, so the lock, the appends and the
+        final rewrite all act on one file however it is named (a link stays a link)"""
         self.key_fields = tuple(key_fields)
         self.grid = grid_record(grid)
         self.resume = resume
@@ -109,7 +112,7 @@ class RowFile:
         self.what = what
         self.note = note or _stderr_note
         self.fsync_interval_s = fsync_interval_s
-        self.lock_path = self.path.parent / f".{self.path.name}.lock"
+        self.lock_path = self.file.parent / f".{self.file.name}.lock"
         self.rows: dict[Key, dict[str, Any]] = {}
         """every row of the file, by key, in file order: those resumed, then those written"""
         self.resumed = 0
@@ -136,10 +139,10 @@ class RowFile:
             raise PitfleetError(f"{self.what}: {self.path} is a folder; give a file path")
         self._lock.acquire()
         try:
-            remove_stale_temporaries(self.path)  # of an interrupted finish(), under the lock
-            if self.path.exists():
+            remove_stale_temporaries(self.file)  # of an interrupted finish(), under the lock
+            if self.file.exists():
                 if self.force:
-                    self.path.unlink()
+                    self.file.unlink()
                 elif self.resume:
                     self._load()
                 else:
@@ -151,7 +154,7 @@ class RowFile:
         return self
 
     def _load(self) -> None:
-        data = self.path.read_bytes()
+        data = self.file.read_bytes()
         end = data.rfind(b"\n") + 1  # a last line without its newline was cut off by a kill mid-write
         lines = data[:end].split(b"\n")[:-1]
         rows: dict[Key, dict[str, Any]] = {}
@@ -166,7 +169,7 @@ class RowFile:
             rows[key], where[key] = row, number
         # Only now, with every line read and checked, is the file changed.
         if end < len(data):
-            os.truncate(self.path, end)
+            os.truncate(self.file, end)
             self.note(f"{self.what}: dropped a partial last line of {self.path} (a write cut off by a kill); "
                       "its row runs again")
         self.rows = rows
@@ -235,7 +238,7 @@ class RowFile:
             raise ValueError(f"row {key} is already in {self.path}")
         line = memoryview((json.dumps(out) + "\n").encode())
         if self._fd is None:
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            self._fd = os.open(self.file, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o666)
         while line:  # one write() for a line: only a full disk writes less
             line = line[os.write(self._fd, line):]
         self.rows[key] = out
@@ -259,16 +262,16 @@ class RowFile:
         keys = list(order)
         if len(keys) != len(self.rows) or set(keys) != set(self.rows):
             raise ValueError("finish() needs every row's key exactly once")
-        if keys == list(self.rows) and self.path.exists():
+        if keys == list(self.rows) and self.file.exists():
             self.sync()  # already in order
             return
         self._close_fd()
-        atomic_write_text(self.path, "".join(json.dumps(self.rows[key]) + "\n" for key in keys))
+        atomic_write_text(self.file, "".join(json.dumps(self.rows[key]) + "\n" for key in keys))
         self.rows = {key: self.rows[key] for key in keys}
 
     def held_files(self) -> list[Path]:
         """The files this object holds open (the lock file, the rows file): a forked child must close them."""
-        return [p for p in (self.lock_path, self.path) if p.exists()]
+        return [p for p in (self.lock_path, self.file) if p.exists()]
 
     def _close_fd(self) -> None:
         if self._fd is not None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -91,7 +92,9 @@ def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
 def _unsafe_globals(path: Path) -> list[str]:
     """The Python objects a checkpoint's pickle names beyond the weights-only allow-list (read, not run)."""
     try:
-        return list(torch.serialization.get_unsafe_globals_in_checkpoint(str(path)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return list(torch.serialization.get_unsafe_globals_in_checkpoint(str(path)))
     except Exception:  # not a zip checkpoint, or a damaged pickle: nothing to name
         return []
 
@@ -104,10 +107,15 @@ def upgrade_hint(path: str | Path) -> str:
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read a checkpoint without running code from it, or raise CheckpointError naming the file and the fix."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint: {path} is a folder, not a checkpoint file; give a .pt file from "
+                              "runs/<name>/checkpoints/")
     if not path.is_file():
         raise CheckpointError(f"checkpoint: {path} does not exist; give a .pt file from runs/<name>/checkpoints/")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickles: the one-line error below says it all
+            warnings.simplefilter("ignore")
+            data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
         names = _unsafe_globals(path)
         if names and all(name.split(".")[0] == "numpy" for name in names):
