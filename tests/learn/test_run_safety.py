@@ -226,6 +226,18 @@ def test_metrics_rows_on_resume(tmp_path):
     path.write_text("hello\n")
     with pytest.raises(ConfigError, match="line 1"):
         kept_metrics(path, 100)
+    # a step too large is blamed on its own line, not on the good row after it
+    path.write_text(metrics_header() + row.format(s=10, w=1) + row.format(s=99999, w=2) + row.format(s=30, w=3)
+                    + row.format(s=40, w=4))
+    with pytest.raises(ConfigError, match=r"line 3 is damaged \(its step is out of order: '99999,"):
+        kept_metrics(path, 100)
+    path.write_text(metrics_header() + row.format(s=10, w=1) + row.format(s=20, w=2) + row.format(s=5, w=3)
+                    + row.format(s=30, w=4))
+    with pytest.raises(ConfigError, match=r"line 4 is damaged \(its step is out of order: '5,"):
+        kept_metrics(path, 100)
+    path.write_text(metrics_header() + row.format(s=10, w=1) + row.format(s=20, w=2) + row.format(s=15, w=3))
+    with pytest.raises(ConfigError, match=r"line 3 or line 4 is damaged"):  # either could be the bad one
+        kept_metrics(path, 100)
 
 
 def test_resume_drops_a_partial_row_and_carries_the_wall_clock_over(tmp_path, mines):

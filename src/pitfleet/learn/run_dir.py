@@ -174,14 +174,30 @@ def kept_metrics(path: Path, step: int) -> tuple[str, float | None]:
                           "delete it (its rows are lost, the checkpoint is not)")
     out = io.StringIO()
     out.write(metrics_header())
-    previous, wall = -1, None
+    rows: list[tuple[int, str, dict[str, str]]] = []
     for number, line in enumerate(lines[1:], start=2):
         row = _parse_row(line, METRICS)
-        if row is None or int(row["step"]) <= previous:
+        if row is None:
             raise ConfigError(f"resume: {path} line {number} is damaged ({line.strip()[:40]!r}); delete that line "
                               "(or the file) and resume again")
-        previous = int(row["step"])
-        if previous <= step:
+        rows.append((number, line, row))
+    steps = [int(row["step"]) for _, _, row in rows]
+    for i in range(1, len(steps)):
+        if steps[i] > steps[i - 1]:
+            continue
+        # Steps out of order at rows i-1 and i: the damaged one is the row whose removal restores the order
+        # around it (100, 99999, 200: the middle one; 100, 200, 150, 300: the last but one).
+        prev_fits = (i < 2 or steps[i - 2] < steps[i])
+        this_fits = (i + 1 >= len(steps) or steps[i - 1] < steps[i + 1])
+        if prev_fits != this_fits:
+            bad = i - 1 if prev_fits else i
+            where = f"line {rows[bad][0]} is damaged (its step is out of order: {rows[bad][1].strip()[:40]!r})"
+        else:
+            where = f"line {rows[i - 1][0]} or line {rows[i][0]} is damaged (their steps are out of order)"
+        raise ConfigError(f"resume: {path} {where}; delete that line (or the file) and resume again")
+    wall = None
+    for _number, line, row in rows:
+        if int(row["step"]) <= step:
             out.write(line if line.endswith("\n") else line + "\n")
             wall = float(row["wall_s"]) if row["wall_s"] else wall
     return out.getvalue(), wall
