@@ -9,6 +9,8 @@ from typing import Any
 from pitfleet.errors import ConfigError
 
 AUTO = "auto"
+PRIOR_FEATURES = ("none", "sptf")
+"""``EnvConfig.prior_features``: no heuristic costs, or ``sptf``'s expected completion time of each action"""
 """``episode_limit = AUTO``: truncate at the realistic step bound of the mine and settings (``step_bound``)."""
 
 
@@ -42,6 +44,18 @@ class EnvConfig:
         penalty_per_litre: subtracted per litre of fuel burnt in the step.
         penalty_per_invalid: subtracted per invalid (masked-out) action.
         strict: raise ValueError on an invalid action instead of treating it as NOOP.
+        prior_features: ``none`` or ``sptf`` (dispatch mode): append to every truck's observation the
+            ``sptf`` heuristic's cost of each of its actions (``prior_noop``, ``prior_{site}_route{r}``), the
+            residual-Q prior of ``pitfleet.learn`` (``LearnConfig.prior``). The cost of (site s, route r) is
+            the expected completion time of the truck's next service there: travel by that route, the
+            expected wait (the first-come-first-served replay of the ``wait_*`` features) and its own service
+            time, as ``sptf`` scores a site (``sptf`` always takes route 0, the fastest). A broken site costs a
+            day plus the travel (so, as ``sptf``, a truck whose every site is broken goes to the nearest), an
+            action the truck cannot take costs infinity, NOOP costs ``wait_s`` plus the truck's cheapest
+            action for a deciding truck and 0 for any other (a planning truck's NOOP is "ask me when free",
+            which is what ``sptf`` does). A cost ``c`` in units of ``prior_scale_s`` is stored as
+            ``(c - 1) / (c + 1)`` in [-1, 1] (``pitfleet.env.observe.decode_prior_cost`` inverts it).
+        prior_scale_s: the time unit of those costs (a fixed unit, the same on every mine).
     """
 
     hours: float = 8.0
@@ -59,6 +73,8 @@ class EnvConfig:
     penalty_per_litre: float = 0.0005
     penalty_per_invalid: float = 0.1
     strict: bool = False
+    prior_features: str = "none"
+    prior_scale_s: float = 600.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("dispatch", "grid"):
@@ -80,6 +96,14 @@ class EnvConfig:
             raise ConfigError(f"sensing_radius_cells: must be positive, got {self.sensing_radius_cells}")
         if not (isinstance(self.patch_radius, int) and 0 <= self.patch_radius <= 10):
             raise ConfigError(f"patch_radius: must be a whole number 0..10, got {self.patch_radius!r}")
+        if self.prior_features not in PRIOR_FEATURES:
+            raise ConfigError(f"prior_features: must be one of {', '.join(PRIOR_FEATURES)}, "
+                              f"got {self.prior_features!r}")
+        if self.prior_features != "none" and self.mode != "dispatch":
+            raise ConfigError("prior_features: heuristic costs exist only in dispatch mode; set it to 'none' "
+                              "or use mode 'dispatch'")
+        if not (isinstance(self.prior_scale_s, int | float) and 1.0 <= self.prior_scale_s <= 86_400.0):
+            raise ConfigError(f"prior_scale_s: must be 1 to 86,400 s (a day), got {self.prior_scale_s!r}")
         for name in ("reward_per_ton", "penalty_per_wait_min", "penalty_per_litre", "penalty_per_invalid"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")

@@ -28,6 +28,23 @@ _TERRAIN_CODE = {Terrain.ROAD: 1.0, Terrain.NORMAL: 0.5, Terrain.HILL: -0.25, Te
 _QUEUE_SCALE = 5.0  # queue and inbound counts: 5 trucks reads as 1
 _SPEED_SCALE_KMH = 70.0
 _PAYLOAD_SCALE_T = 300.0
+PRIOR_BROKEN_S = 86_400.0
+"""the heuristic cost of sending a truck to a broken site: a day, plus the travel (longer than any real wait)"""
+
+
+def encode_prior_cost(cost_s: np.ndarray, scale_s: float) -> np.ndarray:
+    """Heuristic costs in seconds (0 to inf) as observation features in [-1, 1]: ``(c - 1) / (c + 1)`` with
+    ``c = cost_s / scale_s`` (strictly increasing; 0 s reads -1, ``scale_s`` 0, inf 1)."""
+    c = np.asarray(cost_s, dtype=np.float64) / scale_s
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isinf(c), 1.0, 1.0 - 2.0 / (1.0 + c)).astype(np.float32)
+
+
+def decode_prior_cost(feature: np.ndarray) -> np.ndarray:
+    """The inverse of ``encode_prior_cost``: costs in units of ``scale_s`` (inf where the feature is 1)."""
+    f = np.asarray(feature, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        return np.where(f >= 1.0, np.inf, 2.0 / (1.0 - f) - 1.0)
 
 
 def target_sites(engine: Engine) -> list[str]:
@@ -73,6 +90,11 @@ class Observer:
             terrain[(grid.terrain == t) & grid.road] = code
         self._terrain = np.pad(terrain, r)
         self._site_index = {s: i for i, s in enumerate(self.sites)}
+        self.prior = config.prior_features != "none" and not isinstance(engine, GridEngine)
+        loader_symbols = {loader.symbol for loader in mine.loaders}
+        self._is_loader = np.array([s in loader_symbols for s in self.sites])
+        self._dump_material = [None if s in loader_symbols else mine.site(s).material for s in self.sites]
+        self._own_service: dict[int, np.ndarray] = {}
         self._names = self._feature_names()
         self.obs_size = len(self._names)
         self.state_size = len(self._state_names())
@@ -89,7 +111,14 @@ class Observer:
         r = self.config.patch_radius
         for channel in ("terrain", "impassable", "trucks"):
             names += [f"patch_{channel}_{dr:+d}_{dc:+d}" for dr in range(-r, r + 1) for dc in range(-r, r + 1)]
+        if self.prior:
+            names += self.prior_feature_names()
         return names
+
+    def prior_feature_names(self) -> list[str]:
+        """Names of the heuristic cost features, in action order (NOOP, then site x route)."""
+        k = self.config.k_routes
+        return ["prior_noop"] + [f"prior_{s}_route{r}" for s in self.sites for r in range(k)]
 
     def obs_feature_names(self) -> list[str]:
         """Name of every entry of a truck's observation, in order."""
@@ -167,11 +196,13 @@ class Observer:
         return out
 
     def expected_waits(self, times: np.ndarray, queue: np.ndarray, busy: np.ndarray,
-                       broken: np.ndarray) -> np.ndarray:
-        """Expected queueing time (s) of each truck at each site if it drove there now; inf at broken sites."""
+                       broken: np.ndarray, replay: list[tuple[np.ndarray, np.ndarray]] | None = None) -> np.ndarray:
+        """Expected queueing time (s) of each truck at each site if it drove there now; inf at broken sites.
+
+        ``replay``: ``bay_free_times(queue, busy)`` when already computed."""
         now = self.engine.now
         waits = np.zeros_like(times)
-        for i, (ahead, earliest) in enumerate(self.bay_free_times(queue, busy)):
+        for i, (ahead, earliest) in enumerate(replay if replay is not None else self.bay_free_times(queue, busy)):
             arrival = now + times[:, i]
             queued = int(queue[i])  # already waiting: ahead of this truck even if it is at the site now
             k = queued + np.searchsorted(ahead[queued:], arrival, side="left")
@@ -218,7 +249,12 @@ class Observer:
         seen = np.hypot(self.site_cells[None, :, 0] - pr[:, None],
                         self.site_cells[None, :, 1] - pc[:, None]) <= self.config.sensing_radius_cells
         busy_f = busy / self.bays * 2 - 1
-        waits = self._scaled_time(self.expected_waits(times, queue, busy, broken)) if n else times
+        replay = self.bay_free_times(queue, busy)
+        waits_s = self.expected_waits(times, queue, busy, broken, replay) if n else times
+        waits = self._scaled_time(waits_s) if n else times
+        if self.prior and n:
+            costs = self.prior_costs(times, waits_s, replay, queue, broken, deciding, planning)
+            out[:, self.obs_size - costs.shape[1]:] = encode_prior_cost(costs, self.config.prior_scale_s)
         block = out[:, j:j + 6 * n_sites].reshape(n, n_sites, 6)
         block[:, :, 0] = self._scaled_time(times)
         block[:, :, 1] = np.where(seen, 1.0, -1.0)
@@ -252,6 +288,87 @@ class Observer:
         out[:, j + 2 * patch:j + 3 * patch] = (np.minimum(others / 2.0, 1.0) * 2 - 1).reshape(n, patch)
         np.clip(out, -1.0, 1.0, out=out)
         return out
+
+    # --- heuristic costs (the residual-Q prior) --------------------------------------------------------
+    def own_service(self, truck: Truck) -> np.ndarray:
+        """The truck's own nominal service time at every site (s): spot plus load time for its payload at a
+        loader, the site's service time at a dump (as ``sptf`` counts it)."""
+        out = self._own_service.get(truck.kind_index)
+        if out is None:
+            mine = self.engine.mine
+            out = self.service_s.astype(float).copy()
+            for i, s in enumerate(self.sites):
+                if self._is_loader[i]:
+                    loader = mine.site(s)
+                    out[i] = loader.spot_time_s + loader.load_time_s(truck.kind.payload_t)
+            self._own_service[truck.kind_index] = out
+        return out
+
+    def _legal(self, loaded: bool, material: str | None, times: np.ndarray) -> np.ndarray:
+        """Sites a truck in this load state may be sent to (as ``Engine.legal_sites``, fuel bays aside)."""
+        if loaded:
+            kind = np.array([m is not None and m == material for m in self._dump_material])
+        else:
+            kind = self._is_loader
+        return kind & np.isfinite(times)
+
+    def prior_costs(self, times: np.ndarray, waits: np.ndarray, replay: list[tuple[np.ndarray, np.ndarray]],
+                    queue: np.ndarray, broken: np.ndarray, deciding: set[int], planning: set[int]) -> np.ndarray:
+        """The ``sptf`` cost (s) of every truck's every action, (n_trucks, 1 + sites x k_routes); see
+        ``EnvConfig.prior_features``.
+
+        Deciding trucks get the cost of each route; planning trucks each route's cost from where they will
+        be when their service ends (its remaining seconds counted in the travel); other trucks, who may only
+        choose NOOP, the site's cost from where they are on every route.
+        """
+        engine = self.engine
+        trucks = engine.trucks
+        now = engine.now
+        k = self.config.k_routes
+        n, n_sites = times.shape
+        broken_b = broken.astype(bool)
+        cost = np.empty((n, 1 + n_sites * k))
+        for i, truck in enumerate(trucks):
+            own = self.own_service(truck)
+            site_cost = np.where(broken_b, PRIOR_BROKEN_S + times[i], times[i] + waits[i] + own)
+            site_cost[~self._legal(truck.loaded, truck.material, times[i])] = math.inf
+            cost[i, 1:] = np.repeat(site_cost, k)
+        for i in sorted(deciding | planning):
+            truck = trucks[i]
+            start = 0.0
+            if i in planning:
+                truck = engine.after_service(truck)
+                start = max(0.0, trucks[i].free_at - now)
+                travel0 = self.travel_times(truck) + start
+            else:
+                travel0 = times[i]
+            own = self.own_service(truck)
+            legal = self._legal(truck.loaded, truck.material, travel0)
+            for s in range(n_sites):
+                row = cost[i, 1 + s * k:1 + (s + 1) * k]
+                row[:] = math.inf
+                if not legal[s]:
+                    continue
+                options = engine.route_options(truck, self.sites[s], k)
+                for r in range(min(k, len(options))):
+                    travel = travel0[s] if r == 0 else max(float(travel0[s]), options[r][0] + start)
+                    row[r] = (PRIOR_BROKEN_S + travel if broken_b[s]
+                              else travel + self._wait(s, travel, queue, replay) + own[s])
+        cost[:, 0] = 0.0
+        for i in deciding:
+            finite = cost[i, 1:][np.isfinite(cost[i, 1:])]
+            if finite.size:
+                cost[i, 0] = self.config.wait_s + float(finite.min())
+        return cost
+
+    def _wait(self, site: int, travel: float, queue: np.ndarray, replay: list[tuple[np.ndarray, np.ndarray]]) -> float:
+        """Expected queueing time (s) at a site for a truck arriving in ``travel`` seconds (``expected_waits``
+        for one truck)."""
+        ahead, earliest = replay[site]
+        arrival = self.engine.now + travel
+        queued = int(queue[site])
+        j = queued + int(np.searchsorted(ahead[queued:], arrival, side="left"))
+        return max(0.0, float(earliest[j]) - arrival)
 
     def state(self) -> np.ndarray:
         """The global state for the mixer: every truck's features, every site's queues, time; float32."""

@@ -15,6 +15,10 @@ if TYPE_CHECKING:
     from pitfleet.env.config import EnvConfig
 
 ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
+PRIORS = ("none", "sptf")
+"""``LearnConfig.prior``: the heuristic a residual Q is anchored to (the env computes its costs)"""
+MAX_PRIOR_WEIGHT = 1000.0
+"""``prior_beta``, ``prior_l2`` and ``prior_margin``: far above any useful value (Q values are a few units)"""
 ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
 # The GMM's default inputs (see pitfleet.learn.gmm.DEFAULT_FEATURES; repeated here so the config module stays
 # free of torch and scikit-learn imports).
@@ -119,6 +123,20 @@ class LearnConfig:
             suggestions drift when the policy deviates; trucks deciding ahead (the decision window) get no
             suggestion.
         bc_lr: learning rate of the warm start.
+        prior: residual Q anchored to a heuristic (off by default): ``sptf`` makes each truck's Q of a dispatch
+            action ``-prior_beta`` times ``sptf``'s cost of it (the expected completion time of the truck's
+            next service there, which the env appends to the observation: ``EnvConfig.prior_features``) plus
+            a learned correction whose last layers start at zero, so the untrained greedy policy is ``sptf``
+            and moves only where the TD error pushes it. ``none``: the plain network.
+        prior_beta: Q units per ``prior_scale_s`` (10 minutes) of cost: about what ten minutes of one
+            truck's hauling are worth in reward (0.01 per ton at about 700 t per truck-hour is 1.2; queueing
+            costs 0.5 more), so the prior's gaps are on the scale of the TD targets.
+        prior_l2: weight of the mean squared correction (over the legal actions of the trained steps) added
+            to the loss: keeps the correction small where the TD error gives it no reason to grow.
+        prior_margin: DQfD's large-margin loss towards the heuristic's action (Hester et al. 2018): Q of
+            any other legal action is pushed at least this far below (0: off); its weight falls linearly
+            from 1 to 0 over ``prior_margin_steps`` env steps.
+        prior_margin_steps: env steps over which the margin loss is annealed away.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
             sweep: docs/results/gmm_qmix.md#component-count).
         gmm_covariance: ``full``, ``diag``, ``tied`` or ``spherical``.
@@ -192,6 +210,11 @@ class LearnConfig:
     bc_epochs: int = 30
     bc_lr: float = 1e-3
     suggest: str = ""
+    prior: str = "none"
+    prior_beta: float = 1.0
+    prior_l2: float = 0.01
+    prior_margin: float = 0.0
+    prior_margin_steps: int = 50_000
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4
@@ -266,6 +289,11 @@ class LearnConfig:
             ("bc_episodes", 0 <= self.bc_episodes <= 10_000, "0 to 10,000"),
             ("bc_epochs", 1 <= self.bc_epochs <= 10_000, "1 to 10,000"),
             ("bc_lr", self.bc_lr > 0, "positive"),
+            ("prior", self.prior in PRIORS, f"one of {', '.join(PRIORS)}"),
+            ("prior_beta", 0 < self.prior_beta <= MAX_PRIOR_WEIGHT, f"positive and at most {MAX_PRIOR_WEIGHT:g}"),
+            ("prior_l2", 0 <= self.prior_l2 <= MAX_PRIOR_WEIGHT, f"0 to {MAX_PRIOR_WEIGHT:g}"),
+            ("prior_margin", 0 <= self.prior_margin <= MAX_PRIOR_WEIGHT, f"0 (off) to {MAX_PRIOR_WEIGHT:g}"),
+            ("prior_margin_steps", 1 <= self.prior_margin_steps <= MAX_STEPS, f"1 to {MAX_STEPS:,} env steps"),
             ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
             ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),
@@ -289,7 +317,8 @@ class LearnConfig:
 
     def env_config(self, **overrides: Any) -> EnvConfig:
         """The env settings this run trains with: the ``learner`` env preset with this config's shift length,
-        decision window, step cap (0: ``"auto"``), sensing radius, ``wait_action`` and reward weights, then
+        decision window, step cap (0: ``"auto"``), sensing radius, ``wait_action``, reward weights and the
+        heuristic costs of ``prior`` (``prior_features``), then
         any ``EnvConfig`` field given by keyword (e.g. ``hours=cfg.eval_hours, episode_limit=None``).
 
         Raises:
@@ -302,11 +331,12 @@ class LearnConfig:
             "episode_limit": self.episode_limit or AUTO, "sensing_radius_cells": self.sensing_radius_cells,
             "wait_action": self.wait_action, "reward_per_ton": self.reward_per_ton,
             "penalty_per_wait_min": self.penalty_per_wait_min, "penalty_per_litre": self.penalty_per_litre,
-            **overrides})
+            "prior_features": self.prior, **overrides})
 
 
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,
-                                   "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0}
+                                   "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
+                                   "prior": "none"}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
 
 

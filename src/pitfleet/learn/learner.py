@@ -17,8 +17,10 @@ from torch import nn
 from torch.nn import functional as F
 
 from pitfleet.env.spec import EnvSpec
+from pitfleet.errors import ConfigError
 from pitfleet.learn.config import LearnConfig
-from pitfleet.learn.networks import SITE_FEATURES, AgentNetwork, QMixer, SiteHead, VDNMixer, masked_argmax
+from pitfleet.learn.networks import (SITE_FEATURES, AgentNetwork, QMixer, ResidualPrior, SiteHead, VDNMixer,
+                                     masked_argmax)
 from pitfleet.learn.targets import td_lambda_targets
 
 
@@ -67,11 +69,34 @@ def site_head_for(cfg: LearnConfig, spec: EnvSpec) -> SiteHead | None:
             row = [names[f"{f}_{s}"] for f in per_site]
             if f"suggest_{s}_route{r}" in names:  # heuristic guidance: is this very action the suggestion
                 row.append(names[f"suggest_{s}_route{r}"])
+            if f"prior_{s}_route{r}" in names:  # the heuristic's cost of this very action
+                row.append(names[f"prior_{s}_route{r}"])
             index.append(row)
             extra.append([1.0 if j == r else 0.0 for j in range(k)])
     if len({len(row) for row in index}) != 1:
         return None
     return SiteHead(cfg.hidden, torch.tensor(index), torch.tensor(extra), cfg.site_head_width)
+
+
+def prior_for(cfg: LearnConfig, spec: EnvSpec) -> ResidualPrior | None:
+    """The residual prior of ``cfg.prior`` (None when ``none``): it reads each action's cost feature
+    (``prior_noop``, ``prior_{site}_route{r}``) from the observation by name.
+
+    Raises:
+        ConfigError: the observation lacks those features (an env without ``prior_features``).
+    """
+    if cfg.prior == "none":
+        return None
+    names = {name: i for i, name in enumerate(spec.obs_features or ())}
+    k = spec.k_routes
+    if k is None and spec.sites and (spec.n_actions - 1) % len(spec.sites) == 0:
+        k = (spec.n_actions - 1) // len(spec.sites)
+    wanted = ["prior_noop"] + [f"prior_{s}_route{r}" for s in spec.sites for r in range(k or 0)]
+    if not k or len(wanted) != spec.n_actions or any(name not in names for name in wanted):
+        raise ConfigError(f"prior: {cfg.prior!r} needs the env's heuristic cost features (prior_noop, "
+                          "prior_<site>_route<r>) in the observation; build the env with "
+                          f"prior_features = {cfg.prior!r} (LearnConfig.env_config does)")
+    return ResidualPrior(torch.tensor([names[name] for name in wanted]), cfg.prior_beta)
 
 
 def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
@@ -83,7 +108,7 @@ def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
             site head each site's features (and ``spec.sites``, ``spec.k_routes``).
 
     Raises:
-        ConfigError: a GMM feature is not in the observation.
+        ConfigError: a GMM feature, or a prior's cost feature, is not in the observation.
     """
     size = agent_input_size(cfg, spec)
     encoder = None
@@ -94,7 +119,8 @@ def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
             raise ValueError("qmix_gmm needs the observation's feature names")
         encoder = GMMEncoder(size, spec.obs_size, feature_indices(list(spec.obs_features), cfg.gmm_features),
                              cfg.gmm_k, cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
-    return AgentNetwork(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size)
+    return AgentNetwork(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size,
+                        prior_for(cfg, spec))
 
 
 class Learner:
@@ -141,6 +167,13 @@ class Learner:
     def q_values_with_states(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
                              last0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``q_values`` and the agents' recurrent outputs (B, T+1, n, hidden), the mixer's attention input."""
+        correction, prior, states = self.q_parts(network, obs, actions, last0)
+        return (correction if prior is None else correction + prior), states
+
+    def q_parts(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
+                last0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """The network's own Q (the correction, with a prior) and the prior's Q (None without one), each
+        (B, T+1, n, A), and the agents' recurrent outputs (B, T+1, n, hidden)."""
         batch, t1, n, _ = obs.shape
         last = torch.full((batch, t1, n), -1, dtype=torch.long, device=obs.device)
         last[:, 1:] = actions
@@ -148,9 +181,12 @@ class Learner:
             last[:, 0] = last0
         inputs = build_inputs(self.cfg, obs, last, self.n_actions)  # (B, T+1, n, in)
         inputs = inputs.permute(1, 0, 2, 3).reshape(t1, batch * n, -1)
-        q, states = network.unroll_with_states(inputs, network.initial_state(batch * n, obs.device))
-        return (q.view(t1, batch, n, self.n_actions).permute(1, 0, 2, 3),
-                states.view(t1, batch, n, -1).permute(1, 0, 2, 3))
+        q, prior, states = network.unroll_parts(inputs, network.initial_state(batch * n, obs.device))
+
+        def shaped(x: torch.Tensor) -> torch.Tensor:
+            return x.view(t1, batch, n, -1).permute(1, 0, 2, 3)
+
+        return shaped(q), (None if prior is None else shaped(prior)), shaped(states)
 
     def _scale_rewards(self, rewards: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
         if not self.cfg.standardise_rewards:
@@ -164,8 +200,10 @@ class Learner:
         std = math.sqrt(self.reward_m2 / max(1, self.reward_count - 1)) if self.reward_count > 1 else 1.0
         return rewards / max(std, 1e-6)
 
-    def loss(self, batch: dict[str, np.ndarray]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Masked TD loss of a batch of episodes (padding and steps after the end excluded)."""
+    def loss(self, batch: dict[str, np.ndarray], env_steps: int = 0) -> tuple[torch.Tensor, dict[str, float]]:
+        """Masked TD loss of a batch of episodes (padding and steps after the end excluded), plus with a
+        residual prior the L2 penalty on the correction and the annealed margin loss (``env_steps``: the
+        run's env steps so far, which the margin's weight falls with)."""
         cfg, dev = self.cfg, self.device
         obs = torch.as_tensor(batch["obs"], device=dev)
         state = torch.as_tensor(batch["state"], device=dev)
@@ -180,7 +218,8 @@ class Learner:
         avail = avail.clone()
         avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
 
-        q, embeds = self.q_values_with_states(self.agent, obs, actions, last0)
+        correction, prior, embeds = self.q_parts(self.agent, obs, actions, last0)
+        q = correction if prior is None else correction + prior
         chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
         with torch.no_grad():
             target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0)
@@ -214,11 +253,36 @@ class Learner:
         loss = (td ** 2).sum() / denominator.clamp(min=1.0)
         stats = {"loss": float(loss.detach()), "q_taken": float((chosen.detach().mean(-1) * filled).sum()
                                                                  / filled.sum().clamp(min=1.0))}
+        if prior is not None:
+            loss = loss + self._prior_losses(correction[:, :-1], prior[:, :-1], q[:, :-1], avail[:, :-1], filled,
+                                             env_steps, stats)
         return loss, stats
 
-    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
-        """One gradient step on a batch; updates the targets on schedule."""
-        loss, stats = self.loss(batch)
+    def _prior_losses(self, correction: torch.Tensor, prior: torch.Tensor, q: torch.Tensor, avail: torch.Tensor,
+                      filled: torch.Tensor, env_steps: int, stats: dict[str, float]) -> torch.Tensor:
+        """``prior_l2`` x the mean squared correction over the legal actions of the trained steps, plus the
+        DQfD margin loss towards the prior's action (weight annealed from 1 to 0 over ``prior_margin_steps``)
+        over the steps where a truck had a choice. (B, T, n, A) tensors, ``filled`` (B, T)."""
+        cfg = self.cfg
+        legal = avail.to(correction.dtype) * filled[..., None, None]
+        squares = (correction ** 2 * legal).sum() / legal.sum().clamp(min=1.0)
+        stats["correction_rms"] = float(squares.detach().sqrt())
+        loss = cfg.prior_l2 * squares
+        weight = max(0.0, 1.0 - env_steps / cfg.prior_margin_steps) if cfg.prior_margin > 0 else 0.0
+        if weight > 0:
+            expert = masked_argmax(prior.detach(), avail)  # the heuristic's choice
+            margins = cfg.prior_margin * (1.0 - F.one_hot(expert, q.shape[-1]).to(q.dtype))
+            best = (q + margins).masked_fill(avail == 0, float("-inf")).max(dim=-1).values
+            gap = best - q.gather(-1, expert.unsqueeze(-1)).squeeze(-1)
+            choice = (avail.sum(-1) > 1).to(q.dtype) * filled[..., None]
+            margin_loss = (gap * choice).sum() / choice.sum().clamp(min=1.0)
+            stats["margin_loss"] = float(margin_loss.detach())
+            loss = loss + weight * margin_loss
+        return loss
+
+    def update(self, batch: dict[str, np.ndarray], env_steps: int = 0) -> dict[str, float]:
+        """One gradient step on a batch; updates the targets on schedule (``env_steps``: see ``loss``)."""
+        loss, stats = self.loss(batch, env_steps)
         self.optimizer.zero_grad()
         loss.backward()
         stats["grad_norm"] = float(nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip))

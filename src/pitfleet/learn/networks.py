@@ -80,6 +80,37 @@ class SiteHead(nn.Module):
         return self.out(z).squeeze(-1)
 
 
+PRIOR_MAX_COST = 1e6
+"""decoded heuristic costs are capped here (in ``prior_scale_s`` units): an impossible action gets a very low
+but finite Q, so no infinity reaches a loss"""
+
+
+class ResidualPrior(nn.Module):
+    """The heuristic's Q of every action, ``-beta * cost``, from the env's prior features (``prior_*``).
+
+    A feature ``f`` holds a cost ``c`` as ``(c - 1) / (c + 1)`` (``pitfleet.env.observe.encode_prior_cost``);
+    the prior decodes it, ``c = 2 / (1 - f) - 1``, capped at ``PRIOR_MAX_COST``. No weights: the agent
+    network's own Q is the learned correction added to it.
+
+    Args:
+        index: (actions,) observation index of each action's cost feature (NOOP first).
+        beta: Q units per unit of cost.
+    """
+
+    index: torch.Tensor
+
+    def __init__(self, index: torch.Tensor, beta: float) -> None:
+        super().__init__()
+        self.register_buffer("index", index.long())
+        self.beta = float(beta)
+        self.min_gap = 2.0 / (1.0 + PRIOR_MAX_COST)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Observations (..., obs) -> (..., actions) prior Q values."""
+        f = obs.index_select(-1, self.index)
+        return (2.0 / (1.0 - f).clamp(min=self.min_gap) - 1.0) * -self.beta
+
+
 class AgentNetwork(nn.Module):
     """Linear -> ReLU -> GRU cell -> Linear: one Q value per action, one network for every truck.
 
@@ -95,19 +126,28 @@ class AgentNetwork(nn.Module):
             feeds the input straight in.
         site_head: a ``SiteHead`` whose per-action terms are added to the linear head (it reads the raw
             observation, the first ``obs_size`` inputs); None for the linear head alone.
-        obs_size: length of the observation part of the input (needed with a site head).
+        obs_size: length of the observation part of the input (needed with a site head or a prior).
+        prior: a ``ResidualPrior`` whose Q is added to the network's (residual Q): the network's output layers
+            (the linear head and the site head's last layer) then start at zero, so the untrained network's Q
+            is the prior's. None: the network's Q alone.
     """
 
     def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None,
-                 site_head: SiteHead | None = None, obs_size: int = 0) -> None:
+                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None) -> None:
         super().__init__()
         self.hidden = hidden
         self.encoder = encoder
         self.site_head = site_head
         self.obs_size = obs_size
+        self.prior = prior
         self.fc1 = nn.Linear(int(getattr(encoder, "out_size")) if encoder is not None else input_size, hidden)  # noqa: B009
         self.rnn = nn.GRU(hidden, hidden)
         self.fc2 = nn.Linear(hidden, n_actions)
+        if prior is not None:  # the correction starts at zero: the untrained policy is the heuristic
+            nn.init.zeros_(self.fc2.weight)
+            nn.init.zeros_(self.fc2.bias)
+            if site_head is not None:
+                nn.init.zeros_(site_head.out.weight)
         self._first_layer: Callable[[torch.Tensor], torch.Tensor] | None = None
 
     def freeze(self) -> None:
@@ -142,6 +182,8 @@ class AgentNetwork(nn.Module):
         q = self.fc2(h_new)
         if self.site_head is not None:
             q[..., 1:] += self.site_head.action_terms(h_new, inputs[..., :self.obs_size])
+        if self.prior is not None:
+            q += self.prior(inputs[..., :self.obs_size])
         return q, h_new
 
     def unroll(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -150,12 +192,20 @@ class AgentNetwork(nn.Module):
 
     def unroll_with_states(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Whole sequences: Q (time, batch, actions) and the GRU outputs (time, batch, hidden) that made them."""
+        correction, prior, out = self.unroll_parts(inputs, h)
+        return (correction if prior is None else correction + prior), out
+
+    def unroll_parts(self, inputs: torch.Tensor,
+                     h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Whole sequences: the network's own Q (the correction, with a prior), the prior's Q (None without
+        one), each (time, batch, actions), and the GRU outputs (time, batch, hidden)."""
         x = self.encoder(inputs) if self.encoder is not None else inputs
         out, _ = self.rnn(F.relu(self.fc1(x)), h.unsqueeze(0))
         q = self.fc2(out)
         if self.site_head is not None:
             q = q + self.site_head(out, inputs[..., :self.obs_size])
-        return q, out
+        prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
+        return q, prior, out
 
 
 class QMixer(nn.Module):

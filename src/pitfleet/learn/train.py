@@ -224,7 +224,8 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
                     str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
                 "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
                                "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action,
-                               "suggest": cfg.suggest},
+                               "suggest": cfg.suggest, "prior_features": probe.config.prior_features,
+                               "prior_scale_s": probe.config.prior_scale_s},
                 "learner": learner.state_dict(), "rng": rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
                 "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
@@ -263,7 +264,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
                     f"weights {fit['weights']}, log-likelihood {fit['log_likelihood']:.2f}")
             stats: dict[str, float] = {}
             for _ in range(cfg.updates_per_round):
-                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in))
+                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in), env_steps=steps)
                 losses.append(stats["loss"])
             row: dict[str, Any] = {
                 "step": steps, "episodes": episodes, "updates": learner.updates, "epsilon": round(epsilon, 4),

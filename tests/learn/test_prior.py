@@ -1,0 +1,203 @@
+"""The residual prior (``LearnConfig.prior``): untrained, the greedy policy is the heuristic; the correction
+starts at zero and learns; runs with it resume and evaluate; the fast acting path agrees."""
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from pitfleet.dispatch import make_dispatcher
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.env.adapter import DispatcherPolicy
+from pitfleet.env.observe import decode_prior_cost, encode_prior_cost
+from pitfleet.errors import ConfigError
+from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, masked_argmax, train
+from pitfleet.learn.checkpoint import load_checkpoint
+from pitfleet.learn.learner import build_inputs
+from pitfleet.mine import preset
+from pitfleet.sim.shift import simulate
+from pitfleet.sim.state import SimConfig
+
+PRIOR = LearnConfig(prior="sptf", hidden=16, site_head_width=8, mixer_embed=8, seed=5)
+TINY = replace(PRIOR, steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_round=2, hypernet_embed=16,
+               eval_every=1, eval_seeds=(0,), eval_hours=0.3, eps_anneal_steps=300, buffer_mb=8, target_interval=2,
+               prior_margin=0.5, prior_margin_steps=300)
+
+
+def untrained_policy(cfg: LearnConfig, mine, window: float) -> LearnedPolicy:
+    """The policy of a checkpoint written before any update, for an env with this decision window."""
+    settings = cfg.env_config(decision_window_s=window)
+    env = MineDispatchEnv(mine, settings)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": window, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    return LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                          "spec": env.spec.to_dict()}, "untrained")
+
+
+@pytest.mark.parametrize(("algo", "window"), [("qmix", 0.0), ("qmix_gmm", 0.0), ("qmix", 30.0)])
+def test_the_untrained_prior_policy_is_sptf_over_a_whole_shift(algo, window):
+    """At every step each deciding truck's greedy action is the one ``sptf`` picks for it (trucks deciding
+    ahead, in a decision window, take NOOP, as ``DispatcherPolicy`` gives them); with no window the shift's
+    KPIs are those of ``simulate`` under ``sptf``."""
+    mine = preset("moderate", 7)
+    policy = untrained_policy(replace(PRIOR, algo=algo), mine, window)
+    env = policy.make_env(mine, hours=1.0)
+    sptf = DispatcherPolicy(make_dispatcher("sptf"))
+    env.reset(3)
+    sptf.reset(env)
+    policy.reset(env.n_agents)
+    decisions = 0
+    while True:
+        theirs = sptf.actions(env)
+        ours = policy.act(env.get_obs_array(), env.get_avail_actions())
+        asked = env.deciding + env.planning
+        np.testing.assert_array_equal(ours[asked], theirs[asked])
+        decisions += len(env.deciding)
+        _, terminated, truncated, _ = env.step(ours)
+        if terminated or truncated:
+            break
+    assert decisions > 100 and env.invalid_actions == 0
+    if window == 0:
+        reference = simulate(mine, make_dispatcher("sptf"), SimConfig(hours=1.0, seed=3))
+        assert env.kpis().tons_delivered == reference.tons_delivered
+
+
+def test_prior_costs_are_sptf_scores_and_encode_into_the_observation_range():
+    mine = preset("difficult", 7)
+    env = MineDispatchEnv(mine, EnvConfig(hours=0.5, decision_window_s=0, prior_features="sptf"))
+    names = env.obs_feature_names()
+    prior = [names.index("prior_noop")] + [names.index("prior_" + a.replace("/", "_")) for a in env.action_names()[1:]]
+    assert len(prior) == env.n_actions and names[-1] == names[prior[-1]] and env.obs_size == len(names)
+    sptf = make_dispatcher("sptf")
+    obs = env.get_obs_array()
+    assert obs.min() >= -1 and obs.max() <= 1
+    for i in env.deciding:
+        costs = decode_prior_cost(obs[i, prior]) * env.config.prior_scale_s
+        masks = env.get_avail_actions()[i]
+        for site in env.view.legal_sites(i):
+            if site in env.sites and np.isfinite(sptf.score(env.view, i, site)):
+                action = env.encode(i, type(env.decode(i, 1))(site, 0))
+                assert costs[action] == pytest.approx(sptf.score(env.view, i, site), rel=1e-6)
+                assert masks[action] and costs[action + 1] >= costs[action]  # route 1 is no faster
+        assert costs[0] > costs[1:][masks[1:] > 0].min()  # a deciding truck's NOOP costs more than going
+    x = np.array([0.0, 1.0, 600.0, 3600.0, np.inf])
+    np.testing.assert_allclose(decode_prior_cost(encode_prior_cost(x, 600.0)) * 600.0, x, rtol=1e-6)
+    assert encode_prior_cost(x, 600.0).tolist()[:3] == [-1.0, pytest.approx(-1 + 2 / 601), 0.0]
+
+
+def test_prior_settings_are_checked():
+    for bad in ({"prior": "lp"}, {"prior_beta": 0.0}, {"prior_beta": float("nan")}, {"prior_l2": -1.0},
+                {"prior_margin": 1e9}, {"prior_margin_steps": 0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            LearnConfig(**bad)
+    with pytest.raises(ConfigError, match="prior_features"):
+        EnvConfig(prior_features="lp")
+    with pytest.raises(ConfigError, match="prior_features"):
+        EnvConfig(mode="grid", prior_features="sptf")
+    with pytest.raises(ConfigError, match="prior_scale_s"):
+        EnvConfig(prior_scale_s=0.0)
+    plain = MineDispatchEnv(preset("simple", 1), EnvConfig(hours=0.2))  # no cost features
+    with pytest.raises(ConfigError, match="prior: 'sptf' needs the env's heuristic cost features"):
+        Learner(PRIOR, plain.spec, torch.device("cpu"))
+    assert LearnConfig().prior == "none" and LearnConfig().env_config().prior_features == "none"
+    assert PRIOR.env_config().prior_features == "sptf"
+
+
+def rollout_batch(learner: Learner, env: MineDispatchEnv, seed: int = 0) -> dict[str, np.ndarray]:
+    """One epsilon-1 episode of ``env`` as a batch of one whole episode."""
+    from pitfleet.learn import EpisodeBuffer
+    from pitfleet.learn.runner import Runner
+
+    runner = Runner(learner.cfg, learner.agent, lambda s, t: env, torch.device("cpu"))
+    episode = runner.run([seed], [None], 1.0, np.random.default_rng(seed))[0].episode
+    buffer = EpisodeBuffer(64, len(episode.actions), env.n_agents, env.obs_size, env.state_size, env.n_actions,
+                           np.random.default_rng(0))
+    buffer.insert(episode)
+    return buffer.sample(2)
+
+
+def test_the_correction_starts_at_zero_and_moves_with_training():
+    env = MineDispatchEnv(preset("simple", 1), PRIOR.env_config(hours=0.3))
+    learner = Learner(replace(PRIOR, prior_margin=0.5, prior_margin_steps=10), env.spec, torch.device("cpu"))
+    batch = rollout_batch(learner, env)
+    obs, actions = torch.as_tensor(batch["obs"]), torch.as_tensor(batch["actions"])
+    with torch.no_grad():
+        correction, prior, _ = learner.q_parts(learner.agent, obs, actions)
+    assert prior is not None and torch.count_nonzero(correction) == 0 and (prior <= 0).all()
+    first = learner.update(batch, env_steps=0)
+    assert first["correction_rms"] == 0 and first["margin_loss"] > 0
+    for _ in range(5):
+        stats = learner.update(batch, env_steps=20)  # past prior_margin_steps: no margin loss
+    assert "margin_loss" not in stats
+    with torch.no_grad():
+        moved, prior_after, _ = learner.q_parts(learner.agent, obs, actions)
+        q = learner.q_values(learner.agent, obs, actions)
+    assert torch.equal(prior_after, prior) and moved.abs().max() > 1e-4 and stats["correction_rms"] > 0
+    legal = torch.as_tensor(batch["avail"]) > 0
+    torch.testing.assert_close(q[legal], (moved + prior)[legal])
+    # the L2 penalty is prior_l2 x the mean squared correction over the legal actions of the trained steps
+    penalised = replace(learner.cfg, prior_l2=2.0, prior_margin=0.0)
+    plain = replace(penalised, prior_l2=0.0)
+    learner.cfg = penalised
+    with torch.no_grad():
+        with_l2 = learner.loss(batch, env_steps=20)[0]
+        learner.cfg = plain
+        without = learner.loss(batch, env_steps=20)[0]
+    trained = (legal[:, :-1] & (torch.as_tensor(batch["filled"]) > 0)[..., None, None])
+    torch.testing.assert_close(with_l2 - without, 2.0 * (moved[:, :-1][trained] ** 2).mean())
+
+
+def test_a_prior_run_resumes_exactly_and_its_checkpoint_evaluates(tmp_path):
+    mines, evals = {1: preset("simple", 1), 2: preset("simple", 2)}, {7: preset("simple", 7)}
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1, 2], "eval_mines": evals}
+    a = train(TINY, mines, tmp_path / "a", **quiet)
+    train(TINY, mines, tmp_path / "c", stop_after_rounds=2, **quiet)
+    c = train(TINY, mines, tmp_path / "c", resume=True, **quiet)
+    assert c.losses == a.losses and c.steps == a.steps and np.isfinite(a.losses).all()
+    last = load_checkpoint(tmp_path / "c" / "checkpoints" / "last.pt")
+    assert last["env_config"]["prior_features"] == "sptf" and last["config"]["prior"] == "sptf"
+    assert torch.count_nonzero(last["learner"]["agent"]["fc2.weight"]) > 0  # the correction has learnt
+    policy = LearnedPolicy.load(tmp_path / "c" / "checkpoints" / "last.pt")
+    env = policy.make_env(preset("simple", 9), hours=0.3)
+    assert env.config.prior_features == "sptf" and env.config.decision_window_s == TINY.decision_window_s
+    assert policy.run_episode(env, 0).tons_delivered > 0
+
+
+@pytest.mark.parametrize("algo", ["qmix", "qmix_gmm"])
+def test_prior_policy_fast_acting_path_takes_the_training_paths_actions(algo):
+    """LearnedPolicy.act (frozen fused network, numpy inputs and argmax) against build_inputs, the unfrozen
+    network and masked_argmax, with the prior on and a correction that is not zero."""
+    env = MineDispatchEnv(preset("moderate", 2), replace(PRIOR, algo=algo).env_config(hours=0.5))
+    cfg = replace(PRIOR, algo=algo, agent_id=True)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    with torch.no_grad():  # a correction as large as the prior's gaps, so both parts decide
+        learner.agent.fc2.weight.normal_(0.0, 0.5)
+        assert learner.agent.site_head is not None
+        learner.agent.site_head.out.weight.normal_(0.0, 0.5)
+    checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
+                  "spec": env.spec.to_dict()}
+    policy = LearnedPolicy(checkpoint, "test")
+    reference = copy.deepcopy(learner.agent).eval()
+    env.reset(1)
+    policy.reset(env.n_agents)
+    h, last = reference.initial_state(env.n_agents), torch.full((env.n_agents,), -1, dtype=torch.long)
+    steps = differ = 0
+    prior = reference.prior
+    assert prior is not None
+    with torch.no_grad():
+        while True:
+            obs, masks = env.get_obs_array(), env.get_avail_actions()
+            inputs = build_inputs(cfg, torch.as_tensor(obs).unsqueeze(0), last.unsqueeze(0), env.n_actions)[0]
+            q, h = reference(inputs, h)
+            last = masked_argmax(q, torch.as_tensor(masks))
+            np.testing.assert_array_equal(policy.act(obs, masks), last.numpy())
+            differ += int((masked_argmax(prior(torch.as_tensor(obs)), torch.as_tensor(masks)) != last).sum())
+            steps += 1
+            _, terminated, truncated, _ = env.step(last.numpy())
+            if terminated or truncated:
+                break
+    assert steps > 20 and differ > 0  # the correction changed some choices
