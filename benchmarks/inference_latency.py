@@ -4,7 +4,11 @@ applied), single thread, over --decisions decisions per fleet size; mean and p95
 Networks have the default sizes (weights as initialised: latency does not depend on them); observations and
 masks are those of the moderate preset's env at each fleet size. One JSON object per line.
 
-    python benchmarks/inference_latency.py [--algo qmix,vdn,dqn,qmix_gmm] [--decisions 10000]
+    python benchmarks/inference_latency.py [--algo qmix,vdn,dqn,qmix_gmm] [--decisions 10000] [--prior sptf]
+        [--trucks 5,10,20,50,100]
+
+``--prior sptf`` times the residual-Q policy (``LearnConfig.prior``) on an env with the heuristic cost
+features; ``obs_ms`` is then the env's observation build (``get_obs_array``, costs included), for comparison.
 
 For ``qmix_gmm`` the time includes the GMM posterior and its embedding (the mixture as first fitted on the
 env's own observations).
@@ -48,13 +52,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="qmix")
     parser.add_argument("--decisions", type=int, default=10_000)
+    parser.add_argument("--prior", default="none", choices=["none", "sptf"])
+    parser.add_argument("--trucks", default="5,10,20,50,100")
     args = parser.parse_args()
     torch.set_num_threads(1)
     revision = git_revision()
     for algo in args.algo.split(","):
-        for trucks in (5, 10, 20, 50, 100):
-            env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(trucks), EnvConfig(hours=1.0))
-            cfg = LearnConfig(algo=algo)
+        for trucks in [int(t) for t in args.trucks.split(",")]:
+            env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(trucks),
+                                  EnvConfig(hours=1.0, prior_features=args.prior))
+            cfg = LearnConfig(algo=algo, prior=args.prior)
             learner = Learner(cfg, env.spec, torch.device("cpu"))
             if cfg.algo == "qmix_gmm":
                 fit_on_env(learner, env, cfg)
@@ -70,9 +77,15 @@ def main() -> None:
                 t = time.perf_counter()
                 policy.act(obs, masks)
                 times[i] = time.perf_counter() - t
-            emit({"bench": "inference_latency", "revision": revision, "algo": algo, "trucks": trucks,
-                  "decisions": args.decisions, "mean_ms": round(1000 * float(times.mean()), 4),
-                  "p95_ms": round(1000 * float(np.percentile(times, 95)), 4)})
+            obs_times = np.empty(min(args.decisions, 2000))
+            for i in range(len(obs_times)):
+                t = time.perf_counter()
+                env.get_obs_array()
+                obs_times[i] = time.perf_counter() - t
+            emit({"bench": "inference_latency", "revision": revision, "algo": algo, "prior": args.prior,
+                  "trucks": trucks, "decisions": args.decisions, "mean_ms": round(1000 * float(times.mean()), 4),
+                  "p95_ms": round(1000 * float(np.percentile(times, 95)), 4),
+                  "obs_ms": round(1000 * float(np.median(obs_times)), 4)})
 
 
 if __name__ == "__main__":

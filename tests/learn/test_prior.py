@@ -151,6 +151,7 @@ def test_the_correction_starts_at_zero_and_moves_with_training():
     torch.testing.assert_close(with_l2 - without, 2.0 * (moved[:, :-1][trained] ** 2).mean())
 
 
+@pytest.mark.slow
 def test_a_prior_run_resumes_exactly_and_its_checkpoint_evaluates(tmp_path):
     mines, evals = {1: preset("simple", 1), 2: preset("simple", 2)}, {7: preset("simple", 7)}
     quiet = {"progress": False, "log": lambda _: None, "train_sets": [1, 2], "eval_mines": evals}

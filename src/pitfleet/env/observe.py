@@ -14,6 +14,7 @@ import numpy as np
 
 from pitfleet.env.config import EnvConfig
 from pitfleet.mine.grid import ROAD, Terrain
+from pitfleet.mine.sites import LoadingPoint
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
 from pitfleet.sim.queueing import bay_free_times
@@ -93,7 +94,8 @@ class Observer:
         self.prior = config.prior_features != "none" and not isinstance(engine, GridEngine)
         loader_symbols = {loader.symbol for loader in mine.loaders}
         self._is_loader = np.array([s in loader_symbols for s in self.sites])
-        self._dump_material = [None if s in loader_symbols else mine.site(s).material for s in self.sites]
+        # sites are the loaders, then the dumps
+        self._dump_material: list[str | None] = [None] * len(mine.loaders) + [d.material for d in mine.dumps]
         self._own_service: dict[int, np.ndarray] = {}
         self._names = self._feature_names()
         self.obs_size = len(self._names)
@@ -298,18 +300,15 @@ class Observer:
             mine = self.engine.mine
             out = self.service_s.astype(float).copy()
             for i, s in enumerate(self.sites):
-                if self._is_loader[i]:
-                    loader = mine.site(s)
+                loader = mine.site(s)
+                if isinstance(loader, LoadingPoint):
                     out[i] = loader.spot_time_s + loader.load_time_s(truck.kind.payload_t)
             self._own_service[truck.kind_index] = out
         return out
 
     def _legal(self, loaded: bool, material: str | None, times: np.ndarray) -> np.ndarray:
         """Sites a truck in this load state may be sent to (as ``Engine.legal_sites``, fuel bays aside)."""
-        if loaded:
-            kind = np.array([m is not None and m == material for m in self._dump_material])
-        else:
-            kind = self._is_loader
+        kind = np.array([m is not None and m == material for m in self._dump_material]) if loaded else self._is_loader
         return kind & np.isfinite(times)
 
     def prior_costs(self, times: np.ndarray, waits: np.ndarray, replay: list[tuple[np.ndarray, np.ndarray]],

@@ -19,8 +19,15 @@ from torch.nn import functional as F
 from pitfleet.env.spec import EnvSpec
 from pitfleet.errors import ConfigError
 from pitfleet.learn.config import LearnConfig
-from pitfleet.learn.networks import (SITE_FEATURES, AgentNetwork, QMixer, ResidualPrior, SiteHead, VDNMixer,
-                                     masked_argmax)
+from pitfleet.learn.networks import (
+    SITE_FEATURES,
+    AgentNetwork,
+    QMixer,
+    ResidualPrior,
+    SiteHead,
+    VDNMixer,
+    masked_argmax,
+)
 from pitfleet.learn.targets import td_lambda_targets
 
 
