@@ -327,11 +327,14 @@ class Observer:
         n, n_sites = times.shape
         broken_b = broken.astype(bool)
         cost = np.empty((n, 1 + n_sites * k))
-        for i, truck in enumerate(trucks):
-            own = self.own_service(truck)
-            site_cost = np.where(broken_b, PRIOR_BROKEN_S + times[i], times[i] + waits[i] + own)
-            site_cost[~self._legal(truck.loaded, truck.material, times[i])] = math.inf
-            cost[i, 1:] = np.repeat(site_cost, k)
+        own_all = np.stack([self.own_service(t) for t in trucks])
+        site_cost = np.where(broken_b[None, :], PRIOR_BROKEN_S + times, times + waits + own_all)
+        loaded = np.array([t.loaded for t in trucks])
+        material = np.array([t.material for t in trucks], dtype=object)
+        dumps_of = np.array(self._dump_material, dtype=object)[None, :] == material[:, None]
+        legal_all = np.where(loaded[:, None], dumps_of, self._is_loader[None, :]) & np.isfinite(times)
+        site_cost[~legal_all] = math.inf
+        cost[:, 1:] = np.repeat(site_cost, k, axis=1)
         for i in sorted(deciding | planning):
             truck = trucks[i]
             start = 0.0
