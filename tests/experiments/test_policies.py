@@ -33,12 +33,15 @@ def test_unknown_names_and_missing_checkpoints_fail_before_any_work(tmp_path):
 
 
 def test_a_checkpoint_reading_an_unknown_suggester_is_refused():
-    class Loaded:  # what resolve_policy reads of a LearnedPolicy
-        suggest = "gone"
-        source = "old.pt"
+    from pitfleet.learn import LearnedPolicy
+
+    class Loaded(LearnedPolicy):  # a loaded checkpoint, without the file: what resolve_policy reads of it
+        def __init__(self) -> None:
+            self.suggest = "gone"
+            self.source = "old.pt"
 
     with pytest.raises(PitfleetError, match=r"^policy: old.pt reads suggestions of an unknown dispatcher 'gone'"):
-        resolve_policy(Loaded())  # type: ignore[arg-type]
+        resolve_policy(Loaded())
 
 
 def test_a_run_without_checkpoint_or_metrics_is_not_finished(tmp_path):
