@@ -352,6 +352,10 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
     return LearnConfig(**merged)
 
 
+MAX_CONFIG_BYTES = 1024 * 1024
+"""the largest --config TOML file, bytes (a config of every field is under 4 kB)"""
+
+
 def load_config(path: str | Path, base: LearnConfig | None = None, saved: bool = False) -> LearnConfig:
     """A LearnConfig from a TOML file (any subset of the fields).
 
@@ -361,17 +365,23 @@ def load_config(path: str | Path, base: LearnConfig | None = None, saved: bool =
         saved: the file is a run's own ``config.toml``: fields it lacks mean what they did before they
             existed (``LEGACY_DEFAULTS``), not today's defaults.
     """
+    from pitfleet.mine.files import FileRefusedError, read_bounded_text
+
     path = Path(path)
     try:
-        values = tomllib.loads(path.read_text(encoding="utf-8"))
+        values = tomllib.loads(read_bounded_text(path, MAX_CONFIG_BYTES))
     except FileNotFoundError:
         raise ConfigError(f"config: {path} does not exist; give the path of a TOML file") from None
+    except FileRefusedError as err:
+        raise ConfigError(f"config: {path} {err.problem}; give the path of a TOML file") from None
     except UnicodeDecodeError:
         raise ConfigError(f"config: {path} is not UTF-8 text; save it as UTF-8 TOML") from None
     except IsADirectoryError:
         raise ConfigError(f"config: {path} is a folder; give a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config: {path} is not valid TOML ({err}); fix the file") from None
+    except OSError as err:
+        raise ConfigError(f"config: {path} cannot be read ({err.strerror or err}); give a readable TOML file") from None
     if saved:
         values = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in values}, **values}
     return config_from_dict(values, base, source=str(path))

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import re
+import stat
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -585,6 +586,58 @@ def loads_mine(text: str, source: str = "<string>") -> Mine:
     return mine
 
 
+class FileRefusedError(Exception):
+    """A file that ``read_bounded_text`` will not read: not a regular file, or larger than the limit."""
+
+    def __init__(self, problem: str, too_large: bool = False) -> None:
+        super().__init__(problem)
+        self.problem = problem
+        self.too_large = too_large
+
+
+def read_bounded_text(path: str | os.PathLike[str], limit: int) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes, read without hanging or exhausting memory.
+
+    The file is opened without blocking (a FIFO with no writer would block ``open``), refused unless it is a
+    regular file (a device or FIFO reports size 0 and may never end), and at most ``limit + 1`` bytes are read
+    whatever its reported size (a file may grow after the check).
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileRefusedError: a folder, device, FIFO or socket, or a file over ``limit`` bytes.
+        OSError: it cannot be read.
+        UnicodeDecodeError: it is not UTF-8 text.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    fd = os.open(path, flags)
+    try:
+        info = os.fstat(fd)
+        if stat.S_ISDIR(info.st_mode):
+            raise FileRefusedError("is a folder, not a file")
+        if not stat.S_ISREG(info.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(info.st_mode) else "a socket" if stat.S_ISSOCK(info.st_mode)
+                    else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "not a file")
+            raise FileRefusedError(f"is {kind}, not a regular file")
+        if info.st_size > limit:
+            raise FileRefusedError(f"is {info.st_size:,} bytes, more than the limit of {limit:,}", too_large=True)
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        chunks: list[bytes] = []
+        remaining = limit + 1
+        while remaining > 0:
+            chunk = os.read(fd, min(remaining, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            remaining -= len(chunk)
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > limit:
+        raise FileRefusedError(f"is more than the limit of {limit:,} bytes", too_large=True)
+    return data.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n")  # newlines as read_text gives them
+
+
 def load_mine(path: str | os.PathLike[str]) -> Mine:
     """Read and validate a mine file.
 
@@ -593,13 +646,13 @@ def load_mine(path: str | os.PathLike[str]) -> Mine:
     """
     path = Path(path)
     try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise MineError(str(path), f"is {size:,} bytes, more than the limit of {MAX_FILE_BYTES:,}",
-                            "a mine file at the map-size limit is about 10 MB; check that this is a mine file")
-        text = path.read_text(encoding="utf-8")
+        text = read_bounded_text(path, MAX_FILE_BYTES)
     except FileNotFoundError:
         raise MineError(str(path), "no such file", "give the path of a .toml mine file") from None
+    except FileRefusedError as err:
+        fix = ("a mine file at the map-size limit is about 10 MB; check that this is a mine file" if err.too_large
+               else "give the path of a .toml mine file")
+        raise MineError(str(path), err.problem, fix) from None
     except (OSError, UnicodeDecodeError) as err:
         raise MineError(str(path), f"cannot be read ({err})") from None
     return loads_mine(text, source=path.name)

@@ -20,7 +20,7 @@ def resolve_mine(spec: str, test_set: int | None = None) -> Mine:
     if spec in DIFFICULTIES:
         return preset(spec, 1 if test_set is None else test_set)
     path = Path(spec)
-    if path.is_file():
+    if path.exists():  # a folder, device or FIFO reaches load_mine, which refuses it by name
         if test_set is not None:
             raise MineError("test_set", f"applies to presets only, but {spec} is a mine file", "drop `test_set`")
         return load_mine(path)
