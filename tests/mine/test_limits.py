@@ -145,3 +145,21 @@ def test_the_manual_lists_every_range_as_the_errors_say_it():
     for value in ("16 MiB", "4,000 each", "500,000", "2,000", "| 50 |", "0.01 to 168", "1 to 3,600 s",
                   "10,000,000", "20,000,000", "12,000 px"):
         assert value in manual, value
+
+
+@pytest.mark.parametrize(("text", "shown"), [("1000.0001", "1000.0001"), ("0.99999999", "0.99999999"),
+                                             ("1e300", "1e+300"), ("1000.5", "1000.5"), ("1001", "1001")])
+def test_a_value_just_past_a_bound_is_printed_as_given(text, shown):
+    """``cell_size_m = 1000.0001`` must not read 'must be between 1 and 1000 m, got 1000'."""
+    mine_text = TINY.replace("cell_size_m = 20.0", f"cell_size_m = {text}", 1)
+    assert mine_text != TINY
+    with pytest.raises(MineError, match=r"between 1 and 1000 m, got (\S+);") as info:
+        loads_mine(mine_text)
+    assert f"got {shown};" in str(info.value)
+
+
+def test_validate_prints_values_as_given():
+    mine = preset("simple", 1)
+    bad = replace(mine, truck_types=[replace(mine.truck_types[0], fuel_tank_l=10000.000001)])
+    with pytest.raises(MineError, match=r"got 10000\.000001;"):
+        validate(bad)

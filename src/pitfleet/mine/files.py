@@ -109,9 +109,9 @@ class _Table:
         if value is None:
             return None
         if positive and value <= 0:
-            raise MineError(self.field(key), f"must be positive, got {value:g}", "give a value above 0")
+            raise MineError(self.field(key), f"must be positive, got {format_value(value)}", "give a value above 0")
         if minimum is not None and value < minimum:
-            raise MineError(self.field(key), f"must be at least {minimum:g}, got {value:g}")
+            raise MineError(self.field(key), f"must be at least {minimum:g}, got {format_value(value)}")
         if ranged:
             self.check_range(key, value)
         return value
@@ -390,12 +390,13 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
     for t in type_tables:
         efficiency = t.number("efficiency", _default(TruckType, "efficiency"), positive=True, ranged=False)
         if efficiency > 1.0:
-            raise MineError(t.field("efficiency"), f"must be at most 1, got {efficiency:g}", "use e.g. 0.85")
+            raise MineError(t.field("efficiency"), f"must be at most 1, got {format_value(efficiency)}",
+                            "use e.g. 0.85")
         t.check_range("efficiency", efficiency)
         threshold = t.number("refuel_threshold_pct", _default(TruckType, "refuel_threshold_pct"), minimum=0.0,
                              ranged=False)
         if threshold >= 100.0:
-            raise MineError(t.field("refuel_threshold_pct"), f"must be below 100, got {threshold:g}")
+            raise MineError(t.field("refuel_threshold_pct"), f"must be below 100, got {format_value(threshold)}")
         t.check_range("refuel_threshold_pct", threshold)
         truck_types.append(
             TruckType(

@@ -166,10 +166,15 @@ RANGES: dict[str, Range] = {
 
 
 def format_value(value: float) -> str:
-    """A value as messages show it: integers in full (up to 30 digits), other numbers with ``:g``."""
+    """A value as messages show it: integers in full (up to 30 digits), other numbers as given.
+
+    A float is written as its shortest round-trip form (``repr``, without a trailing ``.0``), never rounded:
+    ``1000.0001`` must not read as ``1000`` in a message that says the bound is 1000.
+    """
     if isinstance(value, int) and not isinstance(value, bool):
         return str(value) if abs(value) < 10**30 else f"an integer of {len(str(abs(value)))} digits"
-    return f"{value:g}"
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
 
 
 def check_range(key: str, field: str, value: float) -> None:

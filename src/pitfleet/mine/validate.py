@@ -13,6 +13,7 @@ from pitfleet.mine.limits import (
     check_fleet_total,
     check_grid_size,
     check_range,
+    format_value,
 )
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
@@ -34,7 +35,8 @@ def _site_field(mine: Mine, symbol: str) -> str:
 def _check_values(mine: Mine) -> None:
     grid = mine.grid
     if not grid.cell_size_m > 0:
-        raise MineError("mine.cell_size_m", f"must be positive, got {grid.cell_size_m:g}", "give metres per cell")
+        raise MineError("mine.cell_size_m", f"must be positive, got {format_value(grid.cell_size_m)}",
+                        "give metres per cell")
     shapes = {grid.kind.shape, grid.terrain.shape, grid.elevation_m.shape, grid.lanes.shape}
     if len(shapes) != 1 or grid.kind.ndim != 2:
         raise MineError("map", f"layers have different shapes {sorted(shapes)}", "give every layer the map's shape")
@@ -94,9 +96,9 @@ def _check_values(mine: Mine) -> None:
     for i, truck in enumerate(mine.truck_types):
         for key in _POSITIVE_TRUCK_FIELDS:
             if not getattr(truck, key) > 0:
-                raise MineError(f"truck_types[{i}].{key}", f"must be positive, got {getattr(truck, key):g}")
+                raise MineError(f"truck_types[{i}].{key}", f"must be positive, got {format_value(getattr(truck, key))}")
         if not 0 < truck.efficiency <= 1:
-            raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {truck.efficiency:g}")
+            raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {format_value(truck.efficiency)}")
         if names.count(truck.name) > 1:
             raise MineError(f"truck_types[{i}].name", f"{truck.name!r} is defined twice", "rename one of them")
     if not mine.fleet or mine.n_trucks < 1:
@@ -109,7 +111,7 @@ def _check_values(mine: Mine) -> None:
     events = mine.events
     for key, value in vars(events).items():
         if not (np.isfinite(value) and value >= 0):
-            raise MineError(f"events.{key}", f"must be zero or positive, got {value:g}")
+            raise MineError(f"events.{key}", f"must be zero or positive, got {format_value(value)}")
     for part in ("truck", "shovel"):
         if getattr(events, f"{part}_mtbf_h") > 0 and getattr(events, f"{part}_mttr_h") <= 0:
             raise MineError(f"events.{part}_mttr_h", "must be positive when breakdowns are on", "give repair hours")
