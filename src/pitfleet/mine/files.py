@@ -614,7 +614,7 @@ def read_bounded_text(path: str | os.PathLike[str], limit: int) -> str:
     try:
         info = os.fstat(fd)
         if stat.S_ISDIR(info.st_mode):
-            raise FileRefusedError("is a folder, not a file")
+            raise FileRefusedError("cannot be read: it is a folder, not a file")
         if not stat.S_ISREG(info.st_mode):
             kind = ("a FIFO" if stat.S_ISFIFO(info.st_mode) else "a socket" if stat.S_ISSOCK(info.st_mode)
                     else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "not a file")

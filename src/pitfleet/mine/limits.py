@@ -168,13 +168,18 @@ RANGES: dict[str, Range] = {
 def format_value(value: float) -> str:
     """A value as messages show it: integers in full (up to 30 digits), other numbers as given.
 
-    A float is written as its shortest round-trip form (``repr``, without a trailing ``.0``), never rounded:
-    ``1000.0001`` must not read as ``1000`` in a message that says the bound is 1000.
+    A float is written with ``:g`` where that gives it back exactly (``1e+09``, ``0.5``), otherwise with the
+    fewest significant digits that do (up to 17), never rounded: ``1000.0001`` must not read as ``1000`` in a
+    message that says the bound is 1000.
     """
     if isinstance(value, int) and not isinstance(value, bool):
         return str(value) if abs(value) < 10**30 else f"an integer of {len(str(abs(value)))} digits"
-    text = repr(float(value))
-    return text[:-2] if text.endswith(".0") else text
+    number = float(value)
+    for digits in range(6, 18):
+        text = format(number, f".{digits}g")
+        if float(text) == number:
+            return text
+    return repr(number)
 
 
 def check_range(key: str, field: str, value: float) -> None:
