@@ -42,6 +42,8 @@ def plot_runs(runs: list[Path], output: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pitfleet.mine.render import figure_text
+
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for run in runs:
         metrics = read_metrics(run)
@@ -50,7 +52,7 @@ def plot_runs(runs: list[Path], output: Path) -> Path:
                                    "evaluation tons (greedy, test sets 7-12)"), strict=True):
             points = metrics.get(key, [])
             if points:
-                ax.plot([p[0] for p in points], [p[1] for p in points], label=run.name,
+                ax.plot([p[0] for p in points], [p[1] for p in points], label=figure_text(run.name),
                         marker="o" if key == "eval_tons" else None, markersize=3)
             ax.set_title(title)
             ax.set_xlabel("env steps")

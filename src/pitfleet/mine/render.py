@@ -27,6 +27,17 @@ INCHES_PER_CELL = 0.28
 """a cell's side in the PNG (about 31 pixels) while the image stays within the pixel limits"""
 
 
+def figure_text(text: object) -> str:
+    """User-supplied text as a figure may draw it: control characters as visible escapes, ``$`` literal.
+
+    A raw ESC or NUL in a title makes matplotlib warn about the missing glyph and print the byte to stderr;
+    a pair of ``$`` would be parsed as mathtext (and a malformed one fails at draw time).
+    """
+    from pitfleet.console import printable
+
+    return printable(text).replace("$", r"\$")
+
+
 def figure_size(rows: int, cols: int) -> tuple[float, float]:
     """Figure size in inches for a map of ``rows`` x ``cols`` cells, within ``MAX_RENDER_PIXELS`` at ``DPI``.
 
@@ -145,7 +156,7 @@ def render_png(
     handles += [Line2D([], [], marker="o", ls="", color=colours.get(state, "yellow"), markeredgecolor="black",
                        label=f"truck: {state}") for state in present]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=6, fontsize=7, frameon=False)
-    ax.set_title(title or mine.name)
+    ax.set_title(figure_text(title or mine.name))
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
