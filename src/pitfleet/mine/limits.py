@@ -30,6 +30,10 @@ about 0.3 GB; a 5 km square pit at 10 m cells is 250,000)"""
 MAX_ROAD_NODES = 2000
 """the most road-graph nodes (junctions, dead ends and sites): validation and routing keep travel-time tables
 of nodes x nodes per truck type"""
+MAX_ROUTE_TABLE_ENTRIES = 16_000_000
+"""the most road nodes squared x distinct truck types (types that differ only in name count once): every
+distinct type costs two all-pairs travel-time tables of nodes x nodes (30 MB and half a second each at 1,936
+nodes), so at the node limit 4 distinct types are allowed, at 1,000 nodes 16, at 565 nodes all 50"""
 MAX_FILE_BYTES = 16 * 1024 * 1024
 """the largest mine file, bytes (a map at the cell limit with terrain and elevation layers is about 10 MB)"""
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -30,6 +30,10 @@ ROUTE_CACHE_SIZE = 8192
 recently used first out"""
 CELL_GRAPH_CACHE_SIZE = 16
 """cell-level graphs (grid mode; one per truck type, load and set of closed cells) a Router keeps"""
+
+TIMES_CACHE_SIZE = 8
+"""all-pairs travel-time tables a Router keeps (per truck physics, load and set of closed cells) beyond one
+per distinct truck type and load: each is nodes x nodes float64, 30 MB at the node limit"""
 
 MAX_SHARED_FRACTION = 0.8
 """two routes are alternatives only if they share at most this fraction of the shorter one's cells"""
@@ -67,6 +71,11 @@ class Route:
         return len(mine & theirs) / min(len(mine), len(theirs))
 
 
+def physics_key(truck: TruckType) -> tuple[object, ...]:
+    """What a truck type's move costs depend on: every field but its name (types alike share cost tables)."""
+    return tuple(getattr(truck, f.name) for f in fields(truck) if f.name != "name")
+
+
 @dataclass(frozen=True)
 class _EdgeCosts:
     time_s: np.ndarray
@@ -88,8 +97,12 @@ class Router:
         self.mine = mine
         self.grid: Grid = mine.grid
         self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
-        self._move_costs: dict[tuple[str, bool], MoveCosts] = {}
-        self._edge_costs: dict[tuple[str, bool], _EdgeCosts] = {}
+        # Keyed by a truck type's physics, not its name: types that drive alike share their tables.
+        self._move_costs: dict[tuple[object, bool], MoveCosts] = {}
+        self._edge_costs: dict[tuple[object, bool], _EdgeCosts] = {}
+        # Room for both loads of every distinct type, so a pass over the fleet (the match factor) never thrashes.
+        kinds = len({physics_key(truck) for truck in mine.truck_types})
+        self._times: LRUCache[np.ndarray] = LRUCache(TIMES_CACHE_SIZE + 2 * kinds)
         # Keyed by closures too, so bounded: a long evaluation or a service meets ever new closure states.
         self._routes: LRUCache[tuple[int, list[Route]]] = LRUCache(ROUTE_CACHE_SIZE)
         self._cell_graphs: LRUCache[csr_matrix] = LRUCache(CELL_GRAPH_CACHE_SIZE)
@@ -124,14 +137,14 @@ class Router:
     # --- costs -----------------------------------------------------------------------------------------
     def move_costs(self, truck: TruckType, loaded: bool) -> MoveCosts:
         """Per-cell move costs for a truck type and load (cached)."""
-        key = (truck.name, loaded)
+        key = (physics_key(truck), loaded)
         if key not in self._move_costs:
             self._move_costs[key] = move_costs(self.grid, truck, loaded)
         return self._move_costs[key]
 
     def edge_costs(self, truck: TruckType, loaded: bool) -> _EdgeCosts:
         """Time, fuel and length of every directed edge for a truck type and load (inf if not drivable)."""
-        key = (truck.name, loaded)
+        key = (physics_key(truck), loaded)
         if key not in self._edge_costs:
             moves = self.move_costs(truck, loaded)
             if len(self._edge_starts) == 0:
@@ -234,11 +247,22 @@ class Router:
     def travel_times_s(
         self, truck: TruckType, loaded: bool, closed_cells: Iterable[tuple[int, int]] = ()
     ) -> np.ndarray:
-        """Shortest travel time between every pair of nodes, seconds (inf if unreachable), (n_nodes, n_nodes)."""
-        costs = self.edge_costs(truck, loaded)
-        active = ~self.closed_edges(closed_cells)
-        matrix, _, _ = self._matrix(costs.time_s, active)
-        return dijkstra(matrix, directed=True)
+        """Shortest travel time between every pair of nodes, seconds (inf if unreachable), (n_nodes, n_nodes).
+
+        Cached per truck physics, load and closed cells (the table is read-only): an all-pairs search of a
+        graph at the node limit takes about half a second.
+        """
+        closed = frozenset((int(r), int(c)) for r, c in closed_cells)
+        key = (physics_key(truck), loaded, closed)
+        times = self._times.get(key)
+        if times is None:
+            costs = self.edge_costs(truck, loaded)
+            active = ~self.closed_edges(closed)
+            matrix, _, _ = self._matrix(costs.time_s, active)
+            times = dijkstra(matrix, directed=True)
+            times.setflags(write=False)
+            self._times.put(key, times)
+        return times
 
     # --- cell level (grid mode) -------------------------------------------------------------------------
     def cell_times_to(
@@ -249,7 +273,7 @@ class Router:
         Closed cells cannot be entered (a truck already on one may leave it).
         """
         closed = frozenset((int(r), int(c)) for r, c in closed_cells)
-        key = (truck.name, loaded, closed)
+        key = (physics_key(truck), loaded, closed)
         matrix = self._cell_graphs.get(key)
         rows, cols = self.grid.shape
         if matrix is None:
@@ -308,7 +332,7 @@ class Router:
         """
         source, target = self.node(origin), self.node(destination)
         closed = frozenset((int(r), int(c)) for r, c in closed_cells)
-        key = (source, target, truck.name, loaded, closed)
+        key = (source, target, physics_key(truck), loaded, closed)
         cached = self._routes.get(key)
         # A list computed for a larger k starts with the answer for a smaller one (Yen's order is fixed).
         if cached is None or (cached[0] < k and len(cached[1]) == cached[0]):

@@ -8,6 +8,7 @@ from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
 from pitfleet.mine.limits import (
     MAX_ROAD_NODES,
+    MAX_ROUTE_TABLE_ENTRIES,
     MAX_TRUCK_TYPES,
     RANGES,
     check_fleet_total,
@@ -16,7 +17,7 @@ from pitfleet.mine.limits import (
     format_value,
 )
 from pitfleet.mine.model import Mine
-from pitfleet.mine.routing import Router
+from pitfleet.mine.routing import Router, physics_key
 from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
 
 _POSITIVE_TRUCK_FIELDS = (
@@ -169,6 +170,15 @@ def _check_road_graph_size(mine: Mine) -> None:
             "map.cells",
             f"the roads have {nodes:,} junctions, dead ends and sites, more than the limit of {MAX_ROAD_NODES:,}",
             "draw roads as lines one cell wide rather than areas of road, or use larger cells",
+        )
+    kinds = len({physics_key(truck) for truck in mine.used_truck_types()})
+    if kinds * nodes * nodes > MAX_ROUTE_TABLE_ENTRIES:
+        most = max(1, MAX_ROUTE_TABLE_ENTRIES // (nodes * nodes))
+        raise MineError(
+            "truck_types",
+            f"{kinds} distinct truck types on {nodes:,} road nodes need {kinds:,} x {nodes:,}^2 = "
+            f"{kinds * nodes * nodes:,} travel-time entries, more than the limit of {MAX_ROUTE_TABLE_ENTRIES:,}",
+            f"use at most {most} distinct truck types on this map, or fewer junctions",
         )
 
 
