@@ -30,6 +30,10 @@ about 0.3 GB; a 5 km square pit at 10 m cells is 250,000)"""
 MAX_ROAD_NODES = 2000
 """the most road-graph nodes (junctions, dead ends and sites): validation and routing keep travel-time tables
 of nodes x nodes per truck type"""
+MAX_ROUTE_TABLE_ENTRIES = 16_000_000
+"""the most road nodes squared x distinct truck types (types that differ only in name count once): every
+distinct type costs two all-pairs travel-time tables of nodes x nodes (30 MB and half a second each at 1,936
+nodes), so at the node limit 4 distinct types are allowed, at 1,000 nodes 16, at 565 nodes all 50"""
 MAX_FILE_BYTES = 16 * 1024 * 1024
 """the largest mine file, bytes (a map at the cell limit with terrain and elevation layers is about 10 MB)"""
 
@@ -166,10 +170,20 @@ RANGES: dict[str, Range] = {
 
 
 def format_value(value: float) -> str:
-    """A value as messages show it: integers in full (up to 30 digits), other numbers with ``:g``."""
+    """A value as messages show it: integers in full (up to 30 digits), other numbers as given.
+
+    A float is written with ``:g`` where that gives it back exactly (``1e+09``, ``0.5``), otherwise with the
+    fewest significant digits that do (up to 17), never rounded: ``1000.0001`` must not read as ``1000`` in a
+    message that says the bound is 1000.
+    """
     if isinstance(value, int) and not isinstance(value, bool):
         return str(value) if abs(value) < 10**30 else f"an integer of {len(str(abs(value)))} digits"
-    return f"{value:g}"
+    number = float(value)
+    for digits in range(6, 18):
+        text = format(number, f".{digits}g")
+        if float(text) == number:
+            return text
+    return repr(number)
 
 
 def check_range(key: str, field: str, value: float) -> None:

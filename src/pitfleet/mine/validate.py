@@ -8,14 +8,16 @@ from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
 from pitfleet.mine.limits import (
     MAX_ROAD_NODES,
+    MAX_ROUTE_TABLE_ENTRIES,
     MAX_TRUCK_TYPES,
     RANGES,
     check_fleet_total,
     check_grid_size,
     check_range,
+    format_value,
 )
 from pitfleet.mine.model import Mine
-from pitfleet.mine.routing import Router
+from pitfleet.mine.routing import Router, physics_key
 from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
 
 _POSITIVE_TRUCK_FIELDS = (
@@ -34,7 +36,8 @@ def _site_field(mine: Mine, symbol: str) -> str:
 def _check_values(mine: Mine) -> None:
     grid = mine.grid
     if not grid.cell_size_m > 0:
-        raise MineError("mine.cell_size_m", f"must be positive, got {grid.cell_size_m:g}", "give metres per cell")
+        raise MineError("mine.cell_size_m", f"must be positive, got {format_value(grid.cell_size_m)}",
+                        "give metres per cell")
     shapes = {grid.kind.shape, grid.terrain.shape, grid.elevation_m.shape, grid.lanes.shape}
     if len(shapes) != 1 or grid.kind.ndim != 2:
         raise MineError("map", f"layers have different shapes {sorted(shapes)}", "give every layer the map's shape")
@@ -94,9 +97,9 @@ def _check_values(mine: Mine) -> None:
     for i, truck in enumerate(mine.truck_types):
         for key in _POSITIVE_TRUCK_FIELDS:
             if not getattr(truck, key) > 0:
-                raise MineError(f"truck_types[{i}].{key}", f"must be positive, got {getattr(truck, key):g}")
+                raise MineError(f"truck_types[{i}].{key}", f"must be positive, got {format_value(getattr(truck, key))}")
         if not 0 < truck.efficiency <= 1:
-            raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {truck.efficiency:g}")
+            raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {format_value(truck.efficiency)}")
         if names.count(truck.name) > 1:
             raise MineError(f"truck_types[{i}].name", f"{truck.name!r} is defined twice", "rename one of them")
     if not mine.fleet or mine.n_trucks < 1:
@@ -109,7 +112,7 @@ def _check_values(mine: Mine) -> None:
     events = mine.events
     for key, value in vars(events).items():
         if not (np.isfinite(value) and value >= 0):
-            raise MineError(f"events.{key}", f"must be zero or positive, got {value:g}")
+            raise MineError(f"events.{key}", f"must be zero or positive, got {format_value(value)}")
     for part in ("truck", "shovel"):
         if getattr(events, f"{part}_mtbf_h") > 0 and getattr(events, f"{part}_mttr_h") <= 0:
             raise MineError(f"events.{part}_mttr_h", "must be positive when breakdowns are on", "give repair hours")
@@ -167,6 +170,15 @@ def _check_road_graph_size(mine: Mine) -> None:
             "map.cells",
             f"the roads have {nodes:,} junctions, dead ends and sites, more than the limit of {MAX_ROAD_NODES:,}",
             "draw roads as lines one cell wide rather than areas of road, or use larger cells",
+        )
+    kinds = len({physics_key(truck) for truck in mine.used_truck_types()})
+    if kinds * nodes * nodes > MAX_ROUTE_TABLE_ENTRIES:
+        most = max(1, MAX_ROUTE_TABLE_ENTRIES // (nodes * nodes))
+        raise MineError(
+            "truck_types",
+            f"{kinds} distinct truck types on {nodes:,} road nodes need {kinds:,} x {nodes:,}^2 = "
+            f"{kinds * nodes * nodes:,} travel-time entries, more than the limit of {MAX_ROUTE_TABLE_ENTRIES:,}",
+            f"use at most {most} distinct truck types on this map, or fewer junctions",
         )
 
 
