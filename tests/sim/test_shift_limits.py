@@ -47,6 +47,15 @@ def test_closures_of_an_absurd_rate_are_not_drawn():
         Engine(mine, SimConfig(hours=8.0))
 
 
+def test_too_many_roads_closed_at_once_is_refused_before_the_shift():
+    mine = preset("difficult", 1)
+    mine = replace(mine, events=replace(mine.events, closure_rate_per_h=10.0, closure_duration_min=1440.0))
+    with pytest.raises(ConfigError, match=r"keep 240 roads closed at once on average, more than the limit of 10"):
+        Engine(mine, SimConfig(hours=8.0))
+    calm = replace(mine, events=replace(mine.events, closure_rate_per_h=10.0, closure_duration_min=60.0))
+    Engine(calm, SimConfig(hours=1.0))  # 10 at once is allowed
+
+
 def test_a_fleet_over_the_limit_is_refused_before_trucks_are_made():
     mine = preset("simple", 1)
     mine = replace(mine, fleet=(replace(mine.fleet[0], count=10**9),), events=Events())

@@ -34,6 +34,10 @@ MAX_ROUTE_TABLE_ENTRIES = 16_000_000
 """the most road nodes squared x distinct truck types (types that differ only in name count once): every
 distinct type costs two all-pairs travel-time tables of nodes x nodes (30 MB and half a second each at 1,936
 nodes), so at the node limit 4 distinct types are allowed, at 1,000 nodes 16, at 565 nodes all 50"""
+MAX_CONCURRENT_CLOSURES = 10.0
+"""the most roads closed at once on average (closure_rate_per_h x closure_duration_min / 60): with every road
+closed most of the time, each closure re-plans routes of a fleet that can hardly move (a week of 2,000 trucks
+at 10 per hour of a day each ran for more than 5 minutes; at 10 at once, about 1.5 minutes)"""
 MAX_FILE_BYTES = 16 * 1024 * 1024
 """the largest mine file, bytes (a map at the cell limit with terrain and elevation layers is about 10 MB)"""
 

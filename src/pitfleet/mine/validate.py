@@ -7,6 +7,7 @@ import numpy as np
 from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
 from pitfleet.mine.limits import (
+    MAX_CONCURRENT_CLOSURES,
     MAX_ROAD_NODES,
     MAX_ROUTE_TABLE_ENTRIES,
     MAX_TRUCK_TYPES,
@@ -182,6 +183,20 @@ def _check_road_graph_size(mine: Mine) -> None:
         )
 
 
+def _check_closures(mine: Mine) -> None:
+    events = mine.events
+    concurrent = events.closure_rate_per_h * events.closure_duration_min / 60.0
+    if concurrent > MAX_CONCURRENT_CLOSURES:
+        raise MineError(
+            "events.closure_duration_min",
+            f"{format_value(events.closure_rate_per_h)} closures per hour lasting "
+            f"{format_value(events.closure_duration_min)} min keep {format_value(round(concurrent, 3))} roads closed "
+            f"at once on average, more than the limit of {MAX_CONCURRENT_CLOSURES:g}",
+            "give shorter closures or fewer per hour (rate per h x duration in min / 60 at most "
+            f"{MAX_CONCURRENT_CLOSURES:g})",
+        )
+
+
 def _check_grades(mine: Mine) -> None:
     limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
     grades = mine.grid.grades_pct()
@@ -254,6 +269,7 @@ def validate(mine: Mine, router: Router | None = None) -> Router:
     _check_values(mine)
     _check_ranges(mine)
     _check_road_graph_size(mine)
+    _check_closures(mine)
     _check_grades(mine)
     router = router or Router(mine)
     _check_routes(mine, router)

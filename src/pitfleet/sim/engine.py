@@ -37,7 +37,7 @@ import numpy as np
 
 from pitfleet._lru import LRUCache
 from pitfleet.errors import ConfigError
-from pitfleet.mine.limits import MAX_TRACE_POINTS, MAX_TRUCKS, RANGES
+from pitfleet.mine.limits import MAX_CONCURRENT_CLOSURES, MAX_TRACE_POINTS, MAX_TRUCKS, RANGES
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
@@ -364,6 +364,11 @@ class Engine:
         if mine.events.closure_rate_per_h > rate.high:
             raise ConfigError(f"events.closure_rate_per_h: must be {rate.text()}, got "
                               f"{mine.events.closure_rate_per_h:g}; {rate.fix}")
+        concurrent = mine.events.closure_rate_per_h * mine.events.closure_duration_min / 60.0
+        if concurrent > MAX_CONCURRENT_CLOSURES:
+            raise ConfigError(f"events.closure_duration_min: closures keep {concurrent:.3g} roads closed at once on "
+                              f"average, more than the limit of {MAX_CONCURRENT_CLOSURES:g}; give shorter closures "
+                              "or fewer per hour")
         if config.trace_interval_s > 0:
             samples = math.floor(config.hours * 3600.0 / config.trace_interval_s) + 1
             if trucks * samples > MAX_TRACE_POINTS:
