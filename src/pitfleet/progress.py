@@ -107,10 +107,16 @@ class PlainProgress:
 
     def add_task(self, description: str, start: bool = True, total: float | None = 100.0, completed: float = 0,
                  visible: bool = True, **fields: Any) -> TaskID:
-        """Count a new task; its description names it in every line."""
+        """Count a new task; its description names it in every line.
+
+        A field ``elapsed_s`` (seconds) is time the task already ran before, e.g. a resumed training run's
+        carried-over wall clock: the elapsed time counts from it and the ETA uses the whole run's rate.
+        """
+        before = float(fields.get("elapsed_s") or 0.0)
         with self._lock:
             task_id = TaskID(len(self._tasks))
-            self._tasks[task_id] = _Task(description, total, completed, time.monotonic(), completed)
+            self._tasks[task_id] = _Task(description, total, completed, time.monotonic() - before,
+                                         0 if before > 0 else completed)
         return task_id
 
     def update(self, task_id: TaskID, *, total: float | None = None, completed: float | None = None,

@@ -8,7 +8,10 @@ from pitfleet.errors import PitfleetError
 
 MAX_VALUES = 100_000
 """a range expands to at most this many integers"""
-_ITEM = re.compile(r"([0-9]+)(?:-([0-9]+))?", re.ASCII)
+MAX_SEED = 2**31 - 1
+"""the largest seed of every seed flag, seed range and config field (seeds are 0..2**31-1: numpy's and torch's
+32-bit seed space, and what a shift's seed streams are derived from)"""
+_ITEM = re.compile(r"([0-9]+)(?:[ \t]*-[ \t]*([0-9]+))?", re.ASCII)
 
 
 def parse_range(text: str, *, name: str = "range", low: int | None = None, high: int | None = None) -> list[int]:
@@ -31,7 +34,7 @@ def parse_range(text: str, *, name: str = "range", low: int | None = None, high:
     if not text or not str(text).strip() or any(not item for item in items):
         raise PitfleetError(f"{name}: empty item in {text!r}; write e.g. 1-12 or 0,3,7")
     for item in items:
-        match = _ITEM.fullmatch(item.replace(" ", ""))
+        match = _ITEM.fullmatch(item)  # blanks around an item or its dash, never inside a number
         if match is None:
             raise PitfleetError(f"{name}: {item!r} is not an integer or span; write e.g. 1-12 or 0,3,7")
         start = int(match.group(1))
@@ -40,7 +43,7 @@ def parse_range(text: str, *, name: str = "range", low: int | None = None, high:
             raise PitfleetError(f"{name}: span {item!r} runs backwards; write {end}-{start}")
         # Check bounds before expanding, so a huge span cannot exhaust memory.
         if high is not None and end > high:
-            raise PitfleetError(f"{name}: {end} is above the largest allowed value {high}")
+            raise PitfleetError(f"{name}: {end} is above the largest allowed value {high}{_allowed(low, high)}")
         if end - start >= MAX_VALUES:
             raise PitfleetError(f"{name}: span {item!r} has more than {MAX_VALUES} values")
         values.update(range(start, end + 1))
@@ -48,7 +51,16 @@ def parse_range(text: str, *, name: str = "range", low: int | None = None, high:
             raise PitfleetError(f"{name}: more than {MAX_VALUES} values")
     ordered = sorted(values)
     if low is not None and ordered[0] < low:
-        raise PitfleetError(f"{name}: {ordered[0]} is below the smallest allowed value {low}")
+        raise PitfleetError(f"{name}: {ordered[0]} is below the smallest allowed value {low}{_allowed(low, high)}")
     if high is not None and ordered[-1] > high:
-        raise PitfleetError(f"{name}: {ordered[-1]} is above the largest allowed value {high}")
+        raise PitfleetError(f"{name}: {ordered[-1]} is above the largest allowed value {high}{_allowed(low, high)}")
     return ordered
+
+
+def parse_seeds(text: str, *, name: str = "--seeds") -> list[int]:
+    """Parse a range of seeds: :func:`parse_range` within 0..:data:`MAX_SEED`, the bound of every seed."""
+    return parse_range(text, name=name, low=0, high=MAX_SEED)
+
+
+def _allowed(low: int | None, high: int | None) -> str:
+    return f" (allowed: {low}..{high})" if low is not None and high is not None else ""

@@ -6,12 +6,14 @@ import argparse
 import os
 import re
 from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
 from pitfleet.console import printable
 from pitfleet.errors import PitfleetError
 from pitfleet.mine.limits import MAX_SHIFT_HOURS, MIN_TRACE_INTERVAL_S
 from pitfleet.mine.presets import N_TEST_SETS
+from pitfleet.ranges import MAX_SEED
 
 EXIT_USAGE = 2
 
@@ -51,10 +53,49 @@ def as_flags(message: str) -> str:
 
 
 class Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line naming the fix."""
+    """An ArgumentParser whose errors are one line naming the fix, and which refuses empty values.
+
+    An empty (or blank) value of any flag or argument, e.g. ``--test-sets ''``, is an error, never the default.
+    """
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_USAGE, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        """Parse as argparse does, then refuse an empty value of this parser's own arguments."""
+        parsed, rest = super().parse_known_args(args, namespace)
+        for action in self._actions:
+            value = getattr(parsed, action.dest, None)
+            if isinstance(value, str) and not value.strip() and action.default != value:
+                name = action.option_strings[-1] if action.option_strings else action.metavar or action.dest
+                self.error(f"{name}: empty value; give a value or leave {name} out")
+        return parsed, rest
+
+
+_INT = re.compile(r"[+-]?[0-9]+", re.ASCII)
+_FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+
+
+def strict_int(text: str) -> int:
+    """A whole number written in plain ASCII decimal (optional sign), or ValueError.
+
+    Python's ``int`` also takes ``1_0``, `` 3`` and non-ASCII digits (``\u0663``); mine files do not, and neither
+    does any flag: one rule for every number a user types.
+    """
+    if not _INT.fullmatch(text):
+        raise ValueError(f"not a plain decimal integer: {text!r}")
+    return int(text)
+
+
+def strict_float(text: str) -> float:
+    """A number written in plain ASCII decimal (sign, point and exponent allowed), or ValueError.
+
+    Refuses what ``float`` alone takes beyond that: underscores, surrounding blanks, non-ASCII digits,
+    ``inf`` and ``nan``.
+    """
+    if not _FLOAT.fullmatch(text):
+        raise ValueError(f"not a plain decimal number: {text!r}")
+    return float(text)
 
 
 def positive_int(flag: str, minimum: int = 1, maximum: int | None = None, span: bool = False) -> Callable[[str], int]:
@@ -66,7 +107,7 @@ def positive_int(flag: str, minimum: int = 1, maximum: int | None = None, span: 
 
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value = strict_int(text)
         except ValueError:
             what = f"an integer {minimum}..{maximum}" if span else "a whole number"
             raise argparse.ArgumentTypeError(f"{flag} must be {what}, got {text!r}") from None
@@ -87,7 +128,7 @@ def positive_float(flag: str) -> Callable[[str], float]:
 
     def parse(text: str) -> float:
         try:
-            value = float(text)
+            value = strict_float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
         if not (value > 0 and value < float("inf")):
@@ -102,7 +143,7 @@ def float_between(flag: str, low: float, high: float, why: str) -> Callable[[str
 
     def parse(text: str) -> float:
         try:
-            value = float(text)
+            value = strict_float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
         if not low <= value <= high:  # NaN fails too
@@ -113,7 +154,7 @@ def float_between(flag: str, low: float, high: float, why: str) -> Callable[[str
 
 
 test_set = positive_int("--test-set", maximum=N_TEST_SETS, span=True)
-seed = positive_int("--seed", minimum=0)
+seed = positive_int("--seed", minimum=0, maximum=MAX_SEED, span=True)
 hours = float_between("--hours", 0.01, MAX_SHIFT_HOURS, "a shift of 36 seconds to one week")
 trace_interval = float_between("--trace-interval", MIN_TRACE_INTERVAL_S, 3600.0, "seconds between samples")
 
@@ -146,3 +187,31 @@ def output_path(text: str, suffix: str, flag: str = "-o") -> Path:
     if out.exists() and not out.is_file():
         raise PitfleetError(f"{flag}: {out} exists and is not a regular file; give another path")
     return out
+
+
+DEFAULT_RUNS = Path("runs")
+"""the default home of run folders (``runs/<algo>-<mine>-seed<S>``, ``runs/gmm-sweep``): created when missing"""
+
+
+def run_folder(text: str, flag: str) -> Path:
+    """A run folder of ``flag`` (``--run-dir``, a sweep's ``--out``), checked before any work is done.
+
+    The output-folder rule for folders: the run folder itself may be created, its parent must exist (a missing
+    parent is refused, never created: it is more likely a typo than a wish). The one exception is the default
+    home of runs, ``runs`` in the current folder, which is pitfleet's own and is created when missing.
+    """
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise PitfleetError(f"{flag}: {path} is a file, not a folder; give a folder for the run")
+    folder = path.parent
+    if folder == DEFAULT_RUNS and not folder.exists():
+        folder.mkdir()
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise PitfleetError(f"{flag}: {parent} is a file, not a folder; give a path inside a folder")
+            break
+    if not folder.is_dir():
+        raise PitfleetError(f"{flag}: folder {folder} does not exist; create it first (mkdir -p {folder}) or "
+                            "put the run into an existing folder")
+    return path

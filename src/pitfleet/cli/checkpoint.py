@@ -30,6 +30,9 @@ def cmd_checkpoint_upgrade(args: argparse.Namespace) -> int:
     from pitfleet.learn.checkpoint import upgrade_checkpoint
 
     source = Path(args.file)
+    if source.is_dir():
+        raise PitfleetError(f"checkpoint upgrade: {source} is a folder, not a checkpoint file; give the .pt file "
+                            f"(e.g. {source / 'checkpoints' / 'last.pt'})")
     target = Path(args.output) if args.output else source.with_name(f"{source.stem}.upgraded.pt")
     if target.suffix != ".pt":
         raise PitfleetError(f"-o: {target} should end in .pt")

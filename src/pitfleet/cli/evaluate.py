@@ -64,12 +64,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from pitfleet.experiments.policies import is_checkpoint
     from pitfleet.mine import DIFFICULTIES, resolve_mine
     from pitfleet.progress import progress_bar
-    from pitfleet.ranges import parse_range
+    from pitfleet.ranges import parse_range, parse_seeds
 
     policies = dispatcher_names() if args.policy == "all" else [p.strip() for p in args.policy.split(",")]
+    if not all(policies):
+        raise PitfleetError(f"--policy: {args.policy!r} has an empty item; give dispatchers or checkpoints "
+                            "separated by commas")
     seen: dict[str, str] = {}
     for name in policies:
-        key = name if is_checkpoint(name) else canonical_name(name)
+        # a checkpoint by the file it names: run.pt and ./run.pt are one policy
+        key = str(Path(name).resolve()) if is_checkpoint(name) else canonical_name(name)
         if key in seen:
             raise PitfleetError(f"--policy: {name} repeats {seen[key]}; list each policy once")
         seen[key] = name
@@ -78,8 +82,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     mines = [m.strip() for m in args.mine.split(",")]
     if not all(mines):
         raise PitfleetError(f"--mine: {args.mine!r} has an empty item; give presets or mine files separated by commas")
-    if len(set(mines)) < len(mines):
-        raise PitfleetError(f"--mine: {args.mine} lists a mine twice; list each mine once")
+    mine_keys: dict[str, str] = {}
+    for spec in mines:  # a mine file by the file it names: mm.toml and ./mm.toml are one mine
+        key = spec if spec in DIFFICULTIES else str(Path(spec).resolve())
+        if key in mine_keys:
+            again = "" if mine_keys[key] == spec else f" ({spec} is {mine_keys[key]})"
+            raise PitfleetError(f"--mine: {args.mine} lists a mine twice{again}; list each mine once")
+        mine_keys[key] = spec
     for spec in mines:
         mine_obj = resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
         fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
@@ -87,9 +96,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             policy.make_env(fitted, 0.1)
     if args.test_sets is not None and not any(spec in DIFFICULTIES for spec in mines):
         raise PitfleetError("--test-sets: applies to presets only, and every --mine here is a mine file; drop it")
-    test_sets_text = args.test_sets or f"1-{N_TEST_SETS}"
+    test_sets_text = f"1-{N_TEST_SETS}" if args.test_sets is None else args.test_sets
     test_sets = parse_range(test_sets_text, name="--test-sets", low=1, high=N_TEST_SETS)
-    seeds = parse_range(args.seeds, name="--seeds", low=0)
+    seeds = parse_seeds(args.seeds, name="--seeds")
     json_path = None
     if args.json:
         json_path = Path(args.json)

@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from pitfleet.cli import tables
-from pitfleet.cli.args import HOURS_HELP, MINE_HELP, hours, output_path, positive_float, positive_int, seed, test_set
+from pitfleet.cli.args import (HOURS_HELP, MINE_HELP, hours, output_path, positive_float, positive_int, run_folder, seed,
+                               strict_int, test_set)
 from pitfleet.console import safe
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.mine.limits import MAX_TRUCKS
@@ -140,15 +141,20 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
 
     from pitfleet.experiments import SweepRun, gmm_sweep
     from pitfleet.learn import LearnConfig, load_config
-    from pitfleet.ranges import parse_range
+    from pitfleet.ranges import parse_seeds
 
+    items = args.k.split(",")
+    if not all(item.strip() for item in items):
+        raise PitfleetError(f"--k: {args.k!r} has an empty item; give component counts separated by commas, "
+                            "e.g. --k 3,4,5")
     try:
-        ks = sorted({int(k) for k in args.k.split(",")})
+        ks = sorted({strict_int(k.strip()) for k in items})
     except ValueError:
         raise PitfleetError(f"--k: {args.k!r} is not a comma-separated list of whole numbers; e.g. --k 3,4,5") from None
     if not ks or ks[0] < 1 or ks[-1] > MAX_K:
         raise PitfleetError(f"--k: component counts must be 1..{MAX_K}, got {args.k}")
-    seeds = list(parse_range(args.seeds, name="--seeds", low=0, high=2**31 - 1))
+    seeds = list(parse_seeds(args.seeds, name="--seeds"))
+    out = run_folder(args.out, "--out")
     if len(ks) * len(seeds) > MAX_SWEEP_RUNS:
         raise PitfleetError(f"--k/--seeds: {len(ks) * len(seeds)} runs; sweep at most {MAX_SWEEP_RUNS} at once")
     base = load_config(args.config) if args.config else LearnConfig()
@@ -158,7 +164,7 @@ def cmd_gmm_sweep(args: argparse.Namespace) -> int:
     def started(run: SweepRun, what: str) -> None:
         print(f"k={run.k} seed={run.seed}: {what} {run.run_dir}")
 
-    result = gmm_sweep(args.mine, ks, seeds, args.out, base=base, trucks=args.trucks, steps=args.steps,
+    result = gmm_sweep(args.mine, ks, seeds, out, base=base, trucks=args.trucks, steps=args.steps,
                        minutes=args.minutes, resume=args.resume, on_run=started)
     print(f"wrote {result.plot}")
     table = Table(title=f"GMM-QMIX component-count sweep on {safe(args.mine)} (greedy evaluation tons)")

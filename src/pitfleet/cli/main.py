@@ -41,7 +41,11 @@ def error_line(err: PitfleetError) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``pitfleet`` command; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    if len(words) > 1 and any(len(w) > 2 and "--version".startswith(w) for w in words[:1]):
+        parser.error(f"--version: takes no other arguments, got {' '.join(words[1:])!r}; run pitfleet --version "
+                     "alone")
+    args = parser.parse_args(words)
     try:
         return int(args.handler(args))
     except PitfleetError as err:

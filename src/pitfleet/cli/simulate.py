@@ -43,7 +43,7 @@ def add_commands(commands: Any) -> None:
     sim.add_argument("--render", default=None, help="draw the end of the shift to this PNG")
     sim.add_argument("--ascii", action="store_true", help="print the end of the shift as an ASCII map")
     sim.add_argument("--trace", default=None, help="record every truck's cell and state to this .npz")
-    sim.add_argument("--trace-interval", type=trace_interval, default=60.0,
+    sim.add_argument("--trace-interval", type=trace_interval, default=None,
                      help="seconds between trace samples, 1 to 3600 (default 60)")
     sim.set_defaults(handler=cmd_simulate)
 
@@ -60,13 +60,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     render = output_path(args.render, ".png", "--render") if args.render else None
     json_path = output_path(args.json, ".json", "--json") if args.json else None
     trace = output_path(args.trace, ".npz", "--trace") if args.trace else None
+    if args.trace_interval is not None and trace is None:
+        raise PitfleetError("--trace-interval: applies to --trace FILE.npz; give --trace or drop --trace-interval")
     mine = resolve_mine(args.mine, args.test_set)
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
     if args.spawn == "depot" and mine.depot is None:
         raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)
-    interval = args.trace_interval if trace else 0.0
+    interval = (60.0 if args.trace_interval is None else args.trace_interval) if trace else 0.0
     config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
     engines: list = []
     result = simulate(mine, dispatcher, config, engine_out=engines)

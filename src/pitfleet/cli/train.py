@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pitfleet.cli.args import MINE_HELP, output_path, positive_float, positive_int, seed
+from pitfleet.cli.args import MINE_HELP, output_path, positive_float, positive_int, run_folder, seed
 from pitfleet.errors import PitfleetError
 from pitfleet.mine.limits import MAX_TRUCKS
 from pitfleet.mine.presets import N_TEST_SETS, TRAIN_TEST_SETS
@@ -92,8 +92,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         train_sets = eval_sets = [None]
 
     mines, eval_mines = training_mines(args.mine, train_sets, eval_sets, args.trucks)
-    run_dir = Path(args.run_dir or f"runs/{cfg.algo}-{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}"
-                                   f"-seed{cfg.seed}")
+    run_dir = run_folder(args.run_dir or f"runs/{cfg.algo}-"
+                         f"{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}-seed{cfg.seed}",
+                         "--run-dir")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
                    force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
                    make_suggester=make_suggester)

@@ -79,7 +79,8 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             mine file.
         ks: the component counts.
         seeds: the seeds of each component count.
-        out: the folder of the runs (``k<K>-seed<S>``) and of ``sweep.png``.
+        out: the folder of the runs (``k<K>-seed<S>``) and of ``sweep.png`` (created if missing; its parent
+            must exist).
         base: the settings every run shares (default: the defaults).
         trucks: rescale every fleet to this many trucks.
         steps: env steps per run (overrides ``base.steps``).
@@ -93,7 +94,7 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
         The runs, the plot and one summary row per component count.
 
     Raises:
-        PitfleetError: without ``resume``, a run folder of the sweep already holds a run (nothing is trained);
+        PitfleetError: ``out`` is a file or its parent folder does not exist; without ``resume``, a run folder of the sweep already holds a run (nothing is trained);
             a setting of a run is invalid (before any run trains).
     """
     from pitfleet.learn import LearnConfig, train
@@ -111,6 +112,11 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
     else:
         train_sets = eval_sets = [None]
     mines, eval_mines = training_mines(mine_spec, train_sets, eval_sets, trucks)
+    if out.exists() and not out.is_dir():
+        raise PitfleetError(f"out: {out} is a file, not a folder; give a folder for the sweep")
+    if not out.parent.is_dir():  # the sweep's folder may be created, a missing parent is refused
+        raise PitfleetError(f"out: folder {out.parent} does not exist; create it first (mkdir -p {out.parent}) "
+                            "or put the sweep into an existing folder")
     if not resume:  # never replace a user's runs: refuse before training anything
         taken = [out / f"k{k}-seed{s}" for k in ks for s in seeds if holds_run(out / f"k{k}-seed{s}")]
         if taken:
@@ -126,6 +132,7 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
                 values["max_minutes"] = minutes
             configs.append((SweepRun(k, seed, out / f"k{k}-seed{seed}"), config_from_dict(values, base,
                                                                                            source="gmm sweep")))
+    out.mkdir(exist_ok=True)
     for run, cfg in configs:
         if resume and run_finished(run.run_dir, cfg):
             if on_run:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from pitfleet.errors import ConfigError
 from pitfleet.mine.presets import EVAL_TEST_SETS, N_TEST_SETS
+from pitfleet.ranges import MAX_SEED as _MAX_SEED
 
 if TYPE_CHECKING:
     from pitfleet.env.config import EnvConfig
@@ -40,8 +41,8 @@ MAX_GMM_SAMPLES = 10_000_000
 """truck observations per GMM fit (a full-covariance EM pass over them is already minutes)"""
 MAX_MINUTES = 525_600.0
 """wall-time budget: a year"""
-MAX_SEED = 2**31 - 1
-"""seeds (as ``--seed``)"""
+MAX_SEED = _MAX_SEED
+"""seeds (as ``--seed``): the one bound of every seed, :data:`pitfleet.ranges.MAX_SEED`"""
 
 
 @dataclass(frozen=True)

@@ -85,12 +85,12 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
     """Open a run folder for writing, holding its lock until the ``with`` block ends.
 
     Args:
-        run_dir: the folder (created with its parents if missing, unless resuming).
+        run_dir: the folder (created if missing, unless resuming; its parent must exist).
         resume: continue the run there (``checkpoints/last.pt`` must exist).
         force: replace the run there (only the files a run writes, ``RUN_FILES``, are removed).
 
     Raises:
-        ConfigError: the path is a file, there is nothing to resume, the folder holds a run and neither
+        ConfigError: the path is a file, its parent folder does not exist, there is nothing to resume, the folder holds a run and neither
             ``resume`` nor ``force`` is given, or it holds files a run does not write.
         pitfleet._io.OutputLockedError: another process holds the folder (the message names its pid).
     """
@@ -99,8 +99,11 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
         raise ConfigError(f"run_dir: {path} is a file; give a folder for the run")
     if resume and not path.is_dir():
         raise ConfigError(f"run_dir: {path} has no checkpoints/last.pt to resume; drop `resume`")
+    if not path.parent.is_dir():  # the run folder may be created, a missing parent is refused (a typo, likely)
+        raise ConfigError(f"run_dir: folder {path.parent} does not exist; create it first (mkdir -p "
+                          f"{path.parent}) or put the run into an existing folder")
     created = not path.exists()
-    path.mkdir(parents=True, exist_ok=True)
+    path.mkdir(exist_ok=True)
     lock = _io.ExclusiveLock(path / LOCK_NAME, f"run folder {path}")
     lock.acquire()  # before anything is read or removed: the folder may belong to a live run
     try:

@@ -243,7 +243,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
 
     start = time.perf_counter() - wall0
     bar = _progress(progress)
-    task = bar.add_task("train", total=cfg.steps, completed=steps) if bar else None
+    task = bar.add_task("train", total=cfg.steps, completed=steps, elapsed_s=wall0) if bar else None
     try:
         if bar:
             bar.start()
