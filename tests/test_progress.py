@@ -57,6 +57,23 @@ def test_plain_progress_shows_a_new_description_after_the_count():
     assert bar.line(task, now=started + 65) == "train: 100/200 steps, 1m05s elapsed, ETA 2m10s (ep 3 loss 0.5)"
 
 
+
+def test_a_resumed_run_counts_elapsed_from_its_carried_over_wall_clock():
+    stream = io.StringIO()
+    bar = PlainProgress("steps", stream, interval_s=60)
+    # a run resumed at step 100 of 400 after 10 minutes of wall clock (its wall_s)
+    task = bar.add_task("train", total=400, completed=100, elapsed_s=600.0)
+    now = bar._tasks[task].started + 600.0  # the moment it was added
+    assert bar.line(task, now=now) == "train: 100/400 steps, 10m00s elapsed, ETA 30m00s"
+    bar.update(task, completed=200)
+    # 200 steps in 20 minutes of the run's clock: the other 200 take 20 minutes
+    assert bar.line(task, now=now + 600.0) == "train: 200/400 steps, 20m00s elapsed, ETA 20m00s"
+
+
+def test_rich_bar_takes_the_carried_over_clock_as_a_field():
+    bar = Progress(disable=True)
+    bar.add_task("train", total=10, completed=5, elapsed_s=60.0)  # what train passes; no error on a terminal
+
 def test_a_terminal_gets_the_rich_bar():
     assert isinstance(progress_bar("shifts", stream=_Terminal()), Progress)
 

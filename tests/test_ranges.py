@@ -109,3 +109,17 @@ def test_huge_span_fails_fast_on_bounds():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr[-500:]
     assert "--test-set: " in result.stdout and "above the largest allowed value 12" in result.stdout
+
+
+@pytest.mark.parametrize("text", ["1 0", "1 0-12", "1-1 2", "1_0", "\u0663", "1-\u0663", "0x1", "+3"])
+def test_parse_range_numbers_are_plain_ascii_decimal(text: str):
+    with pytest.raises(PitfleetError, match=r"is not an integer or span"):
+        parse_range(text, name="--seeds")
+
+
+def test_parse_seeds_has_the_one_seed_bound():
+    from pitfleet.ranges import MAX_SEED, parse_seeds
+
+    assert parse_seeds("2147483646-2147483647") == [MAX_SEED - 1, MAX_SEED]
+    with pytest.raises(PitfleetError, match=r"^--seeds: 2147483648 is above .* \(allowed: 0\.\.2147483647\)$"):
+        parse_seeds("2147483647-2147483648")

@@ -94,3 +94,98 @@ def test_commands_are_thin_modules_with_one_console_rule():
         if path.name != "tables.py":
             assert "Console(" not in text, f"{path.name} builds its own console; use tables.console()"
         assert ".replace(\"--" not in text, f"{path.name} rewrites a library message; name the setting instead"
+
+
+@pytest.mark.parametrize("text", ["1_0", "\u0663", " 3", "3 ", "+", "", "0x10", "1e3", "١٢"])
+def test_whole_numbers_are_plain_ascii_decimal(text):
+    with pytest.raises(ValueError):
+        args.strict_int(text)
+    with pytest.raises(argparse.ArgumentTypeError, match="--trucks must be a whole number"):
+        args.positive_int("--trucks", maximum=2000)(text)
+
+
+@pytest.mark.parametrize("text", ["1_0", "\u0663", " 8", "8 ", "inf", "nan", "1e", ".", "0x1p3", "1,5"])
+def test_numbers_are_plain_ascii_decimal(text):
+    with pytest.raises(ValueError):
+        args.strict_float(text)
+    with pytest.raises(argparse.ArgumentTypeError, match="--hours must be a number"):
+        args.hours(text)
+    with pytest.raises(argparse.ArgumentTypeError, match="--minutes must be a number"):
+        args.positive_float("--minutes")(text)
+
+
+def test_plain_numbers_still_parse():
+    assert args.strict_int("-7") == -7 and args.strict_int("+7") == 7 and args.strict_int("007") == 7
+    assert [args.strict_float(t) for t in ("8", "-1.5", ".5", "5.", "1e-3", "2E+1")] == [8, -1.5, .5, 5, 1e-3, 20]
+    assert args.hours("1.5") == 1.5
+
+
+def test_one_seed_bound_for_every_seed_flag():
+    from pitfleet.learn.config import MAX_SEED as CONFIG_MAX_SEED
+    from pitfleet.ranges import MAX_SEED, parse_seeds
+
+    assert MAX_SEED == CONFIG_MAX_SEED == 2**31 - 1
+    assert args.seed(str(MAX_SEED)) == MAX_SEED
+    with pytest.raises(argparse.ArgumentTypeError, match=r"at most 2147483647, got 2147483648 \(seeds are "
+                                                         r"0\.\.2147483647\)"):
+        args.seed("2147483648")
+    with pytest.raises(PitfleetError, match=r"allowed: 0\.\.2147483647"):
+        parse_seeds("2147483647-2147483648")
+
+
+def test_run_folder_may_be_created_but_not_its_parent(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert args.run_folder("new", "--run-dir") == Path("new") and not Path("new").exists()  # train creates it
+    with pytest.raises(PitfleetError, match=r"^--run-dir: folder no/dir does not exist; create it first"):
+        args.run_folder("no/dir/run", "--run-dir")
+    assert not Path("no").exists()
+    # the default home of runs is ours: created when missing (only it, not the run folder)
+    assert args.run_folder("runs/qmix-simple-seed0", "--run-dir") == Path("runs/qmix-simple-seed0")
+    assert Path("runs").is_dir() and not Path("runs/qmix-simple-seed0").exists()
+    with pytest.raises(PitfleetError, match=r"^--out: folder runs/a does not exist"):
+        args.run_folder("runs/a/b", "--out")
+    Path("afile").write_text("x\n", encoding="utf-8")
+    with pytest.raises(PitfleetError, match=r"^--out: afile is a file, not a folder"):
+        args.run_folder("afile", "--out")
+    with pytest.raises(PitfleetError, match=r"^--out: afile is a file, not a folder"):
+        args.run_folder("afile/x", "--out")
+
+
+def test_library_run_folders_refuse_a_missing_parent(tmp_path):
+    from pitfleet.experiments import gmm_sweep
+    from pitfleet.learn.run_dir import open_run
+
+    with pytest.raises(ConfigError, match=r"^run_dir: folder .*no.dir does not exist; create it first"), \
+            open_run(tmp_path / "no" / "dir" / "run", resume=False, force=False):
+        pass
+    with pytest.raises(PitfleetError, match=r"^out: folder .*no.dir does not exist; create it first"):
+        gmm_sweep("simple", [3], [0], tmp_path / "no" / "dir" / "x", steps=10)
+    assert not (tmp_path / "no").exists()
+
+
+def test_empty_values_are_refused_not_defaulted(capsys):
+    from pitfleet.cli.main import build_parser
+
+    parser = build_parser()
+    for argv, flag in ((["evaluate", "--policy", "greedy", "--mine", "simple", "--test-sets", ""], "--test-sets"),
+                       (["evaluate", "--policy", "greedy", "--mine", "simple", "--seeds", "  "], "--seeds"),
+                       (["train", "--mine", "simple", "--run-dir", ""], "--run-dir"),
+                       (["mine", "show", ""], "mine")):
+        with pytest.raises(SystemExit) as info:
+            parser.parse_args(argv)
+        assert info.value.code == 2
+        assert f"{flag}: empty value" in capsys.readouterr().err
+    assert parser.parse_args(["evaluate", "--policy", "greedy", "--mine", "simple"]).test_sets is None
+
+
+def test_version_alone(capsys):
+    from pitfleet.cli.main import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.startswith("pitfleet ")
+    for argv in (["--version", "x"], ["--vers", "simulate"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        assert "--version: takes no other arguments" in capsys.readouterr().err

@@ -98,11 +98,12 @@ def strict_float(text: str) -> float:
     return float(text)
 
 
-def positive_int(flag: str, minimum: int = 1, maximum: int | None = None, span: bool = False) -> Callable[[str], int]:
+def positive_int(flag: str, minimum: int = 1, maximum: int | None = None, span: bool = False,
+                 note: str = "") -> Callable[[str], int]:
     """A parser of a whole number in [minimum, maximum] (no upper bound when ``maximum`` is None).
 
     ``span`` words the message as a range to pick from (``--test-set must be 1..12, got 13``) rather than as
-    bounds (``--trucks must be at most 2000, got 2001``).
+    bounds (``--trucks must be at most 2000, got 2001``). ``note`` ends the message of a value above ``maximum``.
     """
 
     def parse(text: str) -> int:
@@ -114,10 +115,10 @@ def positive_int(flag: str, minimum: int = 1, maximum: int | None = None, span: 
         if span and maximum is not None and not minimum <= value <= maximum:
             raise argparse.ArgumentTypeError(f"{flag} must be {minimum}..{maximum}, got {value}")
         if value < minimum:
-            bound = "0 or more" if minimum == 0 and maximum is None else f"at least {minimum}"
+            bound = "0 or more" if minimum == 0 else f"at least {minimum}"
             raise argparse.ArgumentTypeError(f"{flag} must be {bound}, got {value}")
         if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"{flag} must be at most {maximum}, got {value}")
+            raise argparse.ArgumentTypeError(f"{flag} must be at most {maximum}, got {value}{note}")
         return value
 
     return parse
@@ -154,7 +155,7 @@ def float_between(flag: str, low: float, high: float, why: str) -> Callable[[str
 
 
 test_set = positive_int("--test-set", maximum=N_TEST_SETS, span=True)
-seed = positive_int("--seed", minimum=0, maximum=MAX_SEED, span=True)
+seed = positive_int("--seed", minimum=0, maximum=MAX_SEED, note=f" (seeds are 0..{MAX_SEED})")
 hours = float_between("--hours", 0.01, MAX_SHIFT_HOURS, "a shift of 36 seconds to one week")
 trace_interval = float_between("--trace-interval", MIN_TRACE_INTERVAL_S, 3600.0, "seconds between samples")
 
