@@ -6,8 +6,8 @@ import argparse
 import os
 import re
 from collections.abc import Callable
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 from pitfleet.console import printable
 from pitfleet.errors import PitfleetError

@@ -7,8 +7,18 @@ from pathlib import Path
 from typing import Any
 
 from pitfleet.cli import tables
-from pitfleet.cli.args import (HOURS_HELP, MINE_HELP, hours, output_path, positive_float, positive_int, run_folder, seed,
-                               strict_int, test_set)
+from pitfleet.cli.args import (
+    HOURS_HELP,
+    MINE_HELP,
+    hours,
+    output_path,
+    positive_float,
+    positive_int,
+    run_folder,
+    seed,
+    strict_int,
+    test_set,
+)
 from pitfleet.console import safe
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.mine.limits import MAX_TRUCKS

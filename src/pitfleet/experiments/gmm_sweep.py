@@ -94,7 +94,8 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
         The runs, the plot and one summary row per component count.
 
     Raises:
-        PitfleetError: ``out`` is a file or its parent folder does not exist; without ``resume``, a run folder of the sweep already holds a run (nothing is trained);
+        PitfleetError: ``out`` is a file or its parent folder does not exist; without ``resume``, a run folder
+            of the sweep already holds a run (nothing is trained);
             a setting of a run is invalid (before any run trains).
     """
     from pitfleet.learn import LearnConfig, train

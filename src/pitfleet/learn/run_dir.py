@@ -90,8 +90,9 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
         force: replace the run there (only the files a run writes, ``RUN_FILES``, are removed).
 
     Raises:
-        ConfigError: the path is a file, its parent folder does not exist, there is nothing to resume, the folder holds a run and neither
-            ``resume`` nor ``force`` is given, or it holds files a run does not write.
+        ConfigError: the path is a file, its parent folder does not exist, there is nothing to resume,
+            the folder holds a run and neither ``resume`` nor ``force`` is given, or it holds files a run does
+            not write.
         pitfleet._io.OutputLockedError: another process holds the folder (the message names its pid).
     """
     path = Path(run_dir)
