@@ -37,18 +37,23 @@ def two_shovel_mine(trucks=6):
     )
 
 
-@pytest.fixture
-def long_queue_at_a():
-    """Trucks 1..5 have gone to the nearer shovel A and queue there; truck 0 must decide now."""
-    engine = Engine(two_shovel_mine(), SimConfig(hours=2, spawn="depot", wait_s=60.0, seed=0))
-    engine.apply({0: Decision(None), **{i: Decision("A") for i in range(1, 6)}})
+def queue_at_a(trucks: int = 6) -> tuple[Engine, SimView]:
+    """Trucks 1.. have gone to the nearer shovel A and queue there; truck 0 must decide now."""
+    engine = Engine(two_shovel_mine(trucks), SimConfig(hours=2, spawn="depot", wait_s=60.0, seed=0))
+    engine.apply({0: Decision(None), **{i: Decision("A") for i in range(1, trucks)}})
     while engine.pending() != [0]:
         pending = engine.run_until_decision()
         if pending != [0]:
             engine.apply({i: Decision("A") if i else Decision(None) for i in pending})
     view = SimView(engine)
     assert view.site("A").queue >= 3 and view.travel_time_s(0, "A") < view.travel_time_s(0, "B")
-    return view
+    return engine, view
+
+
+@pytest.fixture
+def long_queue_at_a():
+    """Trucks 1..5 have gone to the nearer shovel A and queue there; truck 0 must decide now."""
+    return queue_at_a()[1]
 
 
 @pytest.mark.parametrize(("name", "expected"), [

@@ -6,22 +6,9 @@ import pytest
 from pitfleet.cli import main
 from pitfleet.dispatch import Rollout, make_dispatcher
 from pitfleet.errors import ConfigError
-from pitfleet.sim import Decision, Engine, SimConfig, SimView, simulate
+from pitfleet.sim import Decision, SimConfig, simulate
 
-from .test_dispatchers import two_shovel_mine
-
-
-def queue_at_a(trucks=6):
-    """Trucks 1.. have gone to the nearer shovel A and queue there; truck 0 must decide now."""
-    engine = Engine(two_shovel_mine(trucks), SimConfig(hours=2, spawn="depot", wait_s=60.0, seed=0))
-    engine.apply({0: Decision(None), **{i: Decision("A") for i in range(1, trucks)}})
-    while engine.pending() != [0]:
-        pending = engine.run_until_decision()
-        if pending != [0]:
-            engine.apply({i: Decision("A") if i else Decision(None) for i in pending})
-    view = SimView(engine)
-    assert view.site("A").queue >= 3 and view.travel_time_s(0, "A") < view.travel_time_s(0, "B")
-    return engine, view
+from .test_dispatchers import queue_at_a, two_shovel_mine
 
 
 def test_a_free_truck_is_sent_past_the_long_queue_to_the_idle_shovel():
