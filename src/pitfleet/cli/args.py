@@ -23,6 +23,7 @@ SETTING_FLAGS = {
     "policy": "--policy",
     "teacher": "--teacher",
     "suggest": "--suggest",
+    "prior_teacher": "--prior-teacher",
     "run_dir": "--run-dir",
     "resume": "--resume",
     "force": "--force",

@@ -39,6 +39,8 @@ def add_train(commands: Any) -> None:
                     "bc_episodes episodes, default 32); off by default")
     tr.add_argument("--suggest", default=None, help="dispatcher whose suggested action each truck sees in its "
                     "observation (heuristic guidance); off by default")
+    tr.add_argument("--prior-teacher", default=None, help="dispatcher whose choices the residual prior's "
+                    "margin loss pulls towards during training (e.g. rollout); needs prior and prior_margin")
     tr.set_defaults(handler=cmd_train)
 
 
@@ -76,6 +78,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             cfg = config_from_dict({"bc_episodes": 32}, cfg, source="--teacher")
     if args.suggest:
         cfg = config_from_dict({"suggest": args.suggest}, cfg, source="--suggest")
+    if args.prior_teacher:
+        cfg = config_from_dict({"prior_teacher": args.prior_teacher}, cfg, source="--prior-teacher")
+    make_teacher: Callable[[], Any] | None = None
+    if cfg.prior_teacher:
+        from pitfleet.dispatch import make_dispatcher
+
+        make_dispatcher(cfg.prior_teacher, "prior_teacher")  # an unknown name fails here, before any work
+        make_teacher = functools.partial(make_dispatcher, cfg.prior_teacher)
     make_suggester: Callable[[], Any] | None = None
     if cfg.suggest:
         from pitfleet.dispatch import make_dispatcher
@@ -97,7 +107,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                          "--run-dir")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
                    force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
-                   make_suggester=make_suggester)
+                   make_suggester=make_suggester, make_teacher=make_teacher)
     print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
           f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")

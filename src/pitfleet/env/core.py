@@ -53,13 +53,24 @@ class MineDispatchEnv:
         suggest: heuristic guidance (off by default): a dispatcher object whose choice for each deciding truck
             is appended to that truck's observation as a one-hot over the non-NOOP actions (``suggest_*``
             features). It is reset with the shift's policy seed at every ``reset``.
+        teacher: a dispatcher whose choice for each deciding truck is kept as a label beside the observation
+            (``teacher_actions``), never in it: what a learner imitates during training (e.g. ``rollout``).
+            The env's own random streams are untouched by it.
+        teacher_fraction: the share of decision steps the teacher labels (a random draw per step from a
+            generator of the shift's seed): an expensive teacher labels only some.
 
     Raises:
         ConfigError: no mine, or mines of different layouts.
     """
 
     def __init__(self, mine: Mine | Sequence[Mine], config: EnvConfig | None = None, router: Router | None = None,
-                 suggest: Dispatcher | None = None) -> None:
+                 suggest: Dispatcher | None = None, teacher: Dispatcher | None = None,
+                 teacher_fraction: float = 1.0) -> None:
+        if not 0.0 < teacher_fraction <= 1.0:
+            raise ConfigError(f"teacher_fraction: must be in (0, 1], got {teacher_fraction!r}")
+        self.teacher = teacher
+        self.teacher_fraction = float(teacher_fraction)
+        self._teacher_rng = np.random.default_rng(0)
         self.mines: list[Mine] = [mine] if isinstance(mine, Mine) else list(mine)
         if not self.mines:
             raise ConfigError("mine: give at least one mine")
@@ -95,6 +106,7 @@ class MineDispatchEnv:
         self._last = (0.0, 0.0, 0.0)
         self._mask_cache: dict[tuple, np.ndarray] = {}
         self._suggested = np.zeros(self.n_agents, dtype=np.int64)
+        self._taught = np.full(self.n_agents, -1, dtype=np.int64)
         self._view: SimView | None = None
         self.reset(0)
         assert self.observer is not None
@@ -138,6 +150,9 @@ class MineDispatchEnv:
         self._view = SimView(self.engine)
         if self.suggest is not None:
             self.suggest.reset(np.random.default_rng(self.engine.policy_seed))
+        if self.teacher is not None:
+            self.teacher.reset(np.random.default_rng([self._seed, 1]))
+            self._teacher_rng = np.random.default_rng([self._seed, 2])
         self.steps = 0
         self.invalid_actions = 0
         self._last = self._totals()
@@ -399,6 +414,7 @@ class MineDispatchEnv:
         if engine.done:
             self._deciding = []
             self._suggested[:] = NOOP
+            self._taught[:] = -1
             return
         hold = self.config.wait_action or self.config.mode != "dispatch"
         for i in self._deciding:
@@ -411,6 +427,19 @@ class MineDispatchEnv:
                 self._masks[i] = self._mask_for(engine.after_service(engine.trucks[i]))
         if self.suggest is not None:
             self._suggest_actions()
+        if self.teacher is not None:
+            self._teach()
+
+    def _choices(self, dispatcher: Dispatcher, out: np.ndarray) -> None:
+        """A dispatcher's choice for every deciding truck into ``out`` (left as it is for the others, and for
+        a choice the mask forbids)."""
+        for i, decision in dispatcher.decide(self.view, self._deciding).items():
+            try:
+                a = self.encode(i, decision)
+            except ValueError:  # a site the action space does not name (a fuel bay)
+                continue
+            if 0 <= a < self.n_actions and self._masks[i, a]:
+                out[i] = a
 
     def _suggest_actions(self) -> None:
         """The guiding dispatcher's choice for every deciding truck (NOOP for the others, and for a choice
@@ -418,13 +447,22 @@ class MineDispatchEnv:
         self._suggested[:] = NOOP
         if not self._deciding or self.suggest is None:
             return
-        for i, decision in self.suggest.decide(self.view, self._deciding).items():
-            try:
-                a = self.encode(i, decision)
-            except ValueError:  # a site the action space does not name (a fuel bay)
-                continue
-            if 0 <= a < self.n_actions and self._masks[i, a]:
-                self._suggested[i] = a
+        self._choices(self.suggest, self._suggested)
+
+    def _teach(self) -> None:
+        """The teacher's labels for this step's deciding trucks (-1: none), on ``teacher_fraction`` of the
+        steps where a truck has a choice."""
+        self._taught[:] = -1
+        if self.teacher is None or not any(self._masks[i].sum() > 1 for i in self._deciding):
+            return
+        if self.teacher_fraction < 1.0 and self._teacher_rng.random() >= self.teacher_fraction:
+            return
+        self._choices(self.teacher, self._taught)
+
+    def teacher_actions(self) -> np.ndarray:
+        """The teacher's action for each truck at this step, -1 where it gave none (no teacher, a truck not
+        deciding, a step it did not label)."""
+        return self._taught.copy()
 
     def _totals(self) -> tuple[float, float, float]:
         """(tons delivered, truck-minutes waiting in queues or traffic, litres burnt) so far."""

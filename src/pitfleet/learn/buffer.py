@@ -19,6 +19,7 @@ class Episode:
     rewards: np.ndarray  # (T,) float32
     terminated: np.ndarray  # (T,) float32
     dt: np.ndarray  # (T,) float32 simulated seconds each step took
+    teacher: np.ndarray | None = None  # (T, n) the teacher's action per truck and step, -1 = no label
 
 
 class EpisodeBuffer:
@@ -35,7 +36,7 @@ class EpisodeBuffer:
                  n_actions: int, rng: np.random.Generator) -> None:
         t1 = max_steps + 1
         per_episode = (t1 * n_agents * obs_size * 4 + t1 * state_size * 4 + t1 * n_agents * n_actions
-                       + max_steps * n_agents * 8 + max_steps * 4 * 4)
+                       + max_steps * n_agents * 8 + max_steps * 4 * 4 + max_steps * n_agents * 2)
         self.capacity = max(1, int(capacity_mb * 2**20 // per_episode))
         self.bytes_per_episode = per_episode
         self.max_steps = max_steps
@@ -48,6 +49,7 @@ class EpisodeBuffer:
         self.terminated = np.zeros((c, max_steps), dtype=np.float32)
         self.filled = np.zeros((c, max_steps), dtype=np.float32)
         self.dt = np.zeros((c, max_steps), dtype=np.float32)
+        self.teacher = np.full((c, max_steps, n_agents), -1, dtype=np.int16)  # the margin loss's labels
         self.lengths = np.zeros(c, dtype=np.int64)
         self.next = 0
         self.size = 0
@@ -72,6 +74,9 @@ class EpisodeBuffer:
         self.terminated[i, :steps] = episode.terminated[:steps]
         self.dt[i, :steps] = episode.dt[:steps]
         self.filled[i, :steps] = 1.0
+        self.teacher[i] = -1
+        if episode.teacher is not None:
+            self.teacher[i, :steps] = episode.teacher[:steps]
         self.lengths[i] = steps
         self.next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
@@ -98,6 +103,7 @@ class EpisodeBuffer:
                 "avail": self.avail[index, :steps + 1], "actions": self.actions[index, :steps],
                 "rewards": self.rewards[index, :steps], "terminated": self.terminated[index, :steps],
                 "filled": self.filled[index, :steps], "dt": self.dt[index, :steps],
+                "teacher": self.teacher[index, :steps].astype(np.int64),
                 "last0": np.full((batch, self.actions.shape[2]), -1, dtype=np.int64),
             }
         lengths = self.lengths[index]
@@ -121,6 +127,7 @@ class EpisodeBuffer:
             "actions": self.actions[rows, clipped] * real[..., None], "rewards": self.rewards[rows, clipped] * real,
             "terminated": self.terminated[rows, clipped] * real, "filled": filled.astype(np.float32),
             "dt": self.dt[rows, clipped] * real, "last0": last0.astype(np.int64),
+            "teacher": np.where(real[..., None], self.teacher[rows, clipped], -1).astype(np.int64),
         }
 
     def state_dict(self) -> dict:
@@ -128,7 +135,8 @@ class EpisodeBuffer:
         n = self.size
         return {"next": self.next, "size": n, "rng": self.rng.bit_generator.state,
                 **{name: getattr(self, name)[:n].copy() for name in
-                   ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt", "lengths")}}
+                   ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt", "lengths",
+                    "teacher")}}
 
     def load_state_dict(self, data: dict) -> None:
         """Restore from ``state_dict``."""
@@ -138,5 +146,6 @@ class EpisodeBuffer:
                              "raise buffer_mb")
         for name in ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt", "lengths"):
             getattr(self, name)[:n] = data[name]
+        self.teacher[:n] = data.get("teacher", -1)  # older checkpoints have no labels
         self.size, self.next = n, int(data["next"])
         self.rng.bit_generator.state = data["rng"]

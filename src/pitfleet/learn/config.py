@@ -138,6 +138,12 @@ class LearnConfig:
             any other legal action is pushed at least this far below (0: off); its weight falls linearly
             from 1 to 0 over ``prior_margin_steps`` env steps.
         prior_margin_steps: env steps over which the margin loss is annealed away.
+        prior_teacher: the margin loss's expert (empty: the prior's own choice): the name of a dispatcher
+            (e.g. ``rollout``, a lookahead over ``sptf``) that labels the deciding trucks' steps during
+            training only, so the network learns where it departs from the prior; acting never calls it. The
+            caller passes the dispatcher (``train(..., make_teacher=...)``; ``pitfleet train`` does this).
+        prior_teacher_fraction: the share of decision steps the teacher labels (the rest keep the prior's
+            choice as the margin's expert): an expensive teacher labels only some.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
             sweep: docs/results/gmm_qmix.md#component-count).
         gmm_covariance: ``full``, ``diag``, ``tied`` or ``spherical``.
@@ -216,6 +222,8 @@ class LearnConfig:
     prior_l2: float = 0.01
     prior_margin: float = 0.0
     prior_margin_steps: int = 50_000
+    prior_teacher: str = ""
+    prior_teacher_fraction: float = 1.0
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4
@@ -295,6 +303,10 @@ class LearnConfig:
             ("prior_l2", 0 <= self.prior_l2 <= MAX_PRIOR_WEIGHT, f"0 to {MAX_PRIOR_WEIGHT:g}"),
             ("prior_margin", 0 <= self.prior_margin <= MAX_PRIOR_WEIGHT, f"0 (off) to {MAX_PRIOR_WEIGHT:g}"),
             ("prior_margin_steps", 1 <= self.prior_margin_steps <= MAX_STEPS, f"1 to {MAX_STEPS:,} env steps"),
+            ("prior_teacher", not self.prior_teacher or (self.prior != "none" and self.prior_margin > 0),
+             "empty, or a dispatcher name together with `prior` and a positive `prior_margin` (the teacher's "
+             "labels enter through the margin loss)"),
+            ("prior_teacher_fraction", 0 < self.prior_teacher_fraction <= 1, "above 0 and at most 1"),
             ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
             ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),

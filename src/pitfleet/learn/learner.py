@@ -261,15 +261,18 @@ class Learner:
         stats = {"loss": float(loss.detach()), "q_taken": float((chosen.detach().mean(-1) * filled).sum()
                                                                  / filled.sum().clamp(min=1.0))}
         if prior is not None:
+            teacher = torch.as_tensor(batch["teacher"], device=dev) if "teacher" in batch else None
             loss = loss + self._prior_losses(correction[:, :-1], prior[:, :-1], q[:, :-1], avail[:, :-1], filled,
-                                             env_steps, stats)
+                                             env_steps, stats, teacher)
         return loss, stats
 
     def _prior_losses(self, correction: torch.Tensor, prior: torch.Tensor, q: torch.Tensor, avail: torch.Tensor,
-                      filled: torch.Tensor, env_steps: int, stats: dict[str, float]) -> torch.Tensor:
+                      filled: torch.Tensor, env_steps: int, stats: dict[str, float],
+                      teacher: torch.Tensor | None = None) -> torch.Tensor:
         """``prior_l2`` x the mean squared correction over the legal actions of the trained steps, plus the
-        DQfD margin loss towards the prior's action (weight annealed from 1 to 0 over ``prior_margin_steps``)
-        over the steps where a truck had a choice. (B, T, n, A) tensors, ``filled`` (B, T)."""
+        DQfD margin loss towards the expert's action (weight annealed from 1 to 0 over ``prior_margin_steps``)
+        over the steps where a truck had a choice. The expert is the teacher where ``teacher`` (B, T, n)
+        labels a legal action (>= 0), else the prior's choice. (B, T, n, A) tensors, ``filled`` (B, T)."""
         cfg = self.cfg
         legal = avail.to(correction.dtype) * filled[..., None, None]
         squares = (correction ** 2 * legal).sum() / legal.sum().clamp(min=1.0)
@@ -278,6 +281,12 @@ class Learner:
         weight = max(0.0, 1.0 - env_steps / cfg.prior_margin_steps) if cfg.prior_margin > 0 else 0.0
         if weight > 0:
             expert = masked_argmax(prior.detach(), avail)  # the heuristic's choice
+            if teacher is not None:
+                labelled = teacher >= 0
+                legal = avail.gather(-1, teacher.clamp(min=0).unsqueeze(-1)).squeeze(-1) > 0
+                taught = labelled & legal
+                expert = torch.where(taught, teacher, expert)
+                stats["taught"] = float(taught.sum())
             margins = cfg.prior_margin * (1.0 - F.one_hot(expert, q.shape[-1]).to(q.dtype))
             best = (q + margins).masked_fill(avail == 0, float("-inf")).max(dim=-1).values
             gap = best - q.gather(-1, expert.unsqueeze(-1)).squeeze(-1)

@@ -49,7 +49,7 @@ def replay_bytes(buffer_mb: float, max_steps: int, n_agents: int, obs_size: int,
     """Bytes of ``EpisodeBuffer(buffer_mb, max_steps, ...)`` (at least one episode, as the buffer holds)."""
     t1 = max_steps + 1
     per_episode = (t1 * n_agents * obs_size * 4 + t1 * state_size * 4 + t1 * n_agents * n_actions
-                   + max_steps * n_agents * 8 + max_steps * 4 * 4)
+                   + max_steps * n_agents * 8 + max_steps * 4 * 4 + max_steps * n_agents * 2)
     capacity = max(1, int(buffer_mb * 2**20 // per_episode))
     return capacity * per_episode
 

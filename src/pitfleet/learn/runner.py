@@ -42,9 +42,14 @@ class EpisodeLog:
         self.rewards: list[float] = []
         self.terminated: list[float] = []
         self.dt: list[float] = []
+        self.teacher: list[np.ndarray] = []
 
-    def before(self, obs: np.ndarray, state: np.ndarray, avail: np.ndarray, actions: np.ndarray) -> None:
-        """A step's (n, obs) observations, state, (n, actions) masks and (n,) actions."""
+    def before(self, obs: np.ndarray, state: np.ndarray, avail: np.ndarray, actions: np.ndarray,
+               teacher: np.ndarray | None = None) -> None:
+        """A step's (n, obs) observations, state, (n, actions) masks and (n,) actions, and where the env has
+        a teacher, its (n,) actions (-1: no label)."""
+        if teacher is not None:
+            self.teacher.append(teacher)
         self.obs.append(obs)
         self.state.append(state)
         self.avail.append(avail)
@@ -68,7 +73,8 @@ class EpisodeLog:
             obs=np.asarray(self.obs, dtype=np.float32), state=np.asarray(self.state, dtype=np.float32),
             avail=np.asarray(self.avail, dtype=np.int8), actions=np.asarray(self.actions, dtype=np.int64),
             rewards=np.asarray(self.rewards, dtype=np.float32),
-            terminated=np.asarray(self.terminated, dtype=np.float32), dt=np.asarray(self.dt, dtype=np.float32))
+            terminated=np.asarray(self.terminated, dtype=np.float32), dt=np.asarray(self.dt, dtype=np.float32),
+            teacher=np.asarray(self.teacher, dtype=np.int64) if self.teacher else None)
 
 
 class Runner:
@@ -122,7 +128,8 @@ class Runner:
                 if not active[i]:
                     continue
                 if record:  # copies: obs and avail are overwritten in place with the next step's
-                    logs[i].before(obs[i].copy(), env.get_state(), avail[i].copy(), actions[i])
+                    logs[i].before(obs[i].copy(), env.get_state(), avail[i].copy(), actions[i],
+                                   env.teacher_actions() if env.teacher is not None else None)
                 reward, terminated, truncated, info = env.step(actions[i])
                 totals[i] += reward
                 steps[i] += 1

@@ -63,6 +63,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
           resume: bool = False, force: bool = False, progress: bool = True, mine_spec: str = "",
           stop_after_rounds: int | None = None, teacher: Dispatcher | None = None,
           make_suggester: Callable[[], Dispatcher] | None = None,
+          make_teacher: Callable[[], Dispatcher] | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -80,6 +81,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         teacher: a dispatcher object for the behaviour-cloning warm start (``cfg.bc_episodes`` > 0); with a
             warm start, exploration stays at ``eps_end`` so the cloned behaviour is what gets refined.
         make_suggester: makes a new dispatcher named ``cfg.suggest`` (one per env), when that is set.
+        make_teacher: makes a new dispatcher named ``cfg.prior_teacher`` (one per training env), when that is
+            set; the evaluation envs have none.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -91,13 +94,14 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     with open_run(run_dir, resume=resume, force=force) as run:
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
                       progress=progress, mine_spec=mine_spec, stop_after_rounds=stop_after_rounds, teacher=teacher,
-                      make_suggester=make_suggester, log=log)
+                      make_suggester=make_suggester, make_teacher=make_teacher, log=log)
 
 
 def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, train_sets: Sequence[int | None],
            eval_mines: dict[int | None, Mine] | None, resume: bool, progress: bool, mine_spec: str,
            stop_after_rounds: int | None, teacher: Dispatcher | None,
            make_suggester: Callable[[], Dispatcher] | None,
+           make_teacher: Callable[[], Dispatcher] | None,
            log: Callable[[str], None] | None) -> TrainResult:
     """``train`` in a run folder already opened (and locked)."""
     say = log or print
@@ -122,13 +126,19 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     if cfg.suggest and make_suggester is None:
         raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
                           "(the CLI does this for `suggest`)")
+    if cfg.prior_teacher and make_teacher is None:
+        raise ConfigError(f"prior_teacher: {cfg.prior_teacher!r} needs the dispatcher itself; pass make_teacher "
+                          "(the CLI does this for `prior_teacher`)")
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
 
-    def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
+    def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict,
+                taught: bool = False) -> MineDispatchEnv:
         settings = cfg.env_config(hours=hours, episode_limit=limit)
         suggester = make_suggester() if cfg.suggest and make_suggester is not None else None
-        return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
+        teacher = make_teacher() if taught and cfg.prior_teacher and make_teacher is not None else None
+        return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester, teacher=teacher,
+                               teacher_fraction=cfg.prior_teacher_fraction)
 
     probe = env_for(train_sets[0], cfg.hours, None, mines)
     spec = probe.spec
@@ -155,7 +165,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
     check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, limit, device)
     buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size, probe.n_actions,
                            np.random.default_rng(cfg.seed + 2))
-    runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines), device)
+    runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines, taught=True), device)
     eval_runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.eval_hours, None, eval_mines), device)
     eval_keys = list(eval_mines)
 
