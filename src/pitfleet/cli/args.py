@@ -24,6 +24,7 @@ SETTING_FLAGS = {
     "teacher": "--teacher",
     "suggest": "--suggest",
     "prior_teacher": "--prior-teacher",
+    "recipe": "--recipe",
     "run_dir": "--run-dir",
     "resume": "--resume",
     "force": "--force",

@@ -30,6 +30,8 @@ def add_train(commands: Any) -> None:
     tr.add_argument("--steps", type=positive_int("--steps"), default=None, help="env steps to train for")
     tr.add_argument("--minutes", type=positive_float("--minutes"), default=None, help="wall-time budget")
     tr.add_argument("--seed", type=seed, default=None, help="seed of the run (default 0)")
+    tr.add_argument("--recipe", default=None, help="named starting settings that --config overrides: pitfleet "
+                    "(the default: residual sptf prior) or paper (the paper's plain QMIX / GMM-QMIX)")
     tr.add_argument("--config", default=None, help="TOML file of LearnConfig fields")
     tr.add_argument("--run-dir", default=None, help="where the run goes (default runs/<algo>-<mine>-seed<S>)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir exactly")
@@ -54,18 +56,19 @@ def add_plot(commands: Any) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from pitfleet.experiments import training_mines
-    from pitfleet.learn import LearnConfig, load_config, train
+    from pitfleet.learn import LearnConfig, load_config, recipe_config, train
     from pitfleet.learn.config import config_from_dict
     from pitfleet.mine import DIFFICULTIES
     from pitfleet.ranges import parse_range
 
     run_config = Path(args.run_dir) / "config.toml" if args.run_dir else None
+    base = recipe_config(args.recipe) if args.recipe else LearnConfig()
     if args.config:
-        cfg = load_config(args.config)
-    elif args.resume and run_config is not None and run_config.is_file():
+        cfg = load_config(args.config, base=base)
+    elif args.resume and run_config is not None and run_config.is_file() and not args.recipe:
         cfg = load_config(run_config, saved=True)  # resume with the run's own settings unless told otherwise
     else:
-        cfg = LearnConfig()
+        cfg = base
     overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                    ("device", args.device), ("max_minutes", args.minutes)) if v is not None}
     cfg = config_from_dict(overrides, cfg, source="command line")

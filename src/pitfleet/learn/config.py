@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pitfleet.errors import ConfigError
-from pitfleet.mine.presets import EVAL_TEST_SETS, N_TEST_SETS
+from pitfleet.mine.presets import N_TEST_SETS, TRAIN_TEST_SETS
 from pitfleet.ranges import MAX_SEED as _MAX_SEED
 
 if TYPE_CHECKING:
@@ -124,7 +124,8 @@ class LearnConfig:
             suggestions drift when the policy deviates; trucks deciding ahead (the decision window) get no
             suggestion.
         bc_lr: learning rate of the warm start.
-        prior: residual Q anchored to a heuristic (off by default): ``sptf`` makes each truck's Q of a dispatch
+        prior: residual Q anchored to a heuristic (``sptf``, the default; ``none`` for the paper's plain
+            networks, see ``RECIPES``): ``sptf`` makes each truck's Q of a dispatch
             action ``-prior_beta`` times ``sptf``'s cost of it (the expected completion time of the truck's
             next service there, which the env appends to the observation: ``EnvConfig.prior_features``) plus
             a learned correction whose last layers start at zero, so the untrained greedy policy is ``sptf``
@@ -163,8 +164,10 @@ class LearnConfig:
             previous components (0: never refit).
         gmm_samples: truck observations per fit (drawn from the most recent episodes).
         eval_every: env steps between evaluations.
-        eval_seeds: seeds of the evaluation shifts.
-        eval_test_sets: preset test sets evaluated (the training sets are separate: 1-6 by default).
+        eval_seeds: seeds of the evaluation shifts (which pick ``best.pt``): by default 10 and 11, never the
+            seeds 0-9 that the results report, so the selection does not see the reported shifts.
+        eval_test_sets: preset test sets evaluated: by default the training sets 1-6 (unseen shifts of the
+            training layouts); the reported test sets 7-12 stay held out.
         eval_hours: shift length of evaluation episodes.
         device: ``auto``, ``cpu`` or ``cuda``.
         threads: torch CPU threads (1 keeps runs reproducible and leaves cores to parallel runs).
@@ -217,10 +220,10 @@ class LearnConfig:
     bc_epochs: int = 30
     bc_lr: float = 1e-3
     suggest: str = ""
-    prior: str = "none"
-    prior_beta: float = 1.0
+    prior: str = "sptf"
+    prior_beta: float = 5.0
     prior_l2: float = 0.01
-    prior_margin: float = 0.0
+    prior_margin: float = 1.0
     prior_margin_steps: int = 50_000
     prior_teacher: str = ""
     prior_teacher_fraction: float = 1.0
@@ -235,8 +238,8 @@ class LearnConfig:
     gmm_refit_every: int = 50_000
     gmm_samples: int = 20_000
     eval_every: int = 25_000
-    eval_seeds: tuple[int, ...] = (0, 1)
-    eval_test_sets: tuple[int, ...] = EVAL_TEST_SETS
+    eval_seeds: tuple[int, ...] = (10, 11)
+    eval_test_sets: tuple[int, ...] = TRAIN_TEST_SETS
     eval_hours: float = 8.0
     device: str = "cpu"
     threads: int = 1
@@ -349,8 +352,27 @@ class LearnConfig:
 
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,
                                    "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
-                                   "prior": "none"}
+                                   "prior": "none", "prior_beta": 1.0, "prior_margin": 0.0,
+                                   "eval_seeds": (0, 1), "eval_test_sets": tuple(range(7, 13))}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
+
+RECIPES: dict[str, dict[str, Any]] = {
+    "pitfleet": {},
+    "paper": {"prior": "none", "prior_beta": 1.0, "prior_margin": 0.0},
+}
+"""named starting points of a config: ``pitfleet`` is the defaults (QMIX / GMM-QMIX on a residual ``sptf``
+prior with a margin loss, docs/results/learning.md); ``paper`` the plain networks the paper describes"""
+
+
+def recipe_config(name: str) -> LearnConfig:
+    """The config a recipe of ``RECIPES`` names (the defaults with its settings).
+
+    Raises:
+        ConfigError: an unknown recipe name.
+    """
+    if name not in RECIPES:
+        raise ConfigError(f"recipe: unknown recipe {name!r}; use one of {', '.join(RECIPES)}")
+    return config_from_dict(RECIPES[name], source=f"recipe {name}")
 
 
 def saved_config(values: dict[str, Any], source: str = "checkpoint") -> LearnConfig:
