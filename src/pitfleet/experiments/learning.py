@@ -1,0 +1,852 @@
+"""The learning study (issue 13, "the bar"): learned dispatchers against every heuristic, per difficulty.
+
+A study is a grid of **cells** (a difficulty at a fleet size: ``simple-6``, ``moderate-10``, ``difficult-16``),
+**recipes** (an algorithm and a few :class:`~pitfleet.learn.LearnConfig` settings, :data:`RECIPES`) and
+**training seeds**. Each run trains on the training test sets (1-6) for a budget of wall minutes or env steps
+(one torch thread), its periodic greedy evaluation (which picks ``best.pt``) runs on the **selection grid**
+(test sets 1-6 x shift seeds 10-19: training layouts, unseen shifts), and ``best.pt`` and ``last.pt`` are then
+evaluated greedily on the **report grid** (test sets 7-12 x shift seeds 0-9, 8-hour shifts) together with every
+heuristic of :mod:`pitfleet.dispatch` on the same shifts (common random numbers; the heuristics run once per
+cell, on both grids: the selection grid gives the levels of time-to-quality).
+
+A study folder holds ``study.json`` (the protocol), one folder per cell with its runs (``<recipe>-seed<S>/``,
+resumable run folders of ``pitfleet train``), each run's evaluation rows (``<recipe>-seed<S>.jsonl``) and the
+heuristics' rows (``heuristics-select.jsonl``, ``heuristics-report.jsonl``), all written row by row through
+:class:`~pitfleet.experiments.rows.RowFile` (resumable, locked). :func:`run_study` with ``resume`` keeps
+finished runs and rows, continues unfinished runs from their last checkpoint and runs what is missing;
+:func:`study_report` turns the folder into the tables of ``docs/results/learning.md``.
+
+The entry point is ``scripts/learning_study.py`` (``run``, ``run --dry-run``, ``report``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pitfleet.errors import ConfigError, PitfleetError
+from pitfleet.experiments.stats import mean_ci
+
+STUDY_FILE = "study.json"
+"""the protocol of a study folder (what a resumed study must match)"""
+LOCK_NAME = ".study.lock"
+"""held by the process that runs a study in a folder (a second one is refused naming the first's pid)"""
+MAX_RUNS = 1000
+"""the most training runs one study plans (22 runs of 15 minutes are the full study's 2.75 hours)"""
+MAX_WORKERS = 64
+"""the most processes ``run_study`` starts (each training run uses one torch thread and one core)"""
+MAX_RECIPE_FILE_BYTES = 1024 * 1024
+"""the largest ``--recipe-file`` TOML (a recipe of every setting is under 4 kB)"""
+NOT_WORSE_PCT = -1.0
+"""the bar: the CI of the difference to the cell's best heuristic lies above this percentage of its tons"""
+PROTOCOL_KEYS = ("seed", "steps", "max_minutes", "eval_test_sets", "eval_seeds", "eval_hours", "threads", "device")
+"""LearnConfig settings the study sets itself; a recipe may not set them"""
+DEFAULT_EXCLUDED = ("rollout",)
+"""dispatchers left out of the default heuristics: ``rollout`` takes seconds per decision-heavy shift and counts
+as a heuristic only within the real-time budget (p99 <= 50 ms per decision, docs/results/rollout.md); name it
+in ``heuristics`` to include it"""
+
+# Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
+# 10 trucks in about 0.5 s, a heuristic in about 0.1 s; training makes about 100 env steps/s at 10 trucks.
+EST_LEARNED_S_PER_TRUCK_HOUR = 0.01
+EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.002
+EST_TRAIN_STEPS_PER_S = 100.0
+
+_CELL = re.compile(r"([a-z]+)-([0-9]+)", re.ASCII)
+_NAME = re.compile(r"[A-Za-z0-9_.+]{1,64}", re.ASCII)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A difficulty at a fleet size, written ``difficulty-trucks`` (``moderate-10``)."""
+
+    difficulty: str
+    trucks: int
+
+    @property
+    def name(self) -> str:
+        """``difficulty-trucks``."""
+        return f"{self.difficulty}-{self.trucks}"
+
+    @classmethod
+    def parse(cls, text: str, setting: str = "--cells") -> Cell:
+        """A cell from ``difficulty-trucks``; a bad name is one :class:`ConfigError` naming ``setting``."""
+        from pitfleet.mine import DIFFICULTIES
+        from pitfleet.mine.limits import MAX_TRUCKS
+
+        match = _CELL.fullmatch(text.strip())
+        if match is None or match.group(1) not in DIFFICULTIES:
+            raise ConfigError(f"{setting}: {text!r} is not a cell; write difficulty-trucks with a difficulty of "
+                              f"{', '.join(DIFFICULTIES)}, e.g. moderate-10")
+        trucks = int(match.group(2))
+        if not 1 <= trucks <= MAX_TRUCKS:
+            raise ConfigError(f"{setting}: {text!r} has {trucks} trucks; give 1 to {MAX_TRUCKS}")
+        return cls(match.group(1), trucks)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """An algorithm and the LearnConfig settings that differ from ``pitfleet train``'s defaults.
+
+    Attributes:
+        name: how rows, run folders and tables name it (letters, digits, ``_ . +``).
+        settings: LearnConfig fields, ``algo`` included (not the protocol's :data:`PROTOCOL_KEYS`).
+        about: one line for the tables' notes.
+    """
+
+    name: str
+    settings: Mapping[str, Any]
+    about: str = ""
+
+
+_PRIOR = {"prior": "sptf", "prior_beta": 5.0, "prior_margin": 1.0}
+RECIPES: dict[str, Recipe] = {r.name: r for r in (
+    Recipe("qmix", {"algo": "qmix"}, "pitfleet train --algo qmix: the defaults of this revision"),
+    Recipe("gmm_qmix", {"algo": "qmix_gmm"}, "pitfleet train --algo qmix_gmm: the defaults of this revision"),
+    Recipe("qmix_plain", {"algo": "qmix", "prior": "none"}, "the paper's QMIX (no residual prior)"),
+    Recipe("gmm_qmix_plain", {"algo": "qmix_gmm", "prior": "none"}, "the paper's GMM-QMIX (no residual prior)"),
+    Recipe("qmix_prior", {"algo": "qmix", **_PRIOR}, "QMIX + residual prior on sptf, beta 5, margin 1"),
+    Recipe("gmm_qmix_prior", {"algo": "qmix_gmm", **_PRIOR}, "GMM-QMIX + residual prior on sptf, beta 5, margin 1"),
+)}
+"""the built-in recipes; ``--recipe-file`` adds more"""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What a study trains and evaluates, before ``cells``/``recipes``/``seeds`` select a subset.
+
+    Attributes:
+        name: ``tiny``, ``screen`` or ``full``.
+        minutes: wall minutes per run (0: none; then ``steps`` bounds it).
+        steps: env steps per run (0: none; then ``minutes`` bounds it).
+        cells: the cells.
+        recipes: the recipes.
+        seeds: training seeds per (cell, recipe): 0..seeds-1.
+        claim_cell, claim_recipes, claim_seeds: the recipes that claim to beat the heuristic get ``claim_seeds``
+            seeds on ``claim_cell``.
+        train_sets: test sets trained on.
+        select_sets, select_seeds: the selection grid (the runs' periodic evaluation, which picks best.pt).
+        report_sets, report_seeds: the report grid.
+        hours: shift length of both grids.
+        overrides: LearnConfig settings under every recipe (the tiny budget's small networks).
+    """
+
+    name: str
+    minutes: float
+    steps: int
+    cells: tuple[str, ...]
+    recipes: tuple[str, ...]
+    seeds: int
+    claim_cell: str = ""
+    claim_recipes: tuple[str, ...] = ()
+    claim_seeds: int = 0
+    train_sets: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+    select_sets: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+    select_seeds: tuple[int, ...] = tuple(range(10, 20))
+    report_sets: tuple[int, ...] = (7, 8, 9, 10, 11, 12)
+    report_seeds: tuple[int, ...] = tuple(range(10))
+    hours: float = 8.0
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+
+
+_TINY_NETS = {"hours": 0.5, "n_envs": 1, "buffer_mb": 4.0, "batch_size": 2, "window": 8, "burn_in": 2,
+              "updates_per_round": 1, "hidden": 8, "site_head_width": 8, "mixer_embed": 8, "eval_every": 10**9,
+              "gmm_fit_after": 20, "gmm_samples": 20, "gmm_refit_every": 0}
+BUDGETS: dict[str, Budget] = {b.name: b for b in (
+    Budget("tiny", minutes=0.0, steps=60, cells=("simple-3",), recipes=("qmix_plain",), seeds=1,
+           train_sets=(1,), select_sets=(1,), select_seeds=(10,), report_sets=(7,), report_seeds=(0,), hours=1.0,
+           overrides=_TINY_NETS),
+    Budget("screen", minutes=10.0, steps=0, cells=("difficult-16",), recipes=("qmix_plain", "qmix_prior"), seeds=3,
+           select_seeds=(10, 11), report_seeds=(0, 1)),
+    Budget("full", minutes=15.0, steps=0, cells=("simple-6", "moderate-10", "difficult-16"),
+           recipes=("qmix", "gmm_qmix"), seeds=3, claim_cell="difficult-16", claim_recipes=("qmix", "gmm_qmix"),
+           claim_seeds=5),
+)}
+"""``tiny`` (the test's: one cell of 3 trucks, 60 steps, quarter-hour shifts, 1 test set, 1 seed, a few
+seconds), ``screen`` (the issue's screening protocol: difficult at 16 trucks, plain QMIX against QMIX with the
+prior, 10-minute runs, 3 seeds, selection on seeds 10-11 and report on seeds 0-1) and ``full`` (the bar: three
+cells, the default recipes of QMIX and GMM-QMIX, 15-minute runs, 3 seeds, 5 on difficult; 22 runs)"""
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One training run of a study."""
+
+    cell: Cell
+    recipe: str
+    seed: int
+
+    @property
+    def folder(self) -> str:
+        """The run folder's name inside its cell's folder: ``<recipe>-seed<S>``."""
+        return f"{self.recipe}-seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class StudyPlan:
+    """A checked study: every run's settings were validated when it was made (see :func:`plan_study`)."""
+
+    budget: Budget
+    cells: tuple[Cell, ...]
+    recipes: dict[str, Recipe]
+    runs: tuple[StudyRun, ...]
+    heuristics: tuple[str, ...]
+    minutes: float
+    steps: int
+
+    def protocol(self) -> dict[str, Any]:
+        """What every invocation on one study folder must share (``study.json``); budgets may grow on resume."""
+        b = self.budget
+        return {"budget": b.name, "train_sets": list(b.train_sets), "select_sets": list(b.select_sets),
+                "select_seeds": list(b.select_seeds), "report_sets": list(b.report_sets),
+                "report_seeds": list(b.report_seeds), "hours": b.hours, "overrides": dict(b.overrides),
+                "heuristics": list(self.heuristics)}
+
+    def config(self, run: StudyRun) -> Any:
+        """The LearnConfig of a run (budget overrides, then the recipe, then the protocol)."""
+        return _run_config(self, self.recipes[run.recipe], run.seed)
+
+    def estimate(self, workers: int = 2) -> list[dict[str, Any]]:
+        """Rough cost of each item (seconds of one core), the heuristics of each cell first; see the EST_ constants."""
+        b = self.budget
+        select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
+        items = []
+        for cell in self.cells:
+            heur = len(self.heuristics) * (select + report) * EST_HEURISTIC_S_PER_TRUCK_HOUR * cell.trucks * b.hours
+            items.append({"item": f"{cell.name} heuristics", "shifts": len(self.heuristics) * (select + report),
+                          "est_s": heur})
+        for run in self.runs:
+            shift_s = EST_LEARNED_S_PER_TRUCK_HOUR * run.cell.trucks * b.hours
+            cfg = self.config(run)
+            if self.minutes:
+                train_s = self.minutes * 60.0
+                if self.steps:
+                    train_s = min(train_s, self._steps_s(cfg, select, shift_s))
+            else:
+                train_s = self._steps_s(cfg, select, shift_s)
+            items.append({"item": f"{run.cell.name} {run.folder}", "shifts": 2 * report,
+                          "est_s": train_s + 2 * report * shift_s})
+        return items
+
+    def _steps_s(self, cfg: Any, select: int, shift_s: float) -> float:
+        evaluations = 1 + self.steps // max(1, cfg.eval_every)
+        return self.steps / EST_TRAIN_STEPS_PER_S + evaluations * select * shift_s
+
+
+def _run_config(plan: StudyPlan, recipe: Recipe, seed: int) -> Any:
+    from pitfleet.learn.config import MAX_STEPS, config_from_dict
+
+    b = plan.budget
+    bad = sorted(set(recipe.settings) & set(PROTOCOL_KEYS))
+    if bad:
+        raise ConfigError(f"recipe {recipe.name}: {bad[0]} is set by the study (--minutes, --steps, --seeds and the "
+                          f"budget's grids); remove it from the recipe")
+    base = config_from_dict(dict(b.overrides), source=f"budget {b.name}")
+    cfg = config_from_dict(dict(recipe.settings), base, source=f"recipe {recipe.name}")
+    return config_from_dict({"seed": seed, "steps": plan.steps or MAX_STEPS, "max_minutes": plan.minutes,
+                             "eval_test_sets": list(b.select_sets), "eval_seeds": list(b.select_seeds),
+                             "eval_hours": b.hours, "threads": 1, "device": "cpu"}, cfg,
+                            source=f"study ({recipe.name}, seed {seed})")
+
+
+def load_recipes(path: str | Path) -> dict[str, Recipe]:
+    """Recipes from a TOML file: one table per recipe, ``[name]`` with LearnConfig settings (``algo`` included).
+
+    Raises:
+        ConfigError: the file cannot be read, is not TOML, or a recipe's name is not a plain name.
+    """
+    import tomllib
+
+    from pitfleet.mine.files import FileRefusedError, read_bounded_text
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(read_bounded_text(path, MAX_RECIPE_FILE_BYTES))
+    except FileNotFoundError:
+        raise ConfigError(f"--recipe-file: {path} does not exist; give a TOML file of [recipe] tables") from None
+    except FileRefusedError as err:
+        raise ConfigError(f"--recipe-file: {path} {err.problem}; give a TOML file") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"--recipe-file: {path} is not UTF-8 TOML ({err}); fix the file") from None
+    except OSError as err:
+        raise ConfigError(f"--recipe-file: {path} cannot be read ({err.strerror or err}); give a readable file") \
+            from None
+    recipes = {}
+    for name, settings in data.items():
+        if not isinstance(settings, dict):
+            raise ConfigError(f"--recipe-file: {name} in {path} is not a table; write [{name}] and its settings")
+        recipes[name] = Recipe(name, settings, f"from {path.name}")
+    return recipes
+
+
+def plan_study(budget: str = "screen", *, cells: Sequence[str] | None = None, recipes: Sequence[str] | None = None,
+               seeds: Sequence[int] | None = None, minutes: float | None = None, steps: int | None = None,
+               heuristics: Sequence[str] | None = None, extra_recipes: Mapping[str, Recipe] | None = None
+               ) -> StudyPlan:
+    """The runs of a study, every setting checked before anything runs.
+
+    Args:
+        budget: a name of :data:`BUDGETS`.
+        cells: cells (``difficulty-trucks``) instead of the budget's.
+        recipes: recipe names instead of the budget's.
+        seeds: training seeds of every (cell, recipe) instead of the budget's counts.
+        minutes: wall minutes per run (replaces the budget's budget; with ``steps`` too, whichever comes first).
+        steps: env steps per run.
+        heuristics: the dispatchers evaluated (default: every dispatcher but :data:`DEFAULT_EXCLUDED`);
+            ``random`` is always added (time-to-quality needs it).
+        extra_recipes: recipes beside :data:`RECIPES` (e.g. of :func:`load_recipes`).
+
+    Returns:
+        The plan.
+
+    Raises:
+        ConfigError: an unknown budget, cell, recipe or dispatcher; a recipe setting that LearnConfig refuses
+            or that the study sets itself; more than :data:`MAX_RUNS` runs.
+    """
+    from pitfleet.dispatch import dispatcher_names, make_dispatcher
+
+    if budget not in BUDGETS:
+        raise ConfigError(f"--budget: unknown budget {budget!r}; use one of {', '.join(BUDGETS)}")
+    b = BUDGETS[budget]
+    known = {**RECIPES, **(extra_recipes or {})}
+    for name in known:
+        if not _NAME.fullmatch(name):
+            raise ConfigError(f"recipe {name!r}: a recipe name is 1 to 64 letters, digits or _ . +; rename it")
+    chosen_cells = tuple(Cell.parse(c) for c in (cells or b.cells))
+    if len({c.name for c in chosen_cells}) != len(chosen_cells):
+        raise ConfigError("--cells: a cell is listed twice; list each cell once")
+    chosen = list(recipes or b.recipes)
+    for name in chosen:
+        if name not in known:
+            raise ConfigError(f"--recipes: unknown recipe {name!r}; use one of {', '.join(known)} or define it in "
+                              "--recipe-file")
+    if len(set(chosen)) != len(chosen):
+        raise ConfigError("--recipes: a recipe is listed twice; list each recipe once")
+    if minutes is not None and not 0 < minutes:
+        raise ConfigError(f"--minutes: must be positive, got {minutes!r}")
+    if steps is not None and not 0 < steps:
+        raise ConfigError(f"--steps: must be positive, got {steps!r}")
+    run_minutes = minutes if minutes is not None else (0.0 if steps is not None else b.minutes)
+    run_steps = steps if steps is not None else (0 if minutes is not None else b.steps)
+    names = list(heuristics) if heuristics is not None else [n for n in dispatcher_names()
+                                                             if n not in DEFAULT_EXCLUDED]
+    for name in names:
+        make_dispatcher(name, "--heuristics")  # an unknown name fails here
+    if "random" not in names:
+        names.append("random")
+    if len(set(names)) != len(names):
+        raise ConfigError("--heuristics: a dispatcher is listed twice; list each once")
+    runs = []
+    for cell in chosen_cells:
+        for name in chosen:
+            if seeds is not None:
+                cell_seeds = list(seeds)
+            else:
+                count = b.claim_seeds if cell.name == b.claim_cell and name in b.claim_recipes else b.seeds
+                cell_seeds = list(range(count))
+            runs.extend(StudyRun(cell, name, s) for s in cell_seeds)
+            if len(runs) > MAX_RUNS:
+                raise ConfigError(f"--seeds: more than {MAX_RUNS:,} runs (cells x recipes x seeds); split the study")
+    plan = StudyPlan(b, chosen_cells, {n: known[n] for n in chosen}, tuple(runs), tuple(names), float(run_minutes),
+                     int(run_steps))
+    for name in chosen:  # every recipe's settings, before anything runs
+        plan.config(StudyRun(chosen_cells[0], name, 0))
+    return plan
+
+
+# -- running ---------------------------------------------------------------------------------------------------
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: bool = False,
+              log: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run a study into a folder: the heuristics of each cell, then each run (train, then evaluate).
+
+    Args:
+        plan: the study (:func:`plan_study`).
+        out: its folder (created if missing; its parent must exist).
+        workers: processes at once (each run trains with one torch thread); 1 runs everything here.
+        resume: continue a study already in ``out``: finished runs and rows are kept, unfinished runs go on from
+            their last checkpoint, missing ones run. The folder's protocol (``study.json``) must match.
+        log: receives one line per item started and finished (default: print).
+
+    Returns:
+        One summary per item (``item``, ``status``: ``ran``, ``kept``, ``resumed``, and ``wall_s``).
+
+    Raises:
+        PitfleetError: ``out`` is a file or its parent is missing; it holds a study and ``resume`` is not given;
+            its protocol differs from the plan's.
+        OutputLockedError: another process runs a study in ``out``.
+    """
+    from pitfleet._io import ExclusiveLock, atomic_write_text
+    from pitfleet.experiments.workers import run_in_processes
+
+    say = log or _say
+    root = Path(out)
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers: must be 1 to {MAX_WORKERS}, got {workers}")
+    if root.exists() and not root.is_dir():
+        raise PitfleetError(f"DIR: {root} is a file; give a folder for the study")
+    if not root.parent.is_dir():
+        raise PitfleetError(f"DIR: folder {root.parent} does not exist; create it first")
+    manifest = root / STUDY_FILE
+    protocol = plan.protocol()
+    root.mkdir(exist_ok=True)
+    with ExclusiveLock(root / LOCK_NAME, f"study {root}"):
+        if manifest.exists():
+            if not resume:
+                raise PitfleetError(f"DIR: {root} holds a study; pass --resume to continue it, or give another folder")
+            try:
+                old = json.loads(manifest.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as err:
+                raise PitfleetError(f"DIR: {manifest} cannot be read ({err}); give another folder") from None
+            differ = sorted(k for k in protocol if old.get(k) != protocol[k])
+            if differ:
+                raise PitfleetError(f"--resume: {root} was started with another {differ[0]} "
+                                    f"({old.get(differ[0])!r}, now {protocol[differ[0]]!r}); resume with the same "
+                                    "--budget and --heuristics, or give another folder")
+        else:
+            atomic_write_text(manifest, json.dumps(protocol, indent=1) + "\n")
+        for cell in plan.cells:
+            (root / cell.name).mkdir(exist_ok=True)
+        jobs: list[tuple[Any, ...]] = [("heuristics", str(root), plan, cell) for cell in plan.cells]
+        jobs += [("run", str(root), plan, run) for run in plan.runs]
+        results: list[dict[str, Any]] = []
+
+        def finished(job: tuple[Any, ...], result: dict[str, Any]) -> None:
+            results.append(result)
+            say(f"{result['item']}: {result['status']} in {result['wall_s'] / 60:.1f} min "
+                f"({len(results)} of {len(jobs)} done)")
+
+        for job in jobs:
+            say(f"queued {_job_name(job)}")
+        if workers <= 1:
+            for job in jobs:
+                finished(job, run_job(job))
+        else:
+            run_in_processes(run_job, jobs, workers, finished, release=[root / LOCK_NAME], window=workers)
+    return results
+
+
+def _job_name(job: tuple[Any, ...]) -> str:
+    if job[0] == "heuristics":
+        return f"{job[3].name} heuristics"
+    return f"{job[3].cell.name} {job[3].folder}"
+
+
+def run_job(job: tuple[Any, ...]) -> dict[str, Any]:
+    """One item of a study (in a worker process): a cell's heuristics, or one run trained and evaluated."""
+    start = time.perf_counter()
+    kind, root, plan = job[0], Path(job[1]), job[2]
+    status = _heuristics(root, plan, job[3]) if kind == "heuristics" else _train_and_evaluate(root, plan, job[3])
+    return {"item": _job_name(job), "status": status, "wall_s": time.perf_counter() - start}
+
+
+def _revision() -> str:
+    from pitfleet._io import git_revision
+
+    return git_revision()
+
+
+def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
+    from pitfleet.experiments.evaluate import EVAL_KEY, evaluate, evaluation_grid, make_tasks
+    from pitfleet.experiments.rows import RowFile
+
+    b, names = plan.budget, list(plan.heuristics)
+    ran = 0
+    for grid_name, sets, seeds in (("select", b.select_sets, b.select_seeds),
+                                   ("report", b.report_sets, b.report_seeds)):
+        tasks = make_tasks(names, [cell.difficulty], sets, seeds, b.hours, cell.trucks)
+        grid = evaluation_grid(names, [cell.difficulty], list(sets), list(seeds), b.hours, cell.trucks)
+        path = root / cell.name / f"heuristics-{grid_name}.jsonl"
+        with RowFile(path, EVAL_KEY, grid, resume=True, what=f"study rows {cell.name}",
+                     extra={"cell": cell.name, "grid_name": grid_name, "revision": _revision()}) as rows:
+            ran += len(tasks) - len(rows.rows)
+            evaluate(tasks, 1, out=rows)
+    return "ran" if ran else "kept"
+
+
+def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun) -> str:
+    from pitfleet.experiments.gmm_sweep import run_finished
+    from pitfleet.experiments.training import training_mines
+    from pitfleet.learn import train
+    from pitfleet.learn.run_dir import holds_run
+
+    b, cfg = plan.budget, plan.config(run)
+    run_dir = root / run.cell.name / run.folder
+    status = "kept"
+    if not run_finished(run_dir, cfg):
+        again = (run_dir / "checkpoints" / "last.pt").is_file()
+        mines, select_mines = training_mines(run.cell.difficulty, list(b.train_sets), list(b.select_sets),
+                                             run.cell.trucks)
+        tag = f"{run.cell.name} {run.folder}"
+        train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
+              force=not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
+              log=lambda line: _say(f"{tag}: {line}"))
+        status = "resumed" if again else "ran"
+    _evaluate_run(root, plan, run, replace_rows=status != "kept")
+    return status
+
+
+def _evaluate_run(root: Path, plan: StudyPlan, run: StudyRun, replace_rows: bool) -> None:
+    from pitfleet.experiments.evaluate import EVAL_KEY, _shift_row, make_tasks, task_key
+    from pitfleet.experiments.policies import resolve_policy
+    from pitfleet.experiments.rows import RowFile, file_digest
+    from pitfleet.learn import LearnedPolicy
+
+    b = plan.budget
+    run_dir = root / run.cell.name / run.folder
+    checkpoints = {kind: run_dir / "checkpoints" / f"{kind}.pt" for kind in ("best", "last")}
+    grid = {"hours": b.hours, "trucks": run.cell.trucks, "mine": run.cell.difficulty,
+            "test_sets": list(b.report_sets), "seeds": list(b.report_seeds),
+            **{kind: file_digest(path) for kind, path in checkpoints.items()}}
+    path = root / run.cell.name / f"{run.folder}.jsonl"
+    order = []
+    with RowFile(path, EVAL_KEY, grid, resume=not replace_rows, force=replace_rows, what=f"study rows {run.folder}",
+                 extra={"cell": run.cell.name, "recipe": run.recipe, "train_seed": run.seed,
+                        "revision": _revision()}) as rows:
+        for kind, checkpoint in checkpoints.items():
+            label = f"{run.recipe}/seed{run.seed}/{kind}"
+            policy = resolve_policy(LearnedPolicy.load(checkpoint), name=label)
+            for task in make_tasks([label], [run.cell.difficulty], b.report_sets, b.report_seeds, b.hours,
+                                   run.cell.trucks):
+                order.append(task_key(task))
+                if task_key(task) not in rows:
+                    rows.write({**_shift_row(policy, task), "checkpoint": kind})
+        rows.finish(order)
+
+
+# -- the report ------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LearnerRow:
+    """One recipe's checkpoint kind in one cell, over its training seeds.
+
+    Attributes:
+        recipe, checkpoint: the recipe and ``best`` or ``last``.
+        seeds: the training seeds with a complete report grid.
+        seed_tons: each seed's mean tons over the report grid.
+        tons, tons_sd: mean and standard deviation (ddof 1) of ``seed_tons``.
+        diff, diff_ci: the t-interval over seeds of each seed's mean paired difference to the best heuristic
+            (mean, 95% half-width; NaN half-width with one seed).
+        diff_pct, diff_ci_pct: the same in percent of the best heuristic's tons.
+        pooled, pooled_ci, pairs: the pooled shift-level paired difference (every seed's shifts), its half-width
+            and the number of pairs.
+        not_worse: the interval's lower end lies above :data:`NOT_WORSE_PCT` of the heuristic's tons (None: one
+            seed, no interval).
+        beats: the interval's lower end lies above 0 (None: one seed).
+    """
+
+    recipe: str
+    checkpoint: str
+    seeds: list[int]
+    seed_tons: list[float]
+    tons: float
+    tons_sd: float
+    diff: float
+    diff_ci: float
+    diff_pct: float
+    diff_ci_pct: float
+    pooled: float
+    pooled_ci: float
+    pairs: int
+    not_worse: bool | None
+    beats: bool | None
+
+
+@dataclass
+class QualityTime:
+    """Time-to-quality of one run, from its metrics.csv (its greedy evaluations on the selection grid)."""
+
+    recipe: str
+    seed: int
+    steps: int
+    wall_min: float
+    passes_random_min: float | None
+    """wall minutes until an evaluation first exceeded ``random``'s tons on the selection grid (None: never)"""
+    reaches_best_min: float | None
+    """wall minutes until an evaluation first reached the best heuristic's tons there (None: never)"""
+
+
+@dataclass
+class CellReport:
+    """The report of one cell."""
+
+    cell: str
+    trucks: int
+    shifts: int
+    """shifts of the report grid"""
+    heuristics: list[dict[str, Any]]
+    """per heuristic: ``policy``, ``tons``, ``ci`` (95% over shifts), ``shifts``; best first"""
+    best_heuristic: str
+    best_tons: float
+    upper_bound_tons: float
+    """mean of the rows' ``upper_bound_tons`` (the LP bound of ``pitfleet evaluate``'s "% of bound")"""
+    learners: list[LearnerRow]
+    quality_times: list[QualityTime]
+    random_select_tons: float
+    best_select_tons: float
+    incomplete: list[str]
+    """runs left out of the tables: fewer rows than the report grid has (still running, or interrupted)"""
+    revisions: list[str]
+
+
+@dataclass
+class StudyReport:
+    """A study folder's results."""
+
+    path: str
+    protocol: dict[str, Any]
+    cells: list[CellReport]
+
+    def to_json(self) -> str:
+        """The report as JSON (NaN written as null)."""
+        return json.dumps(_nan_to_none(asdict(self)), indent=1)
+
+    def to_markdown(self) -> str:
+        """The report as markdown tables, one section per cell."""
+        return report_markdown(self)
+
+
+def _nan_to_none(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_nan_to_none(v) for v in value]
+    return value
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1  # a line a live or killed writer left unfinished is not a row yet
+    rows = []
+    for number, line in enumerate(data[:end].split(b"\n"), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                raise PitfleetError(f"report: line {number} of {path} is not JSON; remove it or rerun the study with "
+                                    "--resume") from None
+    return rows
+
+
+def study_report(out: str | Path) -> StudyReport:
+    """The report of a study folder: per cell, learners against the heuristics, CIs, the bar, time-to-quality.
+
+    The best heuristic of a cell is the heuristic of most mean tons on the report grid; each learner's difference
+    to it is paired shift by shift (same test set and seed). Only runs whose rows cover the report grid count.
+
+    Raises:
+        PitfleetError: ``out`` holds no study, or a row file is damaged.
+    """
+    root = Path(out)
+    manifest = root / STUDY_FILE
+    if not manifest.is_file():
+        raise PitfleetError(f"DIR: {root} holds no study ({STUDY_FILE} is missing); give a folder written by "
+                            "learning_study.py run")
+    try:
+        protocol = json.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise PitfleetError(f"DIR: {manifest} cannot be read ({err}); rerun the study") from None
+    cells = []
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and _CELL.fullmatch(p.name)):
+        report = _cell_report(folder, protocol)
+        if report is not None:
+            cells.append(report)
+    order = {"simple": 0, "moderate": 1, "difficult": 2}
+    cells.sort(key=lambda c: (order.get(c.cell.split("-")[0], 9), c.trucks))
+    return StudyReport(str(root), protocol, cells)
+
+
+def _by_policy(rows: Sequence[dict[str, Any]]) -> dict[str, dict[tuple[int, int], float]]:
+    out: dict[str, dict[tuple[int, int], float]] = {}
+    for row in rows:
+        out.setdefault(row["policy"], {})[(row["test_set"], row["seed"])] = float(row["tons_delivered"])
+    return out
+
+
+def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
+    report_rows = _read_rows(folder / "heuristics-report.jsonl")
+    if not report_rows:
+        return None
+    grid = {(t, s) for t in protocol["report_sets"] for s in protocol["report_seeds"]}
+    heur = _by_policy(report_rows)
+    heuristics = []
+    for name, tons in heur.items():
+        mean, half = mean_ci(list(tons.values()))
+        heuristics.append({"policy": name, "tons": mean, "ci": half, "shifts": len(tons)})
+    heuristics.sort(key=lambda h: -h["tons"])
+    complete = [h for h in heuristics if h["shifts"] == len(grid)]
+    if not complete:
+        return None
+    best = complete[0]["policy"]
+    best_tons = float(complete[0]["tons"])
+    base = heur[best]
+    select = _by_policy(_read_rows(folder / "heuristics-select.jsonl"))
+    random_select = float(np.mean(list(select["random"].values()))) if select.get("random") else math.nan
+    best_select = float(np.mean(list(select[best].values()))) if select.get(best) else math.nan
+    learners: list[LearnerRow] = []
+    times: list[QualityTime] = []
+    incomplete: list[str] = []
+    revisions = {str(r.get("revision")) for r in report_rows}
+    per: dict[tuple[str, str], dict[int, dict[tuple[int, int], float]]] = {}
+    for path in sorted(folder.glob("*-seed*.jsonl")):
+        rows = _read_rows(path)
+        revisions |= {str(r.get("revision")) for r in rows}
+        for kind in ("best", "last"):
+            mine = [r for r in rows if r.get("checkpoint") == kind]
+            if not mine:
+                continue
+            recipe, seed = mine[0]["recipe"], int(mine[0]["train_seed"])
+            tons = {(r["test_set"], r["seed"]): float(r["tons_delivered"]) for r in mine}
+            if set(tons) != grid:
+                incomplete.append(f"{path.stem}/{kind}")
+                continue
+            per.setdefault((recipe, kind), {})[seed] = tons
+    for (recipe, kind), seeds in sorted(per.items()):
+        learners.append(_learner_row(recipe, kind, seeds, base, best_tons))
+    for run_dir in sorted(p for p in folder.iterdir() if p.is_dir() and "-seed" in p.name):
+        qt = _quality_time(run_dir, random_select, best_select)
+        if qt is not None:
+            times.append(qt)
+    bounds = [float(r["upper_bound_tons"]) for r in report_rows if r.get("policy") == best
+              and r.get("upper_bound_tons") is not None]
+    return CellReport(folder.name, int(report_rows[0]["trucks"]), len(grid), heuristics, best, best_tons,
+                      float(np.mean(bounds)) if bounds else math.nan, learners, times, random_select, best_select,
+                      incomplete, sorted(revisions))
+
+
+def _learner_row(recipe: str, kind: str, seeds: dict[int, dict[tuple[int, int], float]],
+                 base: dict[tuple[int, int], float], best_tons: float) -> LearnerRow:
+    order = sorted(seeds)
+    seed_tons = [float(np.mean(list(seeds[s].values()))) for s in order]
+    seed_diffs = [float(np.mean([seeds[s][k] - base[k] for k in seeds[s]])) for s in order]
+    pooled_diffs = [seeds[s][k] - base[k] for s in order for k in sorted(seeds[s])]
+    diff, half = mean_ci(seed_diffs)
+    pooled, pooled_half = mean_ci(pooled_diffs)
+    low = diff - half
+    have_ci = math.isfinite(half)
+    return LearnerRow(recipe, kind, order, seed_tons, float(np.mean(seed_tons)),
+                      float(np.std(seed_tons, ddof=1)) if len(seed_tons) > 1 else math.nan, diff, half,
+                      100.0 * diff / best_tons, 100.0 * half / best_tons, pooled, pooled_half, len(pooled_diffs),
+                      bool(low > NOT_WORSE_PCT / 100.0 * best_tons) if have_ci else None,
+                      bool(low > 0) if have_ci else None)
+
+
+def _quality_time(run_dir: Path, random_level: float, best_level: float) -> QualityTime | None:
+    from pitfleet.learn.plot import read_metrics
+
+    name = run_dir.name
+    recipe, _, seed = name.rpartition("-seed")
+    if not seed.isdigit():
+        return None
+    try:
+        metrics = read_metrics(run_dir)
+    except PitfleetError:
+        return None
+    wall = dict(metrics.get("wall_s", []))
+    evals = metrics.get("eval_tons", [])
+    if not wall:
+        return None
+
+    def first(level: float) -> float | None:
+        if not math.isfinite(level):
+            return None
+        for step, tons in evals:
+            if tons >= level:
+                return wall[step] / 60.0
+        return None
+
+    passes = None
+    if math.isfinite(random_level):
+        passes = next((wall[step] / 60.0 for step, tons in evals if tons > random_level), None)
+    last_step = max(wall)
+    return QualityTime(recipe, int(seed), int(last_step), wall[last_step] / 60.0, passes, first(best_level))
+
+
+def _num(value: float, fmt: str = ",.0f") -> str:
+    return "-" if value is None or not math.isfinite(value) else format(value, fmt)
+
+
+def _verdict(value: bool | None) -> str:
+    return "n/a (1 seed)" if value is None else ("**yes**" if value else "no")
+
+
+def report_markdown(report: StudyReport) -> str:
+    """Markdown of a study's report: per cell the final table, then time-to-quality (see :class:`CellReport`)."""
+    p = report.protocol
+    lines = [f"Study `{p.get('budget')}`: report grid test sets {_span(p['report_sets'])} x shift seeds "
+             f"{_span(p['report_seeds'])}, selection grid test sets {_span(p['select_sets'])} x seeds "
+             f"{_span(p['select_seeds'])}, {p['hours']:g}-hour shifts, paired on common random numbers.", ""]
+    for cell in report.cells:
+        lines += [f"### {cell.cell} ({cell.trucks} trucks)", "",
+                  f"Best heuristic: `{cell.best_heuristic}` ({cell.best_tons:,.0f} t); {cell.shifts} shifts per "
+                  f"policy; rows of revision {', '.join(cell.revisions)}.", "",
+                  "| policy | tons | Δ vs best heuristic, t over seeds (95%) | Δ % | pooled shift-level Δ (95%) "
+                  "| > -1% | > 0 |",
+                  "|---|---:|---:|---:|---:|---|---|"]
+        for row in cell.learners:
+            lines.append(f"| {row.recipe} ({row.checkpoint}, {len(row.seeds)} seeds) | {_num(row.tons)} ± "
+                         f"{_num(row.tons_sd)} sd | {row.diff:+,.0f} ± {_num(row.diff_ci)} | {row.diff_pct:+.2f} ± "
+                         f"{_num(row.diff_ci_pct, '.2f')}% | {row.pooled:+,.0f} ± {_num(row.pooled_ci)} "
+                         f"({row.pairs} pairs) | {_verdict(row.not_worse)} | {_verdict(row.beats)} |")
+        for h in cell.heuristics:
+            lines.append(f"| {h['policy']} | {_num(h['tons'])} ± {_num(h['ci'])} CI | | | | | |")
+        lines.append(f"| upper bound (`upper_bound_tons`, LP) | {_num(cell.upper_bound_tons)} | | | | | |")
+        if cell.incomplete:
+            lines += ["", f"Left out (rows incomplete): {', '.join(cell.incomplete)}."]
+        if cell.quality_times:
+            lines += ["", f"Time-to-quality (greedy evaluations on the selection grid; `random` there "
+                      f"{_num(cell.random_select_tons)} t, `{cell.best_heuristic}` {_num(cell.best_select_tons)} t):",
+                      "", "| recipe | seed | steps | wall min | passes random (min) | reaches best heuristic (min) |",
+                      "|---|---:|---:|---:|---:|---:|"]
+            for qt in cell.quality_times:
+                lines.append(f"| {qt.recipe} | {qt.seed} | {qt.steps:,} | {qt.wall_min:.1f} | "
+                             f"{_num(qt.passes_random_min, '.1f') if qt.passes_random_min is not None else 'never'} | "
+                             f"{_num(qt.reaches_best_min, '.1f') if qt.reaches_best_min is not None else 'never'} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _span(values: Sequence[int]) -> str:
+    values = list(values)
+    if values and values == list(range(values[0], values[0] + len(values))) and len(values) > 1:
+        return f"{values[0]}-{values[-1]}"
+    return ",".join(str(v) for v in values)
+
+
+def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
+    """The dry run's text: every item and its rough cost, and the total wall time at ``workers`` processes."""
+    b = plan.budget
+    budget = " and ".join(x for x in (f"{plan.minutes:g} min" if plan.minutes else "",
+                                      f"{plan.steps:,} steps" if plan.steps else "") if x)
+    lines = [f"budget {b.name}: {len(plan.cells)} cells, {len(plan.runs)} runs of {budget} each; "
+             f"heuristics {', '.join(plan.heuristics)}"]
+    items = plan.estimate(workers)
+    for item in items:
+        lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min")
+    total = sum(i["est_s"] for i in items)
+    lines.append(f"total ~{total / 3600:.2f} core-hours, ~{total / 3600 / max(1, workers):.2f} h of wall time at "
+                 f"--workers {workers} (rough: see EST_* in pitfleet.experiments.learning)")
+    return "\n".join(lines)
+
+
+__all__ = ["BUDGETS", "RECIPES", "Budget", "Cell", "CellReport", "LearnerRow", "QualityTime", "Recipe",
+           "StudyPlan", "StudyReport", "StudyRun", "describe_plan", "load_recipes", "plan_study", "report_markdown",
+           "run_job", "run_study", "study_report"]
