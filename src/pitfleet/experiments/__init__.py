@@ -29,7 +29,8 @@ from pitfleet.experiments.stats import mean_ci
 from pitfleet.experiments.training import training_mines
 from pitfleet.experiments.workers import run_in_processes
 
-__all__ = ["BUDGETS", "EVAL_KEY", "RECIPES", "StudyPlan", "StudyReport", "EvalTask", "EvaluationInterrupted", "ResolvedPolicy", "RowFile", "SweepResult", "SweepRow",
-           "SweepRun", "evaluate", "evaluate_policy", "evaluation_grid", "file_digest", "gmm_sweep", "grid_record",
-           "is_checkpoint", "make_tasks", "mean_ci", "paired_difference", "plan_study", "resolve_policy", "run_finished",
-           "run_in_processes", "run_study", "run_task", "study_report", "summarise", "task_key", "training_mines"]
+__all__ = ["BUDGETS", "EVAL_KEY", "RECIPES", "EvalTask", "EvaluationInterrupted", "ResolvedPolicy", "RowFile",
+           "StudyPlan", "StudyReport", "SweepResult", "SweepRow", "SweepRun", "evaluate", "evaluate_policy",
+           "evaluation_grid", "file_digest", "gmm_sweep", "grid_record", "is_checkpoint", "make_tasks", "mean_ci",
+           "paired_difference", "plan_study", "resolve_policy", "run_finished", "run_in_processes", "run_study",
+           "run_task", "study_report", "summarise", "task_key", "training_mines"]

@@ -330,10 +330,12 @@ def plan_study(budget: str = "screen", *, cells: Sequence[str] | None = None, re
                               "--recipe-file")
     if len(set(chosen)) != len(chosen):
         raise ConfigError("--recipes: a recipe is listed twice; list each recipe once")
-    if minutes is not None and not 0 < minutes:
-        raise ConfigError(f"--minutes: must be positive, got {minutes!r}")
-    if steps is not None and not 0 < steps:
-        raise ConfigError(f"--steps: must be positive, got {steps!r}")
+    from pitfleet.learn.config import MAX_MINUTES, MAX_STEPS
+
+    if minutes is not None and not 0 < minutes <= MAX_MINUTES:  # NaN fails too
+        raise ConfigError(f"--minutes: must be positive and at most {MAX_MINUTES:,.0f} (a year), got {minutes!r}")
+    if steps is not None and not 1 <= steps <= MAX_STEPS:
+        raise ConfigError(f"--steps: must be 1 to {MAX_STEPS:,}, got {steps!r}")
     run_minutes = minutes if minutes is not None else (0.0 if steps is not None else b.minutes)
     run_steps = steps if steps is not None else (0 if minutes is not None else b.steps)
     names = list(heuristics) if heuristics is not None else [n for n in dispatcher_names()
@@ -344,7 +346,7 @@ def plan_study(budget: str = "screen", *, cells: Sequence[str] | None = None, re
         names.append("random")
     if len(set(names)) != len(names):
         raise ConfigError("--heuristics: a dispatcher is listed twice; list each once")
-    runs = []
+    runs: list[StudyRun] = []
     for cell in chosen_cells:
         for name in chosen:
             if seeds is not None:
@@ -687,15 +689,15 @@ def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
         return None
     grid = {(t, s) for t in protocol["report_sets"] for s in protocol["report_seeds"]}
     heur = _by_policy(report_rows)
-    heuristics = []
+    heuristics: list[dict[str, Any]] = []
     for name, tons in heur.items():
         mean, half = mean_ci(list(tons.values()))
         heuristics.append({"policy": name, "tons": mean, "ci": half, "shifts": len(tons)})
-    heuristics.sort(key=lambda h: -h["tons"])
+    heuristics.sort(key=lambda h: -float(h["tons"]))
     complete = [h for h in heuristics if h["shifts"] == len(grid)]
     if not complete:
         return None
-    best = complete[0]["policy"]
+    best = str(complete[0]["policy"])
     best_tons = float(complete[0]["tons"])
     base = heur[best]
     select = _by_policy(_read_rows(folder / "heuristics-select.jsonl"))
@@ -707,13 +709,14 @@ def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
     revisions = {str(r.get("revision")) for r in report_rows}
     per: dict[tuple[str, str], dict[int, dict[tuple[int, int], float]]] = {}
     for path in sorted(folder.glob("*-seed*.jsonl")):
+        recipe, _, seed_text = path.stem.rpartition("-seed")
+        if not seed_text.isdigit():
+            continue
+        seed = int(seed_text)
         rows = _read_rows(path)
         revisions |= {str(r.get("revision")) for r in rows}
         for kind in ("best", "last"):
             mine = [r for r in rows if r.get("checkpoint") == kind]
-            if not mine:
-                continue
-            recipe, seed = mine[0]["recipe"], int(mine[0]["train_seed"])
             tons = {(r["test_set"], r["seed"]): float(r["tons_delivered"]) for r in mine}
             if set(tons) != grid:
                 incomplete.append(f"{path.stem}/{kind}")
