@@ -116,7 +116,7 @@ def test_recipe_file(tmp_path: Path) -> None:
     plan = plan_study("tiny", recipes=["qmix_beta2"], extra_recipes=load_recipes(path))
     assert plan.config(plan.runs[0]).prior_beta == 2.0
     path.write_text("[broken\n", encoding="utf-8")
-    with pytest.raises(ConfigError, match="--recipe-file: .* is not UTF-8 TOML"):
+    with pytest.raises(ConfigError, match=r"--recipe-file: .* is not UTF-8 TOML"):
         load_recipes(path)
     with pytest.raises(ConfigError, match="does not exist"):
         load_recipes(tmp_path / "missing.toml")
@@ -222,7 +222,7 @@ def test_resume_skips_finished_items(tiny_study: Path) -> None:
     results = run_study(plan_study("tiny", seeds=[0, 1]), tiny_study, workers=1, resume=True, log=lambda line: None)
     assert [r["status"] for r in results] == ["kept", "kept", "kept"]
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in files} == before
-    with pytest.raises(PitfleetError, match="--resume: .* another heuristics"):
+    with pytest.raises(PitfleetError, match=r"--resume: .* another heuristics"):
         run_study(plan_study("tiny", seeds=[0, 1], heuristics=["sptf"]), tiny_study, workers=1, resume=True,
                   log=lambda line: None)
 
