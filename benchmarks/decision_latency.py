@@ -5,13 +5,15 @@ A decision here is what a deployed dispatcher pays per fleet decision: the env's
 then the network's greedy choice (``LearnedPolicy.act``). The env steps between decisions, untimed, through a
 live shift of moderate-1 at --trucks trucks (8-hour shifts, restarted when they end), so states vary as in
 service. The recipes are measured interleaved, --rounds rounds of --decisions decisions each (a noisy machine's
-drift hits all alike); p50 / p95 / p99 per decision in ms, of the whole decision and of its two parts.
+drift hits all alike); p50 / p95 / p99 per decision in ms, of the whole decision and of its two parts, in wall
+time (``*_ms``) and in this thread's CPU time (``cpu_*_ms``: blind to the time other processes hold the core,
+so on a shared machine it is the cost of the decision itself, while wall-time tails measure the machine).
 
 Updates per wall-second: after one round of rollouts (the recipe's own env settings, epsilon 1), --updates
 updates of the default batch (32 windows of 64 + 16 steps), replay sampling included, as training runs them;
-median over the rounds. Untrained weights (latency and update time do not depend on their values); GMM-QMIX's
-mixture is fitted on the env's own observations first (as in inference_latency.py). One torch thread. One
-JSON object per recipe.
+median over the rounds (``updates_per_s`` in wall time, ``updates_per_cpu_s`` in CPU time). Untrained
+weights (latency and update time do not depend on their values); GMM-QMIX's mixture is fitted on the env's own
+observations first (as in inference_latency.py). One torch thread. One JSON object per recipe.
 
     python benchmarks/decision_latency.py [--trucks 10] [--rounds 5] [--decisions 1000] [--updates 20]
 """
@@ -65,19 +67,26 @@ class Case:
         self.total: list[float] = []
         self.features: list[float] = []
         self.network: list[float] = []
+        self.cpu_total: list[float] = []
+        self.cpu_features: list[float] = []
+        self.cpu_network: list[float] = []
         self.update_rates: list[float] = []
+        self.update_cpu_rates: list[float] = []
 
     def decide(self, record: bool) -> None:
         """One decision (timed when ``record``), then one untimed env step."""
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         obs, masks = self.env.get_obs_array(), self.env.get_avail_actions()
-        t1 = time.perf_counter()
+        c1, t1 = time.thread_time(), time.perf_counter()
         actions = self.policy.act(obs, masks)
-        t2 = time.perf_counter()
+        c2, t2 = time.thread_time(), time.perf_counter()
         if record:
             self.total.append(t2 - t0)
             self.features.append(t1 - t0)
             self.network.append(t2 - t1)
+            self.cpu_total.append(c2 - c0)
+            self.cpu_features.append(c1 - c0)
+            self.cpu_network.append(c2 - c1)
         _, terminated, truncated, _ = self.env.step(actions)
         if terminated or truncated:
             self.seed += 1
@@ -97,10 +106,11 @@ class Case:
                                np.random.default_rng(0))
         for r in results:
             buffer.insert(r.episode)
-        t = time.perf_counter()
+        c, t = time.thread_time(), time.perf_counter()
         for _ in range(count):
             self.learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in), env_steps=1000)
         self.update_rates.append(count / (time.perf_counter() - t))
+        self.update_cpu_rates.append(count / (time.thread_time() - c))
 
 
 def main() -> None:
@@ -127,7 +137,11 @@ def main() -> None:
         emit({"bench": "decision_latency", "revision": revision, "recipe": case.name, "trucks": args.trucks,
               "decisions": len(case.total), "decision_ms": percentiles(case.total),
               "features_ms": percentiles(case.features), "network_ms": percentiles(case.network),
+              "cpu_decision_ms": percentiles(case.cpu_total), "cpu_features_ms": percentiles(case.cpu_features),
+              "cpu_network_ms": percentiles(case.cpu_network),
               "updates_per_s": round(float(np.median(case.update_rates)), 2) if case.update_rates else None,
+              "updates_per_cpu_s": round(float(np.median(case.update_cpu_rates)), 2) if case.update_cpu_rates
+              else None,
               "batch": f"{case.cfg.batch_size} x ({case.cfg.window} + {case.cfg.burn_in}) steps"})
 
 

@@ -240,6 +240,16 @@ def test_resume_finishes_an_interrupted_evaluation(tmp_path: Path) -> None:
     assert study_report(out).cells[0].incomplete == []
 
 
+def test_a_new_study_never_replaces_a_run_already_there(tmp_path: Path) -> None:
+    out = tmp_path / "s"
+    run_dir = out / "simple-3" / "qmix_plain-seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.toml").write_text('algo = "qmix"\n', encoding="utf-8")
+    with pytest.raises(PitfleetError, match="already holds a run"):
+        run_study(plan_study("tiny"), out, workers=1, log=lambda line: None)
+    assert (run_dir / "config.toml").read_text(encoding="utf-8") == 'algo = "qmix"\n'
+
+
 # -- the report on rows written by hand ------------------------------------------------------------------------
 
 

@@ -406,7 +406,8 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
     protocol = plan.protocol()
     root.mkdir(exist_ok=True)
     with ExclusiveLock(root / LOCK_NAME, f"study {root}"):
-        if manifest.exists():
+        resumed = manifest.exists()
+        if resumed:
             if not resume:
                 raise PitfleetError(f"DIR: {root} holds a study; pass --resume to continue it, or give another folder")
             try:
@@ -423,7 +424,7 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
         for cell in plan.cells:
             (root / cell.name).mkdir(exist_ok=True)
         jobs: list[tuple[Any, ...]] = [("heuristics", str(root), plan, cell) for cell in plan.cells]
-        jobs += [("run", str(root), plan, run) for run in plan.runs]
+        jobs += [("run", str(root), plan, run, resumed) for run in plan.runs]
         results: list[dict[str, Any]] = []
 
         def finished(job: tuple[Any, ...], result: dict[str, Any]) -> None:
@@ -451,7 +452,10 @@ def run_job(job: tuple[Any, ...]) -> dict[str, Any]:
     """One item of a study (in a worker process): a cell's heuristics, or one run trained and evaluated."""
     start = time.perf_counter()
     kind, root, plan = job[0], Path(job[1]), job[2]
-    status = _heuristics(root, plan, job[3]) if kind == "heuristics" else _train_and_evaluate(root, plan, job[3])
+    if kind == "heuristics":
+        status = _heuristics(root, plan, job[3])
+    else:
+        status = _train_and_evaluate(root, plan, job[3], resumed=job[4])
     return {"item": _job_name(job), "status": status, "wall_s": time.perf_counter() - start}
 
 
@@ -479,7 +483,7 @@ def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
     return "ran" if ran else "kept"
 
 
-def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun) -> str:
+def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: bool) -> str:
     from pitfleet.experiments.gmm_sweep import run_finished
     from pitfleet.experiments.training import training_mines
     from pitfleet.learn import train
@@ -488,13 +492,15 @@ def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun) -> str:
     b, cfg = plan.budget, plan.config(run)
     run_dir = root / run.cell.name / run.folder
     status = "kept"
-    if not run_finished(run_dir, cfg):
-        again = (run_dir / "checkpoints" / "last.pt").is_file()
+    if not (resumed and run_finished(run_dir, cfg)):
+        again = resumed and (run_dir / "checkpoints" / "last.pt").is_file()
         mines, select_mines = training_mines(run.cell.difficulty, list(b.train_sets), list(b.select_sets),
                                              run.cell.trucks)
         tag = f"{run.cell.name} {run.folder}"
+        # a run folder of this study stopped before its first checkpoint starts again; in a new study a folder
+        # that already holds a run is refused by train() (nothing of a user's is replaced)
         train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
-              force=not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
+              force=resumed and not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
               log=lambda line: _say(f"{tag}: {line}"))
         status = "resumed" if again else "ran"
     _evaluate_run(root, plan, run, replace_rows=status != "kept")
