@@ -793,6 +793,12 @@ def _num(value: float, fmt: str = ",.0f") -> str:
     return "-" if value is None or not math.isfinite(value) else format(value, fmt)
 
 
+def _pm(value: float, spread: float, what: str = "", fmt: str = ",.0f", sign: bool = False) -> str:
+    """``value ± spread`` (``± spread`` left out when it is NaN: one seed or one shift)."""
+    text = _num(value, ("+" if sign else "") + fmt)
+    return text + (f" ± {_num(spread, fmt)}{what}" if math.isfinite(spread) else "")
+
+
 def _verdict(value: bool | None) -> str:
     return "n/a (1 seed)" if value is None else ("**yes**" if value else "no")
 
@@ -811,12 +817,14 @@ def report_markdown(report: StudyReport) -> str:
                   "| > -1% | > 0 |",
                   "|---|---:|---:|---:|---:|---|---|"]
         for row in cell.learners:
-            lines.append(f"| {row.recipe} ({row.checkpoint}, {len(row.seeds)} seeds) | {_num(row.tons)} ± "
-                         f"{_num(row.tons_sd)} sd | {row.diff:+,.0f} ± {_num(row.diff_ci)} | {row.diff_pct:+.2f} ± "
-                         f"{_num(row.diff_ci_pct, '.2f')}% | {row.pooled:+,.0f} ± {_num(row.pooled_ci)} "
-                         f"({row.pairs} pairs) | {_verdict(row.not_worse)} | {_verdict(row.beats)} |")
+            seeds = f"{len(row.seeds)} seed{'s' if len(row.seeds) != 1 else ''}"
+            lines.append(f"| {row.recipe} ({row.checkpoint}, {seeds}) | {_pm(row.tons, row.tons_sd, ' sd')} | "
+                         f"{_pm(row.diff, row.diff_ci, sign=True)} | "
+                         f"{_pm(row.diff_pct, row.diff_ci_pct, '', '.2f', True)}% "
+                         f"| {_pm(row.pooled, row.pooled_ci, sign=True)} ({row.pairs} pairs) | "
+                         f"{_verdict(row.not_worse)} | {_verdict(row.beats)} |")
         for h in cell.heuristics:
-            lines.append(f"| {h['policy']} | {_num(h['tons'])} ± {_num(h['ci'])} CI | | | | | |")
+            lines.append(f"| {h['policy']} | {_pm(h['tons'], h['ci'], ' CI')} | | | | | |")
         lines.append(f"| upper bound (`upper_bound_tons`, LP) | {_num(cell.upper_bound_tons)} | | | | | |")
         if cell.incomplete:
             lines += ["", f"Left out (rows incomplete): {', '.join(cell.incomplete)}."]
