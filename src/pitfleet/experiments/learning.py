@@ -28,12 +28,15 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pitfleet.errors import ConfigError, PitfleetError
 from pitfleet.experiments.stats import mean_ci
+
+if TYPE_CHECKING:
+    from pitfleet.learn.config import LearnConfig
 
 STUDY_FILE = "study.json"
 """the protocol of a study folder (what a resumed study must match)"""
@@ -55,9 +58,10 @@ as a heuristic only within the real-time budget (p99 <= 50 ms per decision, docs
 in ``heuristics`` to include it"""
 
 # Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
-# 10 trucks in about 0.5 s, a heuristic in about 0.1 s; training makes about 100 env steps/s at 10 trucks.
+# 10 trucks in about 0.5 s, a heuristic in about 0.2 s (0.55 s at 16 trucks on the loaded 2-core machine);
+# training makes about 100 env steps/s at 10 trucks.
 EST_LEARNED_S_PER_TRUCK_HOUR = 0.01
-EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.002
+EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.003
 EST_TRAIN_STEPS_PER_S = 100.0
 
 _CELL = re.compile(r"([a-z]+)-([0-9]+)", re.ASCII)
@@ -203,18 +207,19 @@ class StudyPlan:
     steps: int
 
     def protocol(self) -> dict[str, Any]:
-        """What every invocation on one study folder must share (``study.json``); budgets may grow on resume."""
+        """What every invocation on one study folder must share (``study.json``); ``minutes`` and ``steps`` may
+        change on resume."""
         b = self.budget
         return {"budget": b.name, "train_sets": list(b.train_sets), "select_sets": list(b.select_sets),
                 "select_seeds": list(b.select_seeds), "report_sets": list(b.report_sets),
                 "report_seeds": list(b.report_seeds), "hours": b.hours, "overrides": dict(b.overrides),
                 "heuristics": list(self.heuristics)}
 
-    def config(self, run: StudyRun) -> Any:
+    def config(self, run: StudyRun) -> LearnConfig:
         """The LearnConfig of a run (budget overrides, then the recipe, then the protocol)."""
         return _run_config(self, self.recipes[run.recipe], run.seed)
 
-    def estimate(self, workers: int = 2) -> list[dict[str, Any]]:
+    def estimate(self) -> list[dict[str, Any]]:
         """Rough cost of each item (seconds of one core), the heuristics of each cell first; see the EST_ constants."""
         b = self.budget
         select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
@@ -236,12 +241,12 @@ class StudyPlan:
                           "est_s": train_s + 2 * report * shift_s})
         return items
 
-    def _steps_s(self, cfg: Any, select: int, shift_s: float) -> float:
+    def _steps_s(self, cfg: LearnConfig, select: int, shift_s: float) -> float:
         evaluations = 1 + self.steps // max(1, cfg.eval_every)
         return self.steps / EST_TRAIN_STEPS_PER_S + evaluations * select * shift_s
 
 
-def _run_config(plan: StudyPlan, recipe: Recipe, seed: int) -> Any:
+def _run_config(plan: StudyPlan, recipe: Recipe, seed: int) -> LearnConfig:
     from pitfleet.learn.config import MAX_STEPS, config_from_dict
 
     b = plan.budget
@@ -855,7 +860,7 @@ def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
                                       f"{plan.steps:,} steps" if plan.steps else "") if x)
     lines = [f"budget {b.name}: {len(plan.cells)} cells, {len(plan.runs)} runs of {budget} each; "
              f"heuristics {', '.join(plan.heuristics)}"]
-    items = plan.estimate(workers)
+    items = plan.estimate()
     for item in items:
         lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min")
     total = sum(i["est_s"] for i in items)
