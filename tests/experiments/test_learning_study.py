@@ -305,7 +305,7 @@ def test_report_statistics_by_hand(tmp_path: Path) -> None:
     assert (qt.recipe, qt.seed, qt.steps) == ("r", 0, 400)
     assert qt.passes_random_min == 2.0 and qt.reaches_best_min == 3.0 and qt.wall_min == 3.0
     text = study_report(root).to_markdown()
-    assert f"{mean:+,.0f} ± {half:,.0f}" in text and "| r | 0 | 400 | 3.0 | 2.0 | 3.0 |" in text
+    assert f"{mean:+,.0f} ± {half:,.0f}" in text and "| r | 0 | 400 | 3.0 | 2 | 2.0 | 3.0 |" in text
 
 
 def test_report_of_a_folder_without_a_study(tmp_path: Path) -> None:

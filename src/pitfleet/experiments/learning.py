@@ -836,10 +836,11 @@ def report_markdown(report: StudyReport) -> str:
         if cell.quality_times:
             lines += ["", f"Time-to-quality (greedy evaluations on the selection grid; `random` there "
                       f"{_num(cell.random_select_tons)} t, `{cell.best_heuristic}` {_num(cell.best_select_tons)} t):",
-                      "", "| recipe | seed | steps | wall min | passes random (min) | reaches best heuristic (min) |",
-                      "|---|---:|---:|---:|---:|---:|"]
+                      "", "| recipe | seed | steps | wall min | steps/s | passes random (min) | reaches best heuristic "
+                      "(min) |", "|---|---:|---:|---:|---:|---:|---:|"]
             for qt in cell.quality_times:
-                lines.append(f"| {qt.recipe} | {qt.seed} | {qt.steps:,} | {qt.wall_min:.1f} | "
+                rate = qt.steps / (60.0 * qt.wall_min) if qt.wall_min > 0 else math.nan
+                lines.append(f"| {qt.recipe} | {qt.seed} | {qt.steps:,} | {qt.wall_min:.1f} | {_num(rate)} | "
                              f"{_num(qt.passes_random_min, '.1f') if qt.passes_random_min is not None else 'never'} | "
                              f"{_num(qt.reaches_best_min, '.1f') if qt.reaches_best_min is not None else 'never'} |")
         lines.append("")
