@@ -78,7 +78,7 @@ def rollout_case(trucks: int, revision: str) -> None:
         buffer.insert(r.episode)
     t = time.perf_counter()
     for _ in range(cfg.updates_per_round):
-        learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in))
+        learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in_steps))
     update_s = time.perf_counter() - t
     emit({"bench": "train_throughput", "revision": revision, "mine": "moderate-1", "trucks": trucks,
           "n_envs": cfg.n_envs, "steps": steps, "rollout_s": round(rollout_s, 3), "env_s": round(timer.seconds, 3),

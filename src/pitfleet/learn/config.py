@@ -16,6 +16,8 @@ if TYPE_CHECKING:
     from pitfleet.env.config import EnvConfig
 
 ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
+AGENTS = ("gru", "mlp")
+"""``LearnConfig.agent``: the agent network's core, recurrent or feed-forward"""
 PRIORS = ("none", "sptf")
 """``LearnConfig.prior``: the heuristic a residual Q is anchored to (the env computes its costs)"""
 MAX_PRIOR_WEIGHT = 1000.0
@@ -71,7 +73,9 @@ class LearnConfig:
         window: train on windows of this many steps drawn from stored episodes (0: whole episodes); windows
             give more updates per env step than whole episodes (chosen by measurement:
             docs/results/learning.md#windows-instead-of-whole-episodes).
-        burn_in: steps before a window run through the GRU, outside the loss, to warm its state up.
+        burn_in: steps before a window run through the GRU, outside the loss, to warm its state up. No effect
+            with ``agent = "mlp"`` (nothing to warm up): such windows are sampled without it
+            (``burn_in_steps``), so they cost only their own steps.
         updates_per_round: gradient updates after each round of ``n_envs`` episodes.
         lr: Adam learning rate.
         grad_clip: gradient-norm clip.
@@ -96,7 +100,12 @@ class LearnConfig:
         target_interval: updates between hard target copies.
         tau: soft target rate.
         eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps.
-        hidden: agent network width (Linear -> ReLU -> GRUCell -> Linear).
+        agent: the agent network: ``gru`` (Linear -> ReLU -> GRU cell -> Linear, the paper's) or ``mlp``
+            (feed-forward: the GRU cell replaced by Linear -> ReLU, the same inputs and heads, so each step's Q
+            reads that step's observation and last action only; with full observation the state is nearly
+            Markov). ``mlp`` needs no burn-in (``burn_in`` has no effect), so its windows can be short (e.g.
+            ``window = 8``) and its updates much cheaper (docs/results/benchmarks.md#feed-forward-agent).
+        hidden: agent network width (of each layer and of the GRU state).
         site_head: add to the linear Q head a term per dispatch action computed from that action's site
             features by one MLP shared by all sites (``networks.SiteHead``); off: the linear head alone
             (chosen by measurement: docs/results/learning.md#the-site-head).
@@ -195,6 +204,7 @@ class LearnConfig:
     eps_start: float = 1.0
     eps_end: float = 0.05
     eps_anneal_steps: int = 50_000
+    agent: str = "gru"
     hidden: int = 64
     site_head: bool = True
     site_head_width: int = 32
@@ -279,6 +289,7 @@ class LearnConfig:
             ("eps_anneal_steps", 1 <= self.eps_anneal_steps <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("mixer_attention", not self.mixer_attention or self.algo in ("qmix", "qmix_gmm"),
              "false for vdn and dqn (they have no hypernetworks to feed)"),
+            ("agent", self.agent in AGENTS, f"one of {', '.join(AGENTS)}"),
             ("hidden", 1 <= self.hidden <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
             ("site_head_width", 1 <= self.site_head_width <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
             ("mixer_embed", 1 <= self.mixer_embed <= MAX_WIDTH, f"1 to {MAX_WIDTH:,}"),
@@ -312,6 +323,12 @@ class LearnConfig:
             if not ok:
                 raise ConfigError(f"{name}: must be {want}, got {getattr(self, name)!r}")
 
+    @property
+    def burn_in_steps(self) -> int:
+        """The burn-in the updates sample: ``burn_in`` with the GRU agent, 0 with the feed-forward one (whose Q
+        at a step does not depend on the steps before it)."""
+        return self.burn_in if self.agent == "gru" else 0
+
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (tuples as lists), for checkpoints and config.toml."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -337,7 +354,7 @@ class LearnConfig:
 
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,
                                    "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
-                                   "prior": "none"}
+                                   "prior": "none", "agent": "gru"}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
 
 

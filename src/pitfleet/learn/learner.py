@@ -22,6 +22,7 @@ from pitfleet.learn.config import LearnConfig
 from pitfleet.learn.networks import (
     SITE_FEATURES,
     AgentNetwork,
+    FeedForwardAgent,
     QMixer,
     ResidualPrior,
     SiteHead,
@@ -107,7 +108,8 @@ def prior_for(cfg: LearnConfig, spec: EnvSpec) -> ResidualPrior | None:
 
 
 def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
-    """The agent network of ``cfg.algo``: plain, or (``qmix_gmm``) behind a GMM posterior encoder.
+    """The agent network of ``cfg.algo``: plain, or (``qmix_gmm``) behind a GMM posterior encoder; recurrent
+    (``AgentNetwork``) or, with ``cfg.agent = "mlp"``, feed-forward (``FeedForwardAgent``).
 
     Args:
         cfg: the run's settings.
@@ -126,8 +128,9 @@ def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
             raise ValueError("qmix_gmm needs the observation's feature names")
         encoder = GMMEncoder(size, spec.obs_size, feature_indices(list(spec.obs_features), cfg.gmm_features),
                              cfg.gmm_k, cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
-    return AgentNetwork(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size,
-                        prior_for(cfg, spec))
+    network = FeedForwardAgent if cfg.agent == "mlp" else AgentNetwork
+    return network(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size,
+                   prior_for(cfg, spec))
 
 
 class Learner:

@@ -9,8 +9,9 @@ Three parts dominate (the estimate errs high, never by orders of magnitude):
   the weights alone, at 2,000 trucks.
 * **replay**: the episode buffer, ``buffer_mb`` (or one episode, when a single episode is larger).
 * **updates**: the work tensors of one update: the sampled batch, the agent network's activations over
-  ``batch_size x (window + burn_in + 1) x trucks`` rows (online, target and backward), the mixer's per-step
-  hypernetwork outputs and, with ``mixer_attention``, the attention weights (trucks squared per row).
+  ``batch_size x (window + burn_in + 1) x trucks`` rows (online, target and backward; no burn-in with the
+  feed-forward agent), the mixer's per-step hypernetwork outputs and, with ``mixer_attention``, the attention
+  weights (trucks squared per row).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ def parameter_count(cfg: LearnConfig, n_agents: int, obs_size: int, state_size: 
     h = cfg.hidden
     inputs = obs_size + (n_actions if cfg.last_action else 0) + (n_agents if cfg.agent_id else 0)
     first = (cfg.gmm_k * cfg.gmm_embed + inputs) * h if cfg.algo == "qmix_gmm" else inputs * h
-    agent = first + h + 6 * h * h + 6 * h + h * n_actions + n_actions
+    core = h * h + h if cfg.agent == "mlp" else 6 * h * h + 6 * h  # Linear + ReLU, or the GRU's 3 gates
+    agent = first + h + core + h * n_actions + n_actions
     if cfg.site_head:
         agent += (h + 16) * cfg.site_head_width + 2 * cfg.site_head_width
     if cfg.algo not in ("qmix", "qmix_gmm"):
@@ -90,10 +92,10 @@ def estimate_training_memory(cfg: LearnConfig, n_agents: int, obs_size: int, sta
     networks = parameter_count(cfg, n_agents, obs_size, state_size, n_actions) * FLOAT * TRAINING_COPIES
     if episode_limit is None:
         replay = int(cfg.buffer_mb * 2**20)
-        steps = cfg.window + cfg.burn_in if cfg.window else 64
+        steps = cfg.window + cfg.burn_in_steps if cfg.window else 64
     else:
         replay = replay_bytes(cfg.buffer_mb, episode_limit, n_agents, obs_size, state_size, n_actions)
-        steps = cfg.window + cfg.burn_in if cfg.window else episode_limit
+        steps = cfg.window + cfg.burn_in_steps if cfg.window else episode_limit
     rows = cfg.batch_size * (steps + 1) * n_agents  # agent-network rows of one update
     batch = 2 * rows * (obs_size * FLOAT + n_actions + 8) + 2 * cfg.batch_size * (steps + 1) * state_size * FLOAT
     inputs = obs_size + n_actions + (n_agents if cfg.agent_id else 0)

@@ -1,4 +1,5 @@
-"""Agent network shared by all trucks, and the mixers: QMIX (hypernetworks, monotone) and VDN (sum)."""
+"""Agent networks shared by all trucks (recurrent or feed-forward), and the mixers: QMIX (hypernetworks,
+monotone) and VDN (sum)."""
 
 from __future__ import annotations
 
@@ -206,6 +207,58 @@ class AgentNetwork(nn.Module):
             q = q + self.site_head(out, inputs[..., :self.obs_size])
         prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
         return q, prior, out
+
+
+class FeedForwardAgent(AgentNetwork):
+    """Linear -> ReLU -> Linear -> ReLU -> Linear (``LearnConfig.agent = "mlp"``): the GRU agent's inputs and
+    output heads (the site head and the residual prior included), with the GRU cell replaced by a Linear + ReLU
+    layer, so a step's Q values depend on that step's input alone (the observation and the last action).
+
+    With full observation the env's state is nearly Markov, and without recurrence the updates need no burn-in
+    (``LearnConfig.burn_in_steps`` is 0) and may use short windows. The step API stays the GRU agent's, so the
+    runner, the policy and the env adapters work unchanged: the state is an empty ``(batch, 0)`` tensor,
+    passed in and returned as it is. The hidden features (the second layer's output, width ``hidden``) are
+    what ``unroll_parts`` returns as the states: the site head and the mixer's attention read them as they read
+    the GRU's outputs.
+
+    Args: those of ``AgentNetwork``.
+    """
+
+    def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None,
+                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None) -> None:
+        super().__init__(input_size, hidden, n_actions, encoder, site_head, obs_size, prior)
+        del self.rnn
+        self.fc_mid = nn.Linear(hidden, hidden)
+
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        """An empty state (batch, 0): the network has none."""
+        return torch.zeros(batch, 0, device=device)
+
+    def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step: (batch, input) and the (ignored) state -> (Q (batch, actions), the same state)."""
+        if self._first_layer is not None and inputs.dim() == 2 and not torch.is_grad_enabled():
+            z = self._first_layer(inputs)  # a frozen, deployed policy: the fused encoder and first layer
+        else:
+            z = self.fc1(self.encoder(inputs) if self.encoder is not None else inputs)
+        features = F.relu(self.fc_mid(F.relu(z)))
+        q = self.fc2(features)
+        if self.site_head is not None:
+            q[..., 1:] += self.site_head.action_terms(features, inputs[..., :self.obs_size])
+        if self.prior is not None:
+            q += self.prior(inputs[..., :self.obs_size])
+        return q, h
+
+    def unroll_parts(self, inputs: torch.Tensor,
+                     h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Whole sequences (time, batch, input), every step on its own: the correction, the prior's Q (None
+        without one), each (time, batch, actions), and the hidden features (time, batch, hidden)."""
+        x = self.encoder(inputs) if self.encoder is not None else inputs
+        features = F.relu(self.fc_mid(F.relu(self.fc1(x))))
+        q = self.fc2(features)
+        if self.site_head is not None:
+            q = q + self.site_head(features, inputs[..., :self.obs_size])
+        prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
+        return q, prior, features
 
 
 class QMixer(nn.Module):

@@ -264,7 +264,7 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
                     f"weights {fit['weights']}, log-likelihood {fit['log_likelihood']:.2f}")
             stats: dict[str, float] = {}
             for _ in range(cfg.updates_per_round):
-                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in), env_steps=steps)
+                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in_steps), env_steps=steps)
                 losses.append(stats["loss"])
             row: dict[str, Any] = {
                 "step": steps, "episodes": episodes, "updates": learner.updates, "epsilon": round(epsilon, 4),
