@@ -269,9 +269,10 @@ class QMixer(nn.Module):
         cfg: the run's settings: the mixing width (``mixer_embed``), 1 (linear) or 2 (Linear -> ReLU ->
             Linear) hypernetworks (``hypernet_layers``) of hidden width ``hypernet_embed``, and, with
             ``mixer_attention``, multi-head self-attention (``attention_heads`` heads of width
-            ``attention_dim``) over the trucks' embeddings (their agent networks' recurrent outputs, of width
-            ``hidden``), mean-pooled and fed to the hypernetworks beside the state. It lives in the mixer,
-            which only training uses, so acting stays decentralised.
+            ``attention_dim``) over the trucks' embeddings (their agent networks' hidden outputs, the GRU's or
+            the feed-forward agent's last hidden layer, of width ``hidden``), mean-pooled and fed to the
+            hypernetworks beside the state. It lives in the mixer, which only training uses, so acting stays
+            decentralised.
     """
 
     def __init__(self, spec: EnvSpec, cfg: LearnConfig) -> None:
