@@ -29,7 +29,8 @@ SIZES_3456 = EnvSpec(n_agents=3, obs_size=4, state_size=5, n_actions=6, sites=()
 """3 trucks, observations of 4, a state of 5, 6 actions (the fake episodes' sizes)"""
 TINY = LearnConfig(steps=400, hours=0.3, n_envs=2, batch_size=4, updates_per_round=2, hidden=16, mixer_embed=8,
                    hypernet_embed=16, eval_every=200, eval_seeds=(0,), eval_hours=0.3, eps_anneal_steps=300,
-                   buffer_mb=8, target_interval=2)
+                   buffer_mb=8, target_interval=2, prior="none", prior_margin=0.0, eps_start=1.0)
+"""the plain networks (the ``paper`` recipe's prior and epsilon): these tests pin their mechanics"""
 
 
 @pytest.mark.parametrize(("layers", "heads"), [(1, 0), (2, 0), (1, 2)])
@@ -308,10 +309,10 @@ def test_site_head_scores_every_site_with_the_same_weights():
 
     env = MineDispatchEnv(preset("simple", 2))
     names, sites = env.obs_feature_names(), env.sites
-    agent = make_agent(LearnConfig(), env.spec)
+    agent = make_agent(LearnConfig(prior="none"), env.spec)
     head = agent.site_head
     assert head is not None and head.index.shape == (env.n_actions - 1, 6)
-    plain = make_agent(LearnConfig(site_head=False), env.spec)
+    plain = make_agent(LearnConfig(prior="none", site_head=False), env.spec)
     assert plain.site_head is None
     obs = torch.as_tensor(env.get_obs_array())
     h = torch.randn(obs.shape[0], LearnConfig().hidden)
@@ -413,7 +414,7 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
     from pitfleet.learn.learner import build_inputs
 
     env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=0.5))
-    cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3)
+    cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3, prior="none")
     learner = Learner(cfg, env.spec, torch.device("cpu"))
     if algo == "qmix_gmm":  # a real fit, so the posterior is not the unfitted constant 1/K
         from pitfleet.learn.gmm import GMMSettings, fit_gmm

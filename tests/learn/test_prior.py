@@ -103,7 +103,8 @@ def test_prior_settings_are_checked():
     plain = MineDispatchEnv(preset("simple", 1), EnvConfig(hours=0.2))  # no cost features
     with pytest.raises(ConfigError, match="prior: 'sptf' needs the env's heuristic cost features"):
         Learner(PRIOR, plain.spec, torch.device("cpu"))
-    assert LearnConfig().prior == "none" and LearnConfig().env_config().prior_features == "none"
+    assert LearnConfig().prior == "sptf" and LearnConfig().env_config().prior_features == "sptf"  # the default
+    assert LearnConfig(prior="none").env_config().prior_features == "none"
     assert PRIOR.env_config().prior_features == "sptf"
 
 

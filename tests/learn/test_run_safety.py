@@ -26,7 +26,7 @@ from pitfleet.mine import preset
 
 TINY = LearnConfig(steps=100, hours=0.3, n_envs=2, batch_size=4, updates_per_round=1, hidden=16, mixer_embed=8,
                    hypernet_embed=16, eval_every=1, eval_seeds=(0,), eval_hours=0.3, eps_anneal_steps=300,
-                   buffer_mb=8, target_interval=2)
+                   buffer_mb=8, target_interval=2, prior="none", prior_margin=0.0, eps_start=1.0)
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from pitfleet.learn import EpisodeBuffer, LearnConfig, Learner, masked_argmax, t
 from pitfleet.learn.runner import Runner
 from pitfleet.mine import preset
 
-PRIOR = LearnConfig(prior="sptf", prior_margin=1.0, hidden=16, site_head_width=8, mixer_embed=8, seed=5,
+PRIOR = LearnConfig(prior="sptf", prior_beta=1.0, prior_margin=1.0, hidden=16, site_head_width=8, mixer_embed=8, seed=5,
                     hypernet_embed=16)
 
 
@@ -119,7 +119,7 @@ def _teacher_share(learner, obs, actions, teacher, avail, where) -> float:
 
 def test_teacher_settings_are_checked(tmp_path):
     with pytest.raises(ConfigError, match="prior_teacher"):
-        replace(LearnConfig(), prior_teacher="rollout")
+        replace(LearnConfig(prior="none"), prior_teacher="rollout")
     with pytest.raises(ConfigError, match="prior_teacher"):
         replace(PRIOR, prior_margin=0.0, prior_teacher="rollout")
     with pytest.raises(ConfigError, match="prior_teacher_fraction"):

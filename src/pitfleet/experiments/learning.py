@@ -111,12 +111,15 @@ class Recipe:
     about: str = ""
 
 
-_PRIOR = {"prior": "sptf", "prior_beta": 5.0, "prior_margin": 1.0}
+_PRIOR = {"prior": "sptf", "prior_beta": 5.0, "prior_margin": 1.0, "eps_start": 0.3, "eps_anneal_steps": 10_000}
+_PAPER = {"prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000}
+"""``pitfleet.learn.config.RECIPES["paper"]``, written out so the study's protocol file names every setting"""
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
     Recipe("qmix", {"algo": "qmix"}, "pitfleet train --algo qmix: the defaults of this revision"),
     Recipe("gmm_qmix", {"algo": "qmix_gmm"}, "pitfleet train --algo qmix_gmm: the defaults of this revision"),
-    Recipe("qmix_plain", {"algo": "qmix", "prior": "none"}, "the paper's QMIX (no residual prior)"),
-    Recipe("gmm_qmix_plain", {"algo": "qmix_gmm", "prior": "none"}, "the paper's GMM-QMIX (no residual prior)"),
+    Recipe("qmix_plain", {"algo": "qmix", **_PAPER}, "the paper's QMIX (no residual prior: --recipe paper)"),
+    Recipe("gmm_qmix_plain", {"algo": "qmix_gmm", **_PAPER},
+           "the paper's GMM-QMIX (no residual prior: --recipe paper)"),
     Recipe("qmix_prior", {"algo": "qmix", **_PRIOR}, "QMIX + residual prior on sptf, beta 5, margin 1"),
     Recipe("gmm_qmix_prior", {"algo": "qmix_gmm", **_PRIOR}, "GMM-QMIX + residual prior on sptf, beta 5, margin 1"),
 )}

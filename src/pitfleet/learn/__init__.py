@@ -3,7 +3,7 @@ rollouts, training runs, checkpoints and trained policies. Imports torch; nothin
 
 from pitfleet.learn.buffer import Episode, EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pitfleet.learn.config import ALGOS, LearnConfig, config_from_dict, load_config
+from pitfleet.learn.config import ALGOS, RECIPES, LearnConfig, config_from_dict, load_config, recipe_config
 from pitfleet.learn.learner import Learner, select_actions
 from pitfleet.learn.networks import AgentNetwork, QMixer, VDNMixer, masked_argmax
 from pitfleet.learn.policy import LearnedPolicy

@@ -99,7 +99,10 @@ class LearnConfig:
         target_update: ``hard`` (copy every ``target_interval`` updates) or ``soft`` (Polyak with ``tau``).
         target_interval: updates between hard target copies.
         tau: soft target rate.
-        eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps.
+        eps_start, eps_end, eps_anneal_steps: linear epsilon-greedy schedule over env steps: from 0.3 to
+            0.05 over 10,000 steps by default (the prior makes the greedy policy good from the start, so
+            exploring around it pays more than acting at random; the ``paper`` recipe anneals from 1 over
+            50,000).
         agent: the agent network: ``gru`` (Linear -> ReLU -> GRU cell -> Linear, the paper's) or ``mlp``
             (feed-forward: the GRU cell replaced by Linear -> ReLU, the same inputs and heads, so each step's Q
             reads that step's observation and last action only; with full observation the state is nearly
@@ -210,9 +213,9 @@ class LearnConfig:
     target_update: str = "hard"
     target_interval: int = 50
     tau: float = 0.005
-    eps_start: float = 1.0
+    eps_start: float = 0.3
     eps_end: float = 0.05
-    eps_anneal_steps: int = 50_000
+    eps_anneal_steps: int = 10_000
     agent: str = "gru"
     hidden: int = 64
     site_head: bool = True
@@ -375,7 +378,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False,
 
 RECIPES: dict[str, dict[str, Any]] = {
     "pitfleet": {},
-    "paper": {"prior": "none", "prior_beta": 1.0, "prior_margin": 0.0},
+    "paper": {"prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000},
 }
 """named starting points of a config: ``pitfleet`` is the defaults (QMIX / GMM-QMIX on a residual ``sptf``
 prior with a margin loss, docs/results/learning.md); ``paper`` the plain networks the paper describes"""
