@@ -32,6 +32,8 @@ from pitfleet.mine.grid import (
 )
 from pitfleet.mine.limits import (
     MAX_FILE_BYTES,
+    MAX_GRAPH_EDGES,
+    MAX_ROAD_NODES,
     MAX_TRUCK_TYPES,
     RANGES,
     check_fleet_total,
@@ -40,6 +42,7 @@ from pitfleet.mine.limits import (
     format_value,
 )
 from pitfleet.mine.model import Events, Mine
+from pitfleet.mine.network import FORMS, GraphEdge, GraphNode, RoadNetwork, node_cell, placeholder_grid
 from pitfleet.mine.sites import DUMP_KINDS, MATERIALS, Depot, DumpPoint, FuelBay, LoadingPoint
 from pitfleet.mine.trucks import FleetEntry, TruckType
 
@@ -58,7 +61,7 @@ def _default(cls: type, name: str) -> Any:
         if item.name == name and item.default is not dataclasses.MISSING:
             return item.default
     raise KeyError(f"{cls.__name__}.{name} has no default")
-TOP_LEVEL_TABLES = ("mine", "map", "loaders", "dumps", "fuel_bays", "depot", "truck_types", "fleet", "events")
+TOP_LEVEL_TABLES = ("mine", "map", "graph", "loaders", "dumps", "fuel_bays", "depot", "truck_types", "fleet", "events")
 
 
 class _Table:
@@ -271,6 +274,93 @@ def _parse_elevation(text: str | None, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
+# --- road graphs ----------------------------------------------------------------------------------------
+TERRAIN_BY_NAME = {terrain.name.lower(): int(terrain) for terrain in Terrain}
+_GRAPH_ONLY_EDGE_FIELDS = ("back_length_m", "one_way", "grade_pct", "lanes", "speed_limit_kmh", "terrain")
+
+
+def _parse_graph(table: _Table) -> RoadNetwork:
+    """The [graph] section: its form, [[graph.nodes]] and [[graph.edges]]."""
+    form = table.get("form", str, "graph")
+    if form not in FORMS:
+        raise MineError(table.field("form"), f"unknown form {form!r}",
+                        "use graph (roads with lengths and grades) or matrix (directed distances, OpenMines style)")
+    node_tables = [_Table(item, f"graph.nodes[{i}]") for i, item in enumerate(table.get("nodes", list))]
+    if not node_tables:
+        raise MineError("graph.nodes", "is empty", "add [[graph.nodes]] tables, one per site and junction")
+    if len(node_tables) > MAX_ROAD_NODES:
+        raise MineError("graph.nodes", f"has {len(node_tables):,} nodes, more than the limit of {MAX_ROAD_NODES:,}",
+                        "merge junctions that lie close together")
+    nodes: list[GraphNode] = []
+    index: dict[str, int] = {}
+    for t in node_tables:
+        name = t.get("name", str)
+        if not name.strip():
+            raise MineError(t.field("name"), "is empty", "give the node a name")
+        if name in index:
+            raise MineError(t.field("name"), f"{name!r} is used by another node", "give each node its own name")
+        index[name] = len(nodes)
+        x, y = t.number("x", None, ranged=False), t.number("y", None, ranged=False)
+        if (x is None) != (y is None):
+            raise MineError(t.field("y" if y is None else "x"), "is missing", "give both x and y, or neither")
+        elevation = t.get("elevation_m", float, 0.0)
+        check_range("map.elevation_m", t.field("elevation_m"), elevation)
+        t.finish()
+        nodes.append(GraphNode(name, x, y, elevation))
+    edge_tables = [_Table(item, f"graph.edges[{i}]") for i, item in enumerate(table.get("edges", list))]
+    if not edge_tables:
+        raise MineError("graph.edges", "is empty", "add [[graph.edges]] tables with from, to and length_m")
+    if len(edge_tables) > MAX_GRAPH_EDGES:
+        raise MineError("graph.edges", f"has {len(edge_tables):,} edges, more than the limit of {MAX_GRAPH_EDGES:,}",
+                        "give one edge per road between two nodes")
+    edges: list[GraphEdge] = []
+    seen: dict[tuple[int, int], int] = {}
+    for i, t in enumerate(edge_tables):
+        ends = []
+        for key in ("from", "to"):
+            name = t.get(key, str)
+            if name not in index:
+                close = difflib.get_close_matches(name, list(index), n=1)
+                hint = f"did you mean {close[0]}?" if close else "name a node of [[graph.nodes]]"
+                raise MineError(t.field(key), f"unknown node {name!r}", hint)
+            ends.append(index[name])
+        a, b = ends
+        if a == b:
+            raise MineError(t.field("to"), f"the edge starts and ends at {nodes[a].name!r}", "join two different nodes")
+        length = t.number("length_m", positive=True)
+        if form == "matrix":
+            for key in _GRAPH_ONLY_EDGE_FIELDS:
+                if key in t.data:
+                    raise MineError(t.field(key), "is a field of the graph form",
+                                    "leave it out of a matrix-form mine, or set graph.form = \"graph\"")
+            if (a, b) in seen:
+                raise MineError(t.path, f"repeats the edge from {nodes[a].name!r} to {nodes[b].name!r} "
+                                f"(graph.edges[{seen[(a, b)]}])", "give each origin and target pair once")
+            seen[(a, b)] = i
+            t.finish()
+            edges.append(GraphEdge(a, b, length, one_way=True))
+            continue
+        back = t.number("back_length_m", None, positive=True)
+        one_way = t.get("one_way", bool, False)
+        if one_way and back is not None:
+            raise MineError(t.field("back_length_m"), "is given for a one-way edge", "leave one of them out")
+        grade = t.get("grade_pct", float, None)
+        if grade is not None:
+            check_range("graph.edges.grade_pct", t.field("grade_pct"), grade)
+        lanes = t.integer("lanes", 2)
+        if lanes > 2:
+            raise MineError(t.field("lanes"), f"must be 1 or 2, got {lanes}", "give 1 (one way at a time) or 2")
+        limit = t.number("speed_limit_kmh", None, positive=True)
+        terrain_name = t.get("terrain", str, "normal")
+        if terrain_name not in TERRAIN_BY_NAME:
+            raise MineError(t.field("terrain"), f"unknown terrain {terrain_name!r}",
+                            f"use {', '.join(TERRAIN_BY_NAME)}")
+        t.finish()
+        edges.append(GraphEdge(a, b, length, back, one_way, grade, lanes, limit, TERRAIN_BY_NAME[terrain_name]))
+    table.finish()
+    return RoadNetwork(form, tuple(nodes), tuple(edges))
+
+
 # --- whole mine -----------------------------------------------------------------------------------------
 def mine_from_dict(data: dict[str, Any]) -> Mine:
     """Build a Mine from the parsed TOML of a mine file (not yet validated as a whole; see ``validate``).
@@ -286,17 +376,38 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
     header = _Table(root.get("mine", dict), "mine")
     name = header.get("name", str)
     description = header.get("description", str, "")
-    cell_size = header.number("cell_size_m", positive=True)
+    is_graph = "graph" in data
+    if is_graph and "map" in data:
+        raise MineError("graph", "is given with a [map] section", "describe the mine as a grid [map] or a road "
+                        "[graph], not both")
+    if is_graph and "cell_size_m" in header.data:
+        raise MineError("mine.cell_size_m", "is a field of grid mines", "leave it out of a [graph] mine")
+    cell_size = None if is_graph else header.number("cell_size_m", positive=True)
+    shift_hours = header.number("shift_hours", None, positive=True, ranged=False)
+    if shift_hours is not None:
+        check_range("mine.shift_hours", header.field("shift_hours"), shift_hours)
     header.finish()
 
-    layers = _Table(root.get("map", dict), "map")
-    kind, lanes, symbols = _parse_map(layers.get("cells", str))
-    terrain = _parse_terrain(layers.get("terrain", str, None), kind)
-    elevation = _parse_elevation(layers.get("elevation_m", str, None), kind.shape)
-    layers.finish()
-    grid = Grid(kind=kind, terrain=terrain, elevation_m=elevation, lanes=lanes, cell_size_m=cell_size)
+    network: RoadNetwork | None = None
+    symbols: dict[str, tuple[int, int]] = {}
+    if is_graph:
+        network = _parse_graph(_Table(root.get("graph", dict), "graph"))
+        grid = placeholder_grid(network)
+        root.used.add("map")
+    else:
+        if "map" not in data:
+            raise MineError("map", "is missing", "add a [map] table (a grid) or a [graph] table (a road graph)")
+        layers = _Table(root.get("map", dict), "map")
+        kind, lanes, symbols = _parse_map(layers.get("cells", str))
+        terrain = _parse_terrain(layers.get("terrain", str, None), kind)
+        elevation = _parse_elevation(layers.get("elevation_m", str, None), kind.shape)
+        layers.finish()
+        assert cell_size is not None
+        grid = Grid(kind=kind, terrain=terrain, elevation_m=elevation, lanes=lanes, cell_size_m=cell_size)
+        root.used.add("graph")
 
     placed: set[str] = set()
+    site_of_node: dict[int, str] = {}
 
     def site_cell(table: _Table) -> tuple[str, tuple[int, int]]:
         symbol = table.get("symbol", str)
@@ -304,6 +415,20 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
             raise MineError(table.field("symbol"), f"{symbol!r} is not one letter or digit", "use e.g. A or 3")
         if symbol in placed:
             raise MineError(table.field("symbol"), f"{symbol!r} is used by another site", "give each site its own")
+        if network is not None:
+            node_name = table.get("node", str, symbol)
+            names = [node.name for node in network.nodes]
+            if node_name not in names:
+                close = difflib.get_close_matches(node_name, names, n=1)
+                hint = f"did you mean {close[0]}?" if close else "name a node of [[graph.nodes]] (node = \"...\")"
+                raise MineError(table.field("node"), f"unknown node {node_name!r}", hint)
+            node = names.index(node_name)
+            if node in site_of_node:
+                raise MineError(table.field("node"), f"node {node_name!r} already holds site {site_of_node[node]!r}",
+                                "give each site its own node")
+            site_of_node[node] = symbol
+            placed.add(symbol)
+            return symbol, node_cell(node)
         if symbol not in symbols:
             raise MineError(table.field("symbol"), f"{symbol!r} is not on the map", f"put {symbol} on a road cell")
         placed.add(symbol)
@@ -409,8 +534,13 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
                 retarder_kw=t.number("retarder_kw", _default(TruckType, "retarder_kw"), minimum=0.0),
                 bsfc_g_per_kwh=t.number("bsfc_g_per_kwh", _default(TruckType, "bsfc_g_per_kwh"), positive=True),
                 refuel_threshold_pct=threshold,
+                empty_speed_kmh=t.number("empty_speed_kmh", None, positive=True),
+                loaded_speed_kmh=t.number("loaded_speed_kmh", None, positive=True),
             )
         )
+        if (truck_types[-1].empty_speed_kmh is None) != (truck_types[-1].loaded_speed_kmh is None):
+            missing = "loaded_speed_kmh" if truck_types[-1].loaded_speed_kmh is None else "empty_speed_kmh"
+            raise MineError(t.field(missing), "is missing", "give constant speeds both empty and loaded, or neither")
         t.finish()
     names = [truck.name for truck in truck_types]
     for i, truck_name in enumerate(names):
@@ -439,6 +569,7 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
     return Mine(
         name=name, grid=grid, loaders=tuple(loaders), dumps=tuple(dumps), fuel_bays=tuple(fuel_bays),
         depot=depot, truck_types=tuple(truck_types), fleet=tuple(fleet), events=events, description=description,
+        network=network, shift_hours=shift_hours,
     )
 
 
@@ -446,8 +577,27 @@ def _drop_none(table: dict[str, Any]) -> dict[str, Any]:
     return {key: value for key, value in table.items() if value is not None}
 
 
+def _graph_to_dict(network: RoadNetwork) -> dict[str, Any]:
+    names = [node.name for node in network.nodes]
+    terrain_names = {value: key for key, value in TERRAIN_BY_NAME.items()}
+    nodes = [_drop_none({"name": n.name, "x": n.x, "y": n.y, "elevation_m": n.elevation_m or None})
+             for n in network.nodes]
+    edges = []
+    for e in network.edges:
+        item: dict[str, Any] = {"from": names[e.a], "to": names[e.b], "length_m": e.length_m}
+        if network.form == "graph":
+            item.update(_drop_none({
+                "back_length_m": e.back_length_m, "one_way": e.one_way or None, "grade_pct": e.grade_pct,
+                "lanes": e.lanes, "speed_limit_kmh": e.speed_limit_kmh, "terrain": terrain_names[e.terrain],
+            }))
+        edges.append(item)
+    return {"form": network.form, "nodes": nodes, "edges": edges}
+
+
 def mine_to_dict(mine: Mine) -> dict[str, Any]:
     """The TOML document of a mine, as nested dicts (inverse of ``mine_from_dict``)."""
+    if mine.network is not None:
+        return _mine_to_dict(mine, {"graph": _graph_to_dict(mine.network)})
     grid = mine.grid
     char_of = {value: char for char, value in MAP_CHARS.items()}
     chars = np.empty(grid.shape, dtype="<U1")
@@ -466,9 +616,19 @@ def mine_to_dict(mine: Mine) -> dict[str, Any]:
     }
     if np.any(grid.elevation_m != 0):
         layers["elevation_m"] = "\n".join(" ".join(repr(float(v)) for v in row) for row in grid.elevation_m) + "\n"
+    return _mine_to_dict(mine, {"map": layers})
+
+
+def _mine_to_dict(mine: Mine, layout: dict[str, Any]) -> dict[str, Any]:
+    """The document of a mine around its layout (``{"map": ...}`` or ``{"graph": ...}``)."""
+    header: dict[str, Any] = {"name": mine.name, "description": mine.description}
+    if mine.network is None:
+        header["cell_size_m"] = mine.grid.cell_size_m
+    if mine.shift_hours is not None:
+        header["shift_hours"] = mine.shift_hours
     doc: dict[str, Any] = {
-        "mine": {"name": mine.name, "description": mine.description, "cell_size_m": grid.cell_size_m},
-        "map": layers,
+        "mine": header,
+        **layout,
         "loaders": [
             _drop_none({
                 "symbol": s.symbol, "name": s.name, "material": s.material, "bucket_t": s.bucket_t,
@@ -493,7 +653,16 @@ def mine_to_dict(mine: Mine) -> dict[str, Any]:
         ]
     if mine.depot is not None:
         doc["depot"] = {"symbol": mine.depot.symbol, "name": mine.depot.name}
-    doc["truck_types"] = [dict(vars(t)) for t in mine.truck_types]
+    if mine.network is not None:  # a site names its node unless the node is named as the site's symbol
+        names = [node.name for node in mine.network.nodes]
+        tables = [*doc["loaders"], *doc["dumps"], *doc.get("fuel_bays", []), *([doc["depot"]] if "depot" in doc else [])]
+        for table, site in zip(tables, mine.sites, strict=True):
+            node_name = names[site.cell[0]]
+            if node_name != site.symbol:
+                items = list(table.items())
+                table.clear()
+                table.update([items[0], ("node", node_name), *items[1:]])
+    doc["truck_types"] = [_drop_none(dict(vars(t))) for t in mine.truck_types]
     doc["fleet"] = [{"truck_type": e.truck_type, "count": e.count} for e in mine.fleet]
     doc["events"] = dict(vars(mine.events))
     return doc
@@ -503,6 +672,7 @@ _HEADER = """\
 # pitfleet mine file (format: docs/guide/mines.md)
 # map.cells: # blocked, * obstacle, . road (two-way), : single-lane road, letters/digits mark sites.
 # map.terrain: r road, n normal, h hill, m mud, - off the road. map.elevation_m: metres, one row per line.
+# A road-graph mine has a [graph] section (nodes and edges) instead of [map]; sites name their node.
 """
 
 
@@ -530,7 +700,10 @@ def dumps_mine(mine: Mine) -> str:
     """The mine as the text of a mine file: a fixed layout, one table per section, the map drawn as ASCII."""
     parts = [_HEADER]
     for key, value in mine_to_dict(mine).items():
-        if isinstance(value, list):
+        if key == "graph":
+            parts.append(_toml_table("[graph]", {"form": value["form"]}))
+            parts += [_toml_table(f"[[graph.{part}]]", item) for part in ("nodes", "edges") for item in value[part]]
+        elif isinstance(value, list):
             parts += [_toml_table(f"[[{key}]]", item) for item in value]
         else:
             parts.append(_toml_table(f"[{key}]", value))

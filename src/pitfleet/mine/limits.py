@@ -34,6 +34,10 @@ MAX_ROUTE_TABLE_ENTRIES = 16_000_000
 """the most road nodes squared x distinct truck types (types that differ only in name count once): every
 distinct type costs two all-pairs travel-time tables of nodes x nodes (30 MB and half a second each at 1,936
 nodes), so at the node limit 4 distinct types are allowed, at 1,000 nodes 16, at 565 nodes all 50"""
+MAX_GRAPH_EDGES = 50_000
+"""the most [[graph.edges]] of a road-graph mine (edge costs are computed edge by edge per truck type and load;
+a matrix-form mine of 2,000 nodes with every pair joined would need 4 million, and OpenMines' largest configs
+have a few hundred)"""
 MAX_CONCURRENT_CLOSURES = 10.0
 """the most roads closed at once on average (closure_rate_per_h x closure_duration_min / 60): with every road
 closed most of the time, each closure re-plans routes of a fleet that can hardly move (a week of 2,000 trucks
@@ -103,6 +107,19 @@ RANGES: dict[str, Range] = {
                            "a cell is at least a metre and at most a kilometre of road"),
     "map.elevation_m": _r(-11000, 9000, "m", "give metres, one plain number per cell",
                           "sea-floor depth to mountain-top height"),
+    "mine.shift_hours": _r(0.01, MAX_SHIFT_HOURS, "h", "give the default shift length in hours",
+                           "a shift of 36 seconds to one week (the --hours range)"),
+    # road graphs
+    "graph.edges.length_m": _r(1, 200_000, "m", "give the road length in metres",
+                               "a metre of road to a 200 km haul (OpenMines' distances are tens of km)"),
+    "graph.edges.back_length_m": _r(1, 200_000, "m", "give the length of the way back in metres",
+                                    "as length_m"),
+    "graph.edges.grade_pct": _r(-30, 30, "%", "give the grade from the first node to the second in %",
+                                "haul roads are 8-12%; no haul truck climbs 30%"),
+    "graph.edges.speed_limit_kmh": _r(2, 100, "km/h", "give the speed limit in km/h",
+                                      "as truck_types.max_speed_kmh"),
+    "graph.edges.lanes": _r(1, 2, "", "give 1 (one direction at a time) or 2", "a road is one or two lanes",
+                            integer=True),
     # loaders
     "loaders.bucket_t": _r(0.1, 150, "t", "give tonnes per bucket pass",
                            "wheel-loader buckets of half a tonne to the largest rope shovels (about 120 t)"),
@@ -140,6 +157,10 @@ RANGES: dict[str, Range] = {
                                   "small trucks to the largest haul trucks (about 5,000 L)"),
     "truck_types.idle_burn_lph": _r(0, 200, "L/h", "give the fuel burn at idle in litres per hour",
                                     "idle burn is 10-40 L/h on large trucks"),
+    "truck_types.empty_speed_kmh": _r(1, 100, "km/h", "give the constant speed when empty in km/h",
+                                      "OpenMines' slowest trucks run 10 km/h; 100 km/h is the top-speed ceiling"),
+    "truck_types.loaded_speed_kmh": _r(1, 100, "km/h", "give the constant speed when loaded in km/h",
+                                       "as empty_speed_kmh"),
     "truck_types.efficiency": _r(0.3, 1, "", "give the drivetrain efficiency as a fraction, e.g. 0.85",
                                  "drivetrains deliver 75-90% of flywheel power to the wheels"),
     "truck_types.retarder_kw": _r(10, 10000, "kW", "give the retarder's braking power in kW, or 0 for 1.5 x power",

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from pitfleet.errors import MineError
 from pitfleet.mine.grid import Grid
+from pitfleet.mine.network import RoadNetwork
 from pitfleet.mine.sites import Depot, DumpPoint, FuelBay, LoadingPoint, Site
 from pitfleet.mine.trucks import FleetEntry, TruckType, rescale_fleet
 
@@ -47,6 +49,9 @@ class Mine:
         fleet: how many trucks of each type.
         events: random-event parameters.
         description: free text.
+        network: the road graph of a graph mine (``grid`` is then a placeholder, see ``mine.network``); None
+            for a grid mine.
+        shift_hours: the mine's default shift length, hours (None: the command's default).
     """
 
     name: str
@@ -59,6 +64,23 @@ class Mine:
     fleet: tuple[FleetEntry, ...] = ()
     events: Events = field(default_factory=Events)
     description: str = ""
+    network: RoadNetwork | None = None
+    shift_hours: float | None = None
+
+    @property
+    def is_graph(self) -> bool:
+        """Whether the mine is a road graph (graph or matrix form) rather than a grid."""
+        return self.network is not None
+
+    def require_grid(self, feature: str, fix: str = "use a mine with a [map] section, or leave this feature out"
+                     ) -> None:
+        """Refuse a grid-only feature on a graph mine.
+
+        Raises:
+            MineError: naming the feature, when the mine is a road graph.
+        """
+        if self.network is not None:
+            raise MineError(feature, f"needs a grid mine; {self.name} is a road graph ({self.network.form} form)", fix)
 
     @property
     def sites(self) -> tuple[Site, ...]:

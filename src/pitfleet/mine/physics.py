@@ -96,6 +96,8 @@ def move_costs(grid: Grid, truck: TruckType, loaded: bool) -> MoveCosts:
     """Per-move travel time, fuel and slope length on a grid for one truck type, loaded or empty.
 
     Each move runs centre to centre over the slope length; rolling resistance is the mean of the two cells'.
+    A truck type with constant speeds (``empty_speed_kmh``, ``loaded_speed_kmh``) drives at them and burns its
+    idle rate; its grade limit still applies.
 
     Args:
         grid: the mine grid.
@@ -116,9 +118,14 @@ def move_costs(grid: Grid, truck: TruckType, loaded: bool) -> MoveCosts:
         grade = np.where(ok, grades[d], 0.0)
         rr_ok = np.where(ok, rr_move, 2.0)
         length = grid.cell_size_m * np.sqrt(1.0 + (grade / 100.0) ** 2)
-        speed_ms = np.asarray(speed_kmh(truck, loaded, grade, rr_ok)) / 3.6
+        constant = truck.constant_speed_kmh(loaded)
+        if constant is not None:  # a truck with constant speeds (OpenMines style) ignores grade and terrain
+            speed_ms = np.full(grade.shape, constant / 3.6)
+            burn = np.full(grade.shape, truck.idle_burn_lph)
+        else:
+            speed_ms = np.asarray(speed_kmh(truck, loaded, grade, rr_ok)) / 3.6
+            burn = np.asarray(fuel_burn_lph(truck, loaded, grade, rr_ok))
         seconds = length / speed_ms
-        burn = np.asarray(fuel_burn_lph(truck, loaded, grade, rr_ok))
         time_s[d] = np.where(ok, seconds, np.inf)
         fuel_l[d] = np.where(ok, burn * seconds / 3600.0, np.inf)
         length_m[d] = np.where(ok, length, np.inf)

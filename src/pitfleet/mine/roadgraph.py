@@ -2,6 +2,8 @@
 
 A segment keeps its cells in order, so a truck moving segment by segment always knows its cell. Open areas
 (road cells with three or more road neighbours) become clusters of junction nodes joined by one-move segments.
+Every segment also carries its length, grade, lanes and terrain directly: a grid mine fills them from its
+cells, a graph mine (``compile_network``) from its edges, whose segments are one move between two node cells.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pitfleet.mine.grid import DIRECTIONS, Grid
+from pitfleet.mine.network import RoadNetwork, node_cell
 
 
 @dataclass(frozen=True)
@@ -24,6 +27,11 @@ class Segment:
         node_b: node index at the last cell.
         directions: (n - 1,) int array, the direction index of each move from node_a towards node_b.
         lanes: 1 if any of its cells is single-lane (traffic one way at a time), else 2.
+        length_m: length from node_a to node_b along the road, metres.
+        back_length_m: length from node_b to node_a, metres (inf: one-way, a to b only).
+        grade_pct: mean grade from node_a to node_b, % uphill positive (rise over run).
+        terrain: the surface class of most of its length (a grid mine's cells each keep their own).
+        speed_limit_kmh: the most any truck drives on it, km/h (inf: no limit).
     """
 
     index: int
@@ -32,6 +40,15 @@ class Segment:
     node_b: int
     directions: np.ndarray
     lanes: int
+    length_m: float = 0.0
+    back_length_m: float = 0.0
+    grade_pct: float = 0.0
+    terrain: int = 1
+    speed_limit_kmh: float = float("inf")
+
+    def directed_length_m(self, backward: bool) -> float:
+        """Length in one direction, metres (inf where the segment is one-way the other way)."""
+        return self.back_length_m if backward else self.length_m
 
 
 @dataclass(frozen=True)
@@ -131,8 +148,15 @@ def compile_road_graph(grid: Grid, site_cells: list[tuple[int, int]]) -> RoadGra
             return  # a loop back to the same node never shortens a route
         cell_array = np.array(cells, dtype=np.int64)
         lanes = int(min(2, grid.lanes[cell_array[:, 0], cell_array[:, 1]].min()))
+        elevation = grid.elevation_m[cell_array[:, 0], cell_array[:, 1]]
+        run = grid.cell_size_m * (len(cells) - 1)
+        length = float(np.sum(np.hypot(grid.cell_size_m, np.diff(elevation))))
+        terrain = np.bincount(np.maximum(grid.terrain[cell_array[:, 0], cell_array[:, 1]], 0)).argmax()
         segments.append(
-            Segment(len(segments), cell_array, a, b, np.array(dirs, dtype=np.int64), max(1, lanes))
+            Segment(len(segments), cell_array, a, b, np.array(dirs, dtype=np.int64), max(1, lanes),
+                    length_m=length, back_length_m=length,
+                    grade_pct=float((elevation[-1] - elevation[0]) / run * 100.0) if run > 0 else 0.0,
+                    terrain=int(terrain))
         )
 
     def trace_all() -> None:
@@ -170,4 +194,42 @@ def compile_road_graph(grid: Grid, site_cells: list[tuple[int, int]]) -> RoadGra
     edge_from = np.array([[s.node_a, s.node_b] for s in segments], dtype=np.int64).reshape(-1)
     edge_to = np.array([[s.node_b, s.node_a] for s in segments], dtype=np.int64).reshape(-1)
     del rows, cols
+    return RoadGraph(node_cells, node_of_cell, tuple(segments), edge_segment, edge_from, edge_to)
+
+
+def compile_network(network: RoadNetwork) -> RoadGraph:
+    """The road graph of a graph mine: node ``i`` at placeholder cell ``(i, 0)``, one segment per road.
+
+    In the matrix form the two directed edges between a pair of nodes become one segment with a length each
+    way (a pair given one way only is one-way); in the graph form each edge is one segment.
+    """
+    n = len(network.nodes)
+    node_cells = np.array([node_cell(i) for i in range(n)], dtype=np.int64).reshape(n, 2)
+    node_of_cell = np.arange(n, dtype=np.int64).reshape(n, 1)
+    segments: list[Segment] = []
+    inf = float("inf")
+
+    def add(a: int, b: int, forward: float, backward: float, grade: float, lanes: int, terrain: int,
+            limit: float) -> None:
+        cells = np.array([node_cell(a), node_cell(b)], dtype=np.int64)
+        # The direction index of the one move is never read for a graph mine (its costs are per edge).
+        segments.append(Segment(len(segments), cells, a, b, np.zeros(1, dtype=np.int64), lanes, forward,
+                                backward, grade, terrain, limit))
+
+    if network.direct_only:
+        pairs: dict[tuple[int, int], list[float]] = {}
+        for edge in network.edges:
+            key = (min(edge.a, edge.b), max(edge.a, edge.b))
+            lengths = pairs.setdefault(key, [inf, inf])
+            lengths[0 if edge.a < edge.b else 1] = edge.length_m
+        for (a, b), (forward, backward) in pairs.items():
+            add(a, b, forward, backward, 0.0, 2, 1, inf)
+    else:
+        for edge in network.edges:
+            back = inf if edge.one_way else (edge.back_length_m if edge.back_length_m is not None else edge.length_m)
+            limit = edge.speed_limit_kmh if edge.speed_limit_kmh is not None else inf
+            add(edge.a, edge.b, edge.length_m, back, network.grade_pct(edge), edge.lanes, edge.terrain, limit)
+    edge_segment = np.repeat(np.arange(len(segments), dtype=np.int64), 2)
+    edge_from = np.array([[s.node_a, s.node_b] for s in segments], dtype=np.int64).reshape(-1)
+    edge_to = np.array([[s.node_b, s.node_a] for s in segments], dtype=np.int64).reshape(-1)
     return RoadGraph(node_cells, node_of_cell, tuple(segments), edge_segment, edge_from, edge_to)

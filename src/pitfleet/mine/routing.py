@@ -19,10 +19,10 @@ from scipy.sparse.csgraph import dijkstra
 
 from pitfleet._lru import LRUCache
 from pitfleet.errors import RouteError
-from pitfleet.mine.grid import DIRECTIONS, Grid
+from pitfleet.mine.grid import DIRECTIONS, ROLLING_RESISTANCE_PCT, Grid
 from pitfleet.mine.model import Mine
-from pitfleet.mine.physics import MoveCosts, move_costs
-from pitfleet.mine.roadgraph import RoadGraph, compile_road_graph
+from pitfleet.mine.physics import MoveCosts, fuel_burn_lph, move_costs, speed_kmh
+from pitfleet.mine.roadgraph import RoadGraph, compile_network, compile_road_graph
 from pitfleet.mine.trucks import TruckType
 
 ROUTE_CACHE_SIZE = 8192
@@ -87,7 +87,12 @@ class Router:
     """Routes between sites (or any graph nodes) of one mine, cached per truck type, load and closures.
 
     Args:
-        mine: the mine; its grid is compiled into a road graph once.
+        mine: the mine; its grid (or, for a graph mine, its network) is compiled into a road graph once.
+
+    On a graph mine edge costs come from each segment's length, grade, terrain and speed limit (or the truck's
+    constant speeds), and in the matrix form routes use the direct edge only (k = 1) and travel times are the
+    direct edges' times (no shortest paths through other sites: OpenMines' matrices need not obey the triangle
+    inequality).
     """
 
     def __init__(self, mine: Mine, spur_search: str = "python") -> None:
@@ -96,7 +101,13 @@ class Router:
         self.spur_search = spur_search
         self.mine = mine
         self.grid: Grid = mine.grid
-        self.graph: RoadGraph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
+        self.network = mine.network
+        self.direct_only = mine.network is not None and mine.network.direct_only
+        """whether routes use the direct edge only (the matrix form)"""
+        if mine.network is not None:
+            self.graph: RoadGraph = compile_network(mine.network)
+        else:
+            self.graph = compile_road_graph(mine.grid, [site.cell for site in mine.sites])
         # Keyed by a truck type's physics, not its name: types that drive alike share their tables.
         self._move_costs: dict[tuple[object, bool], MoveCosts] = {}
         self._edge_costs: dict[tuple[object, bool], _EdgeCosts] = {}
@@ -112,7 +123,7 @@ class Router:
         starts: list[int] = []
         rows, cols = self.grid.shape
         total = 0
-        for edge in range(len(graph.edge_segment)):
+        for edge in range(len(graph.edge_segment) if self.network is None else 0):
             cells = graph.edge_cells(edge)[:-1]
             dirs = graph.edge_directions(edge)
             starts.append(total)
@@ -122,6 +133,9 @@ class Router:
         self._edge_starts = np.array(starts, dtype=np.int64)
         segment_of_cell: dict[tuple[int, int], list[int]] = {}
         for seg in graph.segments:
+            if self.network is not None:  # a graph mine's segments are closed through their closure key
+                segment_of_cell[self.closure_cells(seg.index)[0]] = [seg.index]
+                continue
             for r, c in seg.cells:
                 segment_of_cell.setdefault((int(r), int(c)), []).append(seg.index)
         self._segments_of_cell = segment_of_cell
@@ -135,8 +149,15 @@ class Router:
             self._out[a].append((edge, b))
 
     # --- costs -----------------------------------------------------------------------------------------
+    def closure_cells(self, segment: int) -> list[tuple[int, int]]:
+        """The cells whose closure closes a segment: its interior cells on a grid mine (its end nodes stay
+        open); on a graph mine one key cell ``(-1 - segment, -1)``, off the placeholder grid, per segment."""
+        if self.network is not None:
+            return [(-1 - int(segment), -1)]
+        return [(int(r), int(c)) for r, c in self.graph.segments[int(segment)].cells[1:-1]]
+
     def move_costs(self, truck: TruckType, loaded: bool) -> MoveCosts:
-        """Per-cell move costs for a truck type and load (cached)."""
+        """Per-cell move costs for a truck type and load (cached); grid mines only."""
         key = (physics_key(truck), loaded)
         if key not in self._move_costs:
             self._move_costs[key] = move_costs(self.grid, truck, loaded)
@@ -145,6 +166,8 @@ class Router:
     def edge_costs(self, truck: TruckType, loaded: bool) -> _EdgeCosts:
         """Time, fuel and length of every directed edge for a truck type and load (inf if not drivable)."""
         key = (physics_key(truck), loaded)
+        if key not in self._edge_costs and self.network is not None:
+            self._edge_costs[key] = self._network_edge_costs(truck, loaded)
         if key not in self._edge_costs:
             moves = self.move_costs(truck, loaded)
             if len(self._edge_starts) == 0:
@@ -157,6 +180,57 @@ class Router:
                 ]
                 self._edge_costs[key] = _EdgeCosts(*sums)
         return self._edge_costs[key]
+
+    def _network_edge_costs(self, truck: TruckType, loaded: bool) -> _EdgeCosts:
+        """Edge costs of a graph mine from each segment's own length, grade, terrain and speed limit.
+
+        A truck with constant speeds drives at them (capped by speed limits) and burns its idle rate; else the
+        rimpull physics of grid roads gives speed and burn on the segment's mean grade, and a segment steeper
+        than the truck's ``max_grade_pct`` is not drivable.
+        """
+        graph = self.graph
+        n_edges = len(graph.edge_segment)
+        time_s, fuel_l, length_m = np.full(n_edges, np.inf), np.full(n_edges, np.inf), np.full(n_edges, np.inf)
+        constant = truck.constant_speed_kmh(loaded)
+        for edge in range(n_edges):
+            seg = graph.segments[edge >> 1]
+            backward = bool(edge & 1)
+            length = seg.directed_length_m(backward)
+            if not math.isfinite(length):
+                continue
+            grade = -seg.grade_pct if backward else seg.grade_pct
+            if abs(grade) > truck.max_grade_pct + 1e-9:
+                continue
+            if constant is not None:
+                speed, burn = min(constant, seg.speed_limit_kmh), truck.idle_burn_lph
+            else:
+                rr = float(ROLLING_RESISTANCE_PCT[seg.terrain])
+                speed = min(float(speed_kmh(truck, loaded, grade, rr)), seg.speed_limit_kmh)
+                burn = float(fuel_burn_lph(truck, loaded, grade, rr))
+            seconds = length / (speed / 3.6)
+            time_s[edge], fuel_l[edge], length_m[edge] = seconds, burn * seconds / 3600.0, length
+        return _EdgeCosts(time_s, fuel_l, length_m)
+
+    def edge_moves(self, truck: TruckType, loaded: bool, edge: int) -> tuple[list[float], list[float], list[float]]:
+        """(seconds, litres, metres) of every move along a directed edge, in travel order: one move per cell on a
+        grid mine, one move for the whole edge on a graph mine."""
+        if self.network is not None:
+            costs = self.edge_costs(truck, loaded)
+            return [float(costs.time_s[edge])], [float(costs.fuel_l[edge])], [float(costs.length_m[edge])]
+        moves = self.move_costs(truck, loaded)
+        cells = self.graph.edge_cells(edge)
+        dirs = self.graph.edge_directions(edge)
+        index = (dirs, cells[:-1, 0], cells[:-1, 1])
+        return moves.time_s[index].tolist(), moves.fuel_l[index].tolist(), moves.length_m[index].tolist()
+
+    def _direct_times(self, weights: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Node-to-node times on the direct edges only (the matrix form): inf where no edge, 0 on the diagonal."""
+        n = self.graph.n_nodes
+        times = np.full((n, n), np.inf)
+        ok = np.flatnonzero(active & np.isfinite(weights))
+        np.minimum.at(times, (self.graph.edge_from[ok], self.graph.edge_to[ok]), weights[ok])
+        np.fill_diagonal(times, 0.0)
+        return times
 
     def segments_at(self, cell: tuple[int, int]) -> list[int]:
         """Indices of the segments that contain a cell (several for a node cell, one for any other road cell)."""
@@ -258,8 +332,11 @@ class Router:
         if times is None:
             costs = self.edge_costs(truck, loaded)
             active = ~self.closed_edges(closed)
-            matrix, _, _ = self._matrix(costs.time_s, active)
-            times = dijkstra(matrix, directed=True)
+            if self.direct_only:
+                times = self._direct_times(costs.time_s, active)
+            else:
+                matrix, _, _ = self._matrix(costs.time_s, active)
+                times = dijkstra(matrix, directed=True)
             times.setflags(write=False)
             self._times.put(key, times)
         return times
@@ -271,7 +348,11 @@ class Router:
         """Fastest travel time from every cell to ``cell``, moving cell by cell, (rows, cols) s (inf if none).
 
         Closed cells cannot be entered (a truck already on one may leave it).
+
+        Raises:
+            MineError: on a graph mine (cell-level moves need a grid).
         """
+        self.mine.require_grid("mode")
         closed = frozenset((int(r), int(c)) for r, c in closed_cells)
         key = (physics_key(truck), loaded, closed)
         matrix = self._cell_graphs.get(key)
@@ -357,12 +438,21 @@ class Router:
 
     def _make_route(self, edges: list[int], truck: TruckType, loaded: bool) -> Route:
         costs = self.edge_costs(truck, loaded)
-        moves = self.move_costs(truck, loaded)
+        moves = self.move_costs(truck, loaded) if self.network is None else None
         graph = self.graph
         if not edges:
             raise ValueError("empty route")
+        if self.network is not None:
+            nodes = [int(graph.edge_from[e]) for e in edges] + [int(graph.edge_to[edges[-1]])]
+            cells = graph.node_cells[nodes]
+            return Route(
+                edges=tuple(edges), cells=cells, move_time_s=costs.time_s[edges].copy(),
+                time_s=float(costs.time_s[edges].sum()), length_m=float(costs.length_m[edges].sum()),
+                fuel_l=float(costs.fuel_l[edges].sum()), cell_set=frozenset(map(tuple, cells.tolist())),
+            )
         cells = np.concatenate([graph.edge_cells(e)[:-1] for e in edges] + [graph.edge_cells(edges[-1])[-1:]])
         dirs = np.concatenate([graph.edge_directions(e) for e in edges])
+        assert moves is not None
         move_time = moves.time_s[dirs, cells[:-1, 0], cells[:-1, 1]]
         return Route(
             edges=tuple(edges),
@@ -382,6 +472,12 @@ class Router:
         graph = self.graph
         weights = self.edge_costs(truck, loaded).time_s
         base = ~self.closed_edges(closed)
+        if self.direct_only:
+            direct = np.flatnonzero((graph.edge_from == source) & (graph.edge_to == target) & base
+                                    & np.isfinite(weights))
+            if not direct.size:
+                return []
+            return [self._make_route([int(direct[np.argmin(weights[direct])])], truck, loaded)]
         use_python = self.spur_search == "python"
         weight_list = [w if math.isfinite(w) else math.inf for w in weights.tolist()]
         base_banned = {int(e) for e in np.flatnonzero(~base | ~np.isfinite(weights))}

@@ -22,6 +22,9 @@ class TruckType:
         retarder_kw: braking power the retarder can absorb downhill, kW; caps downhill speed.
         bsfc_g_per_kwh: brake-specific fuel consumption at full load, grams of diesel per kWh.
         refuel_threshold_pct: a truck below this tank level heads for fuel at its next decision, %.
+        empty_speed_kmh: a constant speed when empty, km/h, instead of the rimpull physics (None: physics);
+            the matrix form of graph mines needs it (OpenMines trucks drive at one speed).
+        loaded_speed_kmh: a constant speed when loaded, km/h (None: physics); given with ``empty_speed_kmh``.
     """
 
     name: str
@@ -36,6 +39,12 @@ class TruckType:
     retarder_kw: float = 0.0
     bsfc_g_per_kwh: float = 210.0
     refuel_threshold_pct: float = 20.0
+    empty_speed_kmh: float | None = None
+    loaded_speed_kmh: float | None = None
+
+    def constant_speed_kmh(self, loaded: bool) -> float | None:
+        """The truck's constant speed in this load state, or None when it drives by the physics."""
+        return self.loaded_speed_kmh if loaded else self.empty_speed_kmh
 
     def __post_init__(self) -> None:
         if self.retarder_kw == 0.0:

@@ -8,6 +8,7 @@ from pitfleet.errors import MineError
 from pitfleet.mine.grid import DIRECTION_NAMES, DIRECTIONS, ROAD
 from pitfleet.mine.limits import (
     MAX_CONCURRENT_CLOSURES,
+    MAX_GRAPH_EDGES,
     MAX_ROAD_NODES,
     MAX_ROUTE_TABLE_ENTRIES,
     MAX_TRUCK_TYPES,
@@ -18,6 +19,7 @@ from pitfleet.mine.limits import (
     format_value,
 )
 from pitfleet.mine.model import Mine
+from pitfleet.mine.network import FORMS
 from pitfleet.mine.routing import Router, physics_key
 from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
 
@@ -60,7 +62,7 @@ def _check_values(mine: Mine) -> None:
         if symbols.count(symbol) > 1:
             raise MineError(_site_field(mine, symbol), f"symbol {symbol!r} is used twice", "give each site its own")
     cells = [site.cell for site in mine.sites]
-    for site in mine.sites:
+    for site in mine.sites if mine.network is None else ():
         field = _site_field(mine, site.symbol)
         r, c = site.cell
         if not grid.inside(r, c):
@@ -165,7 +167,10 @@ def road_node_count(mine: Mine) -> int:
 
 
 def _check_road_graph_size(mine: Mine) -> None:
-    nodes = road_node_count(mine)
+    nodes = road_node_count(mine) if mine.network is None else len(mine.network.nodes)
+    if nodes > MAX_ROAD_NODES and mine.network is not None:
+        raise MineError("graph.nodes", f"has {nodes:,} nodes, more than the limit of {MAX_ROAD_NODES:,}",
+                        "merge junctions that lie close together")
     if nodes > MAX_ROAD_NODES:
         raise MineError(
             "map.cells",
@@ -197,7 +202,51 @@ def _check_closures(mine: Mine) -> None:
         )
 
 
+def _check_network(mine: Mine) -> None:
+    """A graph mine's nodes and edges: names, ends, lengths, lanes; the matrix form's constant speeds."""
+    network = mine.network
+    assert network is not None
+    if network.form not in FORMS:
+        raise MineError("graph.form", f"unknown form {network.form!r}", "use graph or matrix")
+    names = [node.name for node in network.nodes]
+    for i, name in enumerate(names):
+        if names.index(name) != i:
+            raise MineError(f"graph.nodes[{i}].name", f"{name!r} is used by another node", "give each its own name")
+        check_range("map.elevation_m", f"graph.nodes[{i}].elevation_m", network.nodes[i].elevation_m)
+    if not network.edges:
+        raise MineError("graph.edges", "is empty", "add [[graph.edges]] tables with from, to and length_m")
+    if len(network.edges) > MAX_GRAPH_EDGES:
+        raise MineError("graph.edges", f"has {len(network.edges):,} edges, more than the limit of "
+                        f"{MAX_GRAPH_EDGES:,}", "give one edge per road between two nodes")
+    limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
+    for i, edge in enumerate(network.edges):
+        field = f"graph.edges[{i}]"
+        if not (0 <= edge.a < len(names) and 0 <= edge.b < len(names)) or edge.a == edge.b:
+            raise MineError(field, "must join two different nodes of graph.nodes", "fix from and to")
+        check_range("graph.edges.length_m", f"{field}.length_m", edge.length_m)
+        if edge.back_length_m is not None:
+            check_range("graph.edges.back_length_m", f"{field}.back_length_m", edge.back_length_m)
+        if edge.lanes not in (1, 2):
+            raise MineError(f"{field}.lanes", f"must be 1 or 2, got {edge.lanes}")
+        if edge.speed_limit_kmh is not None:
+            check_range("graph.edges.speed_limit_kmh", f"{field}.speed_limit_kmh", edge.speed_limit_kmh)
+        grade = network.grade_pct(edge)
+        if network.form == "graph" and abs(grade) > limit + 1e-9:
+            raise MineError(f"{field}.grade_pct" if edge.grade_pct is not None else f"{field}",
+                            f"the road from {names[edge.a]!r} to {names[edge.b]!r} has a {abs(grade):.1f}% grade, "
+                            f"steeper than any truck in the fleet may drive ({limit:g}%)",
+                            "ease the grade (or the nodes' elevations), or add a truck type with a higher "
+                            "max_grade_pct")
+    if network.form == "matrix":
+        for i, truck in enumerate(mine.truck_types):
+            if truck.empty_speed_kmh is None or truck.loaded_speed_kmh is None:
+                raise MineError(f"truck_types[{i}].empty_speed_kmh", "is missing",
+                                "a matrix-form mine needs constant speeds: give empty_speed_kmh and loaded_speed_kmh")
+
+
 def _check_grades(mine: Mine) -> None:
+    if mine.network is not None:
+        return  # a graph mine's grades are its edges' (see _check_network)
     limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
     grades = mine.grid.grades_pct()
     steep = np.abs(np.nan_to_num(grades)) > limit + 1e-9
@@ -270,6 +319,8 @@ def validate(mine: Mine, router: Router | None = None) -> Router:
     _check_ranges(mine)
     _check_road_graph_size(mine)
     _check_closures(mine)
+    if mine.network is not None:
+        _check_network(mine)
     _check_grades(mine)
     router = router or Router(mine)
     _check_routes(mine, router)

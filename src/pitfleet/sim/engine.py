@@ -243,8 +243,9 @@ class Engine:
                 assert queue.fail_rng is not None
                 self._push(float(queue.fail_rng.exponential(events.shovel_mtbf_h * 3600.0)),
                            EventKind.SHOVEL_FAIL, self.site_order.index(loader.symbol))
-        # A closure shuts a segment's interior cells; its end nodes (junctions, sites) stay open.
-        self._closure_segments = [seg.index for seg in self.graph.segments if len(seg.cells) > 2]
+        # A closure shuts a segment's interior cells (a graph mine's segment through its closure key); its end
+        # nodes (junctions, sites) stay open.
+        self._closure_segments = [seg.index for seg in self.graph.segments if self.router.closure_cells(seg.index)]
         self.closure_schedule: list[tuple[float, float, int]] = []
         """(start s, end s, segment) of every road closure this shift, drawn up front from the closure stream"""
         self._draw_closures(np.random.default_rng(closure_seq), 0.0)
@@ -462,11 +463,7 @@ class Engine:
         key = (truck.kind_index, loaded, edge)
         data = self._edge_data.get(key)
         if data is None:
-            moves = self.router.move_costs(truck.kind, loaded)
-            cells = self.graph.edge_cells(edge)
-            dirs = self.graph.edge_directions(edge)
-            index = (dirs, cells[:-1, 0], cells[:-1, 1])
-            data = (moves.time_s[index].tolist(), moves.fuel_l[index].tolist(), moves.length_m[index].tolist())
+            data = self.router.edge_moves(truck.kind, loaded, edge)
             self._edge_data[key] = data
         return data
 
@@ -923,8 +920,7 @@ class Engine:
     def _update_closed_cells(self) -> None:
         cells = set()
         for seg in np.nonzero(self.closed)[0]:
-            for r, c in self.graph.segments[int(seg)].cells[1:-1]:
-                cells.add((int(r), int(c)))
+            cells.update(self.router.closure_cells(int(seg)))
         self._closed_cells = frozenset(cells)
 
     def _on_closure_start(self, seg: int) -> None:

@@ -53,6 +53,7 @@ class GridEngine(Engine):
     truck_class = GridTruck
 
     def _setup_mode(self) -> None:
+        self.mine.require_grid("mode", "trucks move cell by cell only on a grid; use mode 'dispatch' (--mode dispatch)")
         self.grid_trucks: list[GridTruck] = []
         """the trucks (the same objects as ``trucks``), typed as grid trucks"""
         for truck in self.trucks:
