@@ -9,7 +9,7 @@ from typing import Any
 
 from pitfleet._io import git_revision
 from pitfleet.cli import tables
-from pitfleet.cli.args import HOURS_HELP, hours, output_path, positive_int
+from pitfleet.cli.args import hours, output_path, positive_int
 from pitfleet.cli.tables import pm
 from pitfleet.console import printable, safe
 from pitfleet.errors import PitfleetError, one_line
@@ -36,7 +36,8 @@ def add_commands(commands: Any) -> None:
     ev.add_argument("--test-sets", default=None, help=f"preset test sets, e.g. 1-{N_TEST_SETS} or "
                     f"{EVAL_SETS_TEXT} (default 1-{N_TEST_SETS})")
     ev.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 (default 0-9)")
-    ev.add_argument("--hours", type=hours, default=8.0, help=HOURS_HELP)
+    ev.add_argument("--hours", type=hours, default=None,
+                    help="shift length, at most 168 (default: the mines' shift_hours when they all give one, else 8)")
     ev.add_argument("--trucks", type=positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                     help="rescale every fleet to N trucks keeping its mix of types")
     ev.add_argument("--workers", type=positive_int("--workers", maximum=MAX_WORKERS), default=None,
@@ -89,11 +90,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             again = "" if mine_keys[key] == spec else f" ({spec} is {mine_keys[key]})"
             raise PitfleetError(f"--mine: {args.mine} lists a mine twice{again}; list each mine once")
         mine_keys[key] = spec
+    shift_hours = set()
     for spec in mines:
         mine_obj = resolve_mine(spec, None)  # a broken mine file fails here, with its one-line message
+        shift_hours.add(mine_obj.shift_hours)
         fitted = mine_obj.with_fleet_size(args.trucks) if args.trucks else mine_obj
         for policy in learned:  # a checkpoint that does not fit a mine fails now, not mid-run
             policy.make_env(fitted, 0.1)
+    if args.hours is None:
+        args.hours = shift_hours.pop() if len(shift_hours) == 1 and None not in shift_hours else 8.0
     if args.test_sets is not None and not any(spec in DIFFICULTIES for spec in mines):
         raise PitfleetError("--test-sets: applies to presets only, and every --mine here is a mine file; drop it")
     test_sets_text = f"1-{N_TEST_SETS}" if args.test_sets is None else args.test_sets

@@ -7,7 +7,6 @@ from typing import Any
 
 from pitfleet.cli import tables
 from pitfleet.cli.args import (
-    HOURS_HELP,
     MINE_HELP,
     TEST_SET_HELP,
     hours,
@@ -31,12 +30,14 @@ def add_commands(commands: Any) -> None:
     sim.add_argument("--test-set", type=test_set, default=None, help=TEST_SET_HELP)
     sim.add_argument("--policy", default="greedy", help=f"dispatcher: {', '.join(dispatcher_names())} "
                      "(default greedy; nearest is an alias)")
-    sim.add_argument("--hours", type=hours, default=8.0, help=HOURS_HELP)
+    sim.add_argument("--hours", type=hours, default=None,
+                     help="shift length, at most 168 (default: the mine's shift_hours, else 8)")
     sim.add_argument("--trucks", type=positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                      help="rescale the fleet to N trucks keeping its mix of types")
     sim.add_argument("--seed", type=seed, default=0, help="seed of every random source (default 0)")
-    sim.add_argument("--spawn", choices=("random", "depot"), default="random",
-                     help="trucks start on random road cells (default) or at the depot")
+    sim.add_argument("--spawn", choices=("random", "depot"), default=None,
+                     help="trucks start on random road cells (random nodes of a road-graph mine) or at the depot "
+                     "(default: random on a grid, the depot on a road graph that has one)")
     sim.add_argument("--mode", choices=("dispatch", "grid"), default="dispatch",
                      help="trucks pick a site and route when free (default) or their next cell at every cell")
     sim.add_argument("--json", default=None, help="write the KPIs to this JSON file")
@@ -65,6 +66,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     mine = resolve_mine(args.mine, args.test_set)
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
+    if args.spawn is None:
+        args.spawn = "depot" if mine.is_graph and mine.depot is not None else "random"
+    if args.hours is None:
+        args.hours = mine.shift_hours or 8.0
     if args.spawn == "depot" and mine.depot is None:
         raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)

@@ -1,4 +1,8 @@
-"""Views of a mine: ASCII art for terminals and a PNG with terrain colours, obstacles, contours and sites."""
+"""Views of a mine: ASCII art for terminals and a PNG with terrain colours, obstacles, contours and sites.
+
+A road-graph mine is drawn as its graph: the PNG lays nodes out from their positions (or on a circle when a node
+has none) and the text view lists each road with its length.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ from pitfleet._io import save_png
 from pitfleet.mine.grid import BLOCKED, OBSTACLE, ROAD, Terrain
 from pitfleet.mine.limits import MAX_RENDER_PIXELS, MAX_RENDER_SIDE_PX
 from pitfleet.mine.model import Mine
+from pitfleet.mine.network import RoadNetwork
 from pitfleet.mine.sites import DumpPoint, FuelBay, LoadingPoint
 
 TERRAIN_COLOURS = {
@@ -64,8 +69,11 @@ def ascii_map(mine: Mine, markers: dict[tuple[int, int], str] | None = None) -> 
 
     Args:
         mine: the mine.
-        markers: optional extra characters drawn over cells (trucks, routes), keyed by (row, col).
+        markers: optional extra characters drawn over cells (trucks, routes), keyed by (row, col); on a graph
+            mine, keyed by node cell ``(node, 0)`` and listed after the node.
     """
+    if mine.network is not None:
+        return _graph_text(mine, mine.network, markers or {})
     chars = np.full(mine.grid.shape, "#", dtype="<U1")
     chars[mine.grid.kind == OBSTACLE] = "*"
     chars[(mine.grid.kind == ROAD) & (mine.grid.lanes == 2)] = "."
@@ -75,6 +83,92 @@ def ascii_map(mine: Mine, markers: dict[tuple[int, int], str] | None = None) -> 
     for cell, char in (markers or {}).items():
         chars[cell] = char
     return "\n".join("".join(row) for row in chars)
+
+
+def _graph_text(mine: Mine, network: RoadNetwork, markers: dict[tuple[int, int], str]) -> str:
+    """A graph mine as text: one line per node (its site, its roads out with their lengths, its markers)."""
+    from pitfleet.console import printable
+
+    site_at = {site.cell[0]: site.symbol for site in mine.sites}
+    roads: list[list[str]] = [[] for _ in network.nodes]
+    for edge in network.edges:
+        arrow = "->" if edge.one_way or network.direct_only else "--"
+        roads[edge.a].append(f"{arrow} {printable(network.nodes[edge.b].name)} {edge.length_m:,.0f} m")
+        if not (edge.one_way or network.direct_only):
+            back = edge.back_length_m if edge.back_length_m is not None else edge.length_m
+            roads[edge.b].append(f"-- {printable(network.nodes[edge.a].name)} {back:,.0f} m")
+    lines = [f"road graph ({network.form} form): {len(network.nodes)} nodes, {len(network.edges)} edges"]
+    for i, node in enumerate(network.nodes):
+        site = f" [{site_at[i]}]" if i in site_at else ""
+        extra = f"  trucks: {markers[(i, 0)]}" if (i, 0) in markers else ""
+        lines.append(f"{printable(node.name)}{site}: {'; '.join(roads[i]) or 'no roads out'}{extra}")
+    return "\n".join(lines)
+
+
+def graph_layout(network: RoadNetwork) -> np.ndarray:
+    """(nodes, 2) drawing positions: the nodes' own x and y when every node has them, else a circle."""
+    if all(node.x is not None and node.y is not None for node in network.nodes):
+        return np.array([[node.x, node.y] for node in network.nodes], dtype=float)
+    angle = 2 * np.pi * np.arange(len(network.nodes)) / max(1, len(network.nodes))
+    return np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+
+def _render_graph_png(mine: Mine, network: RoadNetwork, path: str | os.PathLike[str], title: str | None,
+                      trucks: Sequence[tuple[float, float, str]], truck_colours: dict[str, str] | None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    xy = graph_layout(network)
+    span = float(max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1]), 1e-9))
+    fig, ax = plt.subplots(figsize=(8, 7), dpi=DPI)
+    for edge in network.edges:
+        (x0, y0), (x1, y1) = xy[edge.a], xy[edge.b]
+        colour = TERRAIN_COLOURS.get(Terrain(edge.terrain), (0.5, 0.5, 0.5)) if not network.direct_only else "grey"
+        ax.plot([x0, x1], [y0, y1], color=colour, lw=1.0 if edge.lanes == 1 else 2.5, zorder=1,
+                ls=":" if edge.lanes == 1 else "-")
+        if edge.one_way or network.direct_only:
+            ax.annotate("", xy=(x0 + 0.55 * (x1 - x0), y0 + 0.55 * (y1 - y0)),
+                        xytext=(x0 + 0.45 * (x1 - x0), y0 + 0.45 * (y1 - y0)),
+                        arrowprops={"arrowstyle": "->", "color": "black", "lw": 0.8})
+    ax.scatter(xy[:, 0], xy[:, 1], s=12, c="black", zorder=2)
+    styles = {LoadingPoint: ("^", "#1f77b4"), DumpPoint: ("s", "#d62728"), FuelBay: ("D", "#2ca02c")}
+    for site in mine.sites:
+        marker, colour = styles.get(type(site), ("*", "#9467bd"))
+        x, y = xy[site.cell[0]]
+        ax.scatter([x], [y], s=140, marker=marker, c=colour, edgecolors="black", linewidths=0.8, zorder=3)
+        ax.annotate(figure_text(site.symbol), (x, y), xytext=(6, 6), textcoords="offset points", fontsize=9,
+                    weight="bold")
+    colours = truck_colours or {}
+    seen: dict[int, int] = {}
+    for node_r, _col, state in trucks:
+        node = int(node_r)
+        k = seen.get(node, 0)
+        seen[node] = k + 1
+        x, y = xy[node] + 0.02 * span * (k > 0) * np.array([np.cos(k * 2.4), np.sin(k * 2.4)])
+        ax.scatter([x], [y], s=28, marker="o", c=colours.get(state, "yellow"), edgecolors="black",
+                   linewidths=0.5, zorder=4)
+    handles = [
+        Line2D([], [], marker="^", ls="", color="#1f77b4", label="loading point"),
+        Line2D([], [], marker="s", ls="", color="#d62728", label="dump point"),
+        Line2D([], [], marker="D", ls="", color="#2ca02c", label="fuel bay"),
+        Line2D([], [], marker="*", ls="", color="#9467bd", label="depot"),
+        Line2D([], [], ls=":", color="grey", label="single lane"),
+    ]
+    present = list(dict.fromkeys(state for _, _, state in trucks))
+    handles += [Line2D([], [], marker="o", ls="", color=colours.get(state, "yellow"), markeredgecolor="black",
+                       label=f"truck: {state}") for state in present]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=5, fontsize=7, frameon=False)
+    ax.set_title(figure_text(title or mine.name))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return save_png(fig, path)
 
 
 def terrain_image(mine: Mine) -> np.ndarray:
@@ -108,6 +202,8 @@ def render_png(
     Returns:
         The path written.
     """
+    if mine.network is not None:
+        return _render_graph_png(mine, mine.network, path, title, trucks, truck_colours)
     import matplotlib
 
     matplotlib.use("Agg")
