@@ -35,7 +35,8 @@ class EnvConfig:
             50 steps (``pitfleet.env.step_bound``; what ``learn`` caps its training episodes at). A number: that
             many steps. None: no cap (a whole shift, for evaluation; ``get_env_info()["episode_limit"]`` is
             then the worst case, trucks x shift seconds / min(wait_s, 20 s)).
-        spawn: ``random`` road cells (the paper's setting) or ``depot``.
+        spawn: ``random`` road cells (the paper's setting), ``depot``, or ``auto`` (random on a grid mine, the
+            depot on a road-graph mine that has one).
         sensing_radius_cells: a truck sees queues and inbound counts only at sites within this many cells
             (straight-line); farther sites read as unseen. inf for full observation.
         patch_radius: the local map patch around the truck is (2r+1) x (2r+1) cells.
@@ -65,7 +66,7 @@ class EnvConfig:
     wait_action: bool = True
     decision_window_s: float = 30.0
     episode_limit: int | str | None = AUTO
-    spawn: str = "random"
+    spawn: str = "auto"
     sensing_radius_cells: float = 20.0
     patch_radius: int = 2
     reward_per_ton: float = 0.01

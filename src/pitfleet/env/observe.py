@@ -1,7 +1,11 @@
 """Per-truck observations and the global state, normalised to [-1, 1] and named feature by feature.
 
 A truck's observation depends on the mine (its sites and the patch size), never on the fleet size, so one
-trained agent network can dispatch a fleet of any size on that mine. Travel times come from the engine's
+trained agent network can dispatch a fleet of any size on that mine.
+
+A road-graph mine has its own layout: a truck's place is its node's drawing position (``node_x``, ``node_y``,
+scaled to [-1, 1]) instead of its row and column, every site counts as seen (a graph has no cells to measure
+a sensing radius in), and there is no cell patch. A policy trained on one layout is refused on the other. Travel times come from the engine's
 cached node-to-node matrices (dispatch mode) or cell fields (grid mode), so building all observations of a
 step costs a few array look-ups per truck.
 """
@@ -14,6 +18,7 @@ import numpy as np
 
 from pitfleet.env.config import EnvConfig
 from pitfleet.mine.grid import ROAD, Terrain
+from pitfleet.mine.render import graph_layout
 from pitfleet.mine.sites import LoadingPoint
 from pitfleet.sim.engine import Engine, Truck
 from pitfleet.sim.grid_engine import GridEngine
@@ -72,6 +77,13 @@ class Observer:
         self.service_s = np.array([view.site(s).service_s for s in self.sites])
         self.bays = np.array([engine.sites[s].site.bays for s in self.sites], dtype=float)
         self.rows, self.cols = mine.grid.shape
+        self.graph_layout = mine.network is not None
+        """whether the observation has the road-graph layout (see the module docstring)"""
+        self._node_xy = np.zeros((0, 2))
+        if mine.network is not None:
+            xy = graph_layout(mine.network)
+            low, span = xy.min(axis=0), np.maximum(np.ptp(xy, axis=0), 1e-9)
+            self._node_xy = (xy - low) / span * 2 - 1
         # Travel times are scaled by the slowest finite node-to-node time of the mine (empty and loaded, every
         # truck type), so 1 means "as far as it gets here".
         longest = 1.0
@@ -103,15 +115,16 @@ class Observer:
 
     # --- names -----------------------------------------------------------------------------------------
     def _feature_names(self) -> list[str]:
+        place = ["node_x", "node_y"] if self.graph_layout else ["row", "col"]
         names = ["loaded", "material_ore", "material_waste", "max_speed", "payload", "fuel", "time_left",
-                 "deciding", "planning_ahead", "row", "col"]
+                 "deciding", "planning_ahead", *place]
         names += [f"state_{s.name.lower()}" for s in _STATES]
         names += [f"terrain_{t.name.lower()}" for t in _TERRAINS]
         for s in self.sites:
             names += [f"travel_time_{s}", f"seen_{s}", f"queue_{s}", f"inbound_{s}", f"busy_{s}", f"wait_{s}"]
         names += ["target_travel_time", "target_queue"]
         r = self.config.patch_radius
-        for channel in ("terrain", "impassable", "trucks"):
+        for channel in ("terrain", "impassable", "trucks") if not self.graph_layout else ():
             names += [f"patch_{channel}_{dr:+d}_{dc:+d}" for dr in range(-r, r + 1) for dc in range(-r, r + 1)]
         if self.prior:
             names += self.prior_feature_names()
@@ -129,7 +142,8 @@ class Observer:
     def _state_names(self) -> list[str]:
         names = ["time_left"]
         for i in range(len(self.engine.trucks)):
-            names += [f"truck_{i}_{f}" for f in ("loaded", "fuel", "row", "col", "eta")]
+            place = ("node_x", "node_y") if self.graph_layout else ("row", "col")
+            names += [f"truck_{i}_{f}" for f in ("loaded", "fuel", *place, "eta")]
             names += [f"truck_{i}_state_{s.name.lower()}" for s in _STATES]
         for s in self.sites:
             names += [f"site_{s}_{f}" for f in ("queue", "in_service", "inbound", "broken")]
@@ -237,8 +251,11 @@ class Observer:
         out[:, 6] = max(0.0, engine.end_s - engine.now) / engine.end_s * 2 - 1
         out[list(deciding), 7] = 1.0
         out[list(planning), 8] = 1.0
-        out[:, 9] = pr / max(1, self.rows - 1) * 2 - 1
-        out[:, 10] = pc / max(1, self.cols - 1) * 2 - 1
+        if self.graph_layout:
+            out[:, 9:11] = self._node_xy[pr]
+        else:
+            out[:, 9] = pr / max(1, self.rows - 1) * 2 - 1
+            out[:, 10] = pc / max(1, self.cols - 1) * 2 - 1
         j = 11
         out[rows, j + np.array([int(t.state) for t in trucks], dtype=np.int64)] = 1.0
         j += n_states
@@ -248,8 +265,11 @@ class Observer:
         out[rows[on_road], j + terrain[on_road]] = 1.0
         j += n_terrain
         times = np.stack([self.travel_times(t) for t in trucks]) if n else np.zeros((0, n_sites))
-        seen = np.hypot(self.site_cells[None, :, 0] - pr[:, None],
-                        self.site_cells[None, :, 1] - pc[:, None]) <= self.config.sensing_radius_cells
+        if self.graph_layout:
+            seen = np.ones((n, n_sites), dtype=bool)
+        else:
+            seen = np.hypot(self.site_cells[None, :, 0] - pr[:, None],
+                            self.site_cells[None, :, 1] - pc[:, None]) <= self.config.sensing_radius_cells
         busy_f = busy / self.bays * 2 - 1
         replay = self.bay_free_times(queue, busy)
         waits_s = self.expected_waits(times, queue, busy, broken, replay) if n else times
@@ -275,6 +295,9 @@ class Observer:
                 if seen[i, target]:
                     out[i, j + 1] = queue_f[target]
         j += 2
+        if self.graph_layout:
+            np.clip(out, -1.0, 1.0, out=out)
+            return out
         r = self.config.patch_radius
         side = 2 * r + 1
         offsets = np.arange(side)
@@ -381,9 +404,12 @@ class Observer:
             r0, c0 = engine.position(truck)
             eta = (truck.eta_s - engine.now) / self.time_scale_s if truck.state in _TRAVEL else 0.0
             features = np.full(5 + n_states, -1.0)
+            if self.graph_layout:
+                x, y = (float(v) for v in self._node_xy[r0])
+            else:
+                x, y = r0 / max(1, self.rows - 1) * 2 - 1, c0 / max(1, self.cols - 1) * 2 - 1
             features[:5] = (1.0 if truck.loaded else -1.0, truck.fuel_l / truck.kind.fuel_tank_l * 2 - 1,
-                            r0 / max(1, self.rows - 1) * 2 - 1, c0 / max(1, self.cols - 1) * 2 - 1,
-                            min(max(eta, 0.0), 1.0) * 2 - 1)
+                            x, y, min(max(eta, 0.0), 1.0) * 2 - 1)
             features[5 + int(truck.state)] = 1.0
             parts.append(features)
         queue, busy, inbound, broken = self.site_counts()

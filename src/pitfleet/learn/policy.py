@@ -70,6 +70,11 @@ class LearnedPolicy:
                "n_actions": lambda now, was: f"{now} actions (trained {was})",
                "sites": lambda now, was: f"sites {''.join(now)} (trained {''.join(was)})",
                "n_agents": lambda now, was: f"{now} trucks (trained with agent ids for {was})"}
+        trained, now = self.spec.obs_features, env.spec.obs_features
+        if trained is not None and now is not None and ("node_x" in trained) != ("node_x" in now):
+            kinds = ("a road-graph", "a grid") if "node_x" in trained else ("a grid", "a road-graph")
+            raise CheckpointError(f"checkpoint: {self.source} was trained on {kinds[0]} mine and {env.mine.name} is "
+                                  f"{kinds[1]} mine (another observation layout); train a policy on this kind of mine")
         problems = [say[name](now, was) for name, now, was in env.spec.differences(self.spec, names)]
         if problems:
             raise CheckpointError(f"checkpoint: {self.source} does not fit mine {env.mine.name}: "

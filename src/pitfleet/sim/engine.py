@@ -206,12 +206,15 @@ class Engine:
         self.closed = np.zeros(len(self.graph.segments), dtype=np.int64)
         self._closed_cells: frozenset = frozenset()
 
-        if self.config.spawn == "depot" and mine.depot is None:
+        spawn = self.config.spawn
+        if spawn == "auto":  # a road-graph mine's trucks start at its depot (OpenMines' trucks do)
+            spawn = "depot" if mine.network is not None and mine.depot is not None else "random"
+        if spawn == "depot" and mine.depot is None:
             raise ConfigError(f"spawn: {mine.name} has no depot; use spawn='random' or add a [depot] table")
         road_cells = np.argwhere(mine.grid.road)
         self.trucks: list[Truck] = []
         for i, kind in enumerate(fleet):
-            if self.config.spawn == "depot" and mine.depot is not None:
+            if spawn == "depot" and mine.depot is not None:
                 cell = mine.depot.cell
             else:
                 r, c = road_cells[int(spawn_rng.integers(len(road_cells)))]

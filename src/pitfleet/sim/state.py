@@ -88,7 +88,8 @@ class SimConfig:
     Attributes:
         hours: shift length, hours.
         seed: seeds every random source (spawn, service times, breakdowns, closures, policy).
-        spawn: ``random`` road cells (the paper's setting) or the ``depot``.
+        spawn: ``random`` road cells (the paper's setting; random nodes of a road-graph mine), the ``depot``, or
+            ``auto``: random on a grid mine, the depot on a road-graph mine that has one.
         k_routes: alternative routes offered per destination.
         wait_s: how long a truck that chose to wait holds before deciding again, seconds.
         headway_s: least gap between trucks following each other out of a road segment, seconds.
@@ -101,7 +102,7 @@ class SimConfig:
 
     hours: float = 8.0
     seed: int = 0
-    spawn: str = "random"
+    spawn: str = "auto"
     k_routes: int = 3
     wait_s: float = 60.0
     headway_s: float = 5.0
@@ -123,8 +124,8 @@ class SimConfig:
         if not (self.trace_interval_s == 0 or MIN_TRACE_INTERVAL_S <= self.trace_interval_s < float("inf")):
             raise ConfigError(f"trace_interval_s: must be 0 (no trace) or at least {MIN_TRACE_INTERVAL_S:g} s, "
                               f"got {self.trace_interval_s:g}")
-        if self.spawn not in ("random", "depot"):
-            raise ConfigError(f"spawn: must be 'random' or 'depot', got {self.spawn!r}")
+        if self.spawn not in ("auto", "random", "depot"):
+            raise ConfigError(f"spawn: must be 'auto', 'random' or 'depot', got {self.spawn!r}")
         if self.k_routes < 1:
             raise ConfigError(f"k_routes: must be at least 1, got {self.k_routes}")
         if not self.wait_s > 0:
