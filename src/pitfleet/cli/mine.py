@@ -217,13 +217,19 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
     import json
 
     from pitfleet._io import atomic_write_text
+    from pathlib import Path
+
     from pitfleet.mine import resolve_mine, save_mine
     from pitfleet.mine.openmines import export_openmines
+    from pitfleet.mine.presets import DIFFICULTIES
 
     suffix = ".json" if args.format == "openmines" else ".toml"
     out = output_path(args.output, suffix)
     if out.exists() and not args.force:
         raise PitfleetError(f"-o: {out} already exists; choose another path or pass --force to overwrite it")
+    if args.preset not in DIFFICULTIES and not Path(args.preset).exists():
+        raise PitfleetError(f"preset: unknown preset {args.preset!r} and no such mine file; use one of "
+                            f"{', '.join(DIFFICULTIES)} or the path of a mine file (.toml)")
     mine = resolve_mine(args.preset, args.test_set)
     if args.format == "openmines":
         config, notes = export_openmines(mine)

@@ -382,6 +382,8 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
                         "[graph], not both")
     if is_graph and "cell_size_m" in header.data:
         raise MineError("mine.cell_size_m", "is a field of grid mines", "leave it out of a [graph] mine")
+    if not is_graph and "map" not in data:
+        raise MineError("map", "is missing", "add a [map] table (a grid) or a [graph] table (a road graph)")
     cell_size = None if is_graph else header.number("cell_size_m", positive=True)
     shift_hours = header.number("shift_hours", None, positive=True, ranged=False)
     if shift_hours is not None:
@@ -395,8 +397,6 @@ def mine_from_dict(data: dict[str, Any]) -> Mine:
         grid = placeholder_grid(network)
         root.used.add("map")
     else:
-        if "map" not in data:
-            raise MineError("map", "is missing", "add a [map] table (a grid) or a [graph] table (a road graph)")
         layers = _Table(root.get("map", dict), "map")
         kind, lanes, symbols = _parse_map(layers.get("cells", str))
         terrain = _parse_terrain(layers.get("terrain", str, None), kind)
