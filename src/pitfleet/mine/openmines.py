@@ -20,7 +20,14 @@ from typing import Any
 
 from pitfleet.errors import MineError
 from pitfleet.mine.files import read_bounded_text
-from pitfleet.mine.limits import MAX_FILE_BYTES, MAX_TRUCK_TYPES, check_fleet_total, check_range, format_value
+from pitfleet.mine.limits import (
+    MAX_FILE_BYTES,
+    MAX_TRUCK_TYPES,
+    RANGES,
+    check_fleet_total,
+    check_range,
+    format_value,
+)
 from pitfleet.mine.model import Events, Mine
 from pitfleet.mine.network import GraphEdge, GraphNode, RoadNetwork, node_cell, placeholder_grid
 from pitfleet.mine.sites import Depot, DumpPoint, LoadingPoint
@@ -315,6 +322,10 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
                 params[key] = given.number(key, positive=False)
     segments = n_load + n_load * n_dump  # one segment per road pair (both directions) in the matrix form
     closure_rate = params["lambda_repair"] * 60.0 * segments if repairs == "closures" else 0.0
+    if 0 < closure_rate < RANGES["events.closure_rate_per_h"].low:
+        notes.append(f"road repairs: lambda_repair {params['lambda_repair']:g} per minute is under one closure in "
+                     "1,000 hours over the mine; imported as no closures")
+        closure_rate = 0.0
     closure_min = params["mu_repair_duration"] if closure_rate > 0 else 0.0
     if closure_rate > 0:
         check_range("events.closure_rate_per_h", "road.road_event_params.lambda_repair", closure_rate)
