@@ -197,7 +197,8 @@ def cmd_mine_validate(args: argparse.Namespace) -> int:
 
     mine = load_mine(args.file)
     size = (f"{mine.grid.shape[0]} x {mine.grid.shape[1]} cells" if mine.network is None else
-            f"road graph ({mine.network.form} form) of {len(mine.network.nodes)} nodes and {len(mine.network.edges)} edges")
+            f"road graph ({mine.network.form} form) of {len(mine.network.nodes)} nodes and "
+            f"{len(mine.network.edges)} edges")
     print(f"{printable(args.file)}: valid mine {mine.name!r}: {size}, "
           f"{len(mine.loaders)} loaders, {len(mine.dumps)} dumps, {mine.n_trucks} trucks")
     return 0
@@ -215,10 +216,9 @@ def cmd_mine_render(args: argparse.Namespace) -> int:
 
 def cmd_mine_export(args: argparse.Namespace) -> int:
     import json
-
-    from pitfleet._io import atomic_write_text
     from pathlib import Path
 
+    from pitfleet._io import atomic_write_text
     from pitfleet.mine import resolve_mine, save_mine
     from pitfleet.mine.openmines import export_openmines
     from pitfleet.mine.presets import DIFFICULTIES

@@ -5,9 +5,10 @@ trained agent network can dispatch a fleet of any size on that mine.
 
 A road-graph mine has its own layout: a truck's place is its node's drawing position (``node_x``, ``node_y``,
 scaled to [-1, 1]) instead of its row and column, every site counts as seen (a graph has no cells to measure
-a sensing radius in), and there is no cell patch. A policy trained on one layout is refused on the other. Travel times come from the engine's
-cached node-to-node matrices (dispatch mode) or cell fields (grid mode), so building all observations of a
-step costs a few array look-ups per truck.
+a sensing radius in), and there is no cell patch. A policy trained on one layout is refused on the other.
+
+Travel times come from the engine's cached node-to-node matrices (dispatch mode) or cell fields (grid mode),
+so building all observations of a step costs a few array look-ups per truck.
 """
 
 from __future__ import annotations

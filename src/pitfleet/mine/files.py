@@ -655,7 +655,8 @@ def _mine_to_dict(mine: Mine, layout: dict[str, Any]) -> dict[str, Any]:
         doc["depot"] = {"symbol": mine.depot.symbol, "name": mine.depot.name}
     if mine.network is not None:  # a site names its node unless the node is named as the site's symbol
         names = [node.name for node in mine.network.nodes]
-        tables = [*doc["loaders"], *doc["dumps"], *doc.get("fuel_bays", []), *([doc["depot"]] if "depot" in doc else [])]
+        tables = [*doc["loaders"], *doc["dumps"], *doc.get("fuel_bays", []),
+                  *([doc["depot"]] if "depot" in doc else [])]
         for table, site in zip(tables, mine.sites, strict=True):
             node_name = names[site.cell[0]]
             if node_name != site.symbol:
