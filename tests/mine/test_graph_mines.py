@@ -301,3 +301,16 @@ def test_the_example_graph_mine_file_validates(tmp_path):
 def test_simconfig_refuses_an_unknown_spawn():
     with pytest.raises(ConfigError, match="spawn: must be 'auto', 'random' or 'depot'"):
         SimConfig(spawn="nodes")
+
+
+def test_a_graph_mine_built_in_code_is_validated_too():
+    from pitfleet.mine import validate
+
+    mine = loads_mine(GRAPH)
+    with pytest.raises(MineError, match=r"^loaders\[1\]: shares node 'north shovel' with site 'A'"):
+        validate(replace(mine, loaders=(mine.loaders[0], replace(mine.loaders[1], cell=mine.loaders[0].cell))))
+    with pytest.raises(MineError, match=r"^dumps\[0\]: .* not at a node"):
+        validate(replace(mine, dumps=(replace(mine.dumps[0], cell=(99, 0)), mine.dumps[1])))
+    network = replace(mine.network, edges=mine.network.edges[:2])
+    with pytest.raises(MineError):  # the loaders and dumps are no longer connected
+        validate(replace(mine, network=network))

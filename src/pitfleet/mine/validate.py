@@ -218,6 +218,16 @@ def _check_network(mine: Mine) -> None:
     if len(network.edges) > MAX_GRAPH_EDGES:
         raise MineError("graph.edges", f"has {len(network.edges):,} edges, more than the limit of "
                         f"{MAX_GRAPH_EDGES:,}", "give one edge per road between two nodes")
+    held: dict[tuple[int, int], str] = {}
+    for site in mine.sites:
+        field = _site_field(mine, site.symbol)
+        if not (0 <= site.cell[0] < len(names) and site.cell[1] == 0):
+            raise MineError(field, f"{site.name} is at {site.cell}, not at a node of graph.nodes",
+                            "place it at a node (cell (i, 0) is node i)")
+        if site.cell in held:
+            raise MineError(field, f"shares node {names[site.cell[0]]!r} with site {held[site.cell]!r}",
+                            "give each site its own node")
+        held[site.cell] = site.symbol
     limit = max(truck.max_grade_pct for truck in mine.used_truck_types())
     for i, edge in enumerate(network.edges):
         field = f"graph.edges[{i}]"
