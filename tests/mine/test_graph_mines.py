@@ -314,3 +314,22 @@ def test_a_graph_mine_built_in_code_is_validated_too():
     network = replace(mine.network, edges=mine.network.edges[:2])
     with pytest.raises(MineError):  # the loaders and dumps are no longer connected
         validate(replace(mine, network=network))
+
+
+@pytest.mark.parametrize(("traffic", "fast_still_driving"), [("follow", True), ("free", False)])
+def test_traffic_free_lets_a_fast_truck_pass_a_slow_one(traffic, fast_still_driving):
+    """A 10 km/h truck and a 36 km/h one leave the depot for the same loader 1 km away: under ``follow`` the fast
+    one stays behind the slow one (6 minutes), under ``free`` (the matrix form's default) it arrives in 100 s."""
+    slow = MATRIX.replace('[[fleet]]\ntruck_type = "t50"\ncount = 2', '[[fleet]]\ntruck_type = "slow"\ncount = 1\n\n'
+                          '[[fleet]]\ntruck_type = "t50"\ncount = 1')
+    slow = slow.replace("[[truck_types]]", '[[truck_types]]\nname = "slow"\npayload_t = 50.0\nempty_mass_t = 40.0\n'
+                        'power_kw = 400.0\nmax_speed_kmh = 40.0\nmax_grade_pct = 15.0\nfuel_tank_l = 1000.0\n'
+                        'idle_burn_lph = 0.0\nempty_speed_kmh = 10.0\nloaded_speed_kmh = 10.0\n\n[[truck_types]]', 1)
+    slow = slow.replace('[graph]\nform = "matrix"', f'[graph]\nform = "matrix"\ntraffic = "{traffic}"')
+    slow = slow.replace('from = "P"\nto = "M"\nlength_m = 1000.0', 'from = "P"\nto = "M"\nlength_m = 90000.0')
+    mine = loads_mine(slow)
+    assert mine.network.overtaking == (traffic == "free")
+    engines: list = []
+    simulate(mine, make_dispatcher("greedy"), SimConfig(hours=3 / 60), engine_out=engines)
+    fast = engines[0].trucks[1]
+    assert (fast.state.name == "TRAVEL_EMPTY") == fast_still_driving, fast.state

@@ -42,7 +42,7 @@ from pitfleet.mine.limits import (
     format_value,
 )
 from pitfleet.mine.model import Events, Mine
-from pitfleet.mine.network import FORMS, GraphEdge, GraphNode, RoadNetwork, node_cell, placeholder_grid
+from pitfleet.mine.network import FORMS, TRAFFIC, GraphEdge, GraphNode, RoadNetwork, node_cell, placeholder_grid
 from pitfleet.mine.sites import DUMP_KINDS, MATERIALS, Depot, DumpPoint, FuelBay, LoadingPoint
 from pitfleet.mine.trucks import FleetEntry, TruckType
 
@@ -285,6 +285,10 @@ def _parse_graph(table: _Table) -> RoadNetwork:
     if form not in FORMS:
         raise MineError(table.field("form"), f"unknown form {form!r}",
                         "use graph (roads with lengths and grades) or matrix (directed distances, OpenMines style)")
+    traffic = table.get("traffic", str, None)
+    if traffic is not None and traffic not in TRAFFIC:
+        raise MineError(table.field("traffic"), f"unknown traffic {traffic!r}",
+                        "use follow (one file, no overtaking) or free (each truck at its own speed)")
     node_tables = [_Table(item, f"graph.nodes[{i}]") for i, item in enumerate(table.get("nodes", list))]
     if not node_tables:
         raise MineError("graph.nodes", "is empty", "add [[graph.nodes]] tables, one per site and junction")
@@ -358,7 +362,7 @@ def _parse_graph(table: _Table) -> RoadNetwork:
         t.finish()
         edges.append(GraphEdge(a, b, length, back, one_way, grade, lanes, limit, TERRAIN_BY_NAME[terrain_name]))
     table.finish()
-    return RoadNetwork(form, tuple(nodes), tuple(edges))
+    return RoadNetwork(form, tuple(nodes), tuple(edges), traffic)
 
 
 # --- whole mine -----------------------------------------------------------------------------------------
@@ -591,7 +595,8 @@ def _graph_to_dict(network: RoadNetwork) -> dict[str, Any]:
                 "lanes": e.lanes, "speed_limit_kmh": e.speed_limit_kmh, "terrain": terrain_names[e.terrain],
             }))
         edges.append(item)
-    return {"form": network.form, "nodes": nodes, "edges": edges}
+    return {"form": network.form, **({"traffic": network.traffic} if network.traffic else {}), "nodes": nodes,
+            "edges": edges}
 
 
 def mine_to_dict(mine: Mine) -> dict[str, Any]:
@@ -702,7 +707,7 @@ def dumps_mine(mine: Mine) -> str:
     parts = [_HEADER]
     for key, value in mine_to_dict(mine).items():
         if key == "graph":
-            parts.append(_toml_table("[graph]", {"form": value["form"]}))
+            parts.append(_toml_table("[graph]", {k: v for k, v in value.items() if k in ("form", "traffic")}))
             parts += [_toml_table(f"[[graph.{part}]]", item) for part in ("nodes", "edges") for item in value[part]]
         elif isinstance(value, list):
             parts += [_toml_table(f"[[{key}]]", item) for item in value]

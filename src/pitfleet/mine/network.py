@@ -24,6 +24,9 @@ from pitfleet.mine.grid import Grid, Terrain
 
 FORMS = ("graph", "matrix")
 """the forms a [graph] section may take"""
+TRAFFIC = ("follow", "free")
+"""how trucks share a road: ``follow`` (FIFO, no overtaking, a headway; pitfleet's congestion model) or ``free``
+(each truck drives at its own speed, as OpenMines' trucks do apart from its random jams)"""
 
 
 @dataclass(frozen=True)
@@ -81,11 +84,19 @@ class RoadNetwork:
         form: ``graph`` or ``matrix``.
         nodes: the nodes, in file order.
         edges: the edges, in file order.
+        traffic: ``follow`` or ``free`` (see ``TRAFFIC``); None: the form's default, ``follow`` for the graph
+            form and ``free`` for the matrix form (its distances are not single roads).
     """
 
     form: str
     nodes: tuple[GraphNode, ...]
     edges: tuple[GraphEdge, ...]
+    traffic: str | None = None
+
+    @property
+    def overtaking(self) -> bool:
+        """Whether trucks drive their roads at their own speed, passing slower ones (``traffic = "free"``)."""
+        return (self.traffic or ("free" if self.form == "matrix" else "follow")) == "free"
 
     @property
     def direct_only(self) -> bool:

@@ -311,8 +311,8 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
             edge(1 + n_load + j, 1 + i, d2l[i][j], f"road.d2l_road_matrix[{i}][{j}]")
     notes.append("roads: d2l_road_matrix is read [load][dump], as OpenMines' Road.get_distance simulates it (its "
                  "docstring says [dump][load]); routes use the direct edge only (k = 1)")
-    notes.append("traffic: OpenMines' random jam model is not imported; pitfleet's own congestion applies (FIFO on "
-                 "each road with a headway, no overtaking)")
+    notes.append("traffic: OpenMines' random jam model is not imported; trucks drive each road at their own "
+                 "speed and pass slower ones (traffic = \"free\", the matrix form's default)")
 
     params = dict(DEFAULT_REPAIR)
     if road.has("road_event_params"):

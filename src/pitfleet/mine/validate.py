@@ -19,7 +19,7 @@ from pitfleet.mine.limits import (
     format_value,
 )
 from pitfleet.mine.model import Mine
-from pitfleet.mine.network import FORMS
+from pitfleet.mine.network import FORMS, TRAFFIC
 from pitfleet.mine.routing import Router, physics_key
 from pitfleet.mine.sites import DUMP_KINDS, Depot, FuelBay
 
@@ -208,6 +208,8 @@ def _check_network(mine: Mine) -> None:
     assert network is not None
     if network.form not in FORMS:
         raise MineError("graph.form", f"unknown form {network.form!r}", "use graph or matrix")
+    if network.traffic is not None and network.traffic not in TRAFFIC:
+        raise MineError("graph.traffic", f"unknown traffic {network.traffic!r}", "use follow or free")
     names = [node.name for node in network.nodes]
     for i, name in enumerate(names):
         if names.index(name) != i:

@@ -203,6 +203,8 @@ class Engine:
             )
         self.site_order = [site.symbol for site in sites]
         self.lanes = [_Lane(single=seg.lanes == 1) for seg in self.graph.segments]
+        self._overtaking = mine.network is not None and mine.network.overtaking
+        """trucks drive their roads at their own speed (a road graph with ``traffic = "free"``)"""
         self.closed = np.zeros(len(self.graph.segments), dtype=np.int64)
         self._closed_cells: frozenset = frozenset()
 
@@ -682,7 +684,7 @@ class Engine:
         cell_times = [t]
         free = t
         current = t
-        leader = lane.last[direction]
+        leader = None if self._overtaking else lane.last[direction]
         if leader is not None and leader[1][-1] > t:
             leader_start, leader_times = leader
             last = len(leader_times) - 1
