@@ -159,6 +159,35 @@ def test_same_seed_same_losses_and_resume_continues_identically(tmp_path, simple
     assert c.losses == a.losses and c.steps == a.steps
     rows = [(tmp_path / run / "metrics.csv").read_text().count("\n") for run in ("a", "c")]
     assert rows[0] == rows[1]  # rows logged after the checkpoint were dropped and redone
+    # every metrics column but the wall clock, and the networks, random streams and replay of last.pt
+    metrics = {run: metrics_without_wall(tmp_path / run / "metrics.csv") for run in ("a", "b", "c")}
+    assert metrics["a"] == metrics["b"] == metrics["c"] and len(metrics["a"]) >= 2
+    lasts = [load_checkpoint(tmp_path / run / "checkpoints" / "last.pt") for run in ("a", "c")]
+    assert_same_checkpoint(lasts[0], lasts[1])
+
+
+def metrics_without_wall(path):
+    import csv
+
+    with path.open(newline="") as f:
+        return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
+
+
+def assert_same_checkpoint(a, b, where="checkpoint"):
+    """Equal values everywhere but the wall clock (``wall_s``)."""
+    if isinstance(a, dict):
+        assert set(a) == set(b), where
+        for key in a:
+            if key != "wall_s":
+                assert_same_checkpoint(a[key], b[key], f"{where}/{key}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same_checkpoint(x, y, f"{where}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    else:
+        assert a == b or (a != a and b != b), where  # NaN (no evaluation yet) equals NaN
 
 
 def test_a_run_is_never_overwritten_without_resume_or_force(tmp_path, simple_mines):

@@ -21,7 +21,7 @@ from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
 from pitfleet.learn.memory import check_training_memory
 from pitfleet.learn.run_dir import METRICS, RUN_FILES, RunFolder, kept_metrics, metrics_header, open_run
-from pitfleet.learn.runner import Runner
+from pitfleet.learn.runner import EpisodeResult, Runner
 from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
@@ -99,80 +99,112 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
            stop_after_rounds: int | None, teacher: Dispatcher | None,
            make_suggester: Callable[[], Dispatcher] | None,
            log: Callable[[str], None] | None) -> TrainResult:
-    """``train`` in a run folder already opened (and locked)."""
-    say = log or print
-    run_dir = run.path
-    last_path, best_path = run.last, run.best
-    if run.removed:
-        say(f"removed {len(run.removed)} temporary file(s) an interrupted run left in {run_dir}")
-    torch.set_num_threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    if eval_mines is None:
-        eval_mines = mines
-    if not eval_mines:
-        raise ConfigError("eval_test_sets: no evaluation mine; give at least one test set to evaluate on")
-    routers = {key: Router(mine) for key, mine in {**mines, **eval_mines}.items()}
-    first = next(iter(mines.values()))
-    n_agents = len(first.fleet_types())
-    for mine in {**mines, **eval_mines}.values():
-        if len(mine.fleet_types()) != n_agents:
-            raise ConfigError(f"mine: {mine.name} has {len(mine.fleet_types())} trucks, the others {n_agents}; "
-                              "use `trucks` to give every mine one fleet size")
-
-    if cfg.suggest and make_suggester is None:
-        raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
-                          "(the CLI does this for `suggest`)")
-    rng = np.random.default_rng(cfg.seed)
-    torch.manual_seed(cfg.seed)
-
-    def env_for(mine_key: int | None, hours: float, limit: int | None, source: dict) -> MineDispatchEnv:
-        settings = cfg.env_config(hours=hours, episode_limit=limit)
-        suggester = make_suggester() if cfg.suggest and make_suggester is not None else None
-        return MineDispatchEnv(source[mine_key], settings, routers[mine_key], suggest=suggester)
-
-    probe = env_for(train_sets[0], cfg.hours, None, mines)
-    spec = probe.spec
-    for key in {**mines, **eval_mines}:
-        other = env_for(key, cfg.hours, None, {**mines, **eval_mines})
-        if other.spec.differences(spec, ("obs_size", "n_actions", "sites")):
-            raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
-                              f"{train_sets[0]}; train on mines of one layout family")
-
-    # before the networks exist: the QMIX mixer alone grows with trucks x state size (8 GB at 2,000 trucks)
-    check_training_memory(cfg, n_agents, spec.obs_size, spec.state_size, spec.n_actions, cfg.episode_limit or None,
-                          device)
-    learner = Learner(cfg, spec, device)
-    gmm = None
-    if cfg.algo == "qmix_gmm":
-        from pitfleet.learn.gmm import GMMSchedule
-
-        gmm = GMMSchedule(cfg, [learner.agent.encoder, learner.target_agent.encoder])  # type: ignore[list-item]
-    limit = cfg.episode_limit
-    if limit == 0:
-        # Twice the longest of a few random shifts: episodes are cut (and bootstrapped) only in odd cases.
-        limit = step_bound(mines[train_sets[0]], cfg.env_config(episode_limit=None), routers[train_sets[0]],
-                           action_seed=cfg.seed + 1)
-    check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, limit, device)
-    buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size, probe.n_actions,
-                           np.random.default_rng(cfg.seed + 2))
-    runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.hours, limit, mines), device)
-    eval_runner = Runner(cfg, learner.agent, lambda s, t: env_for(t, cfg.eval_hours, None, eval_mines), device)
-    eval_keys = list(eval_mines)
-
-    steps = episodes = rounds = 0
-    best_eval, last_eval = -np.inf, float("nan")
-    next_eval = cfg.eval_every
-    losses: list[float] = []
-    metrics_path = run.metrics
-    wall0 = 0.0  # wall time of the run before this process (carried over on resume: --minutes is the run's)
+    """``train`` in a run folder already opened (and locked): setup, then a fresh start or a resume, then
+    rounds of rollout, updates, evaluation and checkpoints, and metrics, until ``cfg.steps`` or the clock."""
+    training = _Training(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, mine_spec=mine_spec,
+                         make_suggester=make_suggester, say=log or print)
     if resume:
+        training.resume()
+    else:
+        training.start_fresh(teacher)
+    return training.loop(progress, stop_after_rounds)
+
+
+class _Training:
+    """One run's objects and counters, with one method per stage of the training loop.
+
+    The stages draw from the run's random generators in a fixed order (setup, start, then per round the
+    rollout's seeds, test sets and actions, a GMM fit when due, the update batches), which is what makes a run
+    with one seed reproducible and a resumed run continue exactly.
+    """
+
+    def __init__(self, cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *,
+                 train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None, mine_spec: str,
+                 make_suggester: Callable[[], Dispatcher] | None, say: Callable[[str], None]) -> None:
+        """Setup: envs, spec, memory check, learner, buffer, runners."""
+        self.cfg, self.mines, self.run_folder, self.train_sets = cfg, mines, run, train_sets
+        self.mine_spec, self.make_suggester, self.say = mine_spec, make_suggester, say
+        if run.removed:
+            say(f"removed {len(run.removed)} temporary file(s) an interrupted run left in {run.path}")
+        torch.set_num_threads(cfg.threads)
+        self.device = resolve_device(cfg.device)
+        if eval_mines is None:
+            eval_mines = mines
+        if not eval_mines:
+            raise ConfigError("eval_test_sets: no evaluation mine; give at least one test set to evaluate on")
+        self.eval_mines = eval_mines
+        every = {**mines, **eval_mines}
+        self.routers = {key: Router(mine) for key, mine in every.items()}
+        self.n_agents = n_agents = len(next(iter(mines.values())).fleet_types())
+        for mine in every.values():
+            if len(mine.fleet_types()) != n_agents:
+                raise ConfigError(f"mine: {mine.name} has {len(mine.fleet_types())} trucks, the others {n_agents}; "
+                                  "use `trucks` to give every mine one fleet size")
+        if cfg.suggest and make_suggester is None:
+            raise ConfigError(f"suggest: {cfg.suggest!r} needs the dispatcher itself; pass make_suggester "
+                              "(the CLI does this for `suggest`)")
+        self.rng = np.random.default_rng(cfg.seed)
+        torch.manual_seed(cfg.seed)
+
+        self.probe = probe = self.env_for(train_sets[0], cfg.hours, None, mines)
+        self.spec = spec = probe.spec
+        for key in every:
+            other = self.env_for(key, cfg.hours, None, every)
+            if other.spec.differences(spec, ("obs_size", "n_actions", "sites")):
+                raise ConfigError(f"mine: test set {key} has another shape (sites or sizes) than test set "
+                                  f"{train_sets[0]}; train on mines of one layout family")
+        # before the networks exist: the QMIX mixer alone grows with trucks x state size (8 GB at 2,000 trucks)
+        check_training_memory(cfg, n_agents, spec.obs_size, spec.state_size, spec.n_actions,
+                              cfg.episode_limit or None, self.device)
+        self.learner = Learner(cfg, spec, self.device)
+        self.gmm = None
+        if cfg.algo == "qmix_gmm":
+            from pitfleet.learn.gmm import GMMSchedule
+
+            encoders = [self.learner.agent.encoder, self.learner.target_agent.encoder]
+            self.gmm = GMMSchedule(cfg, encoders)  # type: ignore[arg-type]
+        limit = cfg.episode_limit
+        if limit == 0:
+            # Twice the longest of a few random shifts: episodes are cut (and bootstrapped) only in odd cases.
+            limit = step_bound(mines[train_sets[0]], cfg.env_config(episode_limit=None), self.routers[train_sets[0]],
+                               action_seed=cfg.seed + 1)
+        self.limit = limit
+        check_training_memory(cfg, n_agents, probe.obs_size, probe.state_size, probe.n_actions, limit, self.device)
+        self.buffer = EpisodeBuffer(cfg.buffer_mb, limit, n_agents, probe.obs_size, probe.state_size,
+                                    probe.n_actions, np.random.default_rng(cfg.seed + 2))
+        self.runner = Runner(cfg, self.learner.agent, lambda s, t: self.env_for(t, cfg.hours, limit, mines),
+                             self.device)
+        self.eval_runner = Runner(cfg, self.learner.agent,
+                                  lambda s, t: self.env_for(t, cfg.eval_hours, None, self.eval_mines), self.device)
+        self.eval_keys = list(eval_mines)
+        self.steps = self.episodes = self.rounds = 0
+        self.best_eval, self.last_eval = -np.inf, float("nan")
+        self.next_eval = cfg.eval_every
+        self.losses: list[float] = []
+        self.bc_losses: list[float] = []
+        self.wall0 = 0.0  # wall time of the run before this process (carried over on resume: --minutes is the run's)
+        self.start = 0.0  # perf_counter() at the run's start, less wall0
+
+    def env_for(self, mine_key: int | None, hours: float, limit: int | None,
+                source: dict[int | None, Mine]) -> MineDispatchEnv:
+        """A new env on ``source[mine_key]`` (with a new suggester when ``cfg.suggest`` is set)."""
+        settings = self.cfg.env_config(hours=hours, episode_limit=limit)
+        make = self.make_suggester
+        suggester = make() if self.cfg.suggest and make is not None else None
+        return MineDispatchEnv(source[mine_key], settings, self.routers[mine_key], suggest=suggester)
+
+    # --- resume or fresh start --------------------------------------------------------------------------
+    def resume(self) -> None:
+        """Restore networks, replay, random streams and counters from checkpoints/last.pt, and drop the
+        metrics rows logged after it."""
+        cfg, last_path = self.cfg, self.run_folder.last
         data = load_checkpoint(last_path)
-        mismatch = checkpoint_spec(data, str(last_path)).differences(spec, SHAPE_FIELDS)  # or its old ``spaces``
+        mismatch = checkpoint_spec(data, str(last_path)).differences(self.spec, SHAPE_FIELDS)  # or its old ``spaces``
         if mismatch:
             field_name, was, now = mismatch[0]
             raise CheckpointError(f"resume: {last_path} was trained with {field_name} {was!r}, this mine gives "
                                   f"{now!r}; resume with the same `mine` and `trucks`")
-        if list(data.get("mine", {}).get("train_sets", [])) != list(train_sets):
+        if list(data.get("mine", {}).get("train_sets", [])) != list(self.train_sets):
             raise CheckpointError(f"resume: {last_path} trained on test sets {data['mine'].get('train_sets')}; "
                                   "resume with the same `test_set`")
         old_cfg = saved_config(data.get("config", {}), source=str(last_path)).to_dict()
@@ -183,128 +215,181 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
             raise CheckpointError(f"resume: {', '.join(changed)} differ from the run's config.toml "
                                   f"({changed[0]} was {old_cfg.get(changed[0])!r}); resume with the run's settings "
                                   "(only steps, max_minutes, device and threads may change)")
-        learner.load_state_dict(data["learner"])
-        buffer.load_state_dict(data["buffer"])
-        rng.bit_generator.state = data["rng"]
+        self.learner.load_state_dict(data["learner"])
+        self.buffer.load_state_dict(data["buffer"])
+        self.rng.bit_generator.state = data["rng"]
         torch.set_rng_state(data["torch_rng"])
-        steps, episodes, rounds = data["steps"], data["episodes"], data["rounds"]
-        best_eval, last_eval, next_eval = data["best_eval"], data["last_eval"], data["next_eval"]
-        losses = list(data["losses"])
-        if gmm is not None:
-            gmm.load_state_dict(data["gmm"])
-        kept, kept_wall = kept_metrics(metrics_path, steps)
-        atomic_write_text(metrics_path, kept)
-        wall0 = float(data.get("wall_s", kept_wall or 0.0))
-        say(f"resuming {run_dir} at step {steps:,} ({episodes} episodes)")
-    else:
-        atomic_write_text(run_dir / "config.toml", dumps_config(cfg))
-        atomic_write_text(metrics_path, metrics_header())
-    say(f"replay: {buffer.capacity} episodes of up to {limit} steps, {buffer.megabytes:.0f} MB "
-        f"(buffer_mb = {cfg.buffer_mb:g}); {n_agents} trucks, {probe.n_actions} actions, obs {probe.obs_size}, "
-        f"state {probe.state_size}; device {device}")
-    bc_losses: list[float] = []
-    if cfg.bc_episodes and not resume:
+        self.steps, self.episodes, self.rounds = data["steps"], data["episodes"], data["rounds"]
+        self.best_eval, self.last_eval, self.next_eval = data["best_eval"], data["last_eval"], data["next_eval"]
+        self.losses = list(data["losses"])
+        if self.gmm is not None:
+            self.gmm.load_state_dict(data["gmm"])
+        kept, kept_wall = kept_metrics(self.run_folder.metrics, self.steps)
+        atomic_write_text(self.run_folder.metrics, kept)
+        self.wall0 = float(data.get("wall_s", kept_wall or 0.0))
+        self.say(f"resuming {self.run_folder.path} at step {self.steps:,} ({self.episodes} episodes)")
+        self._describe()
+
+    def start_fresh(self, teacher: Dispatcher | None) -> None:
+        """Write config.toml and the metrics header; with ``cfg.bc_episodes``, the behaviour-cloning warm start
+        on ``teacher``'s episodes."""
+        cfg = self.cfg
+        atomic_write_text(self.run_folder.path / "config.toml", dumps_config(cfg))
+        atomic_write_text(self.run_folder.metrics, metrics_header())
+        self._describe()
+        if not cfg.bc_episodes:
+            return
         if teacher is None:
             raise ConfigError("bc_episodes: a warm start needs a teacher; pass `teacher` NAME (e.g. lp_dispatch)")
         from pitfleet.learn.imitation import clone, teacher_episodes
 
-        bc_sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.bc_episodes)]
-        bc_seeds = rng.integers(0, 2**31 - 1, size=cfg.bc_episodes).tolist()
-        episodes_bc, deciding_bc = teacher_episodes(teacher, lambda t: env_for(t, cfg.hours, limit, mines),
-                                                    bc_sets, bc_seeds)
-        for episode in episodes_bc:
-            buffer.insert(episode)
-        bc_losses = clone(learner, episodes_bc, deciding_bc, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, rng)
-        say(f"warm start: cloned {getattr(teacher, 'name', 'teacher')} on {len(episodes_bc)} episodes, "
-            f"cross-entropy {bc_losses[0]:.3f} -> {bc_losses[-1]:.3f}")
-    writer = _tensorboard(run_dir / "tb")
+        sets = [self.train_sets[int(i)] for i in self.rng.integers(0, len(self.train_sets), size=cfg.bc_episodes)]
+        seeds = self.rng.integers(0, 2**31 - 1, size=cfg.bc_episodes).tolist()
+        episodes, deciding = teacher_episodes(teacher, lambda t: self.env_for(t, cfg.hours, self.limit, self.mines),
+                                              sets, seeds)
+        for episode in episodes:
+            self.buffer.insert(episode)
+        self.bc_losses = clone(self.learner, episodes, deciding, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, self.rng)
+        self.say(f"warm start: cloned {getattr(teacher, 'name', 'teacher')} on {len(episodes)} episodes, "
+                 f"cross-entropy {self.bc_losses[0]:.3f} -> {self.bc_losses[-1]:.3f}")
 
-    def checkpoint(path: Path, with_buffer: bool) -> None:
-        data = {"config": cfg.to_dict(), "spec": spec.to_dict(), "mine": {"spec": mine_spec, "names": {
-                    str(k): m.name for k, m in mines.items()}, "train_sets": list(train_sets)},
+    def _describe(self) -> None:
+        probe, buffer = self.probe, self.buffer
+        self.say(f"replay: {buffer.capacity} episodes of up to {self.limit} steps, {buffer.megabytes:.0f} MB "
+                 f"(buffer_mb = {self.cfg.buffer_mb:g}); {self.n_agents} trucks, {probe.n_actions} actions, "
+                 f"obs {probe.obs_size}, state {probe.state_size}; device {self.device}")
+
+    # --- the loop -----------------------------------------------------------------------------------------
+    def loop(self, progress: bool, stop_after_rounds: int | None) -> TrainResult:
+        """Rounds until ``cfg.steps`` (or ``cfg.max_minutes``, or ``stop_after_rounds``); the run's summary."""
+        cfg = self.cfg
+        writer = _tensorboard(self.run_folder.path / "tb")
+        self.start = time.perf_counter() - self.wall0
+        bar = _progress(progress)
+        task = bar.add_task("train", total=cfg.steps, completed=self.steps, elapsed_s=self.wall0) if bar else None
+        try:
+            if bar:
+                bar.start()
+            while self.steps < cfg.steps:
+                epsilon, results = self.rollout()
+                self.fit_gmm()
+                stats = self.update()
+                row = self.metrics_row(epsilon, results, stats)
+                out_of_time = bool(cfg.max_minutes) and self.elapsed() >= cfg.max_minutes * 60
+                # the last round always ends on an evaluation, so best.pt has seen the final networks
+                if self.steps >= self.next_eval or self.steps >= cfg.steps or out_of_time:
+                    row["eval_tons"] = self.evaluate()
+                    self.checkpoint(self.run_folder.last, with_buffer=True)
+                self.report(row, epsilon, writer, bar, task)
+                if stop_after_rounds is not None and self.rounds >= stop_after_rounds:
+                    break
+                if out_of_time:
+                    self.say(f"stopped at the {cfg.max_minutes:g}-minute limit after {self.steps:,} steps")
+                    break
+        finally:
+            if bar:
+                bar.stop()
+            if writer is not None:
+                writer.close()
+        return TrainResult(self.run_folder.path, self.steps, self.episodes, self.learner.updates,
+                           float(self.best_eval), float(self.last_eval), self.elapsed(), self.losses, self.bc_losses)
+
+    def elapsed(self) -> float:
+        """Wall seconds of the run so far (this process and, after a resume, the ones before)."""
+        return time.perf_counter() - self.start
+
+    # --- the stages of a round -------------------------------------------------------------------------
+    def rollout(self) -> tuple[float, list[EpisodeResult]]:
+        """One round: ``cfg.n_envs`` episodes on drawn seeds and training test sets, into the replay; the
+        round's epsilon and results."""
+        cfg, rng = self.cfg, self.rng
+        epsilon = cfg.eps_end if cfg.bc_episodes else epsilon_at(cfg, self.steps)
+        seeds = rng.integers(0, 2**31 - 1, size=cfg.n_envs)
+        sets = [self.train_sets[int(i)] for i in rng.integers(0, len(self.train_sets), size=cfg.n_envs)]
+        results = self.runner.run(seeds.tolist(), sets, epsilon, rng)
+        for r in results:
+            self.buffer.insert(r.episode)
+        self.steps += sum(r.steps for r in results)
+        self.episodes += len(results)
+        self.rounds += 1
+        return epsilon, results
+
+    def fit_gmm(self) -> None:
+        """GMM-QMIX: (re)fit the mixture on the replay's observations when its schedule says so."""
+        gmm, buffer = self.gmm, self.buffer
+        if gmm is not None and gmm.due(self.steps, int(buffer.lengths[:buffer.size].sum()) * self.n_agents):
+            fit = gmm.fit(self.steps, buffer, self.rng)
+            self.say(f"gmm: fit {fit['fit']} at step {self.steps:,} on {fit['samples']:,} observations, "
+                     f"weights {fit['weights']}, log-likelihood {fit['log_likelihood']:.2f}")
+
+    def update(self) -> dict[str, float]:
+        """The round's ``cfg.updates_per_round`` updates; the last one's statistics ({} with none)."""
+        cfg = self.cfg
+        stats: dict[str, float] = {}
+        for _ in range(cfg.updates_per_round):
+            stats = self.learner.update(self.buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in),
+                                        env_steps=self.steps)
+            self.losses.append(stats["loss"])
+        return stats
+
+    def evaluate(self) -> float:
+        """Greedy evaluation on every evaluation test set x ``cfg.eval_seeds`` (mean tons); best.pt when it is
+        the best so far. Schedules the next one."""
+        cfg = self.cfg
+        self.next_eval += cfg.eval_every
+        seeds = [s for _ in self.eval_keys for s in cfg.eval_seeds]
+        keys = [k for k in self.eval_keys for _ in cfg.eval_seeds]
+        evals = self.eval_runner.run(seeds, keys, 0.0, np.random.default_rng(0), record=False)
+        self.last_eval = float(np.mean([r.tons for r in evals]))
+        if self.last_eval > self.best_eval:
+            self.best_eval = self.last_eval
+            self.checkpoint(self.run_folder.best, with_buffer=False)
+        return self.last_eval
+
+    def checkpoint(self, path: Path, with_buffer: bool) -> None:
+        """Networks, random streams, counters and settings (and the replay, for last.pt) to ``path``."""
+        cfg, probe, gmm = self.cfg, self.probe, self.gmm
+        data = {"config": cfg.to_dict(), "spec": self.spec.to_dict(), "mine": {"spec": self.mine_spec, "names": {
+                    str(k): m.name for k, m in self.mines.items()}, "train_sets": list(self.train_sets)},
                 "env_config": {"decision_window_s": cfg.decision_window_s, "hours": cfg.hours,
                                "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action,
                                "suggest": cfg.suggest, "prior_features": probe.config.prior_features,
                                "prior_scale_s": probe.config.prior_scale_s},
-                "learner": learner.state_dict(), "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(), "steps": steps, "episodes": episodes, "rounds": rounds,
-                "best_eval": best_eval, "last_eval": last_eval, "next_eval": next_eval, "losses": losses,
-                "episode_limit": limit, "wall_s": time.perf_counter() - start}
+                "learner": self.learner.state_dict(), "rng": self.rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(), "steps": self.steps, "episodes": self.episodes,
+                "rounds": self.rounds, "best_eval": self.best_eval, "last_eval": self.last_eval,
+                "next_eval": self.next_eval, "losses": self.losses, "episode_limit": self.limit,
+                "wall_s": self.elapsed()}
         if gmm is not None:
             data["gmm"] = gmm.state_dict()
         if with_buffer:
-            data["buffer"] = buffer.state_dict()
+            data["buffer"] = self.buffer.state_dict()
         save_checkpoint(data, path)
 
-    def _evaluate() -> float:
-        seeds_e = [s for _ in eval_keys for s in cfg.eval_seeds]
-        keys_e = [k for k in eval_keys for _ in cfg.eval_seeds]
-        evals = eval_runner.run(seeds_e, keys_e, 0.0, np.random.default_rng(0), record=False)
-        return float(np.mean([r.tons for r in evals]))
+    # --- progress and metrics ----------------------------------------------------------------------------
+    def metrics_row(self, epsilon: float, results: list[EpisodeResult], stats: dict[str, float]) -> dict[str, Any]:
+        """The round's metrics.csv row (``eval_tons`` empty until an evaluation fills it)."""
+        return {
+            "step": self.steps, "episodes": self.episodes, "updates": self.learner.updates,
+            "epsilon": round(epsilon, 4), "return": float(np.mean([r.ret for r in results])),
+            "tons": float(np.mean([r.tons for r in results])),
+            "loss": stats.get("loss", ""), "q_taken": stats.get("q_taken", ""),
+            "grad_norm": stats.get("grad_norm", ""), "eval_tons": "",
+            "wall_s": round(self.elapsed(), 2),
+        }
 
-    start = time.perf_counter() - wall0
-    bar = _progress(progress)
-    task = bar.add_task("train", total=cfg.steps, completed=steps, elapsed_s=wall0) if bar else None
-    try:
-        if bar:
-            bar.start()
-        while steps < cfg.steps:
-            epsilon = cfg.eps_end if cfg.bc_episodes else epsilon_at(cfg, steps)
-            seeds = rng.integers(0, 2**31 - 1, size=cfg.n_envs)
-            sets = [train_sets[int(i)] for i in rng.integers(0, len(train_sets), size=cfg.n_envs)]
-            results = runner.run(seeds.tolist(), sets, epsilon, rng)
-            for r in results:
-                buffer.insert(r.episode)
-            steps += sum(r.steps for r in results)
-            episodes += len(results)
-            rounds += 1
-            if gmm is not None and gmm.due(steps, int(buffer.lengths[:buffer.size].sum()) * n_agents):
-                fit = gmm.fit(steps, buffer, rng)
-                say(f"gmm: fit {fit['fit']} at step {steps:,} on {fit['samples']:,} observations, "
-                    f"weights {fit['weights']}, log-likelihood {fit['log_likelihood']:.2f}")
-            stats: dict[str, float] = {}
-            for _ in range(cfg.updates_per_round):
-                stats = learner.update(buffer.sample(cfg.batch_size, cfg.window, cfg.burn_in), env_steps=steps)
-                losses.append(stats["loss"])
-            row: dict[str, Any] = {
-                "step": steps, "episodes": episodes, "updates": learner.updates, "epsilon": round(epsilon, 4),
-                "return": float(np.mean([r.ret for r in results])),
-                "tons": float(np.mean([r.tons for r in results])),
-                "loss": stats.get("loss", ""), "q_taken": stats.get("q_taken", ""),
-                "grad_norm": stats.get("grad_norm", ""), "eval_tons": "",
-                "wall_s": round(time.perf_counter() - start, 2),
-            }
-            out_of_time = bool(cfg.max_minutes) and time.perf_counter() - start >= cfg.max_minutes * 60
-            # the last round always ends on an evaluation, so best.pt has seen the final networks
-            if steps >= next_eval or steps >= cfg.steps or out_of_time:
-                next_eval += cfg.eval_every
-                last_eval = _evaluate()
-                row["eval_tons"] = last_eval
-                if last_eval > best_eval:
-                    best_eval = last_eval
-                    checkpoint(best_path, with_buffer=False)
-                checkpoint(last_path, with_buffer=True)
-            _append_metrics(metrics_path, row)
-            if writer is not None:
-                for name in ("return", "tons", "loss", "epsilon", "eval_tons"):
-                    if row[name] != "":
-                        writer.add_scalar(name, float(row[name]), steps)
-            if bar and task is not None:
-                loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
-                bar.update(task, completed=min(steps, cfg.steps), description=(
-                    f"ep {episodes} ret {row['return']:.1f} loss {loss} eps {epsilon:.2f} eval {last_eval:,.0f}"))
-            if stop_after_rounds is not None and rounds >= stop_after_rounds:
-                break
-            if out_of_time:
-                say(f"stopped at the {cfg.max_minutes:g}-minute limit after {steps:,} steps")
-                break
-    finally:
-        if bar:
-            bar.stop()
+    def report(self, row: dict[str, Any], epsilon: float, writer: Any, bar: Any, task: Any) -> None:
+        """Append ``row`` to metrics.csv, to TensorBoard (when installed) and to the progress bar."""
+        _append_metrics(self.run_folder.metrics, row)
         if writer is not None:
-            writer.close()
-    return TrainResult(run_dir, steps, episodes, learner.updates, float(best_eval), float(last_eval),
-                       time.perf_counter() - start, losses, bc_losses)
+            for name in ("return", "tons", "loss", "epsilon", "eval_tons"):
+                if row[name] != "":
+                    writer.add_scalar(name, float(row[name]), self.steps)
+        if bar and task is not None:
+            loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
+            bar.update(task, completed=min(self.steps, self.cfg.steps), description=(
+                f"ep {self.episodes} ret {row['return']:.1f} loss {loss} eps {epsilon:.2f} "
+                f"eval {self.last_eval:,.0f}"))
 
 
 def _append_metrics(path: Path, row: dict[str, Any]) -> None:
