@@ -19,9 +19,10 @@ import fcntl
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 from pitfleet.errors import PitfleetError
 
@@ -39,12 +40,14 @@ def _user_mode() -> int:
     return 0o666 & ~umask
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, private: bool = False) -> None:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | Callable[[BinaryIO], object], *,
+                       private: bool = False) -> None:
     """Write a file atomically: a temporary file in the same folder, flushed and synced, then a rename.
 
     Args:
         path: the target; its folder must exist (the caller decides whether to create it).
-        data: the whole content.
+        data: the whole content, or a function that writes it to the file it is given (so a large file, e.g. a
+            checkpoint, need not be held in memory whole first).
         private: keep the file readable by its owner only (0600); otherwise it gets the permissions of any
             file the user creates (0666 less the umask).
 
@@ -54,7 +57,10 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, private: bo
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            if callable(data):
+                data(handle)
+            else:
+                handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
         # mkstemp creates the file private (0600); widen it unless asked not to.

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import mmap
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 
 @dataclass
@@ -19,6 +21,21 @@ class Episode:
     rewards: np.ndarray  # (T,) float32
     terminated: np.ndarray  # (T,) float32
     dt: np.ndarray  # (T,) float32 simulated seconds each step took
+
+
+def _lazy_zeros(shape: tuple[int, ...], dtype: type[np.generic]) -> np.ndarray:
+    """Zeros whose memory the system gives page by page (4 KB) as they are written.
+
+    ``np.zeros`` asks for transparent huge pages on large arrays, so writing one value makes 2 MB resident; the
+    replay writes only the steps its episodes had (often half of the step cap), and with huge pages nearly all
+    of it would be resident anyway.
+    """
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if size < 2**22 or not hasattr(mmap, "MADV_NOHUGEPAGE"):
+        return np.zeros(shape, dtype=dtype)
+    block = mmap.mmap(-1, size)  # anonymous memory: zeros, given by the kernel when first written
+    block.madvise(mmap.MADV_NOHUGEPAGE)
+    return np.frombuffer(block, dtype=dtype).reshape(shape)
 
 
 class EpisodeBuffer:
@@ -40,9 +57,9 @@ class EpisodeBuffer:
         self.bytes_per_episode = per_episode
         self.max_steps = max_steps
         c = self.capacity
-        self.obs = np.zeros((c, t1, n_agents, obs_size), dtype=np.float32)
-        self.state = np.zeros((c, t1, state_size), dtype=np.float32)
-        self.avail = np.zeros((c, t1, n_agents, n_actions), dtype=np.int8)
+        self.obs = _lazy_zeros((c, t1, n_agents, obs_size), np.float32)
+        self.state = _lazy_zeros((c, t1, state_size), np.float32)
+        self.avail = _lazy_zeros((c, t1, n_agents, n_actions), np.int8)
         self.actions = np.zeros((c, max_steps, n_agents), dtype=np.int64)
         self.rewards = np.zeros((c, max_steps), dtype=np.float32)
         self.terminated = np.zeros((c, max_steps), dtype=np.float32)
@@ -62,8 +79,7 @@ class EpisodeBuffer:
         """Store an episode, overwriting the oldest when full."""
         i = self.next
         steps = min(len(episode.actions), self.max_steps)
-        for name in ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt"):
-            getattr(self, name)[i] = 0
+        self._clear_after(i, steps)
         self.obs[i, :steps + 1] = episode.obs[:steps + 1]
         self.state[i, :steps + 1] = episode.state[:steps + 1]
         self.avail[i, :steps + 1] = episode.avail[:steps + 1]
@@ -75,6 +91,23 @@ class EpisodeBuffer:
         self.lengths[i] = steps
         self.next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+
+    def _clear_after(self, i: int, steps: int) -> None:
+        """Zero slot ``i`` after its first ``steps`` steps (-1: all of it), where an episode stored there wrote.
+
+        Padding is zero, and the arrays start as zeros that the system has not yet given memory to: only the
+        steps episodes really had are ever written, so a replay of short episodes takes the memory of what it
+        holds, not of its ``capacity`` x ``max_steps`` (about half at the default step cap of twice the longest
+        shift).
+        """
+        if i >= self.size:  # never written
+            return
+        old = int(self.lengths[i])
+        if old > steps:  # steps = -1: the whole slot
+            for name in ("obs", "state", "avail"):
+                getattr(self, name)[i, steps + 1:old + 1] = 0
+            for name in ("actions", "rewards", "terminated", "filled", "dt"):
+                getattr(self, name)[i, max(steps, 0):old] = 0
 
     def sample(self, batch: int, window: int = 0, burn_in: int = 0) -> dict[str, np.ndarray]:
         """``batch`` stored episodes (with replacement if fewer are stored), or windows of them.
@@ -124,10 +157,14 @@ class EpisodeBuffer:
         }
 
     def state_dict(self) -> dict:
-        """Everything needed to restore the buffer exactly (only the stored episodes)."""
+        """Everything needed to restore the buffer exactly (only the stored episodes).
+
+        The arrays are tensors over the buffer's own memory, not copies (a full default replay is 512 MB, and a
+        checkpoint of it should not double that): they change with the next ``insert``, so save them first.
+        """
         n = self.size
         return {"next": self.next, "size": n, "rng": self.rng.bit_generator.state,
-                **{name: getattr(self, name)[:n].copy() for name in
+                **{name: torch.from_numpy(getattr(self, name)[:n]) for name in
                    ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt", "lengths")}}
 
     def load_state_dict(self, data: dict) -> None:
@@ -136,7 +173,17 @@ class EpisodeBuffer:
         if n > self.capacity:
             raise ValueError(f"checkpoint holds {n} episodes but the buffer has room for {self.capacity}; "
                              "raise buffer_mb")
-        for name in ("obs", "state", "avail", "actions", "rewards", "terminated", "filled", "dt", "lengths"):
-            getattr(self, name)[:n] = data[name]
+        lengths = np.asarray(data["lengths"], dtype=np.int64)
+        for i in range(n):  # the stored steps only (the rest is padding, zero), as ``insert`` writes them
+            steps = int(lengths[i])
+            self._clear_after(i, steps)
+            for name in ("obs", "state", "avail"):
+                getattr(self, name)[i, :steps + 1] = np.asarray(data[name][i, :steps + 1])
+            for name in ("actions", "rewards", "terminated", "filled", "dt"):
+                getattr(self, name)[i, :steps] = np.asarray(data[name][i, :steps])
+        for i in range(n, self.size):  # slots beyond the checkpoint's episodes: back to padding
+            self._clear_after(i, -1)
+        self.lengths[:] = 0
+        self.lengths[:n] = lengths
         self.size, self.next = n, int(data["next"])
         self.rng.bit_generator.state = data["rng"]

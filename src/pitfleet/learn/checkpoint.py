@@ -13,7 +13,6 @@ same values as a ``spaces`` dict, which ``checkpoint_spec`` reads too.
 
 from __future__ import annotations
 
-import io
 import pickle
 import warnings
 from collections.abc import Mapping
@@ -83,9 +82,8 @@ def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    buffer = io.BytesIO()
-    torch.save(to_plain({**data, "format": FORMAT}), buffer)
-    _io.atomic_write_bytes(path, buffer.getvalue())
+    plain = to_plain({**data, "format": FORMAT})
+    _io.atomic_write_bytes(path, lambda f: torch.save(plain, f))  # streamed: no copy of a replay in memory
     return path
 
 

@@ -76,7 +76,10 @@ class SiteHead(nn.Module):
             return torch.mv(z.view(n * n_actions, -1), self.out.weight[0]).view(n, n_actions)
         x = obs[..., self.index]  # (..., A-1, F)
         x = torch.cat([x, self.extra.to(x.dtype).expand(*x.shape[:-1], self.extra.shape[1])], dim=-1)
-        z = F.relu(self.h_proj(h).unsqueeze(-2) + self.x_proj(x))
+        # In place on the one (..., A-1, width) tensor, the largest of an update (50 MB at 10 trucks): the same
+        # sums as relu(h_proj(h) + x_proj(x)) without two more tensors of its size (a linear layer's backward
+        # needs its input, not its output; relu's needs only its result).
+        z = self.x_proj(x).add_(self.h_proj(h).unsqueeze(-2)).relu_()
         return self.out(z).squeeze(-1)
 
 
