@@ -9,7 +9,7 @@ temporary folder, as a training run does at each evaluation. Prints one JSON row
 resident memory after the fill and after the updates, the process's peak before the checkpoint and after it
 (``ru_maxrss``) and the checkpoint's save time.
 
-    python benchmarks/update_cost.py [--trucks 10] [--updates 40] [--warmup 5] [--fill 1.0] [--malloc train|default]
+    python benchmarks/update_cost.py [--trucks 10] [--updates 40] [--warmup 5] [--fill 1.0] [--malloc default|reuse]
 """
 
 from __future__ import annotations
@@ -47,10 +47,10 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--fill", type=float, default=1.0, help="share of the replay to fill (0 to 1)")
-    parser.add_argument("--malloc", choices=("train", "default"), default="train",
-                        help="train: the allocator settings training uses (reuse_freed_memory); default: glibc's")
+    parser.add_argument("--malloc", choices=("default", "reuse"), default="default",
+                        help="default: glibc's settings, as training runs; reuse: reuse_freed_memory() first")
     args = parser.parse_args()
-    reused = reuse_freed_memory() if args.malloc == "train" else False
+    reused = reuse_freed_memory() if args.malloc == "reuse" else False
     torch.set_num_threads(1)
     cfg = LearnConfig()
     mine = preset("simple", 1).with_fleet_size(args.trucks)

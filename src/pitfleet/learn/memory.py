@@ -124,7 +124,9 @@ def reuse_freed_memory() -> bool:
     32 MB (its largest ``mmap`` threshold) with a new ``mmap`` and unmaps it when freed, so each update faulted
     in ~60,000 fresh pages (a fifth of its CPU time was system time). With ``mmap`` off (``M_MMAP_MAX`` 0) and
     up to ``KEEP_FREED_BYTES`` of free heap kept (``M_TRIM_THRESHOLD``), the same memory serves every update.
-    Process-wide; training calls it, as the process is the run's. A no-op (False) without glibc.
+    Process-wide, and not called by ``train``: it costs resident memory (the heap keeps its high-water mark; at
+    10 trucks on a full default replay the peak rose from about 1.07 to 1.28 GB, docs/results/benchmarks.md),
+    which the 1.5 GB target of a 10-truck run leaves too little room for. A no-op (False) without glibc.
 
     Returns:
         Whether the allocator took the settings.

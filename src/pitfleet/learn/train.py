@@ -19,7 +19,7 @@ from pitfleet.learn.buffer import EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint, save_checkpoint
 from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
-from pitfleet.learn.memory import check_training_memory, reuse_freed_memory
+from pitfleet.learn.memory import check_training_memory
 from pitfleet.learn.run_dir import METRICS, RUN_FILES, RunFolder, kept_metrics, metrics_header, open_run
 from pitfleet.learn.runner import EpisodeResult, Runner
 from pitfleet.mine.files import atomic_write_text
@@ -127,7 +127,6 @@ class _Training:
         if run.removed:
             say(f"removed {len(run.removed)} temporary file(s) an interrupted run left in {run.path}")
         torch.set_num_threads(cfg.threads)
-        reuse_freed_memory()  # updates reuse their temporaries' memory instead of faulting in fresh pages
         self.device = resolve_device(cfg.device)
         if eval_mines is None:
             eval_mines = mines
