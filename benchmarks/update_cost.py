@@ -28,7 +28,6 @@ from _common import emit, git_revision
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.checkpoint import save_checkpoint
-from pitfleet.learn.memory import reuse_freed_memory
 from pitfleet.learn.runner import Runner
 from pitfleet.mine import preset
 from pitfleet.mine.routing import Router
@@ -50,7 +49,11 @@ def main() -> None:
     parser.add_argument("--malloc", choices=("default", "reuse"), default="default",
                         help="default: glibc's settings, as training runs; reuse: reuse_freed_memory() first")
     args = parser.parse_args()
-    reused = reuse_freed_memory() if args.malloc == "reuse" else False
+    reused = False
+    if args.malloc == "reuse":
+        from pitfleet.learn.memory import reuse_freed_memory  # imported here: the script also times older code
+
+        reused = reuse_freed_memory()
     torch.set_num_threads(1)
     cfg = LearnConfig()
     mine = preset("simple", 1).with_fleet_size(args.trucks)
