@@ -130,6 +130,22 @@ def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
                         prior_for(cfg, spec))
 
 
+def site_rows(avail: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """(B, T+1, n) bool: the steps and trucks of a batch whose Q values of actions other than NOOP enter the
+    loss: some such action is legal there (it can be chosen, or be the target's best) or was taken.
+
+    Everywhere else only NOOP's Q counts (the only legal action: a truck that is not deciding, padding), and
+    the site head, which scores the other actions and gives NOOP nothing, can be left out.
+
+    Args:
+        avail: (B, T+1, n, A) legal actions.
+        actions: (B, T, n) the actions taken.
+    """
+    rows = avail[..., 1:].any(dim=-1)
+    rows[:, :-1] |= actions != 0
+    return rows
+
+
 class Learner:
     """Networks, optimiser and the update rule of one run.
 
@@ -172,15 +188,20 @@ class Learner:
         return self.q_values_with_states(network, obs, actions, last0)[0]
 
     def q_values_with_states(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
-                             last0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                             last0: torch.Tensor | None = None, site_rows: torch.Tensor | None = None
+                             ) -> tuple[torch.Tensor, torch.Tensor]:
         """``q_values`` and the agents' recurrent outputs (B, T+1, n, hidden), the mixer's attention input."""
-        correction, prior, states = self.q_parts(network, obs, actions, last0)
+        correction, prior, states = self.q_parts(network, obs, actions, last0, site_rows)
         return (correction if prior is None else correction + prior), states
 
     def q_parts(self, network: AgentNetwork, obs: torch.Tensor, actions: torch.Tensor,
-                last0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+                last0: torch.Tensor | None = None, site_rows: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """The network's own Q (the correction, with a prior) and the prior's Q (None without one), each
-        (B, T+1, n, A), and the agents' recurrent outputs (B, T+1, n, hidden)."""
+        (B, T+1, n, A), and the agents' recurrent outputs (B, T+1, n, hidden).
+
+        ``site_rows`` (B, T+1, n) bool: where the site head scores actions (see ``AgentNetwork.unroll_parts``;
+        None: everywhere)."""
         batch, t1, n, _ = obs.shape
         last = torch.full((batch, t1, n), -1, dtype=torch.long, device=obs.device)
         last[:, 1:] = actions
@@ -188,7 +209,8 @@ class Learner:
             last[:, 0] = last0
         inputs = build_inputs(self.cfg, obs, last, self.n_actions)  # (B, T+1, n, in)
         inputs = inputs.permute(1, 0, 2, 3).reshape(t1, batch * n, -1)
-        q, prior, states = network.unroll_parts(inputs, network.initial_state(batch * n, obs.device))
+        rows = None if site_rows is None else site_rows.permute(1, 0, 2).reshape(t1, batch * n)
+        q, prior, states = network.unroll_parts(inputs, network.initial_state(batch * n, obs.device), rows)
 
         def shaped(x: torch.Tensor) -> torch.Tensor:
             return x.view(t1, batch, n, -1).permute(1, 0, 2, 3)
@@ -225,11 +247,12 @@ class Learner:
         avail = avail.clone()
         avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
 
-        correction, prior, embeds = self.q_parts(self.agent, obs, actions, last0)
+        rows = site_rows(avail, actions) if self.agent.site_head is not None else None
+        correction, prior, embeds = self.q_parts(self.agent, obs, actions, last0, rows)
         q = correction if prior is None else correction + prior
         chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
         with torch.no_grad():
-            target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0)
+            target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0, rows)
             target_q = target_q[:, 1:]
             if cfg.double_q:
                 best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])

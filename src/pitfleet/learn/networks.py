@@ -198,15 +198,26 @@ class AgentNetwork(nn.Module):
         correction, prior, out = self.unroll_parts(inputs, h)
         return (correction if prior is None else correction + prior), out
 
-    def unroll_parts(self, inputs: torch.Tensor,
-                     h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    def unroll_parts(self, inputs: torch.Tensor, h: torch.Tensor, site_rows: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Whole sequences: the network's own Q (the correction, with a prior), the prior's Q (None without
-        one), each (time, batch, actions), and the GRU outputs (time, batch, hidden)."""
+        one), each (time, batch, actions), and the GRU outputs (time, batch, hidden).
+
+        ``site_rows`` (time, batch) bool: the rows the site head scores (None: all). The others get no site
+        term, which only their NOOP is free of: give every row where an action other than NOOP is legal or was
+        taken. An update's other rows (a truck that is not deciding, padding: about 87% at 10 trucks) never
+        need one, and the site head is the largest part of an update.
+        """
         x = self.encoder(inputs) if self.encoder is not None else inputs
         out, _ = self.rnn(F.relu(self.fc1(x)), h.unsqueeze(0))
         q = self.fc2(out)
-        if self.site_head is not None:
+        if self.site_head is not None and site_rows is None:
             q = q + self.site_head(out, inputs[..., :self.obs_size])
+        elif self.site_head is not None and site_rows is not None:
+            rows = site_rows.reshape(-1).nonzero().squeeze(-1)
+            picked = inputs.reshape(-1, inputs.shape[-1]).index_select(0, rows)[:, :self.obs_size]
+            terms = self.site_head(out.reshape(-1, out.shape[-1]).index_select(0, rows), picked)
+            q = q.reshape(-1, q.shape[-1]).index_add(0, rows, terms).view(q.shape)
         prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
         return q, prior, out
 
