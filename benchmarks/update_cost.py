@@ -9,7 +9,7 @@ temporary folder, as a training run does at each evaluation. Prints one JSON row
 resident memory after the fill and after the updates, the process's peak before the checkpoint and after it
 (``ru_maxrss``) and the checkpoint's save time.
 
-    python benchmarks/update_cost.py [--trucks 10] [--updates 40] [--warmup 5] [--fill 1.0] [--malloc default|reuse]
+    python benchmarks/update_cost.py [--trucks 10] [--updates 40] [--warmup 5] [--fill 1.0]
 """
 
 from __future__ import annotations
@@ -46,14 +46,7 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--fill", type=float, default=1.0, help="share of the replay to fill (0 to 1)")
-    parser.add_argument("--malloc", choices=("default", "reuse"), default="default",
-                        help="default: glibc's settings, as training runs; reuse: reuse_freed_memory() first")
     args = parser.parse_args()
-    reused = False
-    if args.malloc == "reuse":
-        from pitfleet.learn.memory import reuse_freed_memory  # imported here: the script also times older code
-
-        reused = reuse_freed_memory()
     torch.set_num_threads(1)
     cfg = LearnConfig()
     mine = preset("simple", 1).with_fleet_size(args.trucks)
@@ -89,7 +82,6 @@ def main() -> None:
     emit({"bench": "update_cost", "revision": git_revision(), "mine": "simple-1", "trucks": args.trucks,
           "obs": probe.obs_size, "state": probe.state_size, "actions": probe.n_actions,
           "batch": f"{cfg.batch_size} x ({cfg.window} + {cfg.burn_in}) steps", "buffer_mb": cfg.buffer_mb,
-          "malloc": args.malloc if reused or args.malloc == "default" else "default (not glibc)",
           "replay_episodes": f"{stored}/{buffer.capacity}", "updates": args.updates,
           "update_ms": round(1000 * statistics.median(wall), 1),
           "user_ms": round(1000 * statistics.median(user), 1), "system_ms": round(1000 * statistics.median(system), 1),

@@ -112,40 +112,6 @@ def estimate_training_memory(cfg: LearnConfig, n_agents: int, obs_size: int, sta
     return MemoryEstimate(networks, replay, batch + agent + mixer)
 
 
-KEEP_FREED_BYTES = 256 * 2**20
-"""freed memory glibc's allocator keeps for the next allocation instead of returning it (``reuse_freed_memory``):
-more than the temporaries of one update at 10 trucks (about 250 MB with the defaults)"""
-
-
-def reuse_freed_memory() -> bool:
-    """Make glibc's ``malloc`` reuse freed memory for the next allocation instead of mapping fresh pages.
-
-    An update allocates and frees tensors of up to 50 MB (10 trucks, defaults). glibc serves every block over
-    32 MB (its largest ``mmap`` threshold) with a new ``mmap`` and unmaps it when freed, so each update faulted
-    in ~60,000 fresh pages (a fifth of its CPU time was system time). With ``mmap`` off (``M_MMAP_MAX`` 0) and
-    up to ``KEEP_FREED_BYTES`` of free heap kept (``M_TRIM_THRESHOLD``), the same memory serves every update.
-    Process-wide, and not called by ``train``: it costs resident memory (the heap keeps its high-water mark; at
-    10 trucks on a full default replay the peak rose from about 1.07 to 1.28 GB, docs/results/benchmarks.md),
-    which the 1.5 GB target of a 10-truck run leaves too little room for. A no-op (False) without glibc.
-
-    Returns:
-        Whether the allocator took the settings.
-    """
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
-    try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to set
-        return False
-    m_trim_threshold, m_mmap_max = -1, -4
-    return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, KEEP_FREED_BYTES))
-
-
 def available_memory() -> int:
     """Bytes of RAM free for a new allocation (psutil's ``available``)."""
     import psutil
@@ -205,4 +171,4 @@ def check_training_memory(cfg: LearnConfig, n_agents: int, obs_size: int, state_
 
 
 __all__ = ["MemoryEstimate", "check_training_memory", "estimate_training_memory", "parameter_count",
-           "replay_bytes", "reuse_freed_memory"]
+           "replay_bytes"]
