@@ -77,7 +77,10 @@ class SiteHead(nn.Module):
             return torch.mv(z.view(n * n_actions, -1), self.out.weight[0]).view(n, n_actions)
         x = obs[..., self.index]  # (..., A-1, F)
         x = torch.cat([x, self.extra.to(x.dtype).expand(*x.shape[:-1], self.extra.shape[1])], dim=-1)
-        z = F.relu(self.h_proj(h).unsqueeze(-2) + self.x_proj(x))
+        # In place on the one (..., A-1, width) tensor, the largest of an update (50 MB at 10 trucks): the same
+        # sums as relu(h_proj(h) + x_proj(x)) without two more tensors of its size (a linear layer's backward
+        # needs its input, not its output; relu's needs only its result).
+        z = self.x_proj(x).add_(self.h_proj(h).unsqueeze(-2)).relu_()
         return self.out(z).squeeze(-1)
 
 
@@ -196,15 +199,32 @@ class AgentNetwork(nn.Module):
         correction, prior, out = self.unroll_parts(inputs, h)
         return (correction if prior is None else correction + prior), out
 
-    def unroll_parts(self, inputs: torch.Tensor,
-                     h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    def unroll_parts(self, inputs: torch.Tensor, h: torch.Tensor, site_rows: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Whole sequences: the network's own Q (the correction, with a prior), the prior's Q (None without
-        one), each (time, batch, actions), and the GRU outputs (time, batch, hidden)."""
+        one), each (time, batch, actions), and the GRU outputs (time, batch, hidden).
+
+        ``site_rows`` (time, batch) bool: the rows the site head scores (None: all). The others get no site
+        term, which only their NOOP is free of: give every row where an action other than NOOP is legal or was
+        taken. An update's other rows (a truck that is not deciding, padding: about 87% at 10 trucks) never
+        need one, and the site head is the largest part of an update.
+        """
         x = self.encoder(inputs) if self.encoder is not None else inputs
         out, _ = self.rnn(F.relu(self.fc1(x)), h.unsqueeze(0))
+        return self._heads(out, inputs, site_rows)
+
+    def _heads(self, out: torch.Tensor, inputs: torch.Tensor, site_rows: torch.Tensor | None
+               ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """The output heads over whole sequences of hidden features ``out`` (time, batch, hidden): the linear
+        head plus the site head (on ``site_rows`` only, see ``unroll_parts``), the prior, and ``out``."""
         q = self.fc2(out)
-        if self.site_head is not None:
+        if self.site_head is not None and site_rows is None:
             q = q + self.site_head(out, inputs[..., :self.obs_size])
+        elif self.site_head is not None and site_rows is not None:
+            rows = site_rows.reshape(-1).nonzero().squeeze(-1)
+            picked = inputs.reshape(-1, inputs.shape[-1]).index_select(0, rows)[:, :self.obs_size]
+            terms = self.site_head(out.reshape(-1, out.shape[-1]).index_select(0, rows), picked)
+            q = q.reshape(-1, q.shape[-1]).index_add(0, rows, terms).view(q.shape)
         prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
         return q, prior, out
 
@@ -248,17 +268,13 @@ class FeedForwardAgent(AgentNetwork):
             q += self.prior(inputs[..., :self.obs_size])
         return q, h
 
-    def unroll_parts(self, inputs: torch.Tensor,
-                     h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    def unroll_parts(self, inputs: torch.Tensor, h: torch.Tensor, site_rows: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Whole sequences (time, batch, input), every step on its own: the correction, the prior's Q (None
-        without one), each (time, batch, actions), and the hidden features (time, batch, hidden)."""
+        without one), each (time, batch, actions), and the hidden features (time, batch, hidden);
+        ``site_rows`` as for the GRU agent."""
         x = self.encoder(inputs) if self.encoder is not None else inputs
-        features = F.relu(self.fc_mid(F.relu(self.fc1(x))))
-        q = self.fc2(features)
-        if self.site_head is not None:
-            q = q + self.site_head(features, inputs[..., :self.obs_size])
-        prior = self.prior(inputs[..., :self.obs_size]) if self.prior is not None else None
-        return q, prior, features
+        return self._heads(F.relu(self.fc_mid(F.relu(self.fc1(x)))), inputs, site_rows)
 
 
 class QMixer(nn.Module):
