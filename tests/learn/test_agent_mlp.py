@@ -30,7 +30,8 @@ from pitfleet.mine import preset
 from pitfleet.sim.shift import simulate
 from pitfleet.sim.state import SimConfig
 
-SMALL = LearnConfig(agent="mlp", hidden=16, site_head_width=8, mixer_embed=8, hypernet_embed=16, seed=5)
+SMALL = LearnConfig(agent="mlp", hidden=16, site_head_width=8, mixer_embed=8, hypernet_embed=16, seed=5,
+                    prior="none", prior_margin=0.0)
 PRIOR = replace(SMALL, prior="sptf")
 SPEC = EnvSpec(n_agents=2, obs_size=3, state_size=4, n_actions=3, sites=())
 """a tiny env shape with no named features: no site head, no prior"""

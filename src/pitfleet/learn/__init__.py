@@ -11,7 +11,25 @@ from pitfleet.learn.targets import td_lambda_targets
 from pitfleet.learn.train import TrainResult, train
 
 __all__ = [
-    "ALGOS", "AgentNetwork", "CheckpointError", "Episode", "EpisodeBuffer", "LearnConfig", "LearnedPolicy",
-    "Learner", "QMixer", "RECIPES", "TrainResult", "VDNMixer", "config_from_dict", "load_checkpoint",
-    "load_config", "masked_argmax", "recipe_config", "save_checkpoint", "select_actions", "td_lambda_targets", "train",
+    "ALGOS",
+    "RECIPES",
+    "AgentNetwork",
+    "CheckpointError",
+    "Episode",
+    "EpisodeBuffer",
+    "LearnConfig",
+    "LearnedPolicy",
+    "Learner",
+    "QMixer",
+    "TrainResult",
+    "VDNMixer",
+    "config_from_dict",
+    "load_checkpoint",
+    "load_config",
+    "masked_argmax",
+    "recipe_config",
+    "save_checkpoint",
+    "select_actions",
+    "td_lambda_targets",
+    "train",
 ]
