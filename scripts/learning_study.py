@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from pitfleet.errors import PitfleetError, one_line
 
@@ -35,7 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--cells", default=None, help="comma-separated difficulty-trucks cells, e.g. moderate-10")
     run.add_argument("--recipes", default=None, help="comma-separated recipes (see RECIPES)")
     run.add_argument("--seeds", default=None, help="training seeds of every cell and recipe, e.g. 0-2")
-    run.add_argument("--heuristics", default=None, help="comma-separated dispatchers (default: all but rollout)")
+    run.add_argument("--heuristics", default=None,
+                     help="comma-separated dispatchers (default: all but rollout; random is always added, "
+                     "time-to-quality needs it)")
     run.add_argument("--recipe-file", default=None, help="TOML file of extra recipes, one [name] table each")
     run.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     run.add_argument("--resume", action="store_true", help="continue the study in DIR")
@@ -64,6 +67,9 @@ def _run(args: argparse.Namespace) -> int:
     plan = plan_study(args.budget, cells=_items(args.cells), recipes=_items(args.recipes),
                       seeds=parse_seeds(args.seeds) if args.seeds is not None else None, minutes=args.minutes,
                       steps=args.steps, heuristics=_items(args.heuristics), extra_recipes=extra)
+    folder = Path(args.dir)
+    if not args.dry_run and folder.exists() and not folder.is_dir():
+        raise PitfleetError(f"DIR: {folder} is a file; give a folder for the study")
     print(describe_plan(plan, args.workers))
     if args.dry_run:
         return 0

@@ -81,6 +81,11 @@ def test_train_plot_and_evaluate_a_checkpoint(tiny, capsys):
     (["train", "--mine", "simple", "--suggest", "bogus"], ("--suggest", "bogus")),
     (["evaluate", "--policy", "greedy,nearest", "--mine", "simple"], ("--policy", "repeats")),
     (["evaluate", "--policy", "greedy", "--mine", "simple,simple"], ("--mine", "twice")),
+    (["train", "--mine", "simple", "--run-dir", "r", "--resume", "--force"], ("--resume, --force", "choose one")),
+    (["train", "--mine", "simple", "--run-dir", "r", "--resume", "--recipe", "paper"], ("--recipe", "drop --recipe")),
+    (["train", "--mine", "simple", "--recipe", "bogus"], ("--recipe", "pitfleet, paper")),
+    (["train", "--mine", "simple", "--recipe", "paper", "--prior-teacher", "rollout"],
+     ("prior_teacher", 'prior = "sptf"', "paper recipe")),
 ])
 def test_bad_input_is_one_line_exit_2(tiny, capsys, argv, phrases):
     Path("bad.toml").write_text("learning_rate = 3\n")
@@ -125,6 +130,19 @@ def test_resume_refuses_changed_settings_and_reuses_the_runs_config(tiny, capsys
     assert "resuming" in out
     rows = Path("r/metrics.csv").read_text().splitlines()
     assert int(rows[-1].split(",")[0]) >= 400
+
+
+def test_resume_without_run_dir_continues_the_default_folder_with_its_own_config(tiny, capsys):
+    Path("small.toml").write_text(TINY_TOML.replace("hidden = 16", "hidden = 8"))
+    code, _, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "small.toml"], capsys)
+    assert code == 0, err
+    assert Path("runs/qmix-simple-seed0/config.toml").is_file()
+    code, out, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--resume", "--steps", "400"], capsys)
+    assert code == 0, err
+    assert "resuming runs/qmix-simple-seed0" in out
+    # a finished run says there is nothing to do instead of silently exiting
+    code, out, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--resume", "--steps", "10"], capsys)
+    assert code == 0 and "nothing to train" in out and "--steps" in out
 
 
 GMM_TOML = TINY_TOML.replace("steps = 200", "steps = 500") + """

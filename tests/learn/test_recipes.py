@@ -33,3 +33,10 @@ def test_a_saved_config_from_before_the_new_defaults_keeps_its_meaning():
     old = saved_config({"algo": "qmix"})  # a run folder written before prior / eval defaults changed
     assert old.prior == "none" and old.eval_test_sets == tuple(range(7, 13)) and old.eval_seeds == (0, 1)
     assert LEGACY_DEFAULTS["prior_margin"] == 0.0
+
+
+def test_a_misspelt_setting_suggests_the_closest_name():
+    from pitfleet.learn import config_from_dict
+
+    with pytest.raises(ConfigError, match="did you mean prior_teacher"):
+        config_from_dict({"prior_teachr": "sptf"})

@@ -23,7 +23,6 @@ SETTING_FLAGS = {
     "policy": "--policy",
     "teacher": "--teacher",
     "suggest": "--suggest",
-    "prior_teacher": "--prior-teacher",
     "recipe": "--recipe",
     "run_dir": "--run-dir",
     "resume": "--resume",

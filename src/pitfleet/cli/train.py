@@ -61,14 +61,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pitfleet.mine import DIFFICULTIES
     from pitfleet.ranges import parse_range
 
-    run_config = Path(args.run_dir) / "config.toml" if args.run_dir else None
+    if args.resume and args.force:
+        raise PitfleetError("--resume, --force: choose one (--resume continues the run, --force replaces it)")
+    if args.resume and args.recipe:
+        raise PitfleetError("--recipe: a resumed run keeps the settings in its config.toml; drop --recipe")
+    run_dir_text = args.run_dir or _default_run_dir(args)
+    run_config = Path(run_dir_text) / "config.toml"
     base = recipe_config(args.recipe) if args.recipe else LearnConfig()
-    if args.config:
-        cfg = load_config(args.config, base=base)
-    elif args.resume and run_config is not None and run_config.is_file() and not args.recipe:
-        cfg = load_config(run_config, saved=True)  # resume with the run's own settings unless told otherwise
-    else:
-        cfg = base
+    if args.resume and run_config.is_file():
+        base = load_config(run_config, saved=True)  # resume with the run's own settings unless told otherwise
+    cfg = load_config(args.config, base=base) if args.config else base
     overrides = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                    ("device", args.device), ("max_minutes", args.minutes)) if v is not None}
     cfg = config_from_dict(overrides, cfg, source="command line")
@@ -105,9 +107,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         train_sets = eval_sets = [None]
 
     mines, eval_mines = training_mines(args.mine, train_sets, eval_sets, args.trucks)
-    run_dir = run_folder(args.run_dir or f"runs/{cfg.algo}-"
-                         f"{args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem}-seed{cfg.seed}",
-                         "--run-dir")
+    run_dir = run_folder(args.run_dir or _default_run_dir(args, cfg.algo, cfg.seed), "--run-dir")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
                    force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
                    make_suggester=make_suggester, make_teacher=make_teacher)
@@ -115,6 +115,17 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
           f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")
     return 0
+
+
+def _default_run_dir(args: argparse.Namespace, algo: str | None = None, seed: int | None = None) -> str:
+    """``runs/<algo>-<mine>-seed<S>``: the run folder when ``--run-dir`` is not given."""
+    from pitfleet.learn.config import ALGO_ALIASES
+    from pitfleet.mine import DIFFICULTIES
+
+    algo = algo or ALGO_ALIASES.get(args.algo or "qmix", args.algo or "qmix")
+    seed = seed if seed is not None else (args.seed if args.seed is not None else 0)
+    mine = args.mine if args.mine in DIFFICULTIES else Path(args.mine).stem
+    return f"runs/{algo}-{mine}-seed{seed}"
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import asdict, dataclass, fields
@@ -321,8 +322,8 @@ class LearnConfig:
             ("prior_margin", 0 <= self.prior_margin <= MAX_PRIOR_WEIGHT, f"0 (off) to {MAX_PRIOR_WEIGHT:g}"),
             ("prior_margin_steps", 1 <= self.prior_margin_steps <= MAX_STEPS, f"1 to {MAX_STEPS:,} env steps"),
             ("prior_teacher", not self.prior_teacher or (self.prior != "none" and self.prior_margin > 0),
-             "empty, or a dispatcher name together with `prior` and a positive `prior_margin` (the teacher's "
-             "labels enter through the margin loss)"),
+             'empty, or used with prior = "sptf" and prior_margin above 0 (the teacher\'s labels enter through '
+             "the prior's margin loss; the paper recipe turns the prior off)"),
             ("prior_teacher_fraction", 0 < self.prior_teacher_fraction <= 1, "above 0 and at most 1"),
             ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
@@ -378,7 +379,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False,
 
 RECIPES: dict[str, dict[str, Any]] = {
     "pitfleet": {},
-    "paper": {"prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000},
+    "paper": {"prior": "none", "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000},
 }
 """named starting points of a config: ``pitfleet`` is the defaults (QMIX / GMM-QMIX on a residual ``sptf``
 prior with a margin loss, docs/results/learning.md); ``paper`` the plain networks the paper describes"""
@@ -408,7 +409,8 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
     merged = asdict(base)
     for key, value in values.items():
         if key not in known:
-            close = [k for k in known if k.startswith(key[:3])]
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6) or [k for k in known
+                                                                                if k.startswith(key[:3])]
             hint = f"; did you mean {close[0]}?" if close else f"; known keys: {', '.join(sorted(known))}"
             raise ConfigError(f"{source}: unknown key {key!r}{hint}")
         default = merged[key]

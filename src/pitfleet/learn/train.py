@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -277,6 +278,9 @@ class _Training:
     def loop(self, progress: bool, stop_after_rounds: int | None) -> TrainResult:
         """Rounds until ``cfg.steps`` (or ``cfg.max_minutes``, or ``stop_after_rounds``); the run's summary."""
         cfg = self.cfg
+        if self.steps >= cfg.steps:
+            self.say(f"{self.run_folder.path} is at {self.steps:,} env steps, at or past steps = {cfg.steps:,}: "
+                     "nothing to train; raise steps (--steps) to go on")
         writer = _tensorboard(self.run_folder.path / "tb")
         self.start = time.perf_counter() - self.wall0
         bar = _progress(progress)
@@ -403,7 +407,7 @@ class _Training:
             loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
             bar.update(task, completed=min(self.steps, self.cfg.steps), description=(
                 f"ep {self.episodes} ret {row['return']:.1f} loss {loss} eps {epsilon:.2f} "
-                f"eval {self.last_eval:,.0f}"))
+                f"eval {'-' if math.isnan(self.last_eval) else f'{self.last_eval:,.0f}'}"))
 
 
 def _append_metrics(path: Path, row: dict[str, Any]) -> None:
