@@ -128,6 +128,8 @@ class EnvConfig:
 ENV_PRESETS: dict[str, EnvConfig] = {
     "default": EnvConfig(),
     # What pitfleet's learners train on (LearnConfig's defaults; LearnConfig.env_config() builds it from a run's
-    # settings): 2-hour shifts, no wait action, full sensing, queueing costing 0.05 per truck-minute.
-    "learner": EnvConfig(hours=2.0, wait_action=False, sensing_radius_cells=math.inf, penalty_per_wait_min=0.05),
+    # settings): 2-hour shifts, no wait action, full sensing, queueing costing 0.05 per truck-minute, and the
+    # sptf cost features of the learners' default residual prior.
+    "learner": EnvConfig(hours=2.0, wait_action=False, sensing_radius_cells=math.inf, penalty_per_wait_min=0.05,
+                         prior_features="sptf"),
 }
