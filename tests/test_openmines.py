@@ -143,6 +143,27 @@ def test_config_mistakes_are_one_line_errors_naming_the_key(edit, field):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize(("edit", "field", "said"), [
+    (lambda c: c["road"].update(l2d_road_matrix=[[1e300]]), "road.l2d_road_matrix[0][0]",
+     "between 0.001 and 200 km, got 1e+300; give the road length in km"),
+    (lambda c: c.update(sim_time=1e12), "sim_time", "between 0.6 and 10080 min"),
+    (lambda c: c["road"].update(road_event_params={"lambda_repair": 1e9}), "road.road_event_params.lambda_repair",
+     "per minute per road"),
+    (lambda c: c["charging_site"]["trucks"][0].update(count=10**9), "charging_site.trucks[].count", "limit of 2000"),
+])
+def test_range_errors_speak_the_configs_own_units(edit, field, said):
+    config = hand_config()
+    edit(config)
+    with pytest.raises(MineError) as info:
+        import_openmines(config)
+    assert info.value.field == field and said in str(info.value), str(info.value)
+
+
+def test_a_config_that_is_not_an_object_names_the_top_level():
+    with pytest.raises(MineError, match="top level: expected a JSON object, got list"):
+        import_openmines([1, 2])
+
+
 def test_a_file_that_is_not_json_is_one_line(tmp_path):
     path = tmp_path / "bad.json"
     path.write_text("{ not json", encoding="utf-8")

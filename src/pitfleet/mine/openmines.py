@@ -23,6 +23,7 @@ from pitfleet.mine.files import read_bounded_text
 from pitfleet.mine.limits import (
     MAX_FILE_BYTES,
     MAX_TRUCK_TYPES,
+    MAX_TRUCKS,
     RANGES,
     check_fleet_total,
     check_range,
@@ -62,7 +63,7 @@ class _Obj:
 
     def __init__(self, data: Any, path: str, keys: tuple[str, ...]) -> None:
         if not isinstance(data, dict):
-            raise MineError(path or "config", f"expected a JSON object, got {type(data).__name__}",
+            raise MineError(path or "top level", f"expected a JSON object, got {type(data).__name__}",
                             "give an OpenMines config")
         unknown = [key for key in data if key not in keys]
         if unknown:
@@ -115,6 +116,16 @@ def _number(value: Any, field: str, *, positive: bool = True) -> float:
     if value < 0:
         raise MineError(field, f"must not be negative, got {format_value(value)}", "give 0 or more")
     return value
+
+
+def _check_in_units(key: str, field: str, value: float, scale: float, unit: str, fix: str) -> None:
+    """``check_range`` of a pitfleet range, said in the config's own units: ``value`` is in the config's units
+    and ``scale`` converts them to the range's (km to m: 1000); the bounds are shown divided by ``scale``."""
+    limit = RANGES[key]
+    converted = value * scale
+    if not math.isfinite(converted) or not limit.holds(converted):
+        raise MineError(field, f"must be between {limit.low / scale:g} and {limit.high / scale:g} {unit}, got "
+                        f"{format_value(value)}", fix)
 
 
 def _position(obj: _Obj) -> tuple[float | None, float | None]:
@@ -223,7 +234,11 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
             max_grade_pct=15.0, fuel_tank_l=1000.0, idle_burn_lph=0.0, empty_speed_kmh=speed, loaded_speed_kmh=speed,
         ))
         fleet.append(FleetEntry(type_name, count))
-    check_fleet_total(sum(entry.count for entry in fleet))
+    total = sum(entry.count for entry in fleet)
+    if total > MAX_TRUCKS:
+        raise MineError("charging_site.trucks[].count", f"add up to {format_value(total)} trucks, more than the "
+                        f"limit of {MAX_TRUCKS}", "give fewer trucks")
+    check_fleet_total(total)
     notes.append("trucks: OpenMines trucks drive at one constant speed, empty and loaded, on flat roads: imported "
                  "as constant speeds (no grades, no rimpull physics)")
     notes.append("fuel: OpenMines has no fuel model: imported trucks carry no fuel constraint (no fuel bays, "
@@ -300,7 +315,7 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
     edges: list[GraphEdge] = []
 
     def edge(a: int, b: int, km: float, field: str) -> None:
-        check_range("graph.edges.length_m", field, km * 1000.0)
+        _check_in_units("graph.edges.length_m", field, km, 1000.0, "km", "give the road length in km")
         edges.append(GraphEdge(a, b, km * 1000.0, one_way=True))
 
     for i in range(n_load):
@@ -328,7 +343,9 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
         closure_rate = 0.0
     closure_min = params["mu_repair_duration"] if closure_rate > 0 else 0.0
     if closure_rate > 0:
-        check_range("events.closure_rate_per_h", "road.road_event_params.lambda_repair", closure_rate)
+        _check_in_units("events.closure_rate_per_h", "road.road_event_params.lambda_repair",
+                        params["lambda_repair"], 60.0 * segments, "per minute per road",
+                        f"give repair events per minute per road (the mine has {segments} roads)")
         check_range("events.closure_duration_min", "road.road_event_params.mu_repair_duration", closure_min)
         notes.append(f"road repairs: OpenMines lengthens a road under repair by {params['mu_punish_distance']:.0%} "
                      f"(a detour); imported as closures of {closure_rate:.3g}/h over the mine (lambda_repair per "
@@ -341,7 +358,7 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
                     shovel_mtbf_h=SHOVEL_MTBF_MIN / 60.0, shovel_mttr_h=SHOVEL_MTTR_MIN / 60.0,
                     closure_rate_per_h=closure_rate, closure_duration_min=closure_min, service_time_cv=0.0)
     minutes = root.number("sim_time")
-    check_range("mine.shift_hours", "sim_time", minutes / 60.0)
+    _check_in_units("mine.shift_hours", "sim_time", minutes, 1.0 / 60.0, "min", "give the shift length in minutes")
     notes.append(f"shift: sim_time {minutes:g} min is the mine's default shift ({minutes / 60.0:g} h; --hours "
                  "overrides it)")
 
