@@ -4,7 +4,6 @@ nothing, and its checkpoints load as the right network (GRU checkpoints as befor
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,21 +13,19 @@ import torch
 from torch.nn import functional as F
 
 from pitfleet.cli.main import main
-from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
-from pitfleet.env.adapter import DispatcherPolicy
 from pitfleet.env.spec import EnvSpec
 from pitfleet.errors import ConfigError
 from pitfleet.experiments import resolve_policy
-from pitfleet.learn import AgentNetwork, EpisodeBuffer, LearnConfig, LearnedPolicy, Learner, masked_argmax, train
+from pitfleet.learn import AgentNetwork, EpisodeBuffer, LearnConfig, LearnedPolicy, Learner, train
 from pitfleet.learn.checkpoint import CheckpointError, load_checkpoint
 from pitfleet.learn.config import saved_config
-from pitfleet.learn.learner import build_inputs
 from pitfleet.learn.memory import estimate_training_memory
 from pitfleet.learn.networks import FeedForwardAgent
 from pitfleet.mine import preset
-from pitfleet.sim.shift import simulate
-from pitfleet.sim.state import SimConfig
+
+from .test_learn import policy_acts_as_its_network
+from .test_prior import acts_as_sptf_over_a_shift, untrained_policy
 
 SMALL = LearnConfig(agent="mlp", hidden=16, site_head_width=8, mixer_embed=8, hypernet_embed=16, seed=5,
                     prior="none", prior_margin=0.0)
@@ -157,35 +154,9 @@ def test_the_untrained_mlp_prior_policy_is_sptf(algo, window):
     """As for the GRU agent (tests/learn/test_prior.py): each deciding truck's greedy action is ``sptf``'s;
     with no decision window the shift is ``simulate`` under ``sptf``."""
     mine = preset("moderate", 7)
-    cfg = replace(PRIOR, algo=algo)
-    settings = cfg.env_config(decision_window_s=window)
-    env = MineDispatchEnv(mine, settings)
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": window, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}, "untrained")
+    policy = untrained_policy(replace(PRIOR, algo=algo), mine, window)
     assert isinstance(policy.agent, FeedForwardAgent)
-    env = policy.make_env(mine, hours=1.0)
-    sptf = DispatcherPolicy(make_dispatcher("sptf"))
-    env.reset(3)
-    sptf.reset(env)
-    policy.reset(env.n_agents)
-    decisions = 0
-    while True:
-        theirs = sptf.actions(env)
-        ours = policy.act(env.get_obs_array(), env.get_avail_actions())
-        asked = env.deciding + env.planning
-        np.testing.assert_array_equal(ours[asked], theirs[asked])
-        decisions += len(env.deciding)
-        _, terminated, truncated, _ = env.step(ours)
-        if terminated or truncated:
-            break
-    assert decisions > 100 and env.invalid_actions == 0
-    if window == 0:
-        assert env.kpis().tons_delivered == simulate(mine, make_dispatcher("sptf"),
-                                                     SimConfig(hours=1.0, seed=3)).tons_delivered
+    acts_as_sptf_over_a_shift(policy, mine, window)
 
 
 @pytest.mark.parametrize("algo", ["qmix", "qmix_gmm"])
@@ -201,23 +172,7 @@ def test_the_mlp_policy_acts_as_its_training_network(algo):
         learner.agent.site_head.out.weight.normal_(0.0, 0.5)
     policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
                             "spec": env.spec.to_dict()}, "test")
-    reference = copy.deepcopy(learner.agent).eval()
-    env.reset(1)
-    policy.reset(env.n_agents)
-    h, last = reference.initial_state(env.n_agents), torch.full((env.n_agents,), -1, dtype=torch.long)
-    steps = 0
-    with torch.no_grad():
-        while True:
-            obs, masks = env.get_obs_array(), env.get_avail_actions()
-            inputs = build_inputs(cfg, torch.as_tensor(obs).unsqueeze(0), last.unsqueeze(0), env.n_actions)[0]
-            q, h = reference(inputs, h)
-            last = masked_argmax(q, torch.as_tensor(masks))
-            np.testing.assert_array_equal(policy.act(obs, masks), last.numpy())
-            steps += 1
-            _, terminated, truncated, _ = env.step(last.numpy())
-            if terminated or truncated:
-                break
-    assert steps > 15
+    assert policy_acts_as_its_network(cfg, env, learner, policy) > 15
     batch = {k: v[None] for k, v in {"obs": np.zeros((3, env.n_agents, env.obs_size), np.float32),
                                      "state": np.zeros((3, env.state_size), np.float32),
                                      "avail": np.ones((3, env.n_agents, env.n_actions), np.int8),

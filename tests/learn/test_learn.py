@@ -436,11 +436,9 @@ def test_site_head_acting_path_equals_the_training_path():
 def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
     """LearnedPolicy.act (numpy inputs, frozen fused network, numpy masked argmax) against the reference:
     learner.build_inputs, the unfrozen agent network and masked_argmax, step by step through a shift."""
-    import copy
 
     from pitfleet.env import EnvConfig, MineDispatchEnv
-    from pitfleet.learn import Learner, masked_argmax
-    from pitfleet.learn.learner import build_inputs
+    from pitfleet.learn import Learner
 
     env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=0.5))
     cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3, prior="none")
@@ -454,25 +452,7 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
         encoder.load_params(fit_gmm(sample, GMMSettings(k=cfg.gmm_k)))
     checkpoint = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": {},
                   "spec": env.spec.to_dict()}
-    policy = LearnedPolicy(checkpoint, "test")
-    reference = copy.deepcopy(learner.agent).eval()
-    env.reset(1)
-    policy.reset(env.n_agents)
-    h, last = reference.initial_state(env.n_agents), torch.full((env.n_agents,), -1, dtype=torch.long)
-    steps = 0
-    with torch.no_grad():
-        while True:
-            obs, masks = env.get_obs_array(), env.get_avail_actions()
-            inputs = build_inputs(cfg, torch.as_tensor(obs).unsqueeze(0), last.unsqueeze(0), env.n_actions)[0]
-            np.testing.assert_array_equal(policy.agent_inputs(obs), inputs.numpy())
-            q, h = reference(inputs, h)
-            last = masked_argmax(q, torch.as_tensor(masks))
-            np.testing.assert_array_equal(policy.act(obs, masks), last.numpy())
-            steps += 1
-            _, terminated, truncated, _ = env.step(last.numpy())
-            if terminated or truncated:
-                break
-    assert steps > 20
+    assert policy_acts_as_its_network(cfg, env, learner, LearnedPolicy(checkpoint, "test")) > 20
 
 
 def test_recorded_rollouts_hold_what_the_agents_saw_at_every_step():
@@ -497,3 +477,31 @@ def test_recorded_rollouts_hold_what_the_agents_saw_at_every_step():
             np.testing.assert_array_equal(e.state[t], replay.get_state())
             replay.step(e.actions[t])
         np.testing.assert_array_equal(e.obs[-1], replay.get_obs_array())
+
+
+def policy_acts_as_its_network(cfg: LearnConfig, env, learner, policy: LearnedPolicy) -> int:
+    """Step a shift (seed 1) checking that ``policy.act`` and ``policy.agent_inputs`` give what the learner's
+    unfrozen agent network does through ``build_inputs`` and ``masked_argmax``; the steps compared."""
+    import copy
+
+    from pitfleet.learn import masked_argmax
+    from pitfleet.learn.learner import build_inputs
+
+    reference = copy.deepcopy(learner.agent).eval()
+    env.reset(1)
+    policy.reset(env.n_agents)
+    h, last = reference.initial_state(env.n_agents), torch.full((env.n_agents,), -1, dtype=torch.long)
+    steps = 0
+    with torch.no_grad():
+        while True:
+            obs, masks = env.get_obs_array(), env.get_avail_actions()
+            inputs = build_inputs(cfg, torch.as_tensor(obs).unsqueeze(0), last.unsqueeze(0), env.n_actions)[0]
+            np.testing.assert_array_equal(policy.agent_inputs(obs), inputs.numpy())
+            q, h = reference(inputs, h)
+            last = masked_argmax(q, torch.as_tensor(masks))
+            np.testing.assert_array_equal(policy.act(obs, masks), last.numpy())
+            steps += 1
+            _, terminated, truncated, _ = env.step(last.numpy())
+            if terminated or truncated:
+                break
+    return steps

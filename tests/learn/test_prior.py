@@ -44,7 +44,11 @@ def test_the_untrained_prior_policy_is_sptf_over_a_whole_shift(algo, window):
     ahead, in a decision window, take NOOP, as ``DispatcherPolicy`` gives them); with no window the shift's
     KPIs are those of ``simulate`` under ``sptf``."""
     mine = preset("moderate", 7)
-    policy = untrained_policy(replace(PRIOR, algo=algo), mine, window)
+    acts_as_sptf_over_a_shift(untrained_policy(replace(PRIOR, algo=algo), mine, window), mine, window)
+
+
+def acts_as_sptf_over_a_shift(policy: LearnedPolicy, mine, window: float) -> None:
+    """Check ``policy`` against ``sptf`` over a 1-hour shift (seed 3), truck by truck and step by step."""
     env = policy.make_env(mine, hours=1.0)
     sptf = DispatcherPolicy(make_dispatcher("sptf"))
     env.reset(3)
