@@ -207,3 +207,46 @@ def test_prior_policy_fast_acting_path_takes_the_training_paths_actions(algo):
             if terminated or truncated:
                 break
     assert steps > 20 and differ > 0  # the correction changed some choices
+
+
+def test_prior_targets_bootstrap_on_the_priors_next_action_not_the_best_one():
+    """``target_policy = "prior"`` evaluates the heuristic: the target's next-step value is the target
+    network's Q of the action the prior picks there. Raising every other action's target Q leaves the loss
+    unchanged (it changes Q learning's), raising only the prior's action changes it."""
+    env = MineDispatchEnv(preset("simple", 1), PRIOR.env_config(hours=0.3))
+    cfg = replace(PRIOR, prior_margin=0.0, prior_l2=0.0, td_lambda=0.5, target_policy="prior")
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    batch = rollout_batch(learner, env)
+    obs, actions = torch.as_tensor(batch["obs"]), torch.as_tensor(batch["actions"])
+    with torch.no_grad():
+        _, prior, _ = learner.q_parts(learner.agent, obs, actions)
+    assert prior is not None
+    avail = torch.as_tensor(batch["avail"]).long()
+    avail[..., 0] = torch.where(avail.sum(-1) == 0, torch.ones_like(avail[..., 0]), avail[..., 0])
+    choice = torch.nn.functional.one_hot(masked_argmax(prior, avail), env.n_actions).bool()
+    assert (choice & (avail > 0)).sum() > 0 and ((avail > 0) & ~choice).sum() > 0  # both kinds are present
+    original = learner.q_values_with_states
+
+    def raised(where: torch.Tensor):
+        def q_values_with_states(network, *args, **kwargs):
+            q, states = original(network, *args, **kwargs)
+            if network is learner.target_agent:
+                q = q + 100.0 * where
+            return q, states
+        return q_values_with_states
+
+    def loss_with(where: torch.Tensor | None, target_policy: str) -> float:
+        # plain max for Q learning: double Q would pick the online argmax, the prior's choice while untrained
+        learner.cfg = replace(cfg, target_policy=target_policy, double_q=target_policy == "prior")
+        learner.q_values_with_states = original if where is None else raised(where)  # type: ignore[method-assign]
+        with torch.no_grad():
+            return float(learner.loss(batch)[0])
+
+    others = ((avail > 0) & ~choice).float()
+    assert loss_with(others, "prior") == pytest.approx(loss_with(None, "prior"), rel=1e-6)
+    assert loss_with(others, "greedy") > 10 * loss_with(None, "greedy")
+    assert loss_with(choice.float(), "prior") > 10 * loss_with(None, "prior")
+    with pytest.raises(ConfigError, match="target_policy"):
+        LearnConfig(prior="none", prior_margin=0.0, target_policy="prior")
+    with pytest.raises(ConfigError, match="target_policy"):
+        LearnConfig(target_policy="sarsa")

@@ -97,6 +97,11 @@ class LearnConfig:
         td_lambda: 0 for one-step targets, else TD(lambda) returns (chosen by measurement:
             docs/results/learning.md#td-lambda-and-frequent-target-copies).
         double_q: double-Q targets (online argmax, target evaluation, both masked).
+        target_policy: the policy whose value the TD targets bootstrap on at the next step: ``greedy`` (Q
+            learning: the best next action, ``double_q`` picks it) or ``prior`` (policy evaluation of the
+            heuristic: the next action is the one the prior picks, so Q learns "take this action, then follow
+            the heuristic" and acting greedily on it is one step of policy improvement over the heuristic;
+            no maximum, so no maximisation bias compounds; needs a ``prior``).
         target_update: ``hard`` (copy every ``target_interval`` updates) or ``soft`` (Polyak with ``tau``).
         target_interval: updates between hard target copies.
         tau: soft target rate.
@@ -211,6 +216,7 @@ class LearnConfig:
     penalty_per_litre: float = 0.0005
     td_lambda: float = 0.8
     double_q: bool = True
+    target_policy: str = "greedy"
     target_update: str = "hard"
     target_interval: int = 50
     tau: float = 0.005
@@ -297,6 +303,9 @@ class LearnConfig:
             ("discount", self.discount in ("step", "time"), "step or time"),
             ("time_unit_s", 0 < self.time_unit_s <= 86_400, "positive and at most a day (86,400 s)"),
             ("td_lambda", 0 <= self.td_lambda <= 1, "in [0, 1]"),
+            ("target_policy", self.target_policy == "greedy" or (self.target_policy == "prior"
+                                                                 and self.prior != "none"),
+             'greedy, or prior with a prior other than "none" (it evaluates the prior\'s policy)'),
             ("target_update", self.target_update in ("hard", "soft"), "hard or soft"),
             ("target_interval", 1 <= self.target_interval <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("tau", 0 < self.tau <= 1, "in (0, 1]"),

@@ -257,7 +257,11 @@ class Learner:
         with torch.no_grad():
             target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0, rows)
             target_q = target_q[:, 1:]
-            if cfg.double_q:
+            if cfg.target_policy == "prior":
+                assert prior is not None
+                best = masked_argmax(prior[:, 1:].detach(), avail[:, 1:])  # the heuristic's next action
+                next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+            elif cfg.double_q:
                 best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
                 next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
             else:
