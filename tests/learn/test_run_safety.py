@@ -305,3 +305,18 @@ def test_train_refuses_a_fleet_too_big_for_memory_before_allocating(tmp_path, mo
         train(replace(TINY, algo="qmix"), big, tmp_path / "big",
               **quiet({7: preset("simple", 7).with_fleet_size(2000)}))
     assert not (tmp_path / "big").exists()
+
+
+def test_a_wall_time_budget_sets_the_progress_total_to_where_the_run_will_stop():
+    """``--minutes`` with the default million steps: the bar's total (hence its ETA) is the steps the run
+    reaches by its time limit at the current rate, not the million (whose ETA read hours for a 30-minute run)."""
+    from pitfleet.learn.train import projected_steps
+
+    # 3,000 steps in 60 s of a 30-minute budget: 50 steps/s for 29 more minutes
+    assert projected_steps(3_000, 0, 60.0, 60.0, 30.0, 1_000_000) == 3_000 + 50 * 29 * 60
+    assert projected_steps(3_000, 0, 60.0, 60.0, 30.0, 10_000) == 10_000  # steps end it first
+    assert projected_steps(3_000, 0, 60.0, 60.0, 0.0, 1_000_000) == 1_000_000  # no wall budget
+    assert projected_steps(0, 0, 0.0, 0.0, 30.0, 1_000_000) == 1_000_000  # no rate yet
+    # resumed at 2,000 steps after 10 minutes: the rate is this process's, the time left the run's
+    assert projected_steps(3_000, 2_000, 60.0, 660.0, 30.0, 1_000_000) == round(3_000 + 1_000 / 60 * 1_140)
+    assert projected_steps(5_000, 0, 100.0, 1_900.0, 30.0, 1_000_000) == 5_000  # past the budget

@@ -194,6 +194,7 @@ class _Training:
         self.bc_losses: list[float] = []
         self.wall0 = 0.0  # wall time of the run before this process (carried over on resume: --minutes is the run's)
         self.start = 0.0  # perf_counter() at the run's start, less wall0
+        self.steps0 = 0  # env steps when this process took the run up (0, or where a resumed run was)
 
     def env_for(self, mine_key: int | None, hours: float, limit: int | None,
                 source: dict[int | None, Mine], taught: bool = False) -> MineDispatchEnv:
@@ -283,6 +284,7 @@ class _Training:
                      "nothing to train; raise steps (--steps) to go on")
         writer = _tensorboard(self.run_folder.path / "tb")
         self.start = time.perf_counter() - self.wall0
+        self.steps0 = self.steps
         bar = _progress(progress)
         task = bar.add_task("train", total=cfg.steps, completed=self.steps, elapsed_s=self.wall0) if bar else None
         try:
@@ -396,6 +398,12 @@ class _Training:
             "wall_s": round(self.elapsed(), 2),
         }
 
+    def projected_steps(self) -> int:
+        """The env steps the run will end at (:func:`projected_steps`), for the progress bar's total."""
+        elapsed = self.elapsed()
+        return projected_steps(self.steps, self.steps0, elapsed - self.wall0, elapsed, self.cfg.max_minutes,
+                               self.cfg.steps)
+
     def report(self, row: dict[str, Any], epsilon: float, writer: Any, bar: Any, task: Any) -> None:
         """Append ``row`` to metrics.csv, to TensorBoard (when installed) and to the progress bar."""
         _append_metrics(self.run_folder.metrics, row)
@@ -405,9 +413,22 @@ class _Training:
                     writer.add_scalar(name, float(row[name]), self.steps)
         if bar and task is not None:
             loss = "-" if row["loss"] == "" else f"{row['loss']:.3f}"
-            bar.update(task, completed=min(self.steps, self.cfg.steps), description=(
+            bar.update(task, completed=min(self.steps, self.cfg.steps), total=self.projected_steps(), description=(
                 f"ep {self.episodes} ret {row['return']:.1f} loss {loss} eps {epsilon:.2f} "
                 f"eval {'-' if math.isnan(self.last_eval) else f'{self.last_eval:,.0f}'}"))
+
+
+def projected_steps(steps: int, steps0: int, session_s: float, elapsed_s: float, max_minutes: float,
+                    cap: int) -> int:
+    """The env steps a run will end at: ``cap`` (its ``steps``), or fewer when its wall-time budget
+    ``max_minutes`` (0: none) ends it first, projected at the rate of this process (``steps0`` steps when it
+    started, ``session_s`` seconds ago; ``elapsed_s``: the run's wall time, earlier processes included). The
+    progress bar's total, so its ETA is when the run really stops."""
+    if not max_minutes or session_s <= 0 or steps <= steps0:
+        return cap
+    rate = (steps - steps0) / session_s
+    left_s = max(0.0, max_minutes * 60 - elapsed_s)
+    return max(steps, min(cap, round(steps + rate * left_s)))
 
 
 def _append_metrics(path: Path, row: dict[str, Any]) -> None:
