@@ -320,3 +320,27 @@ def test_a_wall_time_budget_sets_the_progress_total_to_where_the_run_will_stop()
     # resumed at 2,000 steps after 10 minutes: the rate is this process's, the time left the run's
     assert projected_steps(3_000, 2_000, 60.0, 660.0, 30.0, 1_000_000) == round(3_000 + 1_000 / 60 * 1_140)
     assert projected_steps(5_000, 0, 100.0, 1_900.0, 30.0, 1_000_000) == 5_000  # past the budget
+
+
+def test_an_evaluation_that_uses_up_the_time_limit_ends_the_run(tmp_path, mines, monkeypatch):
+    """A scheduled evaluation that runs past ``max_minutes`` is the run's last: no further round and no second
+    evaluation after it (which made a 30-minute run last 36 when an 8-hour evaluation fell near its end)."""
+    import importlib
+
+    train_module = importlib.import_module("pitfleet.learn.train")  # the module (the package exports train())
+    clock = [1_000.0]
+    monkeypatch.setattr(train_module.time, "perf_counter", lambda: clock[0])
+    original = train_module._Training.evaluate
+    calls: list[int] = []
+
+    def evaluate(self):
+        calls.append(self.steps)
+        clock[0] += 3_600.0  # an evaluation that takes an hour
+        return original(self)
+
+    monkeypatch.setattr(train_module._Training, "evaluate", evaluate)
+    lines: list[str] = []
+    result = train(replace(TINY, steps=10**6, max_minutes=30), mines[0], tmp_path / "r",
+                   **quiet(mines[1], log=lines.append))
+    assert len(calls) == 1 and result.steps == calls[0]
+    assert any("30-minute limit" in line for line in lines)

@@ -300,6 +300,9 @@ class _Training:
                 if self.steps >= self.next_eval or self.steps >= cfg.steps or out_of_time:
                     row["eval_tons"] = self.evaluate()
                     self.checkpoint(self.run_folder.last, with_buffer=True)
+                    # a scheduled evaluation that used up the time limit ends the run: the round already ended
+                    # on an evaluation, and another round would add a second one past the limit
+                    out_of_time = bool(cfg.max_minutes) and self.elapsed() >= cfg.max_minutes * 60
                 self.report(row, epsilon, writer, bar, task)
                 if stop_after_rounds is not None and self.rounds >= stop_after_rounds:
                     break
