@@ -459,7 +459,8 @@ class Service:
             if age_ms > self.config.stale_after_s * 1000.0:
                 reason = "stale state"
             else:
-                budget = deadline_s - (time.perf_counter() - start) - FALLBACK_RESERVE_MS / 1000.0
+                reserve = min(FALLBACK_RESERVE_MS / 1000.0, deadline_s / 2)
+                budget = deadline_s - (time.perf_counter() - start) - reserve
                 decision, reason = await self.runner.decide(view, index, budget)
                 if decision is not None and not state.legal(index, decision.site, decision.route):
                     decision, reason = None, "illegal decision"

@@ -21,8 +21,9 @@ from pitfleet.errors import PitfleetError
 from pitfleet.sim.state import Decision
 from pitfleet.sim.view import SimView
 
-FALLBACK_RESERVE_MS = 5.0
-"""of every deadline, the time kept for the fallback rule to answer after the policy is given up"""
+FALLBACK_RESERVE_MS = 20.0
+"""of every deadline, the time kept for the fallback rule to answer after the policy is given up (at most half
+the deadline)"""
 
 
 def sha256_file(path: str | Path) -> str:

@@ -86,6 +86,9 @@ class FleetState:
         self.kpis = Kpis()
         self._queued_since: dict[int, float] = {}
         self.policy_seed = engine.policy_seed
+        for truck in {t.kind_index: t for t in trucks}.values():  # the travel-time matrices, before any request
+            engine.node_times(truck, False)
+            engine.node_times(truck, True)
 
     # --- checks before a batch is written: a batch is taken whole or not at all --------------------------
     def stream_of(self, event: dict[str, Any], where: str) -> str:
