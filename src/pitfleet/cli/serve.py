@@ -69,6 +69,8 @@ def add_commands(commands: Any) -> None:
     fms.add_argument("--deadline-ms", type=positive_int("--deadline-ms", maximum=10_000), default=None,
                      help="deadline sent with each assignment request, ms")
     fms.add_argument("--own-rule", default="sptf", help="the FMS's own rule in shadow or off mode (default sptf)")
+    fms.add_argument("--speed", type=positive_float("--speed"), default=None,
+                     help="simulated seconds per wall-clock second, to watch the map (default: as fast as it goes)")
     fms.add_argument("--json", default=None, help="write the KPIs to this JSON file")
     fms.set_defaults(handler=cmd_fms)
 
@@ -136,7 +138,7 @@ def cmd_fms(args: argparse.Namespace) -> int:
     stats: dict[str, Any] = {}
     with httpx.Client(base_url=args.url, timeout=10.0) as client:
         result = run_fms(mine, client, token, config, own_rule=args.own_rule, deadline_ms=args.deadline_ms,
-                         stats=stats)
+                         stats=stats, speed=args.speed)
     if json_path:
         atomic_write_text(json_path, result.to_json() + "\n")
     sources = ", ".join(f"{k} {v}" for k, v in sorted(stats["sources"].items()))

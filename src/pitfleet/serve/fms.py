@@ -82,7 +82,8 @@ class _Client:
 
 
 def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig | None = None,
-            own_rule: str = "sptf", deadline_ms: int | None = None, stats: dict[str, Any] | None = None) -> ShiftResult:
+            own_rule: str = "sptf", deadline_ms: int | None = None, stats: dict[str, Any] | None = None,
+            speed: float | None = None) -> ShiftResult:
     """Run one shift whose decisions the service makes.
 
     Args:
@@ -93,6 +94,8 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
         own_rule: the dispatcher the FMS uses itself when the service says so (shadow or off mode).
         deadline_ms: the deadline sent with each assignment request (None: the service's default).
         stats: if given, filled with counts: events, assignments, by source, seconds in requests.
+        speed: simulated seconds per wall-clock second (None: as fast as the service answers), so a person
+            can watch the live map.
 
     Returns:
         The shift's KPIs (policy named as the service reports it).
@@ -103,6 +106,8 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
     from pitfleet.dispatch import make_dispatcher
 
     config = config or SimConfig()
+    if speed is not None and not (speed > 0 and math.isfinite(speed)):
+        raise FmsError(f"speed: must be a positive number of simulated seconds per second, got {speed}")
     if config.mode != "dispatch":
         raise FmsError("mode: the simulated FMS runs dispatch mode only; drop --mode grid")
     http = _Client(client, token)
@@ -126,11 +131,16 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
         seqs[stream] = seqs.get(stream, -1) + 1
         return seqs[stream]
 
+    wall_start = time.monotonic()
     while True:
         pending = engine.run_until_decision()
         if engine.done:
             break
         now = engine.now
+        if speed is not None:
+            ahead = now / speed - (time.monotonic() - wall_start)
+            if ahead > 0:
+                time.sleep(ahead)
         events: list[dict[str, Any]] = []
         for seg, count in enumerate(engine.closed):
             while closed[seg] != int(count):

@@ -50,7 +50,7 @@
     });
     const live = {};
     for (const s of state.sites) live[s.symbol] = s;
-    ctx.font = `${Math.max(10, cell * 1.5)}px sans-serif`;
+    ctx.font = `${Math.min(16, Math.max(10, cell * 1.5))}px sans-serif`;
     for (const s of mine.sites) {
       const [r, c] = s.cell;
       const info = live[s.symbol];
