@@ -9,7 +9,8 @@ import time
 import numpy as np
 
 from pitfleet.sim.state import Decision
-from tests.serve.conftest import ADMIN, DISPATCH, READ, auth, fleet_body, idle_event
+
+from .conftest import ADMIN, DISPATCH, READ, auth, fleet_body, idle_event
 
 
 def test_openapi_is_served_without_a_token_and_describes_the_api(make_client):

@@ -8,7 +8,8 @@ from pitfleet.dispatch import make_dispatcher
 from pitfleet.mine import preset
 from pitfleet.serve.fms import run_fms
 from pitfleet.sim import SimConfig, simulate
-from tests.serve.conftest import ADMIN, DISPATCH, auth
+
+from .conftest import ADMIN, DISPATCH, auth
 
 
 @pytest.mark.parametrize(("policy", "difficulty"), [("sptf", "moderate"), ("greedy", "difficult")])

@@ -14,7 +14,8 @@ from pitfleet.mine import preset
 from pitfleet.serve.app import ServiceConfig, create_app
 from pitfleet.serve.auth import TokenTable, parse_tokens
 from pitfleet.serve.policy import load_policy
-from tests.serve.conftest import ADMIN, TOKENS, auth, fleet_body, idle_event
+
+from .conftest import ADMIN, TOKENS, auth, fleet_body, idle_event
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")

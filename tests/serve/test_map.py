@@ -19,7 +19,8 @@ from pitfleet.serve.auth import TokenTable, parse_tokens
 from pitfleet.serve.fms import run_fms
 from pitfleet.serve.policy import load_policy
 from pitfleet.sim import SimConfig
-from tests.serve.conftest import DISPATCH, READ, TOKENS
+
+from .conftest import DISPATCH, READ, TOKENS
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 ARGS = ["--no-sandbox", "--disable-dev-shm-usage", "--disable-background-networking", "--disable-component-update",

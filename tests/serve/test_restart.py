@@ -15,7 +15,8 @@ import httpx
 import pytest
 
 from pitfleet.mine import preset
-from tests.serve.conftest import DISPATCH, READ, TOKENS, auth, fleet_body, idle_event
+
+from .conftest import DISPATCH, READ, TOKENS, auth, fleet_body, idle_event
 
 START_TIMEOUT_S = 90.0  # importing torch and FastAPI on a loaded machine takes a while
 

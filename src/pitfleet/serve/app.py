@@ -14,7 +14,7 @@ import json
 import math
 import time
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from importlib.resources import files
@@ -44,6 +44,7 @@ from pitfleet.serve.models import (
 from pitfleet.serve.policy import FALLBACK_RESERVE_MS, LoadedPolicy, PolicyRunner
 from pitfleet.serve.state import EventRefused, FleetState, mine_layout
 from pitfleet.serve.store import Store
+from pitfleet.sim.state import Decision
 
 MAX_BODY_BYTES = 1 << 20
 """largest request body (1 MiB)"""
@@ -178,7 +179,7 @@ class Guard:
         self.inflight = 0
 
     async def __call__(self, scope: dict[str, Any], receive: Callable[[], Awaitable[dict[str, Any]]],
-                       send: Callable[[dict[str, Any]], Awaitable[None]]) -> None:
+                       send: Callable[[MutableMapping[str, Any]], Awaitable[None]]) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -189,7 +190,7 @@ class Guard:
         method = scope.get("method", "GET")
         status = [500]
 
-        async def send_timed(message: dict[str, Any]) -> None:
+        async def send_timed(message: MutableMapping[str, Any]) -> None:
             if message["type"] == "http.response.start":
                 status[0] = int(message["status"])
             await send(message)
@@ -444,17 +445,17 @@ class Service:
         mode = self.mode
         policy = self.config.policy
         age_ms = state.age_ms()
-        source, reason, decision = "policy", None, None
+        source: str = "policy"
+        reason: str | None = None
+        decision: Decision | None = None
         if mode == "off":
             source, reason = "off", "dispatch is off"
         elif truck_id in self.overrides:
-            site, route = self.overrides.pop(truck_id)
-            if state.legal(index, site, route):
-                from pitfleet.sim.state import Decision
-
-                source, decision = "override", Decision(site, route)
+            wanted, wanted_route = self.overrides.pop(truck_id)
+            if state.legal(index, wanted, wanted_route):
+                source, decision = "override", Decision(wanted, wanted_route)
             else:
-                reason = f"override to {site} is not legal now"
+                reason = f"override to {wanted} is not legal now"
         if source == "policy" and decision is None:
             if age_ms > self.config.stale_after_s * 1000.0:
                 reason = "stale state"
@@ -662,7 +663,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
                 while limit == 0 or sent < limit:
                     try:
                         message = await asyncio.wait_for(queue.get(), timeout=15.0)
-                    except (TimeoutError, asyncio.TimeoutError):
+                    except TimeoutError:
                         yield ": keep-alive\n\n"
                         continue
                     yield message

@@ -14,7 +14,7 @@ class Metrics:
     def __init__(self) -> None:
         self.requests: Counter[tuple[str, str, int]] = Counter()
         self._buckets: dict[str, list[int]] = {}
-        self._sum: Counter[str] = Counter()
+        self._sum: dict[str, float] = {}
         self._count: Counter[str] = Counter()
         self.decisions: Counter[str] = Counter()
         self.fallbacks: Counter[str] = Counter()
@@ -27,7 +27,7 @@ class Metrics:
         self.requests[(method, route, status)] += 1
         buckets = self._buckets.setdefault(route, [0] * (len(BUCKETS_S) + 1))
         buckets[bisect.bisect_left(BUCKETS_S, seconds)] += 1
-        self._sum[route] += seconds
+        self._sum[route] = self._sum.get(route, 0.0) + seconds
         self._count[route] += 1
 
     def text(self) -> str:
@@ -56,5 +56,6 @@ class Metrics:
             lines.append(f'pitfleet_fallbacks_total{{reason="{reason}"}} {n}')
         lines += ["# TYPE pitfleet_shed_total counter", f"pitfleet_shed_total {self.shed}",
                   "# TYPE pitfleet_events_total counter", f"pitfleet_events_total {self.events}",
-                  "# TYPE pitfleet_event_duplicates_total counter", f"pitfleet_event_duplicates_total {self.duplicates}"]
+                  "# TYPE pitfleet_event_duplicates_total counter",
+                  f"pitfleet_event_duplicates_total {self.duplicates}"]
         return "\n".join(lines) + "\n"

@@ -131,7 +131,7 @@ class PolicyRunner:
         self._running = future
         try:
             out = await asyncio.wait_for(asyncio.wrap_future(future), timeout=max(0.0, budget_s))
-        except (TimeoutError, asyncio.TimeoutError):
+        except TimeoutError:
             return None, "deadline"
         except Exception as err:  # the policy raised: the fallback answers, the reason is logged
             return None, f"policy raised {type(err).__name__}"
