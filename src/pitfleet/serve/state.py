@@ -248,18 +248,21 @@ class FleetState:
         if site is None:
             return True
         truck = self.engine.trucks[index]
-        if site not in self.engine.legal_sites(truck):
+        if site not in self.engine.legal_sites(truck):  # reachable (a finite fastest route) and matching its load
             return False
-        return 0 <= route < len(self.engine.route_options(truck, site, route + 1))
+        return route == 0 or 0 <= route < len(self.engine.route_options(truck, site, route + 1))
 
     def eta_s(self, index: int, site: str | None, route: int) -> float | None:
         """When the truck would arrive by that route (shift seconds), or None for a wait."""
         if site is None:
             return None
-        options = self.engine.route_options(self.engine.trucks[index], site, route + 1)
-        if route >= len(options) or not math.isfinite(options[route][0]):
-            return None
-        return self.engine.now + options[route][0]
+        truck = self.engine.trucks[index]
+        if route == 0:  # the fastest route: the travel-time matrix has it, no route search needed
+            travel = self.engine.travel_time_s(truck, site)
+        else:
+            options = self.engine.route_options(truck, site, route + 1)
+            travel = options[route][0] if route < len(options) else math.inf
+        return self.engine.now + travel if math.isfinite(travel) else None
 
 
 def mine_layout(mine: Mine, router: Router) -> dict[str, Any]:
