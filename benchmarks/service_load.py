@@ -15,7 +15,9 @@ client process with --clients HTTP clients:
    twice the steady p99.
 
 Every number is wall time on the machine it ran on; a loaded machine (the client shares it) slows the tails.
-One JSON object per phase.
+``service_cpu_ms_per_pair`` (the service process's CPU time per event + assignment in the steady phase) and
+``service_cpu_share`` (its CPU seconds per second at peak: below 1 means it waited for the machine or the
+disk) tell the service's own cost apart from the machine's load. One JSON object per phase.
 
     python benchmarks/service_load.py [--trucks 100] [--clients 4] [--rate 50] [--seconds 60]
 """
@@ -35,6 +37,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import psutil
 
 from _common import ROOT, emit, git_revision
 from pitfleet.mine import preset
@@ -108,7 +111,7 @@ async def steady(load: Load, clients: list[httpx.AsyncClient], rate: float, seco
         i = 0
         while True:
             due = start + i / per_client
-            if due - start >= seconds:
+            if due - start >= seconds or time.perf_counter() - start >= seconds:  # bounded in count and time
                 return
             delay = due - time.perf_counter()
             if delay > 0:
@@ -203,7 +206,12 @@ def summary(out: dict, seconds: float) -> dict:
             "event_errors": sum(1 for s in out["event_status"] if s != 200)}
 
 
-async def run(args: argparse.Namespace, url: str, cells: list[list[int]], types: list[str]) -> None:
+def cpu_s(pid: int) -> float:
+    times = psutil.Process(pid).cpu_times()
+    return float(times.user + times.system)
+
+
+async def run(args: argparse.Namespace, url: str, cells: list[list[int]], types: list[str], pid: int) -> None:
     base = {"revision": git_revision(ROOT), "trucks": args.trucks, "clients": args.clients, "db_sync": args.db_sync}
     load = Load(url, args.trucks, cells, args.seed)
     limits = httpx.Limits(max_connections=args.max_tasks, max_keepalive_connections=args.max_tasks)
@@ -215,12 +223,16 @@ async def run(args: argparse.Namespace, url: str, cells: list[list[int]], types:
         first = [load.event(t) for t in range(args.trucks)]
         assert (await clients[0].post("/v1/events", json={"events": first}, headers=load.headers)).status_code == 200
         await steady(load, clients, args.rate, 2.0)  # warm-up, not reported
+        cpu = cpu_s(pid)
         out = await steady(load, clients, args.rate, args.seconds)
         steady_row = {"phase": "steady", **base, "rate": args.rate, "seconds": args.seconds,
-                      **summary(out, args.seconds)}
+                      **summary(out, args.seconds),
+                      "service_cpu_ms_per_pair": round((cpu_s(pid) - cpu) * 1000 / max(1, len(out["status"])), 3)}
         emit(steady_row)
+        cpu = cpu_s(pid)
         out, took = await peak(load, clients, args.peak_seconds)
-        peak_row = {"phase": "peak", **base, "seconds": round(took, 2), **summary(out, took)}
+        peak_row = {"phase": "peak", **base, "seconds": round(took, 2), **summary(out, took),
+                    "service_cpu_share": round((cpu_s(pid) - cpu) / took, 3)}
         sent, took, errors = await events_rate(load, clients, args.peak_seconds, args.batch)
         peak_row.update({"events_per_s": round(sent / took, 1), "event_batch": args.batch,
                          "event_batch_errors": errors})
@@ -278,7 +290,7 @@ def main() -> None:
                         break
                 except httpx.TransportError:
                     time.sleep(0.2)
-            asyncio.run(run(args, url, cells, types))
+            asyncio.run(run(args, url, cells, types, server.pid))
         finally:
             server.send_signal(signal.SIGTERM)
             try:

@@ -292,3 +292,34 @@ def test_session_cookie_opens_the_stream(ready_client):
     assert len(state["trucks"]) == 6 and {"tons", "decisions"} <= set(state["kpis"])
     client.cookies.clear()
     assert client.get("/v1/stream?limit=1").status_code == 401
+
+
+class Slow:
+    name = "slow"
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def decide(self, view, trucks):
+        time.sleep(0.2)
+        return {i: Decision(None) for i in trucks}
+
+
+def test_the_same_idempotency_key_sent_twice_at_once_gives_one_decision(make_client, small_mine):
+    client = make_client(Slow())
+    client.put("/v1/fleet", json=fleet_body(small_mine), headers=auth(DISPATCH))
+    client.post("/v1/events", json={"events": [idle_event(small_mine, 0, 0)]}, headers=auth(DISPATCH))
+    answers: list = []
+
+    def ask() -> None:
+        answers.append(client.post("/v1/assignments", json={"truck_id": "truck_0", "deadline_ms": 2000},
+                                   headers={**auth(DISPATCH), "Idempotency-Key": "twice"}))
+
+    threads = [threading.Thread(target=ask) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=10)
+    assert [a.status_code for a in answers] == [200, 200]
+    assert answers[0].json() == answers[1].json()
+    assert len(client.get("/v1/decisions", headers=auth(READ)).json()["decisions"]) == 1

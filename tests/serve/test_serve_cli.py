@@ -76,6 +76,7 @@ def test_without_the_serve_extra_the_commands_say_how_to_install_it(capsys, monk
 
 def test_the_core_never_imports_fastapi():
     script = ("import sys, pitfleet.sim, pitfleet.dispatch, pitfleet.experiments; "
-              "from pitfleet.cli.main import build_parser; build_parser(); sys.exit(int(any(m.split('.')[0] in ('fastapi', 'uvicorn', "
-              "'starlette', 'pydantic') for m in sys.modules)))")
+              "from pitfleet.cli.main import build_parser; build_parser(); "
+              "extras = ('fastapi', 'uvicorn', 'starlette', 'pydantic'); "
+              "sys.exit(int(any(m.split('.')[0] in extras for m in sys.modules)))")
     assert subprocess.run([sys.executable, "-c", script], timeout=120).returncode == 0

@@ -9,6 +9,7 @@ the routes, each with its scope; every error leaves as ``application/problem+jso
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import hashlib
 import json
 import math
@@ -273,6 +274,10 @@ class Service:
         self.overrides: dict[str, tuple[str, int]] = {}
         self.idem: OrderedDict[str, tuple[str | None, dict[str, Any]]] = OrderedDict()
         self.subscribers: set[asyncio.Queue[str]] = set()
+        self._pending_keys: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        # one writer thread: a commit (an fsync with --db-sync full) never stalls the event loop, so health,
+        # metrics, the stream and load shedding keep answering while it runs; writes stay in order
+        self.writer = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pitfleet-db")
         self.version = 0
         self._sent_version = -1
         self.rebuild()
@@ -295,6 +300,10 @@ class Service:
         state.settle()
         count = self.store.counts()["decisions"]
         state.kpis.decisions = count
+
+    async def write(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run a store write in the writer thread and wait until it is committed."""
+        return await asyncio.get_running_loop().run_in_executor(self.writer, fn, *args)
 
     def _new_fleet(self, body: dict[str, Any], fleet_id: int) -> None:
         state = FleetState(self.mine, self.router, body, fleet_id)
@@ -336,7 +345,7 @@ class Service:
         return check
 
     # --- fleet and events ------------------------------------------------------------------------------
-    def register(self, fleet: Fleet) -> FleetAck:
+    async def register(self, fleet: Fleet) -> FleetAck:
         """Replace the fleet."""
         names = {t.name for t in self.mine.truck_types}
         seen = set()
@@ -348,11 +357,11 @@ class Service:
                 raise ApiError(422, f"truck id {truck.id!r} is given twice", f"trucks[{i}].id")
             seen.add(truck.id)
         body = fleet.model_dump()
-        fleet_id = self.store.append_fleet(body)
+        fleet_id = await self.write(self.store.append_fleet, body)
         self._new_fleet(body, fleet_id)
         return FleetAck(fleet_id=fleet_id, trucks=len(fleet.trucks))
 
-    def add_events(self, batch: EventBatch, raw: list[dict[str, Any]]) -> EventAck:
+    async def add_events(self, batch: EventBatch, raw: list[dict[str, Any]]) -> EventAck:
         """Check a whole batch, log the new events in one transaction, then apply them."""
         state = self._fleet("events")
         accepted: list[tuple[str, int, float, dict[str, Any]]] = []
@@ -377,7 +386,7 @@ class Service:
             seen.add((key, seq))
             accepted.append((key, seq, float(event["time_s"]), event))
         if accepted:
-            self.store.append_events(accepted)
+            await self.write(self.store.append_events, accepted)
         for _key, _seq, _t, event in accepted:
             state.apply(event)
         state.last_seq = last
@@ -401,12 +410,32 @@ class Service:
             if not 1 <= len(idem_key) <= MAX_IDEMPOTENCY_KEY or not idem_key.isprintable():
                 raise ApiError(422, f"must be 1 to {MAX_IDEMPOTENCY_KEY} printable characters", "Idempotency-Key")
             request_hash = hashlib.sha256(request.model_dump_json().encode()).hexdigest()
-            known = self.idem.get(idem_key) or self.store.decision_by_key(idem_key)
+            if idem_key in self._pending_keys:  # the same key in flight: wait for its answer
+                first = await asyncio.shield(self._pending_keys[idem_key])
+                known: tuple[str | None, dict[str, Any]] | None = (first.get("_hash"), first)
+            else:
+                known = self.idem.get(idem_key) or self.store.decision_by_key(idem_key)
             if known is not None:
                 if known[0] != request_hash:
                     raise ApiError(422, "this key was used for a different request; use a new key per request",
                                    "Idempotency-Key")
-                return known[1], True
+                return {k: v for k, v in known[1].items() if k != "_hash"}, True
+            future: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+            self._pending_keys[idem_key] = future
+        try:
+            body = await self._assign(request, idem_key, request_hash, start)
+        except BaseException as err:
+            if idem_key is not None:
+                pending = self._pending_keys.pop(idem_key)
+                pending.set_exception(err)
+                pending.exception()  # retrieved: a waiter, if any, gets it; none is fine
+            raise
+        if idem_key is not None:
+            self._pending_keys.pop(idem_key).set_result({**body, "_hash": request_hash})
+        return body, False
+
+    async def _assign(self, request: AssignmentRequest, idem_key: str | None, request_hash: str | None,
+                      start: float) -> dict[str, Any]:
         state = self._fleet("truck_id")
         index = state.index.get(request.truck_id)
         if index is None:
@@ -427,7 +456,7 @@ class Service:
             self.waiting -= 1
         if idem_key is not None:
             body["idempotency_key"] = idem_key
-        self.store.append_decision(request.truck_id, body, idem_key, request_hash)
+        await self.write(self.store.append_decision, request.truck_id, body, idem_key, request_hash)
         state.kpis.decisions += 1
         if body["source"] == "fallback":
             state.kpis.fallbacks += 1
@@ -437,7 +466,7 @@ class Service:
             while len(self.idem) > IDEMPOTENCY_CACHE:
                 self.idem.popitem(last=False)
         self.broadcast("decision", body)
-        return body, False
+        return body
 
     async def _decide(self, state: FleetState, index: int, truck_id: str, start: float,
                       deadline_s: float) -> dict[str, Any]:
@@ -511,6 +540,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         finally:
             task.cancel()
             service.runner.close()
+            service.writer.shutdown(wait=True)
             service.store.close()
 
     app = FastAPI(title="pitfleet dispatch service", version="1", lifespan=lifespan,
@@ -567,7 +597,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
     async def put_fleet(fleet: Fleet) -> FleetAck:
         """Register the trucks (replaces the fleet; sequence numbers start again)."""
         async with service.lock:
-            return service.register(fleet)
+            return await service.register(fleet)
 
     @app.get("/v1/fleet", dependencies=[read])
     async def get_fleet() -> dict[str, Any]:
@@ -588,7 +618,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         service.waiting += 1
         try:
             async with service.lock:
-                return service.add_events(batch, raw)
+                return await service.add_events(batch, raw)
         finally:
             service.waiting -= 1
 
@@ -614,7 +644,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
     @app.post("/v1/mode", dependencies=[admin])
     async def post_mode(request: ModeRequest) -> dict[str, str]:
         """active: the policy dispatches; shadow: decide and log, the FMS uses its own rule; off: no decisions."""
-        service.store.append_mode(request.mode)
+        await service.write(service.store.append_mode, request.mode)
         service.mode = request.mode
         return {"mode": service.mode}
 

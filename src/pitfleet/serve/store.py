@@ -68,12 +68,18 @@ class Store:
             elif row[0] != str(SCHEMA_VERSION):
                 raise StoreError(f"db: {self.path} has schema {row[0]}, this pitfleet reads {SCHEMA_VERSION}; "
                                  "give a new --db file")
+            # reads go through a connection of their own: they see committed rows only, and never join the
+            # writer thread's transaction
+            self.read = self.db if self.path == ":memory:" else sqlite3.connect(
+                self.path, isolation_level=None, check_same_thread=False)
         except sqlite3.DatabaseError as err:
             raise StoreError(f"db: {self.path} cannot be used as the service database ({err}); "
                              "give a new --db file or fix its permissions") from None
 
     def close(self) -> None:
         """Close the database (every acknowledged row is already committed)."""
+        if self.read is not self.db:
+            self.read.close()
         self.db.close()
 
     # --- writes: each is one transaction, committed before the caller answers --------------------------
@@ -115,42 +121,43 @@ class Store:
     # --- reads -----------------------------------------------------------------------------------------
     def has_event(self, stream: str, seq: int) -> bool:
         """Whether an event of ``stream`` with this sequence number is in the log."""
-        return self.db.execute("SELECT 1 FROM events WHERE stream=? AND seq=?", (stream, seq)).fetchone() is not None
+        row = self.read.execute("SELECT 1 FROM events WHERE stream=? AND seq=?", (stream, seq)).fetchone()
+        return row is not None
 
     def last_seqs(self) -> dict[str, int]:
         """The highest sequence number logged per stream."""
-        return {s: int(q) for s, q in self.db.execute("SELECT stream, MAX(seq) FROM events GROUP BY stream")}
+        return {s: int(q) for s, q in self.read.execute("SELECT stream, MAX(seq) FROM events GROUP BY stream")}
 
     def events_since(self, fleet_id: int) -> Iterator[dict[str, Any]]:
         """Every event logged after fleet registration ``fleet_id``, in the order received."""
-        row = self.db.execute("SELECT after_event FROM fleets WHERE id=?", (fleet_id,)).fetchone()
+        row = self.read.execute("SELECT after_event FROM fleets WHERE id=?", (fleet_id,)).fetchone()
         start = int(row[0]) if row else 0
-        for (body,) in self.db.execute("SELECT body FROM events WHERE id > ? ORDER BY id", (start,)).fetchall():
+        for (body,) in self.read.execute("SELECT body FROM events WHERE id > ? ORDER BY id", (start,)).fetchall():
             yield json.loads(body)
 
     def latest_fleet(self) -> tuple[int, dict[str, Any]] | None:
         """(id, body) of the latest fleet registration, or None."""
-        row = self.db.execute("SELECT id, body FROM fleets ORDER BY id DESC LIMIT 1").fetchone()
+        row = self.read.execute("SELECT id, body FROM fleets ORDER BY id DESC LIMIT 1").fetchone()
         return None if row is None else (int(row[0]), json.loads(row[1]))
 
     def latest_mode(self) -> str | None:
         """The latest mode set, or None."""
-        row = self.db.execute("SELECT mode FROM modes ORDER BY id DESC LIMIT 1").fetchone()
+        row = self.read.execute("SELECT mode FROM modes ORDER BY id DESC LIMIT 1").fetchone()
         return None if row is None else str(row[0])
 
     def decision_by_key(self, idem_key: str) -> tuple[str | None, dict[str, Any]] | None:
         """(request hash, body) of the decision made for an idempotency key, or None."""
-        row = self.db.execute("SELECT request_hash, body FROM decisions WHERE idem_key=?", (idem_key,)).fetchone()
+        row = self.read.execute("SELECT request_hash, body FROM decisions WHERE idem_key=?", (idem_key,)).fetchone()
         return None if row is None else (row[0], json.loads(row[1]))
 
     def decisions_since(self, since: int, limit: int) -> list[dict[str, Any]]:
         """Up to ``limit`` decisions with an id above ``since``, oldest first."""
-        rows = self.db.execute("SELECT body FROM decisions WHERE id > ? ORDER BY id LIMIT ?", (since, limit))
+        rows = self.read.execute("SELECT body FROM decisions WHERE id > ? ORDER BY id LIMIT ?", (since, limit))
         return [json.loads(body) for (body,) in rows]
 
     def counts(self) -> dict[str, int]:
         """Rows per log."""
-        return {t: int(self.db.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0]) for t in _TABLES}
+        return {t: int(self.read.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0]) for t in _TABLES}
 
 
 class _Transaction:
