@@ -17,7 +17,9 @@ client process with --clients HTTP clients:
 Every number is wall time on the machine it ran on; a loaded machine (the client shares it) slows the tails.
 ``service_cpu_ms_per_pair`` (the service process's CPU time per event + assignment in the steady phase) and
 ``service_cpu_share`` (its CPU seconds per second at peak: below 1 means it waited for the machine or the
-disk) tell the service's own cost apart from the machine's load. One JSON object per phase.
+disk) tell the service's own cost apart from the machine's load, and ``service_p50_ms``/``service_p99_ms`` are
+the assignments' own ``latency_ms`` (inside the service: from the handler to the answer, before the commit and
+the network). One JSON object per phase.
 
     python benchmarks/service_load.py [--trucks 100] [--clients 4] [--rate 50] [--seconds 60]
 """
@@ -92,6 +94,8 @@ class Load:
             response = await client.post("/v1/assignments", json={"truck_id": f"truck_{truck}"},
                                          headers=self.headers)
             status = response.status_code
+            if status == 200:
+                out["internal_ms"].append(float(response.json()["latency_ms"]))
         except httpx.HTTPError:
             status = -1
         out["ms"].append((time.perf_counter() - start) * 1000)
@@ -99,7 +103,7 @@ class Load:
 
 
 def empty() -> dict:
-    return {"ms": [], "status": [], "event_ms": [], "event_status": []}
+    return {"ms": [], "status": [], "event_ms": [], "event_status": [], "internal_ms": []}
 
 
 async def steady(load: Load, clients: list[httpx.AsyncClient], rate: float, seconds: float) -> dict:
@@ -203,7 +207,8 @@ def summary(out: dict, seconds: float) -> dict:
             "p50_ms": pct(ok, 50), "p95_ms": pct(ok, 95), "p99_ms": pct(ok, 99),
             "errors": sum(1 for s in out["status"] if s != 200),
             "event_p50_ms": pct(out["event_ms"], 50), "event_p99_ms": pct(out["event_ms"], 99),
-            "event_errors": sum(1 for s in out["event_status"] if s != 200)}
+            "event_errors": sum(1 for s in out["event_status"] if s != 200),
+            "service_p50_ms": pct(out["internal_ms"], 50), "service_p99_ms": pct(out["internal_ms"], 99)}
 
 
 def cpu_s(pid: int) -> float:

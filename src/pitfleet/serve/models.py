@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from pitfleet.mine.limits import MAX_TRUCKS
+from pitfleet.ranges import MAX_SEED
 
 MAX_EVENTS_PER_BATCH = 5000
 """events in one ``POST /v1/events`` (a batch of 5,000 full events is about 1 MiB, the body limit)"""
@@ -41,7 +42,7 @@ class Fleet(_Body):
     """``PUT /v1/fleet``: the trucks the FMS will report on (replaces the fleet; event sequences start again)."""
 
     trucks: list[FleetTruck] = Field(min_length=1, max_length=MAX_TRUCKS)
-    seed: int = Field(0, ge=0, le=2**32 - 1, description="seeds the policy's own random draws, as the simulator")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds the policy's own random draws, as the simulator")
     hours: Finite = Field(8.0, gt=0, le=168, description="shift length, hours")
 
 
