@@ -323,3 +323,20 @@ def test_the_same_idempotency_key_sent_twice_at_once_gives_one_decision(make_cli
     assert [a.status_code for a in answers] == [200, 200]
     assert answers[0].json() == answers[1].json()
     assert len(client.get("/v1/decisions", headers=auth(READ)).json()["decisions"]) == 1
+
+
+def test_a_failed_commit_is_not_acknowledged_and_stops_the_service(ready_client, small_mine, monkeypatch):
+    import sqlite3
+
+    service = ready_client.app.state.service
+
+    def disk_full(*args, **kwargs):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(service.store, "append_events", disk_full)
+    response = ready_client.post("/v1/events", json={"events": [idle_event(small_mine, 0, 1)]},
+                                 headers=auth(DISPATCH))
+    assert response.status_code == 503 and "not acknowledged" in response.json()["detail"]
+    assert ready_client.get("/v1/health/ready").status_code == 503
+    assert ready_client.post("/v1/assignments", json={"truck_id": "truck_0"},
+                             headers=auth(DISPATCH)).status_code == 503

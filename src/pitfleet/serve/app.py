@@ -275,6 +275,9 @@ class Service:
         self.idem: OrderedDict[str, tuple[str | None, dict[str, Any]]] = OrderedDict()
         self.subscribers: set[asyncio.Queue[str]] = set()
         self._pending_keys: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self._pending_events: dict[tuple[str, int], asyncio.Future[Any]] = {}
+        self.failed = False
+        """a commit failed: nothing more is acknowledged until a restart rebuilds the state from the database"""
         # one writer thread: a commit (an fsync with --db-sync full) never stalls the event loop, so health,
         # metrics, the stream and load shedding keep answering while it runs; writes stay in order
         self.writer = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pitfleet-db")
@@ -361,12 +364,20 @@ class Service:
         self._new_fleet(body, fleet_id)
         return FleetAck(fleet_id=fleet_id, trucks=len(fleet.trucks))
 
-    async def add_events(self, batch: EventBatch, raw: list[dict[str, Any]]) -> EventAck:
-        """Check a whole batch, log the new events in one transaction, then apply them."""
+    def stage_events(self, raw: list[dict[str, Any]]) -> tuple[EventAck, list[asyncio.Future[Any]]]:
+        """Check a whole batch, apply it and queue its commit (call under the lock, await the futures after).
+
+        The state may run ahead of the database by the commits in flight; nothing is answered before its commit
+        (and the commits of everything it depends on: one writer thread keeps them in order) is done.
+        """
+        if self.failed:
+            raise ApiError(503, "a database write failed; restart the service (it rebuilds from the database)",
+                           None, {"Retry-After": "5"})
         state = self._fleet("events")
         accepted: list[tuple[str, int, float, dict[str, Any]]] = []
         last = dict(state.last_seq)
         seen: set[tuple[str, int]] = set()
+        waits: list[asyncio.Future[Any]] = []
         duplicates = 0
         for i, event in enumerate(raw):
             where = f"events[{i}]"
@@ -377,8 +388,11 @@ class Service:
             key = f"{state.fleet_id}/{stream}"
             seq = int(event["seq"])
             if seq <= last.get(key, -1):
-                if (key, seq) in seen or self.store.has_event(key, seq):
+                pending = self._pending_events.get((key, seq))
+                if (key, seq) in seen or pending is not None or self.store.has_event(key, seq):
                     duplicates += 1
+                    if pending is not None:
+                        waits.append(pending)  # a duplicate is acknowledged once its original is committed
                     continue
                 raise ApiError(409, f"sequence number {seq} of {stream} comes after {last[key]}; sequence numbers "
                                "rise per truck (resend in order)", f"{where}.seq")
@@ -386,7 +400,19 @@ class Service:
             seen.add((key, seq))
             accepted.append((key, seq, float(event["time_s"]), event))
         if accepted:
-            await self.write(self.store.append_events, accepted)
+            future = asyncio.get_running_loop().run_in_executor(self.writer, self.store.append_events, accepted)
+            keys = [(key, seq) for key, seq, _t, _e in accepted]
+            for item in keys:
+                self._pending_events[item] = future
+
+            def committed(done: asyncio.Future[Any]) -> None:
+                for item in keys:
+                    self._pending_events.pop(item, None)
+                if done.exception() is not None:
+                    self.failed = True
+
+            future.add_done_callback(committed)
+            waits.append(future)
         for _key, _seq, _t, event in accepted:
             state.apply(event)
         state.last_seq = last
@@ -394,7 +420,7 @@ class Service:
         self.metrics.events += len(accepted)
         self.metrics.duplicates += duplicates
         self.version += 1
-        return EventAck(accepted=len(accepted), duplicates=duplicates, state_time_s=state.engine.now)
+        return EventAck(accepted=len(accepted), duplicates=duplicates, state_time_s=state.engine.now), waits
 
     def _fleet(self, where: str) -> FleetState:
         if self.fleet is None:
@@ -456,7 +482,15 @@ class Service:
             self.waiting -= 1
         if idem_key is not None:
             body["idempotency_key"] = idem_key
-        await self.write(self.store.append_decision, request.truck_id, body, idem_key, request_hash)
+        if self.failed:
+            raise ApiError(503, "a database write failed; restart the service (it rebuilds from the database)",
+                           None, {"Retry-After": "5"})
+        try:
+            await self.write(self.store.append_decision, request.truck_id, body, idem_key, request_hash)
+        except Exception:
+            self.failed = True
+            raise ApiError(503, "the database write failed; the decision is not acknowledged (restart the service)",
+                           None, {"Retry-After": "5"}) from None
         state.kpis.decisions += 1
         if body["source"] == "fallback":
             state.kpis.fallbacks += 1
@@ -584,6 +618,8 @@ def create_app(config: ServiceConfig) -> FastAPI:
             service.store.counts()
         except Exception:
             return problem(503, "the database is not open", headers={"Retry-After": "1"})
+        if service.failed:
+            return problem(503, "a database write failed; restart the service", headers={"Retry-After": "5"})
         return JSONResponse({"status": "ready", "policy": config.policy.name, "fleet": service.fleet is not None})
 
     @app.get("/v1/models", response_model=ModelInfo, dependencies=[read])
@@ -605,7 +641,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return service._fleet("fleet").snapshot()
 
     @app.post("/v1/events", response_model=EventAck, dependencies=[dispatch])
-    async def post_events(batch: EventBatch) -> EventAck:
+    async def post_events(batch: EventBatch) -> EventAck:  # the batch is validated by pydantic first
         """A batch of truck, shovel and road events; deduplicated on (truck, seq)."""
         raw = [event.model_dump(exclude_unset=True) for event in batch.events]
         for event in raw:
@@ -618,9 +654,15 @@ def create_app(config: ServiceConfig) -> FastAPI:
         service.waiting += 1
         try:
             async with service.lock:
-                return await service.add_events(batch, raw)
+                ack, waits = service.stage_events(raw)
         finally:
             service.waiting -= 1
+        try:
+            await asyncio.gather(*waits)
+        except Exception:
+            raise ApiError(503, "the database write failed; the events are not acknowledged (restart the service)",
+                           None, {"Retry-After": "5"}) from None
+        return ack
 
     @app.post("/v1/assignments", response_model=Assignment, dependencies=[dispatch])
     async def post_assignment(request: AssignmentRequest,
