@@ -22,6 +22,7 @@ with warnings.catch_warnings():
     from fastapi.testclient import TestClient
 
 EXAMPLES = 300
+BAD_LIMITS = ("NaN", "-1", "1e999", "99999999999999999999999", "", "\u0000")
 
 scalars = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2**70), max_value=2**70),
                     st.floats(allow_nan=False, allow_infinity=False), st.text(max_size=40))
@@ -112,8 +113,7 @@ def test_malformed_requests_from_the_openapi_schema_never_get_a_5xx():
             query: dict[str, str] = {}
             for param in params:
                 if data.draw(st.booleans()):
-                    raw = data.draw(st.one_of(st.text(max_size=30), st.sampled_from(
-                        ["NaN", "-1", "1e999", "99999999999999999999999", "", "\u0000"])))
+                    raw = data.draw(st.one_of(st.text(max_size=30), st.sampled_from(BAD_LIMITS)))
                     if param["in"] == "query":
                         query[param["name"]] = raw
                     elif raw.isprintable() and raw.isascii():
@@ -123,13 +123,8 @@ def test_malformed_requests_from_the_openapi_schema_never_get_a_5xx():
                 content = mutate(data.draw, bodies[path], schema, root)
                 headers["content-type"] = data.draw(st.sampled_from(
                     ["application/json", "application/json", "text/plain", "application/x-www-form-urlencoded"]))
-            if path == "/v1/stream":  # a stream ends after `limit` messages: never let it run forever
-                try:
-                    endless = int(query.get("limit", "0")) == 0
-                except ValueError:
-                    endless = False
-                if endless:
-                    query["limit"] = "1"
+            if path == "/v1/stream" and query.get("limit") not in BAD_LIMITS:
+                query["limit"] = "1"  # the stream ends after its first message (a valid limit could wait forever)
             response = client.request(method, path, params=query, content=content, headers=headers)
             seen[response.status_code] = seen.get(response.status_code, 0) + 1
             assert response.status_code < 500, (method, path, query, content, response.text)
