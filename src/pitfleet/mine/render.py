@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -113,8 +114,8 @@ def graph_layout(network: RoadNetwork) -> np.ndarray:
     return np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
 
-def _render_graph_png(mine: Mine, network: RoadNetwork, path: str | os.PathLike[str], title: str | None,
-                      trucks: Sequence[tuple[float, float, str]], truck_colours: dict[str, str] | None) -> Path:
+def _graph_figure(mine: Mine, network: RoadNetwork, title: str | None, trucks: Sequence[tuple[float, float, str]],
+                  truck_colours: dict[str, str] | None, legend_states: Sequence[str] | None) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -157,7 +158,7 @@ def _render_graph_png(mine: Mine, network: RoadNetwork, path: str | os.PathLike[
         Line2D([], [], marker="*", ls="", color="#9467bd", label="depot"),
         Line2D([], [], ls=":", color="grey", label="single lane"),
     ]
-    present = list(dict.fromkeys(state for _, _, state in trucks))
+    present = list(dict.fromkeys(state for _, _, state in trucks)) if legend_states is None else list(legend_states)
     handles += [Line2D([], [], marker="o", ls="", color=colours.get(state, "yellow"), markeredgecolor="black",
                        label=f"truck: {state}") for state in present]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=5, fontsize=7, frameon=False)
@@ -166,9 +167,7 @@ def _render_graph_png(mine: Mine, network: RoadNetwork, path: str | os.PathLike[
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return save_png(fig, path)
+    return fig
 
 
 def terrain_image(mine: Mine) -> np.ndarray:
@@ -202,8 +201,36 @@ def render_png(
     Returns:
         The path written.
     """
+    fig = mine_figure(mine, title=title, trucks=trucks, truck_colours=truck_colours)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return save_png(fig, path)
+
+
+def mine_figure(
+    mine: Mine,
+    *,
+    title: str | None = None,
+    trucks: Sequence[tuple[float, float, str]] = (),
+    truck_colours: dict[str, str] | None = None,
+    legend_states: Sequence[str] | None = None,
+) -> Any:
+    """The figure :func:`render_png` saves (a matplotlib ``Figure`` on the Agg backend), left open.
+
+    Args:
+        mine: the mine.
+        title: heading; defaults to the mine's name.
+        trucks: optional (row, col, state) points drawn as trucks.
+        truck_colours: colour of each truck state.
+        legend_states: truck states the legend lists (default: those of ``trucks``); the replay passes every
+            state of the shift and draws its trucks itself.
+
+    Returns:
+        The figure; a grid mine's axes draw cell (row, col) at data coordinates (x=col, y=row), a road-graph
+        mine's at :func:`graph_layout`'s position of node ``row``. The caller closes it.
+    """
     if mine.network is not None:
-        return _render_graph_png(mine, mine.network, path, title, trucks, truck_colours)
+        return _graph_figure(mine, mine.network, title, trucks, truck_colours, legend_states)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -248,7 +275,7 @@ def render_png(
         Line2D([], [], marker="*", ls="", color="#9467bd", label="depot"),
         Line2D([], [], marker="o", ls="", color="white", markeredgecolor="grey", label="single lane"),
     ]
-    present = list(dict.fromkeys(state for _, _, state in trucks))
+    present = list(dict.fromkeys(state for _, _, state in trucks)) if legend_states is None else list(legend_states)
     handles += [Line2D([], [], marker="o", ls="", color=colours.get(state, "yellow"), markeredgecolor="black",
                        label=f"truck: {state}") for state in present]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=6, fontsize=7, frameon=False)
@@ -256,6 +283,4 @@ def render_png(
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return save_png(fig, path)
+    return fig
