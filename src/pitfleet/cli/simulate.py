@@ -1,4 +1,5 @@
-"""``pitfleet simulate``: one shift of a mine under a dispatcher; its KPIs, and on request JSON, PNG, trace, map."""
+"""``pitfleet simulate``: one shift of a mine under a dispatcher; its KPIs, and on request JSON, PNG, trace, map,
+replay."""
 
 from __future__ import annotations
 
@@ -18,7 +19,15 @@ from pitfleet.cli.args import (
 )
 from pitfleet.console import printable, safe
 from pitfleet.errors import PitfleetError
-from pitfleet.mine.limits import MAX_TRUCKS
+from pitfleet.mine.limits import (
+    DEFAULT_REPLAY_FPS,
+    DEFAULT_REPLAY_FRAMES,
+    MAX_REPLAY_BYTES,
+    MAX_REPLAY_FPS,
+    MAX_REPLAY_FRAMES,
+    MAX_TRUCKS,
+    MIN_REPLAY_FRAMES,
+)
 
 
 def add_commands(commands: Any) -> None:
@@ -46,6 +55,14 @@ def add_commands(commands: Any) -> None:
     sim.add_argument("--trace", default=None, help="record every truck's cell and state to this .npz")
     sim.add_argument("--trace-interval", type=trace_interval, default=None,
                      help="seconds between trace samples, 1 to 3600 (default 60)")
+    sim.add_argument("--replay", default=None,
+                     help="write an animated replay of the shift to this .gif (or .mp4, with ffmpeg installed)")
+    sim.add_argument("--replay-frames", type=positive_int("--replay-frames", minimum=MIN_REPLAY_FRAMES,
+                                                          maximum=MAX_REPLAY_FRAMES), default=None,
+                     help=f"frames of the replay, spread evenly over the shift, {MIN_REPLAY_FRAMES} to "
+                     f"{MAX_REPLAY_FRAMES} (default {DEFAULT_REPLAY_FRAMES})")
+    sim.add_argument("--replay-fps", type=positive_int("--replay-fps", maximum=MAX_REPLAY_FPS), default=None,
+                     help=f"frames per second of the replay, 1 to {MAX_REPLAY_FPS} (default {DEFAULT_REPLAY_FPS})")
     sim.set_defaults(handler=cmd_simulate)
 
 
@@ -57,12 +74,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pitfleet.mine import resolve_mine
     from pitfleet.sim import SimConfig, simulate
     from pitfleet.sim.render import ASCII_LEGEND, render_shift_png, save_trace, shift_ascii
+    from pitfleet.sim.replay import replay_format, replay_interval_s, write_replay
 
     render = output_path(args.render, ".png", "--render") if args.render else None
     json_path = output_path(args.json, ".json", "--json") if args.json else None
     trace = output_path(args.trace, ".npz", "--trace") if args.trace else None
     if args.trace_interval is not None and trace is None:
         raise PitfleetError("--trace-interval: applies to --trace FILE.npz; give --trace or drop --trace-interval")
+    replay = output_path(args.replay, replay_format(args.replay, "--replay"), "--replay") if args.replay else None
+    for flag, value in (("--replay-frames", args.replay_frames), ("--replay-fps", args.replay_fps)):
+        if value is not None and replay is None:
+            raise PitfleetError(f"{flag}: applies to --replay FILE.gif; give --replay or drop {flag}")
+    replay_frames = DEFAULT_REPLAY_FRAMES if args.replay_frames is None else args.replay_frames
     mine = resolve_mine(args.mine, args.test_set)
     if args.trucks is not None:
         mine = mine.with_fleet_size(args.trucks)
@@ -74,6 +97,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PitfleetError(f"--spawn: {printable(mine.name)} has no depot; use --spawn random or add a [depot] table")
     dispatcher = make_dispatcher(args.policy)
     interval = (60.0 if args.trace_interval is None else args.trace_interval) if trace else 0.0
+    if replay and not trace:  # with --trace the replay draws (evenly spaced) samples of the trace
+        interval = replay_interval_s(args.hours, replay_frames)
     config = SimConfig(hours=args.hours, seed=args.seed, spawn=args.spawn, trace_interval_s=interval, mode=args.mode)
     engines: list = []
     result = simulate(mine, dispatcher, config, engine_out=engines)
@@ -89,6 +114,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if trace:
         save_trace(engine, trace)
         wrote.append(trace)
+    notes = []
+    if replay:
+        info = write_replay(engine, replay, frames=replay_frames,
+                            fps=DEFAULT_REPLAY_FPS if args.replay_fps is None else args.replay_fps,
+                            title=f"{mine.name}: {result.policy}, seed {result.seed}")
+        wrote.append(replay)
+        wanted = min(replay_frames, info.samples)
+        if info.frames < wanted:
+            notes.append(f"--replay: {info.frames} of {wanted} frames kept so the file stays under "
+                         f"{MAX_REPLAY_BYTES / 1e6:g} MB")
 
     console = tables.console()
     table = Table(title=f"{safe(mine.name)}: {result.trucks} trucks, {result.hours:g} h, policy "
@@ -114,4 +149,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(ASCII_LEGEND)
     for path in wrote:
         print(f"wrote {printable(path)}")
+    for note in notes:
+        print(note)
     return 0

@@ -59,6 +59,24 @@ MAX_RENDER_PIXELS = 20_000_000
 pixels per cell"""
 MAX_RENDER_SIDE_PX = 12_000
 """the widest or tallest rendered PNG, pixels"""
+MIN_REPLAY_FRAMES = 2
+MAX_REPLAY_FRAMES = 2000
+"""most frames of a shift's replay (--replay-frames): drawing takes about 10-20 ms a frame on a 2-core machine, so
+2,000 frames stay around half a minute; a frame every 14 s of an 8-hour shift is more than a viewer follows"""
+DEFAULT_REPLAY_FRAMES = 480
+"""frames of a replay by default: one per simulated minute of an 8-hour shift"""
+MAX_REPLAY_FPS = 50
+"""most frames per second of a replay (--replay-fps): a GIF's frame delay is in hundredths of a second, and
+browsers play delays under two hundredths as a tenth of a second, so a faster GIF would play slower"""
+DEFAULT_REPLAY_FPS = 12
+MAX_REPLAY_BYTES = 10_000_000
+"""the size a replay file is kept under (10 MB, so a report can embed it): when it would be larger, it is drawn
+again with half the frames (still spread over the whole shift) until it fits"""
+MIN_REPLAY_BYTES = 200_000
+"""the smallest byte cap a replay accepts: one full frame of the map takes up to about 100 kB"""
+MAX_REPLAY_SIDE_PX = 900
+"""the longer side of a replay frame, pixels: the map is drawn at a lower resolution to fit (at the PNG's 31
+pixels a cell, every frame of a large map, and the file, would be many times larger)"""
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,17 @@ import numpy as np
 
 from pitfleet._io import atomic_write_bytes
 from pitfleet.errors import ConfigError, PitfleetError
-from pitfleet.mine.limits import MIN_TRACE_INTERVAL_S
+from pitfleet.mine.limits import (
+    DEFAULT_REPLAY_FPS,
+    DEFAULT_REPLAY_FRAMES,
+    MAX_REPLAY_BYTES,
+    MAX_REPLAY_FPS,
+    MAX_REPLAY_FRAMES,
+    MAX_REPLAY_SIDE_PX,
+    MIN_REPLAY_BYTES,
+    MIN_REPLAY_FRAMES,
+    MIN_TRACE_INTERVAL_S,
+)
 from pitfleet.mine.model import Mine
 from pitfleet.mine.render import DPI, figure_text, graph_layout, mine_figure
 from pitfleet.mine.routing import Router
@@ -39,25 +49,9 @@ from pitfleet.sim.state import STATE_NAMES, SimConfig, TruckState
 
 REPLAY_SUFFIXES = (".gif", ".mp4")
 """the formats a replay is written in, by the file's suffix (MP4 needs ffmpeg on PATH)"""
-DEFAULT_REPLAY_FRAMES = 480
-"""frames of a replay by default: one per simulated minute of an 8-hour shift"""
-MIN_REPLAY_FRAMES = 2
-MAX_REPLAY_FRAMES = 2000
-"""most frames of a replay: drawing costs about 20 ms a frame on a 2-core machine, so 2,000 frames are under a
-minute; more frames than that show nothing a viewer can follow (a frame per 14 s of an 8-hour shift)"""
-DEFAULT_REPLAY_FPS = 12
-MAX_REPLAY_FPS = 50
-"""most frames per second: a GIF's frame delay is in hundredths of a second, and browsers draw delays under
-two hundredths as a tenth of a second, so a faster GIF would play slower"""
-MAX_REPLAY_BYTES = 10_000_000
-"""the size a replay file is kept under (10 MB): fewer frames are drawn when it would be larger"""
-MIN_REPLAY_BYTES = 200_000
-"""the smallest byte cap render_replay accepts: a single full frame of the map takes up to about 100 kB"""
-MAX_REPLAY_SIDE_PX = 900
-"""the longer side of a replay frame, pixels: the static map is drawn at a lower resolution to fit (a large map
-at 31 pixels a cell would make every frame, and the file, many times larger)"""
-MAX_FIT_ATTEMPTS = 6
-"""encodings tried to fit the byte cap (each with fewer frames) before giving up"""
+MAX_FIT_ATTEMPTS = 8
+"""encodings tried to fit the byte cap before giving up: each try has at most half the frames of the one before
+(fewer when the last overflowed early), so 8 tries go from 2,000 frames down to 15 or fewer"""
 
 _TRANSPARENT = 255
 """palette index of the pixels a GIF frame leaves as the frame before had them"""
@@ -209,14 +203,16 @@ def _write(engine: Engine, path: Path, fmt: str, *, fps: int, frames: int, max_b
         for attempt in range(1, MAX_FIT_ATTEMPTS + 1):
             picks = np.unique(np.linspace(0, len(times) - 1, count).round().astype(int))
             data = encode(painter, times[picks], rows[picks], fps, max_bytes)
-            if data is not None:
+            if isinstance(data, bytes):
                 atomic_write_bytes(path, data)
                 interval = float(np.diff(times[picks]).mean()) if len(picks) > 1 else 0.0
                 return ReplayInfo(path, len(picks), len(times), interval, fps, painter.width, painter.height,
                                   len(data), attempt)
             if count <= MIN_REPLAY_FRAMES:
                 break
-            count = max(MIN_REPLAY_FRAMES, count // 2)
+            # ``data`` frames fitted: try at most half the frames, fewer when it overflowed early (frames further
+            # apart differ more, so each takes more bytes)
+            count = max(MIN_REPLAY_FRAMES, min(len(picks) // 2, data * 3 // 4))
     finally:
         painter.close()
     raise PitfleetError(f"max_bytes: the replay does not fit in {max_bytes:,} bytes even with {count} frames; "
@@ -448,8 +444,8 @@ def _frames(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray) -> Iter
 
 
 def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int,
-                max_bytes: int) -> bytes | None:
-    """The GIF of these frames, or None as soon as it grows past ``max_bytes``."""
+                max_bytes: int) -> bytes | int:
+    """The GIF of these frames, or, as soon as it grows past ``max_bytes``, how many frames fitted."""
     from PIL import GifImagePlugin, Image
 
     out = io.BytesIO()
@@ -459,7 +455,7 @@ def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps
     out.write(b"!\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")  # loop for ever
     delay_ms = 10 * max(2, round(100 / fps))
     previous: np.ndarray | None = None
-    for rgba in _frames(painter, times, rows):
+    for written, rgba in enumerate(_frames(painter, times, rows)):
         frame = painter.index_frame(rgba)
         if previous is None:
             chunks = GifImagePlugin.getdata(Image.fromarray(frame), (0, 0), duration=delay_ms, disposal=1)
@@ -478,16 +474,17 @@ def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps
                                             disposal=1, transparency=_TRANSPARENT)
         for chunk in chunks:
             out.write(chunk)
+        if out.tell() + 1 > max_bytes:  # the trailer takes one byte
+            return written  # the frames before this one fitted
         previous = frame
-        if out.tell() + 1 > max_bytes:
-            return None
     out.write(b";")
     return out.getvalue()
 
 
 def _encode_mp4(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int,
-                max_bytes: int) -> bytes | None:
-    """The H.264 MP4 of these frames (through ffmpeg), or None when it is larger than ``max_bytes``."""
+                max_bytes: int) -> bytes | int:
+    """The H.264 MP4 of these frames (through ffmpeg), or, when it is larger than ``max_bytes``, how many frames
+    would have fitted at the same bytes per frame."""
     ffmpeg = shutil.which("ffmpeg")
     if ffmpeg is None:
         raise PitfleetError("path: writing an .mp4 needs ffmpeg, which is not on PATH; install ffmpeg (e.g. apt "
@@ -514,8 +511,9 @@ def _encode_mp4(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps
             last = detail[-1] if detail else f"exit status {code}"
             raise PitfleetError(f"path: ffmpeg could not write the .mp4 ({figure_text(last)}); check that its build "
                                 "has libx264, or write a .gif")
-        if target.stat().st_size > max_bytes:
-            return None
+        size = target.stat().st_size
+        if size > max_bytes:
+            return len(times) * max_bytes // size
         return target.read_bytes()
 
 
