@@ -240,7 +240,6 @@ class ReplayPainter:
         ax = self.ax
         ax.set_title(f"{self._title}\n ")  # the second line is left blank for the clock, drawn per frame
         self.fig.tight_layout()
-        xlim, ylim = ax.get_xlim(), ax.get_ylim()
         width_in, height_in = self.fig.get_size_inches()
         self.dpi = DPI * min(1.0, MAX_REPLAY_SIDE_PX / (max(width_in, height_in) * DPI))
         self.fig.set_dpi(self.dpi)
@@ -259,8 +258,6 @@ class ReplayPainter:
         site_cells = np.array([site.cell for site in self.sites], dtype=np.int64).reshape(-1, 2)
         self._site_xy = self._xy(site_cells) if len(site_cells) else np.zeros((0, 2))
         self._site_cells = site_cells
-        ax.set_xlim(xlim)
-        ax.set_ylim(ylim)
         canvas = self.fig.canvas
         canvas.draw()
         self._background = canvas.copy_from_bbox(self.fig.bbox)
@@ -295,6 +292,7 @@ class ReplayPainter:
         box = ax.title.get_window_extent(renderer)
         self._status_at = (round((box.x0 + box.x1) / 2), round(self.height - (box.y0 + box.height / 4)))
         offset = np.array([6.0, -12.0]) * self.dpi / 72
+        self._label_gap = round(offset[0])
         self._label_at = [(round(px + offset[0]), round(self.height - (py + offset[1])))
                           for px, py in (ax.transData.transform(self._site_xy) if len(self._site_xy) else [])]
         self._sprites: dict[tuple[str, bool], tuple[np.ndarray, int, int]] = {}
@@ -379,7 +377,10 @@ class ReplayPainter:
         return frame
 
     def _text(self, frame: np.ndarray, text: str, x: int, y: int, *, bold: bool, anchor: str) -> None:
-        """Blend ``text`` into ``frame`` with its ``anchor`` (Pillow's anchors) at pixel (x, y)."""
+        """Blend ``text`` into ``frame`` with its ``anchor`` (Pillow's anchors) at pixel (x, y).
+
+        A queue label (bold) that would run off the right edge is drawn left of its site instead.
+        """
         from PIL import Image, ImageDraw
 
         key = (text, bold)
@@ -394,6 +395,8 @@ class ReplayPainter:
                 self._sprites[key] = sprite
         alpha, dx, dy = sprite
         top, left = y + dy, x + dx
+        if bold and left + alpha.shape[1] > self.width:
+            left = x - 2 * self._label_gap - alpha.shape[1]
         r0, c0 = max(0, top), max(0, left)
         r1, c1 = min(self.height, top + alpha.shape[0]), min(self.width, left + alpha.shape[1])
         if r0 >= r1 or c0 >= c1:
