@@ -156,11 +156,12 @@ def test_over_the_cap_fewer_frames_still_span_the_shift(engine, gif, tmp_path, m
     assert not (tmp_path / "none.gif").exists()
 
 
-def test_render_replay_records_the_shift_itself(tmp_path):
+def test_render_replay_records_the_shift_itself(tmp_path, caplog):
     mine = load_mine(GRAPH_MINE)  # a road-graph mine: trucks drawn at the graph's node positions
     info = render_replay(mine, make_dispatcher("greedy"), tmp_path / "g.gif", SimConfig(hours=0.5), frames=6,
                          fps=5)
     assert (info.frames, info.samples, info.interval_s) == (6, 6, 300.0)
+    assert not caplog.records, [r.getMessage() for r in caplog.records]  # no aspect warning from matplotlib
     with Image.open(tmp_path / "g.gif") as image:
         assert image.n_frames == 6 and image.info["duration"] == 200
 
