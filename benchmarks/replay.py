@@ -7,7 +7,8 @@ sensitive than wall time to other work on the machine), process_s the wall time 
 peak_rss_mb the largest peak resident memory of the runs, file_mb the GIF's size. Row ``replay_vs_replot``:
 milliseconds per frame of the replay's drawing (blitting the trucks over the saved map, quantising, encoding)
 against re-plotting the whole figure per frame as ``--render`` does (a PNG per frame), measured back to back
-in one process, and their ratio (the figure to compare across machines: timings on a shared machine are noisy).
+in one process, and their ratio (the figure to compare across machines: timings on a shared machine are noisy;
+each row ends with the machine's 1-minute load average when it was printed).
 
     python benchmarks/replay.py [--repeat 3] [--trucks 10,100] [--hours 8] [--frames 480] [--replot-frames 10]
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -112,10 +114,12 @@ def main() -> None:
               "cpu_s": round(statistics.median(r["cpu_s"] for r in runs), 2),
               "process_s": round(statistics.median(process), 2),
               "peak_rss_mb": round(max(r["peak_rss_mb"] for r in runs)),
-              "file_mb": round(runs[0]["file_mb"], 3), "repeat": args.repeat})
+              "file_mb": round(runs[0]["file_mb"], 3), "repeat": args.repeat,
+              "load_avg_1m": round(os.getloadavg()[0], 2)})
         if args.replot_frames > 0:
             emit({"bench": "replay_vs_replot", "revision": revision, "mine": "moderate-1", "trucks": trucks,
-                  "frames": args.replot_frames, **replay_vs_replot(trucks, args.hours, args.replot_frames)})
+                  "frames": args.replot_frames, **replay_vs_replot(trucks, args.hours, args.replot_frames),
+                  "load_avg_1m": round(os.getloadavg()[0], 2)})
 
 
 if __name__ == "__main__":

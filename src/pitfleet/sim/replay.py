@@ -358,6 +358,8 @@ class ReplayPainter:
     def draw(self, t: float, cells: np.ndarray, states: np.ndarray) -> np.ndarray:
         """Draw the shift at time ``t`` and return the frame as RGBA (height, width, 4) uint8.
 
+        The frame is the canvas's own buffer (no copy): it is valid until the next draw.
+
         Args:
             t: simulated time, seconds.
             cells: (trucks, 2) every truck's cell.
@@ -369,7 +371,7 @@ class ReplayPainter:
         self.trucks.set_offsets(self.truck_xy(cells))
         self.trucks.set_facecolor(self._colours[states])
         self.ax.draw_artist(self.trucks)
-        frame = np.array(self._rgba)
+        frame = self._rgba  # the text is blended straight into the canvas, which the next draw restores
         for (x, y), n in zip(self._label_at, self.queues(cells, states), strict=True):
             if n:
                 self._text(frame, f"{n} queued", x, y, bold=True, anchor="lt")
@@ -408,10 +410,10 @@ class ReplayPainter:
 
     def index_frame(self, rgba: np.ndarray) -> np.ndarray:
         """The frame as palette indices (height, width) uint8: the map's pixels keep their index."""
-        changed = rgba.view(np.uint32)[..., 0] != self._bg32
+        changed = np.flatnonzero(rgba.view(np.uint32).reshape(-1) != self._bg32.reshape(-1))
         out = self._bg_index.copy()
-        pixels = rgba[changed]
-        out[changed] = self._lut[pixels[:, 0] >> 3, pixels[:, 1] >> 3, pixels[:, 2] >> 3]
+        pixels = rgba.reshape(-1, 4)[changed]  # integer indices: a boolean mask costs the whole frame twice
+        out.reshape(-1)[changed] = self._lut[pixels[:, 0] >> 3, pixels[:, 1] >> 3, pixels[:, 2] >> 3]
         return out
 
 
@@ -433,11 +435,11 @@ def _nearest_lut(palette: np.ndarray) -> np.ndarray:
     centres = np.arange(32, dtype=np.float32) * 8 + 4
     grid = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), axis=-1).reshape(-1, 3)
     colours = palette.astype(np.float32)
+    norms = (colours**2).sum(axis=1)
     out = np.empty(len(grid), dtype=np.uint8)
-    for start in range(0, len(grid), 4096):
-        chunk = grid[start:start + 4096]
-        dist = ((chunk[:, None, :] - colours[None, :, :]) ** 2).sum(axis=2)
-        out[start:start + 4096] = dist.argmin(axis=1)
+    for start in range(0, len(grid), 8192):  # |c - p|^2 = |c|^2 - 2 c.p + |p|^2; |c|^2 does not change the argmin
+        chunk = grid[start:start + 8192]
+        out[start:start + 8192] = (norms[None, :] - 2.0 * chunk @ colours.T).argmin(axis=1)
     return out.reshape(32, 32, 32)
 
 
