@@ -151,7 +151,7 @@ def test_over_the_cap_fewer_frames_still_span_the_shift(engine, gif, tmp_path, m
     assert info.interval_s * (info.frames - 1) == pytest.approx(engine.trace_times[-1])  # first to last sample
     assert len(decoded(tmp_path / "small.gif")) == info.frames
     # a cap no frame fits: refused, nothing written
-    with pytest.raises(PitfleetError, match="max_bytes: the replay does not fit in 1,000 bytes"):
+    with pytest.raises(PitfleetError, match=r"path: the replay does not fit in 1,000 bytes \(max_bytes\)"):
         write_replay(engine, tmp_path / "none.gif", frames=12, max_bytes=1000)
     assert not (tmp_path / "none.gif").exists()
 
@@ -260,3 +260,16 @@ def test_simulate_replay_errors_are_one_line(argv, phrases, tmp_path, capsys, mo
     for phrase in phrases:
         assert phrase in lines[0], err
     assert not list(tmp_path.glob("r.*"))
+
+
+def test_simulate_replay_ffmpeg_failure_names_the_flag(tmp_path, capsys, monkeypatch):
+    """A failure after the shift is one line naming --replay; the outputs written before it are kept."""
+    monkeypatch.chdir(tmp_path)
+    fake_ffmpeg(tmp_path / "bin", "sys.stdin.buffer.read()\nprint('Unknown encoder', file=sys.stderr)\nsys.exit(1)")
+    monkeypatch.setenv("PATH", f"{tmp_path / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
+    code, out, err = run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "k.json", "--replay",
+                               "r.mp4", "--replay-frames", "3"], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert err.strip() == ("pitfleet: error: --replay: ffmpeg could not write the .mp4 (Unknown encoder); check "
+                           "that its build has libx264, or write a .gif")
+    assert Path("k.json").is_file() and not Path("r.mp4").exists()

@@ -118,7 +118,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if replay:
         info = write_replay(engine, replay, frames=replay_frames,
                             fps=DEFAULT_REPLAY_FPS if args.replay_fps is None else args.replay_fps,
-                            title=f"{mine.name}: {result.policy}, seed {result.seed}")
+                            title=f"{mine.name}: {result.policy}, seed {result.seed}", flag="--replay")
         wrote.append(replay)
         wanted = min(replay_frames, info.samples)
         if info.frames < wanted:

@@ -161,12 +161,12 @@ def render_replay(mine: Mine, dispatcher: Dispatcher, path: str | os.PathLike[st
     simulate(mine, dispatcher, config, router=router, engine_out=engines)
     name = getattr(dispatcher, "name", type(dispatcher).__name__)
     return _write(engines[0], Path(path), fmt, fps=fps, frames=frames, max_bytes=max_bytes,
-                  title=title or f"{mine.name}: {name}, seed {config.seed}")
+                  title=title or f"{mine.name}: {name}, seed {config.seed}", flag="path")
 
 
 def write_replay(engine: Engine, path: str | os.PathLike[str], *, frames: int = DEFAULT_REPLAY_FRAMES,
                  fps: int = DEFAULT_REPLAY_FPS, max_bytes: int = MAX_REPLAY_BYTES,
-                 title: str | None = None) -> ReplayInfo:
+                 title: str | None = None, flag: str = "path") -> ReplayInfo:
     """Write the replay of a finished shift whose trace was recorded (``SimConfig.trace_interval_s > 0``).
 
     Args:
@@ -176,6 +176,7 @@ def write_replay(engine: Engine, path: str | os.PathLike[str], *, frames: int = 
         fps: frames per second of playback, 1..50.
         max_bytes: the file is kept under this size by drawing fewer frames when needed.
         title: the first line of each frame's title (default: the mine's name).
+        flag: the name of the setting or flag the path came from, for error messages (the CLI's ``--replay``).
 
     Returns:
         What the file holds.
@@ -183,13 +184,13 @@ def write_replay(engine: Engine, path: str | os.PathLike[str], *, frames: int = 
     Raises:
         PitfleetError: a bad suffix, ``.mp4`` without ffmpeg, a setting out of range, or no trace recorded.
     """
-    fmt = replay_format(path)
+    fmt = replay_format(path, flag)
     _check_settings(fps, frames, max_bytes)
-    return _write(engine, Path(path), fmt, fps=fps, frames=frames, max_bytes=max_bytes, title=title)
+    return _write(engine, Path(path), fmt, fps=fps, frames=frames, max_bytes=max_bytes, title=title, flag=flag)
 
 
 def _write(engine: Engine, path: Path, fmt: str, *, fps: int, frames: int, max_bytes: int,
-           title: str | None) -> ReplayInfo:
+           title: str | None, flag: str) -> ReplayInfo:
     if not engine.trace_rows:
         raise ConfigError("trace_interval_s: the shift recorded no trace; run it with trace_interval_s > 0 "
                           "(render_replay sets it)")
@@ -202,7 +203,7 @@ def _write(engine: Engine, path: Path, fmt: str, *, fps: int, frames: int, max_b
         count = min(frames, len(times))
         for attempt in range(1, MAX_FIT_ATTEMPTS + 1):
             picks = np.unique(np.linspace(0, len(times) - 1, count).round().astype(int))
-            data = encode(painter, times[picks], rows[picks], fps, max_bytes)
+            data = encode(painter, times[picks], rows[picks], fps, max_bytes, flag)
             if isinstance(data, bytes):
                 atomic_write_bytes(path, data)
                 interval = float(np.diff(times[picks]).mean()) if len(picks) > 1 else 0.0
@@ -215,8 +216,8 @@ def _write(engine: Engine, path: Path, fmt: str, *, fps: int, frames: int, max_b
             count = max(MIN_REPLAY_FRAMES, min(len(picks) // 2, data * 3 // 4))
     finally:
         painter.close()
-    raise PitfleetError(f"max_bytes: the replay does not fit in {max_bytes:,} bytes even with {count} frames; "
-                        "raise the byte cap or write a .gif of a smaller map")
+    raise PitfleetError(f"{flag}: the replay does not fit in {max_bytes:,} bytes (max_bytes) even with {count} "
+                        "frames; raise max_bytes or draw a smaller map")
 
 
 class ReplayPainter:
@@ -448,8 +449,8 @@ def _frames(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray) -> Iter
         yield painter.draw(float(t), row[:, :2], row[:, 2])
 
 
-def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int,
-                max_bytes: int) -> bytes | int:
+def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int, max_bytes: int,
+                flag: str = "path") -> bytes | int:
     """The GIF of these frames, or, as soon as it grows past ``max_bytes``, how many frames fitted."""
     from PIL import GifImagePlugin, Image
 
@@ -486,13 +487,13 @@ def _encode_gif(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps
     return out.getvalue()
 
 
-def _encode_mp4(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int,
-                max_bytes: int) -> bytes | int:
+def _encode_mp4(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps: int, max_bytes: int,
+                flag: str = "path") -> bytes | int:
     """The H.264 MP4 of these frames (through ffmpeg), or, when it is larger than ``max_bytes``, how many frames
     would have fitted at the same bytes per frame."""
     ffmpeg = shutil.which("ffmpeg")
     if ffmpeg is None:
-        raise PitfleetError("path: writing an .mp4 needs ffmpeg, which is not on PATH; install ffmpeg (e.g. apt "
+        raise PitfleetError(f"{flag}: writing an .mp4 needs ffmpeg, which is not on PATH; install ffmpeg (e.g. apt "
                             "install ffmpeg) or write a .gif")
     with tempfile.TemporaryDirectory(prefix="pitfleet-replay-") as folder:
         target = Path(folder) / "replay.mp4"
@@ -514,7 +515,7 @@ def _encode_mp4(painter: ReplayPainter, times: np.ndarray, rows: np.ndarray, fps
             detail = errors.read().decode(errors="replace").strip().splitlines()
         if code != 0 or not target.is_file():
             last = detail[-1] if detail else f"exit status {code}"
-            raise PitfleetError(f"path: ffmpeg could not write the .mp4 ({figure_text(last)}); check that its build "
+            raise PitfleetError(f"{flag}: ffmpeg could not write the .mp4 ({figure_text(last)}); check that its build "
                                 "has libx264, or write a .gif")
         size = target.stat().st_size
         if size > max_bytes:
