@@ -88,6 +88,11 @@ def test_decoded_frames_are_the_drawn_frames(engine, painter, gif):
                                                                  rows[k, :, 2]))]
         assert np.array_equal(frames[k], drawn), k
     assert not np.array_equal(frames[0], frames[6])  # the trucks moved
+    # the clock line above the map changes from frame to frame and is drawn in the text colour
+    top = painter.pixel(painter.ax.get_xlim()[0], painter.ax.get_ylim()[1])[0]  # the top edge of the map
+    band = slice(0, top - 2)
+    assert not np.array_equal(frames[0][band], frames[1][band])
+    assert (frames[1][band] == 0).all(axis=-1).sum() > 50  # black text pixels
 
 
 def test_trucks_are_coloured_by_state(engine, painter, gif):
@@ -269,7 +274,7 @@ def test_simulate_replay_ffmpeg_failure_names_the_flag(tmp_path, capsys, monkeyp
     monkeypatch.setenv("PATH", f"{tmp_path / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
     code, out, err = run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--json", "k.json", "--replay",
                                "r.mp4", "--replay-frames", "3"], capsys)
-    assert code == 2 and "Traceback" not in err
+    assert code == 2 and out == "" and "Traceback" not in err
     assert err.strip() == ("pitfleet: error: --replay: ffmpeg could not write the .mp4 (Unknown encoder); check "
                            "that its build has libx264, or write a .gif")
     assert Path("k.json").is_file() and not Path("r.mp4").exists()

@@ -53,6 +53,9 @@ MAX_FIT_ATTEMPTS = 8
 """encodings tried to fit the byte cap before giving up: each try has at most half the frames of the one before
 (fewer when the last overflowed early), so 8 tries go from 2,000 frames down to 15 or fewer"""
 
+MAX_SPRITES = 4096
+"""text sprites (queue labels, words of the clock line) a painter keeps; the cache starts again when full"""
+
 _TRANSPARENT = 255
 """palette index of the pixels a GIF frame leaves as the frame before had them"""
 _QUEUE_STATES = (TruckState.QUEUE_LOAD, TruckState.QUEUE_DUMP, TruckState.QUEUE_FUEL)
@@ -296,7 +299,8 @@ class ReplayPainter:
         self._label_gap = round(offset[0])
         self._label_at = [(round(px + offset[0]), round(self.height - (py + offset[1])))
                           for px, py in (ax.transData.transform(self._site_xy) if len(self._site_xy) else [])]
-        self._sprites: dict[tuple[str, bool], tuple[np.ndarray, int, int]] = {}
+        self._sprites: dict[tuple[str, bool, str], tuple[np.ndarray, int, int]] = {}
+        self._widths: dict[str, float] = {}
         self._label_rgb = np.array(_rgb(_QUEUE_LABEL_COLOUR), dtype=np.float32)
         self._text_rgb = np.array(_rgb(_TEXT_COLOUR), dtype=np.float32)
 
@@ -375,18 +379,15 @@ class ReplayPainter:
         frame = self._rgba  # the text is blended straight into the canvas, which the next draw restores
         for (x, y), n in zip(self._label_at, self.queues(cells, states), strict=True):
             if n:
-                self._text(frame, f"{n} queued", x, y, bold=True, anchor="lt")
-        self._text(frame, self._status(t, states), *self._status_at, bold=False, anchor="mm")
+                self._label(frame, f"{n} queued", x, y)
+        self._status_line(frame, self._status(t, states))
         return frame
 
-    def _text(self, frame: np.ndarray, text: str, x: int, y: int, *, bold: bool, anchor: str) -> None:
-        """Blend ``text`` into ``frame`` with its ``anchor`` (Pillow's anchors) at pixel (x, y).
-
-        A queue label (bold) that would run off the right edge is drawn left of its site instead.
-        """
+    def _sprite(self, text: str, bold: bool, anchor: str) -> tuple[np.ndarray, int, int]:
+        """(alpha (h, w, 1) in [0, 1], dx, dy) of ``text`` drawn with its ``anchor`` (Pillow's) at (0, 0), cached."""
         from PIL import Image, ImageDraw
 
-        key = (text, bold)
+        key = (text, bold, anchor)
         sprite = self._sprites.get(key)
         if sprite is None:
             font = self._label_font if bold else self._status_font
@@ -394,28 +395,60 @@ class ReplayPainter:
             image = Image.new("L", (max(1, x1 - x0), max(1, y1 - y0)))
             ImageDraw.Draw(image).text((-x0, -y0), text, fill=255, font=font, anchor=anchor)
             sprite = (np.asarray(image, dtype=np.float32)[..., None] / 255.0, x0, y0)
-            if bold:  # queue labels repeat (a few counts per site); the clock line changes every frame
-                self._sprites[key] = sprite
-        alpha, dx, dy = sprite
-        top, left = y + dy, x + dx
-        if bold and left + alpha.shape[1] > self.width:
-            left = x - 2 * self._label_gap - alpha.shape[1]
+            if len(self._sprites) >= MAX_SPRITES:
+                self._sprites.clear()
+            self._sprites[key] = sprite
+        return sprite
+
+    def _blend(self, frame: np.ndarray, alpha: np.ndarray, top: int, left: int, colour: np.ndarray) -> None:
+        """Blend ``colour`` into ``frame`` through ``alpha`` placed with its top-left corner at (top, left)."""
         r0, c0 = max(0, top), max(0, left)
         r1, c1 = min(self.height, top + alpha.shape[0]), min(self.width, left + alpha.shape[1])
         if r0 >= r1 or c0 >= c1:
             return
         a = alpha[r0 - top:r1 - top, c0 - left:c1 - left]
-        colour = self._label_rgb if bold else self._text_rgb
         region = frame[r0:r1, c0:c1, :3]
         region[...] = (region * (1.0 - a) + colour * a + 0.5).astype(np.uint8)
+
+    def _label(self, frame: np.ndarray, text: str, x: int, y: int) -> None:
+        """A queue label with its top-left at pixel (x, y), or left of its site where it would run off the edge."""
+        alpha, dx, dy = self._sprite(text, True, "lt")
+        left = x + dx
+        if left + alpha.shape[1] > self.width:
+            left = x - 2 * self._label_gap - alpha.shape[1]
+        self._blend(frame, alpha, y + dy, left, self._label_rgb)
+
+    def _status_line(self, frame: np.ndarray, text: str) -> None:
+        """The clock line centred on its place, word by word: the words repeat from frame to frame (cached)."""
+        font = self._status_font
+        words = text.split(" ")
+        space = font.getlength(" ")
+        widths = [self._word_width(word) for word in words]
+        x = self._status_at[0] - (sum(widths) + space * (len(words) - 1)) / 2
+        ascent, descent = font.getmetrics()
+        baseline = round(self._status_at[1] + (ascent - descent) / 2)
+        for word, width in zip(words, widths, strict=True):
+            alpha, dx, dy = self._sprite(word, False, "ls")
+            self._blend(frame, alpha, baseline + dy, round(x) + dx, self._text_rgb)
+            x += width + space
+
+    def _word_width(self, word: str) -> float:
+        width = self._widths.get(word)
+        if width is None:
+            width = self._widths[word] = float(self._status_font.getlength(word))
+        return width
 
     def index_frame(self, rgba: np.ndarray) -> np.ndarray:
         """The frame as palette indices (height, width) uint8: the map's pixels keep their index."""
         changed = np.flatnonzero(rgba.view(np.uint32).reshape(-1) != self._bg32.reshape(-1))
         out = self._bg_index.copy()
-        pixels = rgba.reshape(-1, 4)[changed]  # integer indices: a boolean mask costs the whole frame twice
-        out.reshape(-1)[changed] = self._lut[pixels[:, 0] >> 3, pixels[:, 1] >> 3, pixels[:, 2] >> 3]
+        # integer indices: a boolean mask costs the whole frame twice
+        out.reshape(-1)[changed] = self.colour_index(rgba.reshape(-1, 4)[changed])
         return out
+
+    def colour_index(self, pixels: np.ndarray) -> np.ndarray:
+        """The palette index (n,) uint8 of each of ``pixels`` (n, 3 or 4) uint8."""
+        return self._lut[pixels[:, 0] >> 3, pixels[:, 1] >> 3, pixels[:, 2] >> 3]
 
 
 def _rgb(colour: str) -> tuple[int, int, int]:
