@@ -6,7 +6,7 @@ is drawn once; each frame restores it and draws only what moves (the trucks, eac
 clock line of the title), so a frame costs a few milliseconds whatever the map's size. Frames are quantised to
 one fixed palette (the map's colours and the truck-state colours) and written to the GIF as they are drawn:
 each frame stores only the pixels that changed since the one before (the rest transparent), so memory stays
-flat over the shift and a frame of a few moving trucks takes a few kilobytes.
+flat over the shift and a frame of ten moving trucks takes under a kilobyte on average.
 
 The file is kept under ``max_bytes`` (10 MB by default): a replay that would be larger is drawn again with
 fewer frames (evenly spaced over the shift, so it still covers the whole shift), until it fits.
