@@ -216,3 +216,45 @@ def test_imported_mines_run_every_shift_to_the_end():
         mine, _ = import_openmines(config)
         result = simulate(mine, make_dispatcher("sptf"), SimConfig(hours=mine.shift_hours, seed=1))
         assert result.tons_delivered > 0
+
+
+def import_error(edit) -> MineError:
+    config = hand_config()
+    edit(config)
+    with pytest.raises(MineError) as info:
+        import_openmines(config)
+    return info.value
+
+
+def test_a_repair_of_zero_minutes_names_the_json_field_and_offers_no_zero():
+    err = import_error(lambda c: c["road"].update(road_event_params={"lambda_repair": 0.01, "mu_repair_duration": 0}))
+    assert err.field == "road.road_event_params.mu_repair_duration", str(err)
+    assert "between 1 and 1440 min, got 0" in str(err) and "0 (off)" not in str(err)
+    err = import_error(lambda c: c["road"].update(road_event_params={"lambda_repair": 0.01,
+                                                                     "mu_repair_duration": 1e6}))
+    assert err.field == "road.road_event_params.mu_repair_duration" and "0 (off)" not in str(err), str(err)
+    assert "--repairs off" in err.fix
+
+
+def test_a_repair_rate_states_only_its_real_bound_in_readable_figures():
+    """Two roads (depot-load, load-dump): 10 closures an hour at most is 10 / 60 / 2 = 0.0833333 per minute per
+    road; a rate under the low end is imported as no closures, so it is no bound."""
+    err = import_error(lambda c: c["road"].update(road_event_params={"lambda_repair": 1000}))
+    assert err.field == "road.road_event_params.lambda_repair"
+    assert "must be at most 0.0833 per minute per road" in str(err) and "between" not in str(err), str(err)
+    mine, notes = import_openmines({**hand_config(), "road": {**hand_config()["road"],
+                                                               "road_event_params": {"lambda_repair": 0.0833}}})
+    assert mine.events.closure_rate_per_h == pytest.approx(0.0833 * 120)
+
+
+@pytest.mark.parametrize(("edit", "field", "said"), [
+    (lambda c: c["load_sites"][0]["shovels"][0].update(tons=1e6), "load_sites[0].shovels[0].tons",
+     "give between 0.0167 and 333 t for a cycle_time of 1 min"),
+    (lambda c: c["load_sites"][0]["shovels"][0].update(cycle_time=1e6), "load_sites[0].shovels[0].cycle_time",
+     "must be between 0.0167 and 10 min, got 1e+06"),
+    (lambda c: c["dump_sites"][0]["dumpers"][0].update(cycle_time=1e6), "dump_sites[0].dumpers[0].cycle_time",
+     "must be between 0.0167 and 10 min, got 1e+06"),
+])
+def test_shovel_and_dumper_limits_name_the_field_in_the_configs_units(edit, field, said):
+    err = import_error(edit)
+    assert err.field == field and said in str(err), str(err)

@@ -100,3 +100,16 @@ def test_mine_show_validate_render_draw_a_graph(workdir, capsys):
     assert code == 0 and (workdir / "g.png").read_bytes()[:4] == b"\x89PNG"
     code, _, err = run(["simulate", "--mine", "graph.toml", "--mode", "grid"], capsys)
     assert code == 2 and "needs a grid mine" in err and err.strip().count("\n") == 0
+
+
+def test_a_folder_or_an_oversized_file_as_the_config_is_one_line(workdir, capsys):
+    (workdir / "folder").mkdir()
+    code, _, err = run(["mine", "import-openmines", "folder", "-o", "x.toml"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0 and "Traceback" not in err
+    assert "folder: cannot be read: it is a folder, not a file; give the path of an OpenMines .json config" in err
+    with open(workdir / "big.json", "wb") as big:
+        big.truncate(50_000_000)
+    code, _, err = run(["mine", "import-openmines", "big.json", "-o", "x.toml"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0 and "Traceback" not in err
+    assert "big.json: is 50,000,000 bytes, more than the limit" in err and "check that this is an OpenMines" in err
+    assert not (workdir / "x.toml").exists()

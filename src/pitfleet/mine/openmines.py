@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from pitfleet.errors import MineError
-from pitfleet.mine.files import read_bounded_text
+from pitfleet.mine.files import FileRefusedError, read_bounded_text
 from pitfleet.mine.limits import (
     MAX_FILE_BYTES,
     MAX_TRUCK_TYPES,
@@ -118,14 +118,26 @@ def _number(value: Any, field: str, *, positive: bool = True) -> float:
     return value
 
 
+def _readable(value: float, up: bool) -> str:
+    """A bound in at most 3 significant figures, rounded towards the inside of its range (``up`` for a lower
+    bound), so that every figure the message allows is accepted: 1/60 reads 0.0167 as a lower bound, 0.0185185
+    reads 0.0185 as an upper one. A bound that ``:g`` writes exactly (0.001, 10080) is written as is."""
+    if value == 0 or float(f"{value:g}") == value:
+        return f"{value:g}"
+    step = 10.0 ** (math.floor(math.log10(abs(value))) - 2)
+    rounded = (math.ceil if up else math.floor)(value / step) * step
+    return f"{float(f'{rounded:.3g}'):g}"
+
+
 def _check_in_units(key: str, field: str, value: float, scale: float, unit: str, fix: str) -> None:
     """``check_range`` of a pitfleet range, said in the config's own units: ``value`` is in the config's units
-    and ``scale`` converts them to the range's (km to m: 1000); the bounds are shown divided by ``scale``."""
+    and ``scale`` converts them to the range's (km to m: 1000); the bounds are shown divided by ``scale``.
+    A range's 0 (off) is not offered: where the config can turn a feature off, it does so before this check."""
     limit = RANGES[key]
     converted = value * scale
-    if not math.isfinite(converted) or not limit.holds(converted):
-        raise MineError(field, f"must be between {limit.low / scale:g} and {limit.high / scale:g} {unit}, got "
-                        f"{format_value(value)}", fix)
+    if not math.isfinite(converted) or not limit.low <= converted <= limit.high:
+        raise MineError(field, f"must be between {_readable(limit.low / scale, True)} and "
+                        f"{_readable(limit.high / scale, False)} {unit}, got {format_value(value)}", fix)
 
 
 def _position(obj: _Obj) -> tuple[float | None, float | None]:
@@ -166,6 +178,10 @@ def load_openmines(path: str | os.PathLike[str], *, repairs: str = "closures") -
         text = read_bounded_text(path, MAX_FILE_BYTES)
     except FileNotFoundError:
         raise MineError(str(path), "no such file", "give the path of an OpenMines .json config") from None
+    except FileRefusedError as err:
+        fix = (f"an OpenMines config is a few KB (the limit is {MAX_FILE_BYTES:,} bytes); check that this is an "
+               "OpenMines .json config" if err.too_large else "give the path of an OpenMines .json config")
+        raise MineError(str(path), err.problem, fix) from None
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise MineError(str(path), f"cannot be read ({err})", "give the path of an OpenMines .json config") from None
     try:
@@ -259,7 +275,16 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
         for j, shovel_item in enumerate(s.items("shovels")):
             sh = _Obj(shovel_item, f"load_sites[{i}].shovels[{j}]", ("name", "tons", "cycle_time", "position_offset"))
             tons, cycle = sh.number("tons"), sh.number("cycle_time")
-            rates.append(tons / cycle * 60.0)
+            _check_in_units("loaders.pass_time_s", sh.field("cycle_time"), cycle, 60.0, "min",
+                            "give the minutes of one shovel cycle")
+            rate = tons / cycle * 60.0
+            limit = RANGES["loaders.dig_rate_tph"]
+            if not limit.low <= rate <= limit.high:
+                raise MineError(sh.field("tons"), f"{format_value(tons)} t per {cycle:g}-minute cycle is "
+                                f"{rate:.6g} t/h, outside the {limit.low:g} to {limit.high:g} t/h a shovel loads",
+                                f"give between {_readable(limit.low * cycle / 60.0, True)} and "
+                                f"{_readable(limit.high * cycle / 60.0, False)} t for a cycle_time of {cycle:g} min")
+            rates.append(rate)
         if max(rates) - min(rates) > 1e-9 * max(rates):
             differing.append(site_name)
         rate = sum(rates) / len(rates)
@@ -289,7 +314,10 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
                 raise MineError(d.field("count"), f"must be a whole number of at least 1, got {n!r}",
                                 "give the number of dumpers")
             count += n
-            cycle_sum += n * d.number("cycle_time")
+            cycle = d.number("cycle_time")
+            _check_in_units("dumps.dump_time_s", d.field("cycle_time"), cycle, 60.0, "min",
+                            "give the minutes a truck takes to dump")
+            cycle_sum += n * cycle
         dump_time = cycle_sum / count * 60.0
         check_range("dumps.dump_time_s", f"dump_sites[{i}].dumpers", dump_time)
         check_range("dumps.bays", f"dump_sites[{i}].dumpers", count)
@@ -343,10 +371,16 @@ def import_openmines(config: Any, *, repairs: str = "closures") -> tuple[Mine, l
         closure_rate = 0.0
     closure_min = params["mu_repair_duration"] if closure_rate > 0 else 0.0
     if closure_rate > 0:
-        _check_in_units("events.closure_rate_per_h", "road.road_event_params.lambda_repair",
-                        params["lambda_repair"], 60.0 * segments, "per minute per road",
-                        f"give repair events per minute per road (the mine has {segments} roads)")
-        check_range("events.closure_duration_min", "road.road_event_params.mu_repair_duration", closure_min)
+        # Only the upper bound is real: a rate under the lower one was imported as no closures above.
+        top = RANGES["events.closure_rate_per_h"].high
+        if closure_rate > top:
+            raise MineError("road.road_event_params.lambda_repair",
+                            f"must be at most {_readable(top / 60.0 / segments, False)} per minute per road ({top:g} "
+                            f"repairs an hour over the mine's {segments} roads), got "
+                            f"{format_value(params['lambda_repair'])}",
+                            "give repair events per minute per road, or --repairs off to leave repairs out")
+        _check_in_units("events.closure_duration_min", "road.road_event_params.mu_repair_duration", closure_min,
+                        1.0, "min", "give the mean minutes a road repair lasts, or --repairs off to leave repairs out")
         notes.append(f"road repairs: OpenMines lengthens a road under repair by {params['mu_punish_distance']:.0%} "
                      f"(a detour); imported as closures of {closure_rate:.3g}/h over the mine (lambda_repair per "
                      f"road pair) lasting {closure_min:g} min, so trucks pick another site meanwhile (--repairs off "
