@@ -242,7 +242,7 @@ def test_a_repair_rate_states_only_its_real_bound_in_readable_figures():
     err = import_error(lambda c: c["road"].update(road_event_params={"lambda_repair": 1000}))
     assert err.field == "road.road_event_params.lambda_repair"
     assert "must be at most 0.0833 per minute per road" in str(err) and "between" not in str(err), str(err)
-    mine, notes = import_openmines({**hand_config(), "road": {**hand_config()["road"],
+    mine, _ = import_openmines({**hand_config(), "road": {**hand_config()["road"],
                                                                "road_event_params": {"lambda_repair": 0.0833}}})
     assert mine.events.closure_rate_per_h == pytest.approx(0.0833 * 120)
 

@@ -113,3 +113,29 @@ def test_a_folder_or_an_oversized_file_as_the_config_is_one_line(workdir, capsys
     assert code == 2 and err.strip().count("\n") == 0 and "Traceback" not in err
     assert "big.json: is 50,000,000 bytes, more than the limit" in err and "check that this is an OpenMines" in err
     assert not (workdir / "x.toml").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["mine", "export", "ridge_quarry.json", "-o", "x.toml"],
+    ["mine", "show", "ridge_quarry.json"],
+    ["mine", "validate", "ridge_quarry.json"],
+    ["mine", "show", "missing.json"],
+    ["mine", "export", "missing.json", "-o", "x.toml"],
+])
+def test_an_openmines_config_given_as_a_mine_suggests_the_import(workdir, capsys, argv):
+    code, _, err = run(argv, capsys)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert f"pitfleet mine import-openmines {argv[2]} -o mine.toml" in err, err
+
+
+def test_a_json_config_under_another_name_is_recognised(workdir, capsys):
+    shutil.copy(workdir / "ridge_quarry.json", workdir / "ridge.txt")
+    code, _, err = run(["mine", "validate", "ridge.txt"], capsys)
+    assert code == 2 and "is JSON, not a mine file" in err and "import-openmines ridge.txt" in err, err
+
+
+def test_a_binary_file_as_a_mine_names_the_fix(workdir, capsys):
+    (workdir / "ridge.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    code, _, err = run(["mine", "validate", "ridge.png"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert "ridge.png: cannot be read: it is not UTF-8 text" in err and "give the path of a .toml mine file" in err, err

@@ -333,3 +333,36 @@ def test_traffic_free_lets_a_fast_truck_pass_a_slow_one(traffic, fast_still_driv
     simulate(mine, make_dispatcher("greedy"), SimConfig(hours=3 / 60), engine_out=engines)
     fast = engines[0].trucks[1]
     assert (fast.state.name == "TRAVEL_EMPTY") == fast_still_driving, fast.state
+
+
+@pytest.mark.parametrize("key", ["empty_speed_kmh", "loaded_speed_kmh"])
+def test_a_constant_speed_above_the_top_speed_is_refused(key):
+    """A constant speed replaces the physics but not the truck's top speed: 50 km/h for a 40 km/h truck is a
+    contradiction the file must not hide (the simulator would drive at 50)."""
+    text = MATRIX.replace("empty_speed_kmh = 36.0\nloaded_speed_kmh = 18.0\n",
+                          "empty_speed_kmh = 36.0\nloaded_speed_kmh = 18.0\n".replace(
+                              f"{key} = {36.0 if key.startswith('empty') else 18.0}", f"{key} = 50.0"))
+    error = one_line_error(text)
+    assert error.field == f"truck_types[0].{key}", str(error)
+    assert "above max_speed_kmh (40 km/h)" in str(error) and "give at most 40" in str(error)
+    loads_mine(MATRIX.replace("max_speed_kmh = 40.0", "max_speed_kmh = 36.0"))  # equal is fine
+
+
+def test_elevation_on_a_matrix_node_is_a_field_of_the_graph_form():
+    error = one_line_error(MATRIX.replace('name = "L"\n', 'name = "L"\nelevation_m = 30.0\n', 1))
+    assert error.field == "graph.nodes[1].elevation_m" and "is a field of the graph form" in str(error), str(error)
+
+
+@pytest.mark.parametrize(("edit", "field", "fix"), [
+    (lambda t: t.replace("length_m = 500.0\n", 'length_m = "500"\n', 1), "graph.edges[0].length_m",
+     "write the number without quotes"),
+    (lambda t: t.replace("length_m = 500.0\n", "length_m = inf\n", 1), "graph.edges[0].length_m",
+     "give the road length in metres"),
+    (lambda t: t.replace("grade_pct = 2.0", "grade_pct = nan"), "graph.edges[5].grade_pct",
+     "give the grade from the first node to the second in %"),
+    (lambda t: t.replace('from = "J1"\nto = "J2"', 'from = "J1"\nto = true'), "graph.edges[1].to",
+     "give a string"),
+])
+def test_type_and_non_finite_errors_name_the_fix(edit, field, fix):
+    error = one_line_error(edit(GRAPH))
+    assert error.field == field and error.fix and fix in error.fix, str(error)

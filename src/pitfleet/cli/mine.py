@@ -228,8 +228,10 @@ def cmd_mine_export(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise PitfleetError(f"-o: {out} already exists; choose another path or pass --force to overwrite it")
     if args.preset not in DIFFICULTIES and not Path(args.preset).exists():
+        hint = (f" (an OpenMines config is converted with pitfleet mine import-openmines {args.preset} -o mine.toml)"
+                if args.preset.lower().endswith(".json") else "")
         raise PitfleetError(f"preset: unknown preset {args.preset!r} and no such mine file; use one of "
-                            f"{', '.join(DIFFICULTIES)} or the path of a mine file (.toml)")
+                            f"{', '.join(DIFFICULTIES)} or the path of a mine file (.toml){hint}")
     mine = resolve_mine(args.preset, args.test_set)
     if args.format == "openmines":
         config, notes = export_openmines(mine)

@@ -98,13 +98,30 @@ class _Table:
         kinds = kind if isinstance(kind, tuple) else (kind,)
         if float in kinds and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
-        if isinstance(value, bool) and bool not in kinds:
-            raise MineError(self.field(key), f"expected {_kind_name(kinds)}, got {value!r}")
-        if not isinstance(value, kinds):
-            raise MineError(self.field(key), f"expected {_kind_name(kinds)}, got {value!r}")
+        if (isinstance(value, bool) and bool not in kinds) or not isinstance(value, kinds):
+            raise MineError(self.field(key), f"expected {_kind_name(kinds)}, got {value!r}",
+                            self._type_fix(key, kinds, value))
         if isinstance(value, float) and not math.isfinite(value):
-            raise MineError(self.field(key), f"must be a finite number, got {value!r}")
+            raise MineError(self.field(key), f"must be a finite number, got {value!r}",
+                            self._range_fix(key) or "give a plain number (nan and inf are not values)")
         return value
+
+    def _range_fix(self, key: str) -> str:
+        """The fix of this field's range in ``limits.RANGES``, or ``""`` where it has none."""
+        limit = RANGES.get(f"{self.path.partition('[')[0]}.{key}")
+        return limit.fix if limit is not None else ""
+
+    def _type_fix(self, key: str, kinds: tuple[type, ...], value: Any) -> str:
+        """How to write a value of the wrong type: a number in quotes without them, else the kind wanted."""
+        if (float in kinds or int in kinds) and isinstance(value, str):
+            try:
+                number = float(value)
+            except ValueError:
+                pass
+            else:
+                if math.isfinite(number):
+                    return f"write the number without quotes ({key} = {value.strip()})"
+        return self._range_fix(key) or f"give {_kind_name(kinds)}"
 
     def number(self, key: str, default: Any = _REQUIRED, *, positive: bool = False, minimum: float | None = None,
                ranged: bool = True):
@@ -307,6 +324,10 @@ def _parse_graph(table: _Table) -> RoadNetwork:
         x, y = t.number("x", None, ranged=False), t.number("y", None, ranged=False)
         if (x is None) != (y is None):
             raise MineError(t.field("y" if y is None else "x"), "is missing", "give both x and y, or neither")
+        if form == "matrix" and "elevation_m" in t.data:
+            raise MineError(t.field("elevation_m"), "is a field of the graph form",
+                            "leave it out of a matrix-form mine (its edges have no grades), or set "
+                            "graph.form = \"graph\"")
         elevation = t.get("elevation_m", float, 0.0)
         check_range("map.elevation_m", t.field("elevation_m"), elevation)
         t.finish()
@@ -833,9 +854,40 @@ def load_mine(path: str | os.PathLike[str]) -> Mine:
         fix = ("a mine file at the map-size limit is about 10 MB; check that this is a mine file" if err.too_large
                else "give the path of a .toml mine file")
         raise MineError(str(path), err.problem, fix) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise MineError(str(path), f"cannot be read ({err})") from None
+    except UnicodeDecodeError as err:
+        raise MineError(str(path), f"cannot be read: it is not UTF-8 text (byte {err.start} is "
+                        f"{err.object[err.start]:#04x})", "give the path of a .toml mine file, saved as UTF-8 "
+                        "(a PNG or other binary file is not one)") from None
+    except OSError as err:
+        raise MineError(str(path), f"cannot be read ({err.strerror or err})",
+                        "check the path and its permissions") from None
+    if _is_json(text, path):
+        raise MineError(str(path), "is JSON, not a mine file (TOML)",
+                        f"if it is an OpenMines config, convert it first: {import_command(path)}")
     return loads_mine(text, source=path.name)
+
+
+def import_command(path: str | os.PathLike[str]) -> str:
+    """The command that converts the OpenMines config ``path`` to a mine file, for messages."""
+    return f"pitfleet mine import-openmines {path} -o mine.toml"
+
+
+def _is_json(text: str, path: Path) -> bool:
+    """Whether a file given as a mine file is JSON: it parses as a JSON object, or it is called .json and is not
+    TOML (a mine file cannot start with ``{``, so other TOML files are never parsed twice)."""
+    body = text.removeprefix(_BOM).lstrip()
+    if body.startswith("{"):
+        try:
+            return isinstance(json.loads(body), dict)
+        except (ValueError, RecursionError):
+            return path.suffix.lower() == ".json"
+    if path.suffix.lower() != ".json":
+        return False
+    try:
+        tomllib.loads(body)
+    except (ValueError, RecursionError):
+        return True
+    return False
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pitfleet.errors import MineError
-from pitfleet.mine.files import load_mine
+from pitfleet.mine.files import import_command, load_mine
 from pitfleet.mine.model import Mine
 from pitfleet.mine.presets import DIFFICULTIES, preset
 
@@ -24,6 +24,12 @@ def resolve_mine(spec: str, test_set: int | None = None) -> Mine:
         if test_set is not None:
             raise MineError("test_set", f"applies to presets only, but {spec} is a mine file", "drop `test_set`")
         return load_mine(path)
-    raise MineError(
-        "mine", f"{spec!r} is neither a preset nor a mine file", f"use {', '.join(DIFFICULTIES)} or a .toml path"
-    )
+    raise MineError("mine", f"{spec!r} is neither a preset nor a mine file", unknown_mine_fix(spec))
+
+
+def unknown_mine_fix(spec: str) -> str:
+    """The fix for a mine that is neither a preset nor a file: an OpenMines ``.json`` name gets the import."""
+    fix = f"use {', '.join(DIFFICULTIES)} or a .toml path"
+    if spec.lower().endswith(".json"):
+        fix += f" (an OpenMines config is converted first: {import_command(spec)})"
+    return fix

@@ -105,6 +105,12 @@ def _check_values(mine: Mine) -> None:
             raise MineError(f"truck_types[{i}].efficiency", f"must be in (0, 1], got {format_value(truck.efficiency)}")
         if names.count(truck.name) > 1:
             raise MineError(f"truck_types[{i}].name", f"{truck.name!r} is defined twice", "rename one of them")
+        for key in ("empty_speed_kmh", "loaded_speed_kmh"):  # a constant speed replaces the physics, not the top
+            speed = getattr(truck, key)
+            if speed is not None and speed > truck.max_speed_kmh:
+                raise MineError(f"truck_types[{i}].{key}", f"{format_value(speed)} km/h is above max_speed_kmh "
+                                f"({truck.max_speed_kmh:g} km/h)",
+                                f"give at most {truck.max_speed_kmh:g}, or raise max_speed_kmh")
     if not mine.fleet or mine.n_trucks < 1:
         raise MineError("fleet", "has no trucks", "add [[fleet]] with truck_type and count >= 1")
     for i, entry in enumerate(mine.fleet):
