@@ -366,3 +366,10 @@ def test_elevation_on_a_matrix_node_is_a_field_of_the_graph_form():
 def test_type_and_non_finite_errors_name_the_fix(edit, field, fix):
     error = one_line_error(edit(GRAPH))
     assert error.field == field and error.fix and fix in error.fix, str(error)
+
+
+def test_the_manuals_unknown_node_example_is_what_a_typo_gives():
+    error = one_line_error(GRAPH.replace('from = "J1"\nto = "J2"', 'from = "J1"\nto = "J22"'))
+    assert str(error) == "graph.edges[1].to: unknown node 'J22'; did you mean J2?"
+    manual = (Path(__file__).resolve().parents[2] / "docs" / "guide" / "mines.md").read_text(encoding="utf-8")
+    assert f"`{error}`" in manual
