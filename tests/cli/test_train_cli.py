@@ -284,3 +284,14 @@ def test_train_too_big_for_memory_is_one_line(tiny, capsys, monkeypatch):
     assert code == 2
     assert_one_line_error(err, "--trucks", "2000 trucks", "GiB")
     assert not Path("big").exists()
+
+
+def test_the_summary_and_help_say_a_run_ends_with_its_round(tiny, capsys):
+    """A round runs n_envs whole episodes, so a run of --steps 10 does more: the summary says why."""
+    code, out, err = run_main(["train", "--mine", "simple", "--test-set", "1", "--config", "tiny.toml",
+                               "--steps", "10", "--run-dir", "r"], capsys)
+    assert code == 0, err
+    assert ("steps (steps = 10: a run stops at the end of the round in which it reaches them, a round being 2 whole "
+            "episodes), 2 episodes") in out, out
+    code, out, _ = run_main(["train", "--help"], capsys)
+    assert code == 0 and "end of the round in which it" in " ".join(out.split())

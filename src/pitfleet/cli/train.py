@@ -27,7 +27,9 @@ def add_train(commands: Any) -> None:
                     f"{TRAIN_SETS_TEXT})")
     tr.add_argument("--trucks", type=positive_int("--trucks", maximum=MAX_TRUCKS), default=None,
                     help="rescale the fleet to N trucks")
-    tr.add_argument("--steps", type=positive_int("--steps"), default=None, help="env steps to train for")
+    tr.add_argument("--steps", type=positive_int("--steps"), default=None, help="env steps to train for: a run "
+                    "stops at the end of the round in which it reaches them (a round runs n_envs whole episodes), "
+                    "so it usually does a few more")
     tr.add_argument("--minutes", type=positive_float("--minutes"), default=None, help="wall-time budget")
     tr.add_argument("--seed", type=seed, default=None, help="seed of the run (default 0)")
     tr.add_argument("--recipe", default=None, help="named starting settings that --config overrides: pitfleet "
@@ -111,7 +113,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
                    force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
                    make_suggester=make_suggester, make_teacher=make_teacher)
-    print(f"{run_dir}: {result.steps:,} steps, {result.episodes} episodes, {result.updates} updates in "
+    # a run stops at the end of the round in which it reaches --steps: say so where it went past them
+    past = (f" (steps = {cfg.steps:,}: a run stops at the end of the round in which it reaches them, a round "
+            f"being {cfg.n_envs} whole episodes)" if result.steps > cfg.steps else "")
+    print(f"{run_dir}: {result.steps:,} steps{past}, {result.episodes} episodes, {result.updates} updates in "
           f"{result.wall_s / 60:.1f} min; eval tons: best {result.best_eval_tons:,.0f}, last "
           f"{result.last_eval_tons:,.0f}; checkpoints in {run_dir / 'checkpoints'}")
     return 0
