@@ -147,3 +147,14 @@ def test_simulate_writes_its_outputs_before_printing(tmp_path, capsys, monkeypat
     assert json.loads(Path("k.json").read_text(encoding="utf-8"))["hours"] == 0.2
     assert_png_picture("end.png")
     assert np.load("t.npz")["time_s"].shape[0] > 0
+
+
+def test_the_table_says_what_per_cycle_counts(tmp_path, capsys, monkeypatch):
+    """Per-cycle figures divide all the shift's time by its completed cycles: a short shift reads high, and the
+    output says so."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "200")
+    code, out, err = run_main(["simulate", "--mine", "simple", "--hours", "0.2", "--seed", "1"], capsys)
+    assert code == 0, err
+    assert ("per cycle: the shift's time in each part divided by its completed cycles (loads dumped), so it "
+            "includes the time of cycles still under way when the shift ends") in " ".join(out.split())

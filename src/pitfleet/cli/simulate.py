@@ -20,6 +20,10 @@ from pitfleet.console import printable, safe
 from pitfleet.errors import PitfleetError
 from pitfleet.mine.limits import MAX_TRUCKS
 
+PER_CYCLE_NOTE = ("per cycle: the shift's time in each part divided by its completed cycles (loads dumped), so it "
+                  "includes the time of cycles still under way when the shift ends")
+"""printed under the KPI table: how wait_min_per_cycle and cycle_min.* are counted (short shifts read high)"""
+
 
 def add_commands(commands: Any) -> None:
     """Add ``simulate`` to the top-level subparsers."""
@@ -99,6 +103,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for key, value, unit in result.kpi_rows():
         table.add_row(key, value, unit)
     console.print(table)
+    console.print(PER_CYCLE_NOTE, markup=False, highlight=False)
     sites = Table(title="Sites")
     for column in ("site", "arrivals", "loads", "dumps", "shovel utilisation", "shovel idle min"):
         sites.add_column(column, justify="right")

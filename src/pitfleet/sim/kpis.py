@@ -110,7 +110,8 @@ class ShiftResult:
     wait_total_min: float
     wait_min_per_cycle: float
     cycle_min: dict[str, float]
-    """mean minutes per cycle: queue, spot, load, haul, dump, return"""
+    """minutes per completed cycle: queue, spot, load, haul, dump, return (the shift's time in each part over the
+    completed cycles, so it includes the time of cycles still under way when the shift ends)"""
     truck_utilisation: float
     """share of truck time spent driving (less congestion delay), spotting, loading or dumping"""
     truck_availability: float
