@@ -100,3 +100,42 @@ def test_mine_show_validate_render_draw_a_graph(workdir, capsys):
     assert code == 0 and (workdir / "g.png").read_bytes()[:4] == b"\x89PNG"
     code, _, err = run(["simulate", "--mine", "graph.toml", "--mode", "grid"], capsys)
     assert code == 2 and "needs a grid mine" in err and err.strip().count("\n") == 0
+
+
+def test_a_folder_or_an_oversized_file_as_the_config_is_one_line(workdir, capsys):
+    (workdir / "folder").mkdir()
+    code, _, err = run(["mine", "import-openmines", "folder", "-o", "x.toml"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0 and "Traceback" not in err
+    assert "folder: cannot be read: it is a folder, not a file; give the path of an OpenMines .json config" in err
+    with open(workdir / "big.json", "wb") as big:
+        big.truncate(50_000_000)
+    code, _, err = run(["mine", "import-openmines", "big.json", "-o", "x.toml"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0 and "Traceback" not in err
+    assert "big.json: is 50,000,000 bytes, more than the limit" in err and "check that this is an OpenMines" in err
+    assert not (workdir / "x.toml").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["mine", "export", "ridge_quarry.json", "-o", "x.toml"],
+    ["mine", "show", "ridge_quarry.json"],
+    ["mine", "validate", "ridge_quarry.json"],
+    ["mine", "show", "missing.json"],
+    ["mine", "export", "missing.json", "-o", "x.toml"],
+])
+def test_an_openmines_config_given_as_a_mine_suggests_the_import(workdir, capsys, argv):
+    code, _, err = run(argv, capsys)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert f"pitfleet mine import-openmines {argv[2]} -o mine.toml" in err, err
+
+
+def test_a_json_config_under_another_name_is_recognised(workdir, capsys):
+    shutil.copy(workdir / "ridge_quarry.json", workdir / "ridge.txt")
+    code, _, err = run(["mine", "validate", "ridge.txt"], capsys)
+    assert code == 2 and "is JSON, not a mine file" in err and "import-openmines ridge.txt" in err, err
+
+
+def test_a_binary_file_as_a_mine_names_the_fix(workdir, capsys):
+    (workdir / "ridge.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    code, _, err = run(["mine", "validate", "ridge.png"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert "ridge.png: cannot be read: it is not UTF-8 text" in err and "give the path of a .toml mine file" in err, err
