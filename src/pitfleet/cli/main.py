@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from pitfleet.cli import checkpoint, evaluate, gmm, mine, simulate, train
+from pitfleet.cli import checkpoint, evaluate, gmm, mine, reproduce, simulate, train
 from pitfleet.cli.args import EXIT_USAGE, Parser, as_flags
 from pitfleet.console import printable
 from pitfleet.errors import PitfleetError, one_line
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     gmm.add_commands(commands)
     checkpoint.add_commands(commands)
     train.add_plot(commands)
+    reproduce.add_commands(commands)
     return parser
 
 

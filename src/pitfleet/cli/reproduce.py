@@ -1,0 +1,98 @@
+"""``pitfleet reproduce`` (every suite as cells, locally or on Ray) and ``pitfleet report DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from pitfleet.cli.args import positive_int
+from pitfleet.console import printable
+
+DEFAULT_OUT = "runs/reproduce"
+
+
+def add_commands(commands: Any) -> None:
+    """Add ``reproduce`` and ``report`` to the top-level subparsers."""
+    from pitfleet.experiments.reproduce import MAX_WORKERS
+    from pitfleet.experiments.suites import BUDGETS, SUITES
+
+    rp = commands.add_parser("reproduce", help="run the paper's evaluation and ours as a grid of resumable cells, "
+                             "then write the report")
+    rp.add_argument("--budget", choices=tuple(BUDGETS), default="smoke",
+                    help="how big every grid is: tiny (< 60 s, the tests'), smoke (< 5 min, make demo), small "
+                    "(< 1 h), full (the publication setting; see --list); default smoke")
+    rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITES)}")
+    rp.add_argument("--mine", nargs="+", default=None, metavar="MINE",
+                    help="mine files the comparison suites (dispatchers, robustness, fleet) run on instead of the "
+                    "presets")
+    rp.add_argument("--out", default=DEFAULT_OUT, help="the folder of rows, run folders and the report "
+                    "(default runs/reproduce)")
+    rp.add_argument("--workers", type=positive_int("--workers", maximum=MAX_WORKERS), default=None,
+                    help=f"processes (local) or CPUs of a local Ray instance (default: every CPU, at most "
+                    f"{MAX_WORKERS})")
+    rp.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="where cells run: local processes, or Ray tasks (pip install 'pitfleet[ray]')")
+    rp.add_argument("--ray-address", default=None, help="join this Ray cluster instead of starting a local "
+                    "instance (with --backend ray)")
+    rp.add_argument("--resume", action="store_true", help="keep the cells --out already holds and run the rest "
+                      "(failed cells run again)")
+    rp.add_argument("--list", action="store_true", help="name the suites and what each costs at each budget; "
+                    "run nothing")
+    rp.set_defaults(handler=cmd_reproduce)
+
+    rep = commands.add_parser("report", help="rebuild report.md and report.html of a reproduction from its rows")
+    rep.add_argument("dir", metavar="DIR", help="the --out folder of pitfleet reproduce")
+    rep.set_defaults(handler=cmd_report)
+
+
+def _suites(text: str | None) -> list[str] | None:
+    from pitfleet.errors import PitfleetError
+
+    if text is None:
+        return None
+    names = [s.strip() for s in text.split(",")]
+    if not all(names):
+        raise PitfleetError(f"--suites: {text!r} has an empty item; give suite names separated by commas")
+    return names
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from pitfleet.errors import PitfleetError
+    from pitfleet.experiments.evaluate import default_workers
+    from pitfleet.experiments.reproduce import MAX_WORKERS, describe, plan, reproduce
+
+    suites = _suites(args.suites)
+    workers = args.workers or min(default_workers(), MAX_WORKERS)
+    if args.list:
+        print(describe(suites=suites, workers=workers))
+        return 0
+    if args.ray_address and args.backend != "ray":
+        raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")
+    p = plan(args.budget, suites, args.mine)
+    if args.out == DEFAULT_OUT:
+        Path(DEFAULT_OUT).parent.mkdir(exist_ok=True)  # runs/ of a fresh checkout
+    print(f"reproduce: budget {p.budget.name}, {p.total():,} cells of {', '.join(p.suites)} into "
+          f"{printable(args.out)} (~{p.est_s() / 60 / workers:.1f} min at {workers} workers, rough)", flush=True)
+    outcome = reproduce(p, args.out, workers=workers, backend=args.backend, ray_address=args.ray_address,
+                        resume=args.resume)
+    for line in outcome.failed:
+        print(f"pitfleet: failed cell {printable(line)}", file=sys.stderr)
+    kept = f", {outcome.kept:,} kept from before" if outcome.kept else ""
+    print(f"{outcome.ran:,} cells ran{kept}, {len(outcome.failed):,} failed; rows in {printable(str(outcome.out))}")
+    if outcome.report is not None:
+        print(f"report: {printable(str(outcome.report))} (and {printable(str(outcome.out / 'report.md'))})")
+    return 1 if outcome.failed else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from pitfleet.errors import PitfleetError
+    from pitfleet.experiments.report import write_report
+
+    root = Path(args.dir)
+    if not root.is_dir():
+        raise PitfleetError(f"DIR: {root} is not a folder; give the --out folder of pitfleet reproduce")
+    path = write_report(root)
+    print(f"report: {printable(str(path))} (and {printable(str(root / 'report.md'))})")
+    return 0
