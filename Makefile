@@ -17,13 +17,12 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	mkdir -p out
+	mkdir -p out runs
 	$(BIN)/pitfleet mine show moderate --test-set 1
 	$(BIN)/pitfleet mine render moderate --test-set 1 -o out/moderate-1.png
-	$(BIN)/pitfleet simulate --mine moderate --test-set 1 --hours 8 --seed 0 --json out/moderate-1-greedy.json \
-		--render out/moderate-1-end.png
-	$(BIN)/pitfleet evaluate --policy all --mine moderate --test-sets 1-3 --seeds 0-2 --hours 8 \
-		--json out/moderate-dispatchers.jsonl --force
+	# every suite at the smoke budget (under 5 minutes on 2 cores), resumable: run it again to continue
+	$(BIN)/pitfleet reproduce --budget smoke --out runs/demo $$(test -e runs/demo/dispatchers.jsonl && echo --resume)
+	@echo "the report: runs/demo/report.html (and runs/demo/report.md)"
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
@@ -31,4 +30,4 @@ test: $(STAMP)
 	$(BIN)/pytest -q -n 2
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out runs/demo

@@ -57,6 +57,20 @@ def run_cell(cell: CellDict, out: str) -> dict[str, Any]:
     return {"status": "ok", "error": None, "wall_s": time.perf_counter() - start, **result}
 
 
+def _preload(cells: Sequence[CellDict]) -> None:
+    """Import what the cells need here, once, so forked workers start with it (torch alone takes seconds)."""
+    import pitfleet.experiments.evaluate  # noqa: F401
+    import pitfleet.experiments.suites  # noqa: F401
+
+    if any(c.get("params", {}).get("kind") in ("train", "scale") for c in cells):
+        import torch
+
+        import pitfleet.learn  # noqa: F401
+        import pitfleet.learn.gmm  # noqa: F401  (scikit-learn's mixture: seconds)
+
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # its first use imports torch._dynamo (seconds)
+
+
 def _died(error: str) -> dict[str, Any]:
     return {"status": "failed", "error": error, "wall_s": None}
 
@@ -67,21 +81,25 @@ class LocalBackend:
     Args:
         workers: processes at once.
         release: files whose descriptors the workers close as they start (the caller's locks and row files).
+        fn: what runs a cell (default :func:`run_cell`; a module-level function of the same signature).
     """
 
     name = "local"
 
-    def __init__(self, workers: int = 1, release: Iterable[str | os.PathLike[str]] = ()) -> None:
+    def __init__(self, workers: int = 1, release: Iterable[str | os.PathLike[str]] = (),
+                 fn: Callable[[CellDict, str], dict[str, Any]] = run_cell) -> None:
         self.workers = workers
         self.release = list(release)
+        self.fn = fn
 
     def run(self, cells: Sequence[CellDict], out: str, started: Started, finished: Finished) -> None:
         """Run every cell; ``started(cell)`` as each is handed to a worker, ``finished(cell, result)`` as it ends."""
         if self.workers <= 1:
             for cell in cells:
                 started(cell)
-                finished(cell, run_cell(cell, out))
+                finished(cell, self.fn(cell, out))
             return
+        _preload(cells)
         suspects = self._pool(list(cells), self.workers, out, started, finished)
         for cell in suspects:  # each cell that was running when a worker died, alone: a second death is its own
             if self._pool([cell], 1, out, started, finished):
@@ -100,7 +118,7 @@ class LocalBackend:
 
         def submit() -> None:
             for cell in queue:
-                running[pool.submit(run_cell, cell, out)] = cell
+                running[pool.submit(self.fn, cell, out)] = cell
                 started(cell)
                 return
 
@@ -172,15 +190,18 @@ class RayBackend:
         workers: CPUs of a local instance this backend starts (None: every CPU); at most this many cells run at
             once either way.
         address: a running cluster's address (``ray start --head`` prints it); None starts a local one.
+        fn: what runs a cell (default :func:`run_cell`).
     """
 
     name = "ray"
 
-    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 fn: Callable[[CellDict, str], dict[str, Any]] = run_cell) -> None:
         if workers is not None and workers < 1:
             raise ConfigError(f"--workers: must be at least 1, got {workers}")
         self.workers = workers
         self.address = address
+        self.fn = fn
 
     def run(self, cells: Sequence[CellDict], out: str, started: Started, finished: Finished) -> None:
         """Run every cell as a Ray task; results come back here as each finishes."""
@@ -188,7 +209,7 @@ class RayBackend:
         import ray
         from ray.exceptions import RayError
 
-        task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(run_cell)
+        task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(self.fn)
         window = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         queue = iter(cells)
         running: dict[Any, CellDict] = {}

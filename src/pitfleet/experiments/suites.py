@@ -111,6 +111,8 @@ class Budget:
     fleet_sizes: tuple[int, ...]
     fleet_difficulty: str
     claimed: str = ""
+    train_sets: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+    """the test sets training episodes are drawn from"""
     """the wall time the budget is meant to stay under, as ``--list`` states it"""
     overrides_extra: Mapping[str, Any] = field(default_factory=dict)
 
@@ -126,7 +128,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            gmm_cell=("simple", 2), gmm_ks=(3, 4, 5), gmm_seeds=(0,), gmm_steps=80,
            robust_policies=("greedy", "sptf"), robust_scales=(1.0, 4.0), robust_sets=(1,),
            fleet_policies=("greedy", "sptf"), fleet_sizes=(1, 2, 4), fleet_difficulty="simple",
-           claimed="under 60 s"),
+           claimed="under 60 s", train_sets=(1,)),
     Budget("smoke", "make demo: 2-hour shifts, 5 trucks, all 12 test sets, 2 seeds; 2 training seeds of 600 steps",
            hours=2.0, difficulties=_ALL, test_sets=tuple(range(1, 13)), seeds=(0, 1), trucks=5, rollout=False,
            train_cells=(("simple", 5),), train_seeds=(0, 1), train_lengths=(200, 600), train_hours=1.0,
@@ -402,7 +404,8 @@ def learn_config(params: Mapping[str, Any], b: Budget, steps: int) -> Any:
 
     values = {**dict(b.overrides), **dict(b.overrides_extra), "algo": params["algo"], "hours": b.train_hours,
               **dict(params.get("settings", {})), "seed": params["seed"], "steps": steps,
-              "eval_test_sets": list(b.train_eval_sets), "eval_seeds": list(b.train_eval_seeds),
+              # the run's own evaluation only picks best.pt, which the suite does not use: one shift
+              "eval_test_sets": list(b.train_eval_sets[:1]), "eval_seeds": list(b.train_eval_seeds[:1]),
               "eval_hours": b.hours, "threads": 1, "device": "cpu"}
     return config_from_dict(values, source=f"reproduce budget {b.name}")
 
@@ -417,12 +420,11 @@ def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, o
     from pitfleet.learn import LearnedPolicy, train
     from pitfleet.learn.plot import read_metrics
     from pitfleet.learn.run_dir import holds_run
-    from pitfleet.mine import TRAIN_TEST_SETS
 
     difficulty, trucks = params["difficulty"], params["trucks"]
     run_dir = out / "runs" / cell["suite"] / cell["name"].replace("/", "_")
     run_dir.parent.mkdir(parents=True, exist_ok=True)
-    train_sets = list(TRAIN_TEST_SETS)
+    train_sets: list[int | None] = list(b.train_sets)
     mines, eval_mines = training_mines(difficulty, train_sets, list(b.train_eval_sets), trucks)
     evaluations = []
     cfg = None
@@ -517,7 +519,7 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
     if params["algo"] == "qmix_gmm":
         values["gmm_fit_after"] = min(int(values.get("gmm_fit_after", 2000)), 2000)
     cfg = config_from_dict(values, source="reproduce scaling")
-    mines: dict[int | None, Any] = {t: preset(difficulty, t).with_fleet_size(trucks) for t in range(1, 7)}
+    mines: dict[int | None, Any] = {t: preset(difficulty, t).with_fleet_size(trucks) for t in b.train_sets}
     evals: dict[int | None, Any] = {7: preset(difficulty, 7).with_fleet_size(trucks)}
     samples: list[float] = []
     peak = [process.memory_info().rss]
@@ -534,7 +536,7 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         sampler.start()
         start = time.perf_counter()
-        result = train(cfg, mines, Path(tmp) / "run", train_sets=list(range(1, 7)), eval_mines=evals,
+        result = train(cfg, mines, Path(tmp) / "run", train_sets=list(b.train_sets), eval_mines=evals,
                        progress=False, log=lambda _line: None)
         train_s = time.perf_counter() - start
         cpu_s = time.process_time() - cpu0

@@ -1,0 +1,304 @@
+"""pitfleet reproduce and pitfleet report: grids, a tiny run with every section, kill -9 and resume, failed cells,
+byte-identical rebuilds, worker deaths (the Ray backend has its own module, test_reproduce_ray.py)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pitfleet.experiments import report as report_mod
+from pitfleet.experiments import suites
+from pitfleet.experiments.backends import WORKER_DIED, LocalBackend, run_cell
+from pitfleet.experiments.reproduce import plan, reproduce
+from pitfleet.experiments.suites import BUDGETS, SUITES, dispatchers, suite_cells
+
+SECTIONS = ("## Summary", "## Learning: return, waiting and task completion", "## Resource utilisation",
+            "## Scaling with fleet size", "## Tons delivered per test set", "## Loss and return, QMIX against GMM-QMIX",
+            "## The number of GMM components", "## Robustness", "## Fleet-size sweep", "## Fuel and CO2 per ton")
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One tiny reproduction of every suite, shared by the tests that read it."""
+    out = tmp_path_factory.mktemp("repro") / "tiny"
+    outcome = reproduce(plan("tiny"), out, workers=2, progress=False, log=lambda _line: None)
+    assert outcome.failed == []
+    return out
+
+
+# -- grids -----------------------------------------------------------------------------------------------------
+
+
+def test_grids_expand_as_documented() -> None:
+    b = BUDGETS["tiny"]
+    p = plan("tiny")
+    assert p.suites == SUITES
+    n_disp = len(dispatchers(b))
+    assert "rollout" not in dispatchers(b) and "rollout" in dispatchers(BUDGETS["full"])
+    assert len(p.cells["dispatchers"]) == len(b.difficulties) * len(b.test_sets) * len(b.seeds) * n_disp
+    assert len(p.cells["training"]) == len(b.train_cells) * (n_disp + 4 * len(b.train_seeds))
+    assert len(p.cells["scaling"]) == len(b.scaling_difficulties) * len(b.scaling_trucks) * 2
+    assert len(p.cells["gmm"]) == len(b.gmm_ks) * len(b.gmm_seeds) == 3
+    assert len(p.cells["robustness"]) == (len(b.difficulties) * len(b.robust_scales) * len(b.robust_sets)
+                                          * len(b.seeds) * len(b.robust_policies))
+    assert len(p.cells["fleet"]) == len(b.fleet_sizes) * len(b.seeds) * len(b.fleet_policies)
+    for cells in p.cells.values():
+        names = [c.name for c in cells]
+        assert len(set(names)) == len(names)
+        assert all(c.est_s > 0 and c.params["budget"] == "tiny" for c in cells)
+    assert {c.params["algo"] for c in p.cells["training"] if c.params["kind"] == "train"} == {
+        "qmix", "qmix_gmm", "vdn", "dqn"}
+    assert sorted(c.params["settings"]["gmm_k"] for c in p.cells["gmm"]) == [3, 4, 5]
+    # budgets grow; full states its cost
+    assert plan("smoke").total() > p.total() and plan("full").est_s() > plan("small").est_s() > plan("smoke").est_s()
+    assert BUDGETS["smoke"].test_sets == tuple(range(1, 13))
+
+
+def test_a_mine_file_replaces_the_presets_in_the_comparison_suites(tmp_path: Path) -> None:
+    from pitfleet.mine import preset
+    from pitfleet.mine.files import save_mine
+
+    mine = tmp_path / "own.toml"
+    save_mine(preset("simple", 1), mine)
+    p = plan("tiny", ["dispatchers", "fleet", "training"], [str(mine)])
+    assert {c.params["mine"] for c in p.cells["dispatchers"]} == {str(mine)}
+    assert {c.params["test_set"] for c in p.cells["dispatchers"]} == {None}
+    assert {c.params["mine"] for c in p.cells["fleet"]} == {str(mine)}
+    assert {c.params["difficulty"] for c in p.cells["training"]} == {"simple"}  # training stays on presets
+
+
+def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pitfleet.cli.main import main
+
+    for argv, flag in ((["reproduce", "--suites", "dispatchers,nope", "--out", str(tmp_path / "o")], "--suites"),
+                       (["reproduce", "--mine", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")],
+                        "missing.toml"),
+                       (["reproduce", "--ray-address", "127.0.0.1:1", "--out", str(tmp_path / "o")],
+                        "--ray-address"),
+                       (["reproduce", "--out", str(tmp_path / "no" / "such"), "--suites", "fleet", "--budget",
+                         "tiny"], "--out"),
+                       (["report", str(tmp_path)], "DIR")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("pitfleet: error: ") and "Traceback" not in err, err
+        assert flag in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_list_names_every_suite_and_budget_with_costs(capsys: pytest.CaptureFixture[str]) -> None:
+    from pitfleet.cli.main import main
+
+    assert main(["reproduce", "--list", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    for name in (*SUITES, *BUDGETS):
+        assert name in out
+    assert out.count("core-min") >= len(BUDGETS) * (len(SUITES) + 1)
+
+
+# -- the tiny run and its report -------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_tiny_run_writes_every_row_and_every_section(tiny: Path) -> None:
+    p = plan("tiny")
+    for suite in SUITES:
+        rows = _rows(tiny / f"{suite}.jsonl")
+        assert [r["cell"] for r in rows] == [c.name for c in p.cells[suite]]
+        assert all(r["status"] == "ok" and r["attempt"] == 0 and r["revision"] and r["params"]["budget"] == "tiny"
+                   for r in rows)
+    row = _rows(tiny / "dispatchers.jsonl")[0]
+    assert {"tons_delivered", "wait_min_per_cycle", "truck_utilisation", "shovel_utilisation",
+            "match_factor_observed", "litres_per_ton", "co2_kg_per_ton", "task_completion"} <= set(row["kpis"])
+    assert row["kpis"]["task_completion"] == pytest.approx(row["kpis"]["tons_delivered"]
+                                                           / row["kpis"]["upper_bound_tons"])
+    train = [r for r in _rows(tiny / "training.jsonl") if r["params"]["kind"] == "train"]
+    assert all(len(r["evaluations"]) == 2 and r["curves"]["return"] and r["curves"]["loss"] for r in train)
+    assert all(r["learn_config"]["algo"] == r["params"]["algo"] for r in train)
+    qmix_dir = tiny / "runs" / "training" / "qmix_simple-2_seed0" / "checkpoints"
+    assert (qmix_dir / "at-60.pt").is_file() and (qmix_dir / "at-120.pt").is_file()  # the run folder is kept
+    gmm = _rows(tiny / "gmm.jsonl")
+    assert all(r["phases"]["fitted"] and len(r["phases"]["labels"]) == r["params"]["settings"]["gmm_k"] for r in gmm)
+    md = (tiny / "report.md").read_text()
+    for heading in SECTIONS:
+        assert heading in md, heading
+    summary = md.split("## Summary")[1].split("\n## ")[0]
+    assert "simple-2" in summary and "| simple (dispatchers) |" in summary
+    assert re.search(r"\d ± \d", md) and "nan" not in md.lower()
+
+
+@pytest.mark.slow
+def test_html_embeds_every_figure_and_its_tables_match_the_rows(tiny: Path) -> None:
+    page = (tiny / "report.html").read_text()
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    figures = sorted((tiny / "figures").glob("*.png"))
+    assert len(images) == len(figures) >= 8
+    assert all(base64.b64decode(data).startswith(b"\x89PNG") for data in images)
+    assert {base64.b64decode(d) for d in images} == {f.read_bytes() for f in figures}
+    assert page.count("<figcaption>") == len(images)
+    # a number of Table 2, recomputed from the rows
+    rows = [r["kpis"] for r in _rows(tiny / "dispatchers.jsonl")
+            if r["kpis"]["mine"] == "moderate" and r["kpis"]["policy"] == "greedy"]
+    mean, half = report_mod.ci(100 * r["truck_utilisation"] for r in rows)
+    assert f"<td><code>greedy</code></td><td>{mean:.1f} ± {half:.1f}</td>" in page
+    # a number of Table 1: QMIX's tons at its longest training, over its shifts
+    train = [r for r in _rows(tiny / "training.jsonl") if r["params"].get("algo") == "qmix"]
+    shifts = train[0]["evaluations"][-1]["shifts"]
+    mean, half = report_mod.ci(s["tons_delivered"] for s in shifts)
+    assert f"<td>QMIX @ 120 steps</td><td>{report_mod.pm(mean, half)}</td>" in page
+
+
+@pytest.mark.slow
+def test_report_rebuilds_byte_identical_from_the_rows(tiny: Path, tmp_path: Path) -> None:
+    import shutil
+
+    before = {p.name: p.read_bytes() for p in [tiny / "report.md", tiny / "report.html",
+                                                *sorted((tiny / "figures").glob("*.png"))]}
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for suite in SUITES:  # the rows alone, in another folder
+        shutil.copy(tiny / f"{suite}.jsonl", copy)
+    from pitfleet.cli.main import main
+
+    assert main(["report", str(copy)]) == 0
+    after = {p.name: p.read_bytes() for p in [copy / "report.md", copy / "report.html",
+                                               *sorted((copy / "figures").glob("*.png"))]}
+    assert after == before
+
+
+@pytest.mark.slow
+def test_report_links_a_replay_in_the_folder(tmp_path: Path, tiny: Path) -> None:
+    import shutil
+
+    shutil.copy(tiny / "fleet.jsonl", tmp_path)
+    (tmp_path / "replay.gif").write_bytes(b"GIF89a")
+    report_mod.write_report(tmp_path)
+    assert "[replay.gif](replay.gif)" in (tmp_path / "report.md").read_text()
+    assert '<a href="replay.gif">replay.gif</a>' in (tmp_path / "report.html").read_text()
+
+
+# -- failures, interruption, resumption ------------------------------------------------------------------------
+
+
+def test_a_failing_cell_is_recorded_the_rest_go_on_and_resume_runs_it_again(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    real = suites._shift
+
+    def flaky(params: dict[str, Any]) -> dict[str, Any]:
+        if params["policy"] == "sptf" and params["trucks"] == 2 and params["seed"] == 1:
+            raise RuntimeError("simulated failure")
+        return real(params)
+
+    monkeypatch.setattr(suites, "_shift", flaky)
+    out = tmp_path / "out"
+    outcome = reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=lambda _line: None)
+    assert len(outcome.failed) == 1
+    assert outcome.failed[0].startswith("fleet/sptf/simple/2/1: RuntimeError: simulated failure (at ")
+    assert outcome.failed[0].endswith(f"test_reproduce.py:{flaky.__code__.co_firstlineno + 2} in flaky)")
+    rows = _rows(out / "fleet.jsonl")
+    assert len(rows) == len(plan("tiny", ["fleet"]).cells["fleet"])
+    bad = [r for r in rows if r["status"] == "failed"]
+    assert [r["cell"] for r in bad] == ["sptf/simple/2/1"] and "simulated failure" in bad[0]["error"]
+    md = (out / "report.md").read_text()
+    assert "## Failed cells" in md and "`sptf/simple/2/1`" in md
+    monkeypatch.setattr(suites, "_shift", real)
+    again = reproduce(plan("tiny", ["fleet"]), out, workers=1, resume=True, progress=False, log=lambda _line: None)
+    assert again.ran == 1 and again.failed == []
+    rows = _rows(out / "fleet.jsonl")
+    assert [(r["attempt"], r["status"]) for r in rows if r["cell"] == "sptf/simple/2/1"] == [(0, "failed"),
+                                                                                             (1, "ok")]
+    assert "## Failed cells" not in (out / "report.md").read_text()
+
+
+def _dies(cell: dict[str, Any], out: str) -> dict[str, Any]:
+    if cell["name"] == "die":
+        os._exit(3)  # the worker process dies, as under the OOM killer
+    return {"status": "ok", "error": None, "wall_s": 0.0, "value": cell["name"]}
+
+
+def test_a_cell_whose_worker_dies_is_retried_alone_then_recorded() -> None:
+    cells = [{"suite": "s", "name": n, "params": {"kind": "x"}} for n in ("a", "b", "die", "c", "d")]
+    results: dict[str, dict[str, Any]] = {}
+    LocalBackend(2, fn=_dies).run(cells, "", lambda _c: None, lambda c, r: results.__setitem__(c["name"], r))
+    assert sorted(results) == ["a", "b", "c", "d", "die"]
+    assert results["die"] == {"status": "failed", "error": WORKER_DIED, "wall_s": None}
+    assert all(results[n]["status"] == "ok" for n in "abcd")
+
+
+@pytest.mark.slow
+def test_kill_9_mid_run_then_resume_loses_no_row_and_redoes_no_cell(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "pitfleet.cli", "reproduce", "--budget", "tiny", "--suites",
+            "dispatchers,robustness", "--out", str(out), "--workers", "2"]
+    env = {**os.environ, "PITFLEET_PROGRESS_INTERVAL_S": "60"}
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    rows_file = out / "dispatchers.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows_file.is_file() and rows_file.read_bytes().count(b"\n") >= 5:
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    data = rows_file.read_bytes()
+    before = [json.loads(line) for line in data[:data.rfind(b"\n") + 1].splitlines() if line.strip()]
+    total = len(plan("tiny", ["dispatchers"]).cells["dispatchers"])
+    assert 5 <= len(before) < total
+    done = subprocess.run([*argv, "--resume"], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    after = {r["cell"]: r for r in _rows(rows_file)}
+    assert len(after) == total and all(r["attempt"] == 0 and r["status"] == "ok" for r in after.values())
+    for row in before:  # kept as written: not run again (its wall_s would differ)
+        assert after[row["cell"]] == row
+    kept = int(re.search(r"([\d,]+) kept from before", done.stdout).group(1).replace(",", ""))  # type: ignore[union-attr]
+    assert kept >= len(before)
+
+
+def test_resume_refuses_another_budget_and_a_second_run_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=lambda _line: None)
+    from pitfleet.errors import PitfleetError
+
+    with pytest.raises(PitfleetError, match="--resume"):
+        reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=lambda _line: None)
+    with pytest.raises(PitfleetError, match="another grid"):
+        reproduce(plan("smoke", ["fleet"]), out, workers=1, resume=True, progress=False, log=lambda _line: None)
+
+
+def test_run_cell_records_the_error_of_a_cell() -> None:
+    result = run_cell({"suite": "fleet", "name": "x", "params": {"kind": "nope", "budget": "tiny"}}, "")
+    assert result["status"] == "failed" and "unknown kind" in result["error"]
+
+
+def test_scaled_events_multiply_every_fault() -> None:
+    from pitfleet.mine import preset
+
+    events = preset("moderate", 1).events
+    more = suites.scaled_events(events, 4.0)
+    assert more.truck_mtbf_h == events.truck_mtbf_h / 4 and more.shovel_mtbf_h == events.shovel_mtbf_h / 4
+    assert more.closure_rate_per_h > 0
+    none = suites.scaled_events(preset("simple", 1).events, 2.0)
+    assert none.truck_mtbf_h == suites.FAULT_DEFAULTS["truck_mtbf_h"] / 2
+    assert suites.scaled_events(events, 1.0) is events
+
+
+def test_suite_cells_of_an_unknown_suite() -> None:
+    from pitfleet.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--suites"):
+        suite_cells("nope", BUDGETS["tiny"])

@@ -1,0 +1,67 @@
+"""The Ray backend of pitfleet reproduce: the same rows as the local backend, and a cell whose worker dies is
+retried, then recorded, never lost. One local Ray instance (127.0.0.1, no dashboard, no usage statistics) serves
+the whole test session; it takes about 5 s and 0.75 GB to start, so this is the only module that starts Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'pitfleet[ray]')")
+
+from pitfleet.experiments.backends import RAY_WORKER_DIED, RayBackend, start_ray  # noqa: E402
+from pitfleet.experiments.reproduce import plan, reproduce  # noqa: E402
+
+pytestmark = pytest.mark.slow
+TIMING = ("wall_s", "train_wall_s")
+
+
+@pytest.fixture(scope="session")
+def ray_instance() -> Iterator[None]:
+    """One local Ray instance of 2 CPUs for the whole test session, kept on 127.0.0.1."""
+    started = start_ray(num_cpus=2)
+    assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
+    yield
+    if started:
+        ray.shutdown()
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING}
+            for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_ray_rows_equal_local_rows(ray_instance: None, tmp_path: Path) -> None:
+    p = plan("tiny", ["fleet", "robustness"])
+    reproduce(p, tmp_path / "local", workers=1, progress=False, report=False, log=lambda _line: None)
+    outcome = reproduce(p, tmp_path / "ray", workers=2, backend="ray", progress=False, report=False,
+                        log=lambda _line: None)
+    assert outcome.failed == []
+    for suite in p.suites:
+        local, remote = _rows(tmp_path / "local" / f"{suite}.jsonl"), _rows(tmp_path / "ray" / f"{suite}.jsonl")
+        assert len(local) == len(p.cells[suite])
+        assert remote == local
+    node = ray.nodes()[0]
+    assert node["NodeManagerAddress"] == "127.0.0.1"  # not the machine's interface address
+
+
+def _dies(cell: dict[str, Any], out: str) -> dict[str, Any]:
+    if cell["name"] == "die":
+        os._exit(3)
+    return {"status": "ok", "error": None, "wall_s": 0.0, "value": cell["name"]}
+
+
+def test_a_cell_whose_ray_worker_dies_is_retried_then_recorded(ray_instance: None) -> None:
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this file
+    cells = [{"suite": "s", "name": n, "params": {}} for n in ("a", "die", "b")]
+    results: dict[str, dict[str, Any]] = {}
+    RayBackend(2, fn=_dies).run(cells, "", lambda _c: None, lambda c, r: results.__setitem__(c["name"], r))
+    assert sorted(results) == ["a", "b", "die"]
+    assert results["die"]["status"] == "failed" and results["die"]["error"].startswith(RAY_WORKER_DIED)
+    assert results["a"]["value"] == "a" and results["b"]["status"] == "ok"
