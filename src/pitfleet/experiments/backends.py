@@ -59,13 +59,13 @@ def run_cell(cell: CellDict, out: str) -> dict[str, Any]:
 
 def _preload(cells: Sequence[CellDict]) -> None:
     """Import what the cells need here, once, so forked workers start with it (torch alone takes seconds)."""
-    import pitfleet.experiments.evaluate  # noqa: F401
-    import pitfleet.experiments.suites  # noqa: F401
+    import pitfleet.experiments.evaluate
+    import pitfleet.experiments.suites
 
     if any(c.get("params", {}).get("kind") in ("train", "scale") for c in cells):
         import torch
 
-        import pitfleet.learn  # noqa: F401
+        import pitfleet.learn
         import pitfleet.learn.gmm  # noqa: F401  (scikit-learn's mixture: seconds)
 
         torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # its first use imports torch._dynamo (seconds)
@@ -176,10 +176,14 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
         else:
             ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1", runtime_env=env,
                      log_to_driver=False)
-    except (ConnectionError, RuntimeError, ValueError) as err:
-        raise PitfleetError(f"--ray-address: cannot reach Ray at {address or 'a new local instance'} "
-                            f"({one_line(str(err))[:300]}); check the address, or leave it out to start one here"
-                            ) from None
+    except Exception as err:  # Ray raises plain Exception when its node times out starting
+        with contextlib.suppress(Exception):
+            ray.shutdown()
+        if address:
+            raise PitfleetError(f"--ray-address: cannot reach Ray at {address} ({one_line(str(err))[:300]}); check "
+                                "the address, or leave it out to start a local instance") from None
+        raise PitfleetError(f"--backend: the local Ray instance did not start ({one_line(str(err))[:300]}); on a "
+                            "loaded machine try again, or use --backend local") from None
     return True
 
 
