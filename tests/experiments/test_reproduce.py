@@ -100,6 +100,13 @@ def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys: pytest.Capture
     assert not (tmp_path / "o").exists()
 
 
+def test_the_cli_names_the_budgets_and_suites_of_the_library() -> None:
+    from pitfleet.cli import reproduce as cli
+    from pitfleet.experiments import reproduce as lib
+
+    assert tuple(BUDGETS) == cli.BUDGET_NAMES and cli.SUITE_NAMES == SUITES and cli.MAX_WORKERS == lib.MAX_WORKERS
+
+
 def test_list_names_every_suite_and_budget_with_costs(capsys: pytest.CaptureFixture[str]) -> None:
     from pitfleet.cli.main import main
 

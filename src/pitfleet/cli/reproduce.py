@@ -11,19 +11,21 @@ from pitfleet.cli.args import positive_int
 from pitfleet.console import printable
 
 DEFAULT_OUT = "runs/reproduce"
+# The parser is built for every command: it names budgets and suites without importing pitfleet.experiments
+# (numpy, scipy); a test checks these against pitfleet.experiments.suites and reproduce.
+BUDGET_NAMES = ("tiny", "smoke", "small", "full")
+SUITE_NAMES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet")
+MAX_WORKERS = 64
 
 
 def add_commands(commands: Any) -> None:
     """Add ``reproduce`` and ``report`` to the top-level subparsers."""
-    from pitfleet.experiments.reproduce import MAX_WORKERS
-    from pitfleet.experiments.suites import BUDGETS, SUITES
-
     rp = commands.add_parser("reproduce", help="run the paper's evaluation and ours as a grid of resumable cells, "
                              "then write the report")
-    rp.add_argument("--budget", choices=tuple(BUDGETS), default="smoke",
+    rp.add_argument("--budget", choices=BUDGET_NAMES, default="smoke",
                     help="how big every grid is: tiny (< 60 s, the tests'), smoke (< 5 min, make demo), small "
                     "(< 1 h), full (the publication setting; see --list); default smoke")
-    rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITES)}")
+    rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITE_NAMES)}")
     rp.add_argument("--mine", nargs="+", default=None, metavar="MINE",
                     help="mine files the comparison suites (dispatchers, robustness, fleet) run on instead of the "
                     "presets")
@@ -61,7 +63,7 @@ def _suites(text: str | None) -> list[str] | None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from pitfleet.errors import PitfleetError
     from pitfleet.experiments.evaluate import default_workers
-    from pitfleet.experiments.reproduce import MAX_WORKERS, describe, plan, reproduce
+    from pitfleet.experiments.reproduce import describe, plan, reproduce
 
     suites = _suites(args.suites)
     workers = args.workers or min(default_workers(), MAX_WORKERS)
