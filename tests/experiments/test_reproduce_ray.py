@@ -57,8 +57,8 @@ def test_ray_rows_equal_local_rows(ray_instance: None, tmp_path: Path) -> None:
         assert remote == local
 
 
-@pytest.mark.xfail(reason="seen once in a full-suite run (pytest -n 2): the node bound to the interface address "
-                   "although ray.init got _node_ip_address='127.0.0.1'; alone it binds 127.0.0.1. Not understood yet",
+@pytest.mark.xfail(reason="under pytest the node reports the interface address (192.0.2.2 here) although ray.init "
+                   "got _node_ip_address='127.0.0.1'; a plain script's node reported 127.0.0.1. Not understood yet",
                    strict=False)
 def test_the_local_instance_stays_on_127_0_0_1(ray_instance: None) -> None:
     assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == ["127.0.0.1"]
