@@ -13,9 +13,14 @@ from typing import Any
 
 import pytest
 
+from pitfleet.experiments.backends import RAY_ENV, RAY_WORKER_DIED, RayBackend, start_ray
+
+# Ray reads RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER once, when it is first imported: set before that import (as
+# start_ray does before its own), or its node takes the machine's interface address instead of 127.0.0.1
+for _name, _value in RAY_ENV.items():
+    os.environ.setdefault(_name, _value)
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'pitfleet[ray]')")
 
-from pitfleet.experiments.backends import RAY_WORKER_DIED, RayBackend, start_ray  # noqa: E402
 from pitfleet.experiments.reproduce import plan, reproduce  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -57,9 +62,6 @@ def test_ray_rows_equal_local_rows(ray_instance: None, tmp_path: Path) -> None:
         assert remote == local
 
 
-@pytest.mark.xfail(reason="under pytest the node reports the interface address (192.0.2.2 here) although ray.init "
-                   "got _node_ip_address='127.0.0.1'; a plain script's node reported 127.0.0.1. Not understood yet",
-                   strict=False)
 def test_the_local_instance_stays_on_127_0_0_1(ray_instance: None) -> None:
     assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == ["127.0.0.1"]
 
@@ -78,3 +80,18 @@ def test_a_cell_whose_ray_worker_dies_is_retried_then_recorded(ray_instance: Non
     assert sorted(results) == ["a", "b", "die"]
     assert results["die"]["status"] == "failed" and results["die"]["error"].startswith(RAY_WORKER_DIED)
     assert results["a"]["value"] == "a" and results["b"]["status"] == "ok"
+
+
+def test_a_local_instance_off_loopback_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    """If ray was imported before the variables were set, its node takes the interface address: start_ray
+    shuts it down and says why instead of serving on the network (faked here: no second instance is started)."""
+    from pitfleet.errors import PitfleetError
+
+    calls: list[str] = []
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **kw: calls.append("init"))
+    monkeypatch.setattr(ray, "nodes", lambda: [{"NodeManagerAddress": "192.0.2.2", "Alive": True}])
+    monkeypatch.setattr(ray, "shutdown", lambda: calls.append("shutdown"))
+    with pytest.raises(PitfleetError, match=r"bound to 192\.0\.2\.2, not 127\.0\.0\.1"):
+        start_ray(num_cpus=1)
+    assert calls == ["init", "shutdown"]

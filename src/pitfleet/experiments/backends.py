@@ -184,6 +184,15 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
                                 "the address, or leave it out to start a local instance") from None
         raise PitfleetError(f"--backend: the local Ray instance did not start ({one_line(str(err))[:300]}); on a "
                             "loaded machine try again, or use --backend local") from None
+    if not address:
+        # Ray reads RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER when it is first imported: if something imported it before
+        # this call, its node took the machine's interface address; refuse rather than serve on the network
+        outside = sorted({n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]} - {"127.0.0.1"})
+        if outside:
+            ray.shutdown()
+            raise PitfleetError(f"--backend: the local Ray instance bound to {', '.join(outside)}, not 127.0.0.1, "
+                                "because ray was imported before pitfleet set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0; "
+                                "set it in the environment before importing ray")
     return True
 
 
