@@ -387,8 +387,26 @@ class MineDispatchEnv:
             self._mask_cache[key] = mask
         return mask
 
-    def _compute_mask(self, truck: Truck) -> np.ndarray:
-        engine = self._engine()
+    def masks_of(self, engine: Engine, deciding: Sequence[int]) -> np.ndarray:
+        """The masks this env gives the ``deciding`` trucks of an engine it does not run (a shift stepped by
+        ``simulate``, a service's fleet state), no truck planning ahead: (trucks, n_actions) int8, NOOP only
+        for the others.
+
+        Raises:
+            ConfigError: a grid-mode env (its actions are moves of the env's own engine's trucks).
+        """
+        if self.config.mode != "dispatch" or isinstance(engine, GridEngine):
+            raise ConfigError("mode: masks of an outside engine are for dispatch mode only; use the env itself")
+        masks = np.zeros((len(engine.trucks), self.n_actions), dtype=np.int8)
+        masks[:, NOOP] = 1
+        for i in deciding:
+            masks[i] = self._compute_mask(engine.trucks[i], engine)
+            if not self.config.wait_action and masks[i, 1:].any():
+                masks[i, NOOP] = 0
+        return masks
+
+    def _compute_mask(self, truck: Truck, engine: Engine | None = None) -> np.ndarray:
+        engine = engine if engine is not None else self._engine()
         mask = np.zeros(self.n_actions, dtype=np.int8)
         mask[NOOP] = 1
         if isinstance(engine, GridEngine):

@@ -1,0 +1,128 @@
+"""A trained policy as a dispatcher: ``decide(view, trucks)`` from the engine behind the view, through the env's own
+observation and mask code, so a checkpoint runs in ``simulate`` and in ``pitfleet serve`` like any dispatcher.
+
+Semantics (the env's with ``decision_window_s = 0``): at every call the observations of every truck of the engine
+are built (the asked trucks flagged ``deciding``, none ``planning``), the agent network runs for every truck, and
+each asked truck takes its greedy legal action; the others take NOOP, as the env's masks leave them. So the GRU
+state of every truck advances at each call, as it does at each env step, and in ``simulate`` (one call per
+decision moment) a shift is the env's shift step for step: the same tons as ``pitfleet evaluate`` of a
+checkpoint trained without a decision window.
+
+Approximations, where the caller decides differently from the env:
+
+- a checkpoint trained with a decision window (``decision_window_s`` > 0) is run without one: no truck is asked
+  ahead of time, so its ``planning_ahead`` feature is always off and it decides when free;
+- a caller asking for one truck at a time (the service: one request per truck) advances every truck's GRU state
+  once per request, where the env would advance it once for all trucks deciding at the same moment.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import numpy as np
+
+from pitfleet.env.core import NOOP, MineDispatchEnv
+from pitfleet.env.observe import Observer
+from pitfleet.errors import PitfleetError
+from pitfleet.learn.checkpoint import CheckpointError
+from pitfleet.learn.policy import LearnedPolicy
+from pitfleet.mine.model import Mine
+from pitfleet.sim.dispatcher import Dispatcher
+from pitfleet.sim.engine import Engine
+from pitfleet.sim.state import Decision, SimConfig
+from pitfleet.sim.view import SimView
+
+
+def engine_of(view: SimView) -> Engine:
+    """The engine a view reads (the adapter observes it as the env observes its own)."""
+    return view._engine  # the view is read-only; the adapter only reads the engine too
+
+
+class LearnedDispatcher:
+    """The ``Dispatcher`` of a trained policy on one mine.
+
+    Args:
+        policy: the trained policy (``LearnedPolicy.load``).
+        mine: the mine it will dispatch; its shape (observation size, actions, sites) must match the one the
+            policy was trained on.
+        suggester: a new dispatcher named by ``policy.suggest`` when the policy reads heuristic suggestions
+            (the caller makes it: ``learn`` does not import ``dispatch``).
+
+    Raises:
+        CheckpointError: the mine's shape differs from the trained one, the checkpoint is for grid mode, or it
+            reads suggestions and no suggester is given.
+    """
+
+    modes = ("dispatch",)
+
+    def __init__(self, policy: LearnedPolicy, mine: Mine, suggester: Dispatcher | None = None) -> None:
+        if str(policy.env_settings.get("mode", "dispatch")) != "dispatch":
+            raise CheckpointError(f"checkpoint: {policy.source} was trained in grid mode; only dispatch-mode "
+                                  "policies decide as dispatchers")
+        self.policy = policy
+        self.name = policy.name
+        self.env: MineDispatchEnv = policy.make_env(mine, hours=1.0, suggester=suggester)  # checks the shape
+        self.config = self.env.config
+        self.suggester = suggester if policy.suggest else None
+        self._observer: Observer | None = None
+        self._engine: Engine | None = None
+        self._fresh = True
+
+    def sim_config(self, hours: float, seed: int) -> SimConfig:
+        """The shift settings of the policy's env (routes per site, wait, spawn): a ``simulate`` run with them
+        plays the shift ``pitfleet evaluate`` plays for ``seed``."""
+        cfg = self.config
+        return SimConfig(hours=hours, seed=seed, k_routes=cfg.k_routes, wait_s=cfg.wait_s, spawn=cfg.spawn,
+                         mode=cfg.mode)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """A new shift: every truck's GRU state starts afresh (the suggester, if any, gets a copy of ``rng``)."""
+        self._fresh = True  # the GRU state is sized at the first decision, to the engine's fleet
+        self._observer = None
+        self._engine = None
+        if self.suggester is not None:
+            self.suggester.reset(copy.deepcopy(rng))
+
+    def inputs(self, view: SimView, trucks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The observations (trucks, obs_size) and masks (trucks, n_actions) of every truck of the view's engine,
+        ``trucks`` deciding, as the env builds them."""
+        engine = engine_of(view)
+        if engine is not self._engine or self._observer is None:
+            self._engine = engine
+            self._observer = Observer(engine, self.config)
+        deciding = list(trucks)
+        obs = self._observer.observations(set(deciding), set())
+        masks = self.env.masks_of(engine, deciding)
+        if self.suggester is not None:
+            hint = np.full(masks.shape, -1.0, dtype=np.float32)
+            suggested = np.full(len(masks), NOOP, dtype=np.int64)
+            for i, decision in self.suggester.decide(view, deciding).items():
+                try:
+                    a = self.env.encode(i, decision)
+                except ValueError:  # a site the action space does not name (a fuel bay)
+                    continue
+                if 0 <= a < self.env.n_actions and masks[i, a]:
+                    suggested[i] = a
+            hint[np.arange(len(masks)), suggested] = 1.0
+            obs = np.concatenate([obs, hint[:, 1:]], axis=1)
+        return obs, masks
+
+    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
+        """The policy's greedy legal decision for each of ``trucks`` (every truck's GRU state advances).
+
+        Raises:
+            PitfleetError: a policy that reads agent ids asked for a fleet of another size than it was trained on.
+        """
+        n = view.n_trucks
+        if self.policy.cfg.agent_id and n != self.policy.n_agents:
+            raise PitfleetError(f"policy: {self.policy.source} reads agent ids of {self.policy.n_agents} trucks; "
+                                f"the fleet has {n}; serve a policy trained without agent ids or on this fleet")
+        obs, masks = self.inputs(view, trucks)
+        if self._fresh:
+            self.policy.reset(n)
+            self._fresh = False
+        actions = self.policy.act(obs, masks)
+        return {i: self.env.decode(i, int(actions[i])) for i in trucks}
+
