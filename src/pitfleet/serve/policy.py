@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pitfleet.errors import PitfleetError
+from pitfleet.errors import PitfleetError, one_line
+from pitfleet.mine.model import Mine
 from pitfleet.sim.state import Decision
 from pitfleet.sim.view import SimView
 
@@ -46,15 +47,23 @@ class LoadedPolicy:
     sha256: str | None = None
 
 
-def load_policy(policy: Any, sha256: str | None = None) -> LoadedPolicy:
-    """A dispatcher by name, or a dispatcher object (tests pass hanging or raising ones).
+def load_policy(policy: Any, sha256: str | None = None, mine: Mine | None = None) -> LoadedPolicy:
+    """A dispatcher by name, a checkpoint, or a dispatcher object (tests pass hanging or raising ones).
 
     A checkpoint (``*.pt``) is checked and pinned here: it loads with ``torch.load(weights_only=True)`` and its
-    sha256 must match ``sha256`` when given. Learned policies decide through the env's observations, which the
-    service does not build yet, so a checkpoint is refused after these checks.
+    sha256 must match ``sha256`` when given. It decides through the env's observations of the fleet state
+    (``pitfleet.learn.dispatcher.LearnedDispatcher``), so its mine shape (observation size, actions, sites) must
+    be that of ``mine``, the mine served.
+
+    Args:
+        policy: a dispatcher name, a ``.pt`` path, or a dispatcher object.
+        sha256: the checkpoint's pinned sha256 (checkpoints only).
+        mine: the mine served (needed for a checkpoint).
 
     Raises:
-        PitfleetError: an unknown name, a checkpoint that does not load, a sha256 mismatch, or a checkpoint.
+        PitfleetError: an unknown name, a checkpoint that does not load, a sha256 mismatch, or a checkpoint
+            whose mine shape differs from the served mine's (each one line naming ``--policy`` or
+            ``--policy-sha256``).
     """
     from pitfleet import __version__
     from pitfleet.dispatch import make_dispatcher
@@ -73,11 +82,23 @@ def load_policy(policy: Any, sha256: str | None = None) -> LoadedPolicy:
         if sha256 is not None and digest != sha256.lower():
             raise PitfleetError(f"--policy-sha256: {policy} has sha256 {digest}, not the pinned {sha256}; pin "
                                 "the checkpoint you mean to serve")
-        from pitfleet.learn import LearnedPolicy
+        if mine is None:
+            raise PitfleetError(f"--policy: {policy} is a checkpoint; it is served on a mine (give load_policy "
+                                "the mine served)")
+        from pitfleet.learn import CheckpointError, LearnedPolicy
+        from pitfleet.learn.dispatcher import LearnedDispatcher
 
-        LearnedPolicy.load(policy)  # weights_only: refuses anything but tensors and plain data
-        raise PitfleetError(f"--policy: {policy} is a learned policy; the service serves dispatchers only so far "
-                            "(sptf, greedy, ...); evaluate checkpoints with pitfleet evaluate")
+        try:
+            learned = LearnedPolicy.load(policy)  # weights_only: refuses anything but tensors and plain data
+            suggester = make_dispatcher(learned.suggest, "--policy") if learned.suggest else None
+            dispatcher = LearnedDispatcher(learned, mine, suggester)
+        except CheckpointError as err:
+            problem = one_line(str(err)).removeprefix("checkpoint: ").rsplit("; ", 1)[0]
+            raise PitfleetError(f"--policy: {problem}; serve a checkpoint trained on a mine of this shape (its "
+                                "sites, routes per site and observation settings), or serve the mine it was "
+                                "trained on") from None
+        return LoadedPolicy(dispatcher.name, dispatcher, kind="checkpoint",
+                            version=f"pitfleet {__version__} {dispatcher.name} sha256:{digest[:12]}", sha256=digest)
     if sha256 is not None:
         raise PitfleetError("--policy-sha256: pins a checkpoint; a dispatcher name has no file to pin, drop it")
     dispatcher = make_dispatcher(policy)
