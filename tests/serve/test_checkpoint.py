@@ -95,7 +95,7 @@ def test_a_checkpoint_of_another_mine_shape_is_refused_in_one_line(small_mine, t
     other = preset("difficult", 1)
     with pytest.raises(PitfleetError, match=r"^--policy: .*does not fit mine .*; serve a checkpoint trained on"):
         load_policy(str(path), None, other)
-    with pytest.raises(PitfleetError, match="--policy: .* is a checkpoint; it is served on a mine"):
+    with pytest.raises(PitfleetError, match=r"--policy: .* is a checkpoint; it is served on a mine"):
         load_policy(str(path))
     monkeypatch.chdir(tmp_path)
     code = main(["serve", "--mine", "difficult", "--policy", str(path), "--insecure-local"])

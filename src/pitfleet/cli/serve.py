@@ -36,7 +36,8 @@ def add_commands(commands: Any) -> None:
     serve = commands.add_parser("serve", help="run the real-time dispatch service (needs pitfleet[serve])")
     serve.add_argument("--mine", required=True, help=MINE_HELP)
     serve.add_argument("--test-set", type=test_set, default=None, help=TEST_SET_HELP)
-    serve.add_argument("--policy", default="sptf", help="dispatcher name, or a .pt checkpoint trained on a mine of this shape (default sptf)")
+    serve.add_argument("--policy", default="sptf",
+                       help="dispatcher name, or a .pt checkpoint trained on a mine of this shape (default sptf)")
     serve.add_argument("--policy-sha256", default=None, help="pin a checkpoint policy to this sha256")
     serve.add_argument("--fallback", default="sptf", help="rule that answers when the policy cannot (default sptf)")
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")

@@ -91,14 +91,14 @@ def load_policy(policy: Any, sha256: str | None = None, mine: Mine | None = None
         try:
             learned = LearnedPolicy.load(policy)  # weights_only: refuses anything but tensors and plain data
             suggester = make_dispatcher(learned.suggest, "--policy") if learned.suggest else None
-            dispatcher = LearnedDispatcher(learned, mine, suggester)
+            adapter = LearnedDispatcher(learned, mine, suggester)
         except CheckpointError as err:
             problem = one_line(str(err)).removeprefix("checkpoint: ").rsplit("; ", 1)[0]
             raise PitfleetError(f"--policy: {problem}; serve a checkpoint trained on a mine of this shape (its "
                                 "sites, routes per site and observation settings), or serve the mine it was "
                                 "trained on") from None
-        return LoadedPolicy(dispatcher.name, dispatcher, kind="checkpoint",
-                            version=f"pitfleet {__version__} {dispatcher.name} sha256:{digest[:12]}", sha256=digest)
+        return LoadedPolicy(adapter.name, adapter, kind="checkpoint",
+                            version=f"pitfleet {__version__} {adapter.name} sha256:{digest[:12]}", sha256=digest)
     if sha256 is not None:
         raise PitfleetError("--policy-sha256: pins a checkpoint; a dispatcher name has no file to pin, drop it")
     dispatcher = make_dispatcher(policy)
