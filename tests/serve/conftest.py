@@ -44,7 +44,8 @@ def make_client(small_mine: Mine) -> Iterator[Callable[..., TestClient]]:
 
     def make(policy: Any = "sptf", mine: Mine | None = None, **overrides: Any) -> TestClient:
         overrides.setdefault("tokens", TokenTable(parse_tokens(TOKENS, ";", "test")))
-        config = ServiceConfig(mine=mine or small_mine, policy=load_policy(policy), **overrides)
+        config = ServiceConfig(mine=mine or small_mine, policy=load_policy(policy, mine=mine or small_mine),
+                               **overrides)
         client = TestClient(create_app(config), raise_server_exceptions=False)
         client.__enter__()
         clients.append(client)

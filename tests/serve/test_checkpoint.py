@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from pitfleet.cli.main import main
+from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.errors import PitfleetError
 from pitfleet.learn import LearnConfig, Learner, save_checkpoint
@@ -18,7 +19,9 @@ from pitfleet.mine import preset
 from pitfleet.mine.model import Mine
 from pitfleet.serve.app import ServiceConfig, create_app
 from pitfleet.serve.auth import TokenTable, parse_tokens
+from pitfleet.serve.fms import run_fms
 from pitfleet.serve.policy import load_policy, sha256_file
+from pitfleet.sim import SimConfig, simulate
 
 from .conftest import DISPATCH, READ, TOKENS, auth, fleet_body, idle_event
 
@@ -102,3 +105,16 @@ def test_a_checkpoint_of_another_mine_shape_is_refused_in_one_line(small_mine, t
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and err.startswith("pitfleet: error: --policy: ")
     assert "does not fit mine" in err and "serve a checkpoint trained on a mine of this shape" in err
+
+
+def test_a_shift_through_the_service_on_an_untrained_checkpoint_is_the_sptf_shift(make_client, tmp_path):
+    """End to end (the simulated FMS): every assignment from the checkpoint, the shift's KPIs ``sptf``'s exactly."""
+    mine = preset("moderate", 1).with_fleet_size(5)
+    config = SimConfig(hours=0.5, seed=3)
+    client = make_client(str(untrained_checkpoint(mine, tmp_path / "untrained.pt")), mine=mine,
+                         deadline_ms=5000)
+    stats: dict[str, Any] = {}
+    got = run_fms(mine, client, DISPATCH, config, stats=stats)
+    expected = simulate(mine, make_dispatcher("sptf"), config)
+    assert got.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}
+    assert stats["sources"] == {"policy": stats["assignments"]} and stats["assignments"] > 10
