@@ -102,3 +102,27 @@ def test_agent_ids_need_the_trained_fleet_size():
         simulate(other, adapter, adapter.sim_config(hours=0.2, seed=0))
     assert simulate(mine, adapter, adapter.sim_config(hours=0.2, seed=0)).tons_delivered >= 0
 
+
+
+class OneTruckAtATime:
+    """Asks the adapter for each deciding truck in its own call, as the service's requests do."""
+
+    def __init__(self, adapter: LearnedDispatcher) -> None:
+        self.adapter, self.name = adapter, adapter.name
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.adapter.reset(rng)
+
+    def decide(self, view, trucks):
+        return {i: self.adapter.decide(view, [i])[i] for i in trucks}
+
+
+def test_one_request_per_truck_replays_the_moments_step():
+    """``per_truck_requests``: requests for other trucks at the same shift time redo the moment's one env step
+    with all of them deciding, so a GRU policy asked truck by truck still plays the env's shift exactly."""
+    mine = preset("moderate", 7).with_fleet_size(5)
+    policy = perturbed(untrained_policy(PRIOR, mine, 0.0), seed=1)
+    evaluated = policy.run_episode(policy.make_env(mine, hours=0.5), 3)
+    adapter = LearnedDispatcher(policy, mine, per_truck_requests=True)
+    split = simulate(mine, OneTruckAtATime(adapter), adapter.sim_config(hours=0.5, seed=3))
+    assert split.to_dict() | {"policy": ""} == evaluated.to_dict() | {"policy": ""}

@@ -14,7 +14,7 @@ from pitfleet.cli.main import main
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.errors import PitfleetError
-from pitfleet.learn import LearnConfig, Learner, save_checkpoint
+from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, save_checkpoint
 from pitfleet.mine import preset
 from pitfleet.mine.model import Mine
 from pitfleet.serve.app import ServiceConfig, create_app
@@ -33,8 +33,9 @@ PRIOR = LearnConfig(prior="sptf", hidden=16, site_head_width=8, mixer_embed=8, s
 """a small residual-sptf learner (the prior tests' settings)"""
 
 
-def untrained_checkpoint(mine: Mine, path: Path, cfg: LearnConfig = PRIOR) -> Path:
-    """A checkpoint written before any update (its greedy policy is the prior: ``sptf``), for ``mine``."""
+def untrained_checkpoint(mine: Mine, path: Path, cfg: LearnConfig = PRIOR, noise_seed: int | None = None) -> Path:
+    """A checkpoint written before any update (its greedy policy is the prior: ``sptf``), for ``mine``; with
+    ``noise_seed``, seeded noise on every agent weight (a policy of its own, whose GRU state matters)."""
     settings = cfg.env_config(decision_window_s=0.0)
     env = MineDispatchEnv(mine, settings)
     learner = Learner(cfg, env.spec, torch.device("cpu"))
@@ -43,6 +44,10 @@ def untrained_checkpoint(mine: Mine, path: Path, cfg: LearnConfig = PRIOR) -> Pa
                   "prior_scale_s": settings.prior_scale_s}
     data: dict[str, Any] = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
                             "spec": env.spec.to_dict()}
+    if noise_seed is not None:
+        gen = torch.Generator().manual_seed(noise_seed)
+        data["learner"]["agent"] = {k: v + 0.5 * torch.randn(v.shape, generator=gen) if v.is_floating_point() else v
+                                    for k, v in data["learner"]["agent"].items()}
     return save_checkpoint(data, path)
 
 
@@ -118,3 +123,18 @@ def test_a_shift_through_the_service_on_an_untrained_checkpoint_is_the_sptf_shif
     expected = simulate(mine, make_dispatcher("sptf"), config)
     assert got.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}
     assert stats["sources"] == {"policy": stats["assignments"]} and stats["assignments"] > 10
+
+
+def test_a_shift_through_the_service_on_a_gru_checkpoint_is_the_evaluated_shift(make_client, tmp_path):
+    """A policy of its own (noisy weights, a GRU agent): the FMS asks truck by truck, and the service still plays
+    the env's shift (``pitfleet evaluate``'s) exactly, since requests of one decision moment are one env step."""
+    mine = preset("moderate", 1).with_fleet_size(5)
+    path = untrained_checkpoint(mine, tmp_path / "noisy.pt", noise_seed=1)
+    policy = LearnedPolicy.load(path)
+    expected = policy.run_episode(policy.make_env(mine, hours=0.5), 3)
+    client = make_client(str(path), mine=mine, deadline_ms=5000)
+    stats: dict[str, Any] = {}
+    got = run_fms(mine, client, DISPATCH, SimConfig(hours=0.5, seed=3), stats=stats)
+    assert got.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}
+    assert stats["sources"] == {"policy": stats["assignments"]}
+    assert got.tons_delivered != simulate(mine, make_dispatcher("sptf"), SimConfig(hours=0.5, seed=3)).tons_delivered

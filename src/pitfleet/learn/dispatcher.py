@@ -12,14 +12,20 @@ Approximations, where the caller decides differently from the env:
 
 - a checkpoint trained with a decision window (``decision_window_s`` > 0) is run without one: no truck is asked
   ahead of time, so its ``planning_ahead`` feature is always off and it decides when free;
-- a caller asking for one truck at a time (the service: one request per truck) advances every truck's GRU state
-  once per request, where the env would advance it once for all trucks deciding at the same moment.
+- a caller asking for one truck at a time (the service: one request per truck) would advance every truck's GRU
+  state once per request, where the env advances it once for all trucks deciding at the same moment. With
+  ``per_truck_requests=True`` (what the service uses) a request at the same shift time as the previous one, for
+  other trucks, decides again from the states before that moment with all its asked trucks deciding together:
+  the env's one step, provided the fleet state did not change between those requests (an FMS reporting first,
+  then asking for each free truck). Earlier answers of the moment are not taken back, and they would be the
+  same: a truck's action depends on its own observation and state only.
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -57,7 +63,8 @@ class LearnedDispatcher:
 
     modes = ("dispatch",)
 
-    def __init__(self, policy: LearnedPolicy, mine: Mine, suggester: Dispatcher | None = None) -> None:
+    def __init__(self, policy: LearnedPolicy, mine: Mine, suggester: Dispatcher | None = None,
+                 per_truck_requests: bool = False) -> None:
         if str(policy.env_settings.get("mode", "dispatch")) != "dispatch":
             raise CheckpointError(f"checkpoint: {policy.source} was trained in grid mode; only dispatch-mode "
                                   "policies decide as dispatchers")
@@ -69,6 +76,9 @@ class LearnedDispatcher:
         self._observer: Observer | None = None
         self._engine: Engine | None = None
         self._fresh = True
+        self.per_truck_requests = per_truck_requests
+        self._moment: tuple[float, list[int], Any, np.ndarray] | None = None
+        """(shift time, trucks asked at it, the GRU states and last actions before it), per_truck_requests only"""
 
     def sim_config(self, hours: float, seed: int) -> SimConfig:
         """The shift settings of the policy's env (routes per site, wait, spawn): a ``simulate`` run with them
@@ -80,6 +90,7 @@ class LearnedDispatcher:
     def reset(self, rng: np.random.Generator) -> None:
         """A new shift: every truck's GRU state starts afresh (the suggester, if any, gets a copy of ``rng``)."""
         self._fresh = True  # the GRU state is sized at the first decision, to the engine's fleet
+        self._moment = None
         self._observer = None
         self._engine = None
         if self.suggester is not None:
@@ -119,10 +130,23 @@ class LearnedDispatcher:
         if self.policy.cfg.agent_id and n != self.policy.n_agents:
             raise PitfleetError(f"policy: {self.policy.source} reads agent ids of {self.policy.n_agents} trucks; "
                                 f"the fleet has {n}; serve a policy trained without agent ids or on this fleet")
-        obs, masks = self.inputs(view, trucks)
-        if self._fresh:
+        if self._fresh or self.policy._h is None or self.policy._h.shape[0] != n:
             self.policy.reset(n)
             self._fresh = False
+            self._moment = None
+        asked = list(trucks)
+        deciding = asked
+        if self.per_truck_requests:
+            now, policy = view.time_s, self.policy
+            moment = self._moment
+            if (moment is not None and moment[0] == now and engine_of(view) is self._engine
+                    and not set(asked) & set(moment[1])):
+                policy._h, policy._last = moment[2], moment[3]  # the moment's step again, all its trucks deciding
+                deciding = moment[1] + asked
+            else:
+                moment = None
+            self._moment = (now, deciding, policy._h, policy._last.copy())
+        obs, masks = self.inputs(view, deciding)
         actions = self.policy.act(obs, masks)
-        return {i: self.env.decode(i, int(actions[i])) for i in trucks}
+        return {i: self.env.decode(i, int(actions[i])) for i in asked}
 

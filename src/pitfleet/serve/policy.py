@@ -91,7 +91,7 @@ def load_policy(policy: Any, sha256: str | None = None, mine: Mine | None = None
         try:
             learned = LearnedPolicy.load(policy)  # weights_only: refuses anything but tensors and plain data
             suggester = make_dispatcher(learned.suggest, "--policy") if learned.suggest else None
-            adapter = LearnedDispatcher(learned, mine, suggester)
+            adapter = LearnedDispatcher(learned, mine, suggester, per_truck_requests=True)  # one request per truck
         except CheckpointError as err:
             problem = one_line(str(err)).removeprefix("checkpoint: ").rsplit("; ", 1)[0]
             raise PitfleetError(f"--policy: {problem}; serve a checkpoint trained on a mine of this shape (its "
