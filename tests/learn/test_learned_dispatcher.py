@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from pitfleet.dispatch import make_dispatcher
-from pitfleet.learn import LearnedPolicy
+from pitfleet.env import MineDispatchEnv
+from pitfleet.learn import LearnedPolicy, Learner
 from pitfleet.learn.checkpoint import CheckpointError
 from pitfleet.learn.dispatcher import LearnedDispatcher
 from pitfleet.mine import preset
@@ -126,3 +127,23 @@ def test_one_request_per_truck_replays_the_moments_step():
     adapter = LearnedDispatcher(policy, mine, per_truck_requests=True)
     split = simulate(mine, OneTruckAtATime(adapter), adapter.sim_config(hours=0.5, seed=3))
     assert split.to_dict() | {"policy": ""} == evaluated.to_dict() | {"policy": ""}
+
+
+def test_a_checkpoint_reading_suggestions_gets_them_from_its_suggester():
+    """A policy trained with ``suggest`` (a dispatcher's choice in its observation): the adapter appends the
+    suggester's one-hot as the env does, so the shift is again the env's."""
+    mine = preset("moderate", 7).with_fleet_size(5)
+    settings = PRIOR.env_config(decision_window_s=0.0)
+    env = MineDispatchEnv(mine, settings, suggest=make_dispatcher("sptf"))
+    learner = Learner(PRIOR, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": PRIOR.sensing_radius_cells,
+                  "wait_action": PRIOR.wait_action, "suggest": "sptf", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    policy = perturbed(LearnedPolicy({"config": PRIOR.to_dict(), "learner": learner.state_dict(),
+                                      "env_config": env_config, "spec": env.spec.to_dict()}, "suggest"), seed=2)
+    evaluated = policy.run_episode(policy.make_env(mine, hours=0.5, suggester=make_dispatcher("sptf")), 3)
+    with pytest.raises(CheckpointError, match="reads 'sptf' suggestions"):
+        LearnedDispatcher(policy, mine)
+    adapter = LearnedDispatcher(policy, mine, make_dispatcher("sptf"))
+    simulated = simulate(mine, adapter, adapter.sim_config(hours=0.5, seed=3))
+    assert simulated.to_dict() | {"policy": ""} == evaluated.to_dict() | {"policy": ""}
