@@ -43,7 +43,7 @@ from pitfleet.sim.view import SimView
 
 def engine_of(view: SimView) -> Engine:
     """The engine a view reads (the adapter observes it as the env observes its own)."""
-    return view._engine  # the view is read-only; the adapter only reads the engine too
+    return view.observed_engine()
 
 
 class LearnedDispatcher:
@@ -77,8 +77,8 @@ class LearnedDispatcher:
         self._engine: Engine | None = None
         self._fresh = True
         self.per_truck_requests = per_truck_requests
-        self._moment: tuple[float, list[int], Any, np.ndarray] | None = None
-        """(shift time, trucks asked at it, the GRU states and last actions before it), per_truck_requests only"""
+        self._moment: tuple[float, list[int], Any] | None = None
+        """(shift time, trucks asked at it, the policy's memory before it), per_truck_requests only"""
 
     def sim_config(self, hours: float, seed: int) -> SimConfig:
         """The shift settings of the policy's env (routes per site, wait, spawn): a ``simulate`` run with them
@@ -130,7 +130,7 @@ class LearnedDispatcher:
         if self.policy.cfg.agent_id and n != self.policy.n_agents:
             raise PitfleetError(f"policy: {self.policy.source} reads agent ids of {self.policy.n_agents} trucks; "
                                 f"the fleet has {n}; serve a policy trained without agent ids or on this fleet")
-        if self._fresh or self.policy._h is None or self.policy._h.shape[0] != n:
+        if self._fresh or self.policy.fleet_size != n:
             self.policy.reset(n)
             self._fresh = False
             self._moment = None
@@ -141,11 +141,9 @@ class LearnedDispatcher:
             moment = self._moment
             if (moment is not None and moment[0] == now and engine_of(view) is self._engine
                     and not set(asked) & set(moment[1])):
-                policy._h, policy._last = moment[2], moment[3]  # the moment's step again, all its trucks deciding
+                policy.restore(moment[2])  # the moment's step again, all its trucks deciding
                 deciding = moment[1] + asked
-            else:
-                moment = None
-            self._moment = (now, deciding, policy._h, policy._last.copy())
+            self._moment = (now, deciding, policy.memory())
         obs, masks = self.inputs(view, deciding)
         actions = self.policy.act(obs, masks)
         return {i: self.env.decode(i, int(actions[i])) for i in asked}

@@ -112,6 +112,19 @@ class LearnedPolicy:
         if self.cfg.agent_id:
             self._inputs[:, self.obs_size + extra - n_agents:] = np.eye(n_agents, dtype=np.float32)
 
+    @property
+    def fleet_size(self) -> int | None:
+        """The fleet the acting state is sized for (None before ``reset``)."""
+        return None if self._h is None else int(self._h.shape[0])
+
+    def memory(self) -> tuple[torch.Tensor | None, np.ndarray]:
+        """The acting state between calls (every truck's GRU state, its last action), for ``restore``."""
+        return self._h, self._last.copy()
+
+    def restore(self, memory: tuple[torch.Tensor | None, np.ndarray]) -> None:
+        """Go back to an acting state taken by ``memory`` (``act`` never changes one in place)."""
+        self._h, self._last = memory[0], memory[1].copy()
+
     def agent_inputs(self, obs: np.ndarray) -> np.ndarray:
         """The agent network's inputs for observations (n, obs) after the actions taken so far: the same
         vector as ``learner.build_inputs``, filled into one buffer in numpy (a few microseconds; the torch

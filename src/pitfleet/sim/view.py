@@ -65,6 +65,11 @@ class SimView:
         fleet = engine.mine.fleet_types()
         self._mean_payload = sum(t.payload_t for t in fleet) / len(fleet)
 
+    def observed_engine(self) -> Engine:
+        """The engine behind the view, for code that builds a learned policy's observations from it as the env
+        does from its own (``pitfleet.learn.dispatcher``); it only reads it, as every dispatcher."""
+        return self._engine
+
     @property
     def mine(self) -> Mine:
         """The mine being simulated."""
