@@ -128,7 +128,7 @@ def test_a_shift_through_the_service_on_an_untrained_checkpoint_is_the_sptf_shif
 @pytest.mark.xfail(strict=False, reason="a GRU state advances on every truck's observation at every decision, and "
                    "the service observes a truck between its reports only as last reported (a travelling truck "
                    "does not move in its mirror), so for some weights the shift differs from the evaluated one "
-                   "(2 of 8 initialisations, tons -4% and -7%); the same requests in process are exact "
+                   "(2 of 8 initialisations, tons -3% and -7%); the same requests in process are exact "
                    "(test_one_request_per_truck_replays_the_moments_step), and so is an mlp agent")
 def test_a_shift_through_the_service_on_a_gru_checkpoint_is_the_evaluated_shift(make_client, tmp_path):
     """A policy of its own (noisy weights, a GRU agent): the FMS asks truck by truck, and the service still plays
