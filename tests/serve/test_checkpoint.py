@@ -125,21 +125,28 @@ def test_a_shift_through_the_service_on_an_untrained_checkpoint_is_the_sptf_shif
     assert stats["sources"] == {"policy": stats["assignments"]} and stats["assignments"] > 10
 
 
-@pytest.mark.xfail(strict=False, reason="a GRU state advances on every truck's observation at every decision, and "
-                   "the service observes a truck between its reports only as last reported (a travelling truck "
-                   "does not move in its mirror), so for some weights the shift differs from the evaluated one "
-                   "(2 of 8 initialisations, tons -3% and -7%); the same requests in process are exact "
-                   "(test_one_request_per_truck_replays_the_moments_step), and so is an mlp agent")
-def test_a_shift_through_the_service_on_a_gru_checkpoint_is_the_evaluated_shift(make_client, tmp_path):
-    """A policy of its own (noisy weights, a GRU agent): the FMS asks truck by truck, and the service still plays
-    the env's shift (``pitfleet evaluate``'s) exactly, since requests of one decision moment are one env step."""
+GRU_SERVICE_TOLERANCE = 0.10
+"""how far a GRU checkpoint's shift through the service may differ from the evaluated one (docs/guide/serve.md):
+a GRU state advances on every truck's observation at every decision, and the service observes a truck between its
+reports only as last reported (a travelling truck does not move in its mirror); measured -3% and -7% of tons in 2
+of 8 initialisations, 0 in the others. The same requests in process are exact
+(test_one_request_per_truck_replays_the_moments_step), and so is an mlp agent."""
+
+
+@pytest.mark.parametrize("noise_seed", [1, 2])
+def test_a_shift_through_the_service_on_a_gru_checkpoint_is_near_the_evaluated_shift(make_client, tmp_path,
+                                                                                     noise_seed):
+    """A policy of its own (noisy weights, a GRU agent): the FMS asks truck by truck and every answer comes
+    from the policy; the shift's tons are within ``GRU_SERVICE_TOLERANCE`` of ``pitfleet evaluate``'s."""
     mine = preset("moderate", 1).with_fleet_size(5)
-    path = untrained_checkpoint(mine, tmp_path / "noisy.pt", noise_seed=1)
+    path = untrained_checkpoint(mine, tmp_path / "noisy.pt", noise_seed=noise_seed)
     policy = LearnedPolicy.load(path)
     expected = policy.run_episode(policy.make_env(mine, hours=0.5), 3)
     client = make_client(str(path), mine=mine, deadline_ms=5000)
     stats: dict[str, Any] = {}
     got = run_fms(mine, client, DISPATCH, SimConfig(hours=0.5, seed=3), stats=stats)
-    assert stats["sources"] == {"policy": stats["assignments"]}
-    assert got.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}
-    assert got.tons_delivered != simulate(mine, make_dispatcher("sptf"), SimConfig(hours=0.5, seed=3)).tons_delivered
+    assert stats["sources"] == {"policy": stats["assignments"]} and stats["assignments"] > 0
+    assert abs(got.tons_delivered - expected.tons_delivered) <= GRU_SERVICE_TOLERANCE * expected.tons_delivered
+    # a policy of its own, not sptf's: otherwise the comparison says nothing about the GRU's states
+    sptf = simulate(mine, make_dispatcher("sptf"), SimConfig(hours=0.5, seed=3))
+    assert expected.tons_delivered != sptf.tons_delivered
