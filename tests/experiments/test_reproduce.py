@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from pitfleet.errors import PitfleetError
 from pitfleet.experiments import report as report_mod
 from pitfleet.experiments import suites
 from pitfleet.experiments.backends import WORKER_DIED, LocalBackend, run_cell
@@ -283,8 +284,9 @@ def test_resume_refuses_another_budget_and_a_second_run_is_refused(tmp_path: Pat
 
     with pytest.raises(PitfleetError, match="--resume"):
         reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=lambda _line: None)
-    with pytest.raises(PitfleetError, match="another grid"):
+    with pytest.raises(PitfleetError, match="another grid") as caught:
         reproduce(plan("smoke", ["fleet"]), out, workers=1, resume=True, progress=False, log=lambda _line: None)
+    assert "force" not in str(caught.value) and "--budget tiny" in str(caught.value)
 
 
 def test_run_cell_records_the_error_of_a_cell() -> None:
@@ -309,3 +311,80 @@ def test_suite_cells_of_an_unknown_suite() -> None:
 
     with pytest.raises(ConfigError, match="--suites"):
         suite_cells("nope", BUDGETS["tiny"])
+
+
+# -- the row validator of report and --resume ------------------------------------------------------------------
+
+
+def _broken_folder(tiny: Path, tmp_path: Path, edit: Any) -> Path:
+    """tmp_path/out holding tiny's dispatchers rows with ``edit(lines)`` applied (a list of JSON texts)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    lines = (tiny / "dispatchers.jsonl").read_text().splitlines()
+    (out / "dispatchers.jsonl").write_text("".join(line + "\n" for line in edit(lines)))
+    return out
+
+
+def _set(line: str, change: Any) -> str:
+    row = json.loads(line)
+    change(row)
+    return json.dumps(row)
+
+
+BROKEN: dict[str, tuple[Any, str]] = {
+    "kpi-not-number": (lambda ls: [ls[0], _set(ls[1], lambda r: r["kpis"].update(tons_delivered="lots"))],
+                       "line 2 of .*: kpis.tons_delivered: 'lots'"),
+    "no-kpis": (lambda ls: [ls[0], _set(ls[1], lambda r: r.pop("kpis"))], "line 2 of .*: kpis: missing"),
+    "params-list": (lambda ls: [_set(ls[0], lambda r: r.update(params=[1]))], "line 1 of .*: params: "),
+    "no-cell": (lambda ls: [ls[0], _set(ls[1], lambda r: r.pop("cell"))], "line 2 of .*: cell: "),
+    "no-attempt": (lambda ls: [_set(ls[0], lambda r: r.pop("attempt"))], "line 1 of .*: attempt: "),
+    "unknown-status": (lambda ls: [_set(ls[0], lambda r: r.update(status="meh"))], "line 1 of .*: status: 'meh'"),
+    "nan-kpi": (lambda ls: [ls[0], ls[1].replace('"wait_min_per_cycle": ', '"wait_min_per_cycle": NaN, "x": ')],
+                "line 2 of .*: kpis.wait_min_per_cycle: nan"),
+    "missing-kpi": (lambda ls: [_set(ls[0], lambda r: r["kpis"].pop("cycles"))], "line 1 of .*: kpis.cycles: None"),
+    "other-budget": (lambda ls: [ls[0], _set(ls[1], lambda r: r["grid"].update(budget="smoke"))],
+                     "line 2 of .* another grid \\(grid: budget 'smoke', not 'tiny'"),
+    "other-grid": (lambda ls: [ls[0], _set(ls[1], lambda r: r["grid"].update(cells="sha256:0"))],
+                   "line 2 of .* another grid \\(grid: cells other than line 1's"),
+    "empty": (lambda ls: [], ".*dispatchers.jsonl holds no rows"),
+    "garbage": (lambda ls: [ls[0], "{not json"], "line 2 of .* is not JSON; remove that line, then run "
+                "pitfleet reproduce with --resume"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_report_refuses_a_bad_row_in_one_line(case: str, tiny: Path, tmp_path: Path) -> None:
+    edit, message = BROKEN[case]
+    out = _broken_folder(tiny, tmp_path, edit)
+    with pytest.raises(PitfleetError, match="^DIR: " + message) as caught:
+        report_mod.write_report(out)
+    assert "\n" not in str(caught.value) and "--force" not in str(caught.value)
+    assert "dispatchers.jsonl" in str(caught.value)
+
+
+def test_report_refuses_a_cut_off_last_line_and_mixed_budgets(tiny: Path, tmp_path: Path) -> None:
+    out = _broken_folder(tiny, tmp_path, lambda ls: ls[:2])
+    with (out / "dispatchers.jsonl").open("a") as f:
+        f.write('{"cell": "gre')
+    with pytest.raises(PitfleetError, match=r"^DIR: line 3 of .*dispatchers.jsonl is cut off.*--resume"):
+        report_mod.write_report(out)
+    (out / "dispatchers.jsonl").write_text("".join(line + "\n" for line in
+                                                  (tiny / "dispatchers.jsonl").read_text().splitlines()[:2]))
+    fleet = [_set(line, lambda r: (r["params"].update(budget="smoke"), r["grid"].update(budget="smoke")))
+             for line in (tiny / "fleet.jsonl").read_text().splitlines()[:1]]
+    (out / "fleet.jsonl").write_text(fleet[0] + "\n")
+    with pytest.raises(PitfleetError, match=r"^DIR: .* mixes rows of budgets smoke, tiny"):
+        report_mod.write_report(out)
+
+
+def test_resume_validates_rows_with_the_same_checker_and_advises_no_force(tmp_path: Path) -> None:
+    from pitfleet.experiments.reproduce import check_rows  # noqa: F401  (the one validator)
+
+    out = tmp_path / "out"
+    p = plan("tiny", ["gmm"])
+    out.mkdir()
+    (out / "gmm.jsonl").write_text('{"cell": "a", "attempt": 0, "suite": "gmm", "status": "ok", "params": [], '
+                                   '"grid": {}}\n')
+    with pytest.raises(PitfleetError, match=r"^--out: line 1 of .*gmm.jsonl: params: .*--resume") as caught:
+        reproduce(p, out, resume=True, progress=False, report=False, log=lambda _line: None)
+    assert "force" not in str(caught.value)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -43,26 +42,21 @@ than this share of tons"""
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of one suite file, the latest attempt of each cell, in file order (a partial last line skipped).
+    """The rows of one suite file, the latest attempt of each cell, in file order.
+
+    Every row is checked by :func:`pitfleet.experiments.reproduce.check_rows` (the validator of ``--resume``).
 
     Raises:
-        PitfleetError: a line is not JSON.
+        PitfleetError: a damaged, cut-off or foreign row, or an empty file (one line naming file, line and field).
     """
+    from pitfleet.experiments.reproduce import check_rows
+
     if not path.is_file():
         return []
-    data = path.read_bytes()
-    end = data.rfind(b"\n") + 1
     latest: dict[str, dict[str, Any]] = {}
-    for number, line in enumerate(data[:end].split(b"\n"), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except ValueError:
-            raise PitfleetError(f"report: line {number} of {path} is not JSON; remove it, or rerun with --resume"
-                                ) from None
-        name = str(row.get("cell"))
-        if name not in latest or row.get("attempt", 0) >= latest[name].get("attempt", 0):
+    for row in check_rows(path, path.stem):
+        name = row["cell"]
+        if name not in latest or row["attempt"] >= latest[name]["attempt"]:
             latest[name] = row
     return list(latest.values())
 
@@ -239,8 +233,11 @@ def load(root: Path) -> Rows:
         found = True
         for row in read_rows(path):
             revisions.add(str(row.get("revision")))
-            budgets.add(str(row.get("params", {}).get("budget")))
+            budgets.add(str(row["params"]["budget"]))
             (ok.setdefault(suite, []) if row.get("status") == "ok" else failed).append(row)
+    if len(budgets) > 1:
+        raise PitfleetError(f"DIR: {root} mixes rows of budgets {', '.join(sorted(budgets))}; keep one "
+                            "reproduction's rows in a folder")
     if not found:
         raise PitfleetError(f"DIR: {root} holds no rows of pitfleet reproduce (no <suite>.jsonl); give the --out "
                             "folder of a reproduction")

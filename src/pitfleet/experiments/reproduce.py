@@ -14,8 +14,9 @@ the measurements of a scaling cell), ``revision`` and ``grid``. With ``resume``,
 
 from __future__ import annotations
 
+import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,159 @@ MAX_WORKERS = 64
 """the most local processes (or Ray CPUs of a local instance) a reproduction uses"""
 MAX_MINES = 32
 """the most ``--mine`` files (each adds its cells to three suites)"""
+
+
+STATUSES = ("ok", "failed")
+"""the ``status`` of a row"""
+SHIFT_KPIS = ("tons_delivered", "wait_min_per_cycle", "cycles", "upper_bound_tons")
+"""the KPIs of a shift the report needs: a finite number in every ok row"""
+SHIFT_OPTIONAL = ("task_completion", "truck_utilisation", "shovel_utilisation", "match_factor_observed",
+                  "litres_per_ton", "co2_kg_per_ton")
+"""KPIs of a shift that may be null (no value)"""
+SCALE_KPIS = ("train_ms_per_step", "infer_mean_ms", "infer_p95_ms", "peak_rss_mb")
+"""the measurements of a scaling cell the report needs"""
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _row_problem(row: Any, suite: str) -> str | None:
+    """What is wrong with one parsed row (``field: problem``), or None."""
+    if not isinstance(row, dict):
+        return "the line is not a JSON object"
+    if not isinstance(row.get("cell"), str) or not row["cell"]:
+        return "cell: missing or not text"
+    attempt = row.get("attempt")
+    if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 0:
+        return "attempt: missing or not a whole number >= 0"
+    if row.get("suite") != suite:
+        return f"suite: {row.get('suite')!r}, not {suite!r} (the file's)"
+    if row.get("status") not in STATUSES:
+        return f"status: {row.get('status')!r}, not one of {', '.join(STATUSES)}"
+    params = row.get("params")
+    if not isinstance(params, dict):
+        return "params: missing or not a JSON object"
+    if params.get("budget") not in BUDGETS:
+        return f"params.budget: {params.get('budget')!r} is not a budget"
+    if not isinstance(row.get("grid"), dict):
+        return "grid: missing or not a JSON object"
+    if row["status"] != "ok":
+        return None
+    kind = params.get("kind")
+    if kind == "shift":
+        return _kpis_problem(row.get("kpis"), "kpis")
+    if kind == "level":
+        shifts = row.get("shifts")
+        if not isinstance(shifts, list) or not shifts:
+            return "shifts: missing or not a list of shifts"
+        return next((p for i, s in enumerate(shifts) if (p := _kpis_problem(s, f"shifts[{i}]"))), None)
+    if kind == "train":
+        if not isinstance(row.get("curves"), dict):
+            return "curves: missing or not a JSON object"
+        evals = row.get("evaluations")
+        if not isinstance(evals, list) or not evals:
+            return "evaluations: missing or not a list"
+        for i, ev in enumerate(evals):
+            if not isinstance(ev, dict) or not _number(ev.get("length")) or not isinstance(ev.get("shifts"), list):
+                return f"evaluations[{i}]: not an evaluation (length and shifts)"
+            problem = next((p for j, s in enumerate(ev["shifts"])
+                            if (p := _kpis_problem(s, f"evaluations[{i}].shifts[{j}]"))), None)
+            if problem:
+                return problem
+        return None
+    if kind == "scale":
+        for name in SCALE_KPIS:
+            if not _number(row.get(name)):
+                return f"{name}: {row.get(name)!r}, not a finite number"
+        for name in ("train_ms_per_step_ci", "infer_mean_ms_ci", "cpu_pct"):
+            if row.get(name) is not None and not isinstance(row[name], (int, float)):
+                return f"{name}: {row[name]!r}, not a number or null"
+        return None
+    return f"params.kind: {kind!r} is not a cell kind"
+
+
+def _kpis_problem(kpis: Any, where: str) -> str | None:
+    if not isinstance(kpis, dict):
+        return f"{where}: missing or not a JSON object"
+    for name in SHIFT_KPIS:
+        if not _number(kpis.get(name)):
+            return f"{where}.{name}: {kpis.get(name)!r}, not a finite number"
+    for name in SHIFT_OPTIONAL:
+        value = kpis.get(name)
+        if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
+            return f"{where}.{name}: {value!r}, not a number or null"
+    return None
+
+
+def check_rows(path: Path, suite: str, grid: Mapping[str, Any] | None = None, *, who: str = "DIR",
+               resuming: bool = False) -> list[dict[str, Any]]:
+    """Every row of one suite file, each checked: the one row validator of ``reproduce --resume`` and ``report``.
+
+    Args:
+        path: ``<suite>.jsonl``.
+        suite: its suite.
+        grid: the ``grid`` field every row must carry (``--resume``: this run's); None: the first row's.
+        who: the flag the error names (``--out`` or ``DIR``).
+        resuming: a cut-off last line is skipped (the resumed run drops it and runs its cell again) and an empty
+            file is allowed; otherwise both are errors.
+
+    Raises:
+        PitfleetError: one line naming the file, the line number and the field, and what to do.
+    """
+    import json
+
+    from pitfleet.console import printable
+
+    shown = printable(str(path))
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    cut = end < len(data) and bool(data[end:].strip())
+    lines = data[:end].split(b"\n")[:-1]
+    if cut and not resuming:
+        raise PitfleetError(f"{who}: line {len(lines) + 1} of {shown} is cut off (a run stopped mid-write); "
+                            "run pitfleet reproduce with --resume on this folder to finish it")
+    rows: list[dict[str, Any]] = []
+    first: tuple[int, Any] | None = None
+    seen: dict[tuple[str, int], int] = {}
+    fix = "remove that line, then run pitfleet reproduce with --resume on this folder (it runs that cell again)"
+    for number, raw in enumerate(lines, 1):
+        if not raw.strip():
+            continue
+        try:
+            row = json.loads(raw)
+        except ValueError:
+            raise PitfleetError(f"{who}: line {number} of {shown} is not JSON; {fix}") from None
+        problem = _row_problem(row, suite)
+        if problem:
+            raise PitfleetError(f"{who}: line {number} of {shown}: {problem}; {fix}")
+        key = (row["cell"], row["attempt"])
+        if key in seen:
+            raise PitfleetError(f"{who}: line {number} of {shown} repeats the row of line {seen[key]} ({key[0]}, "
+                                f"attempt {key[1]}); {fix}")
+        seen[key] = number
+        expected = grid if grid is not None else (first[1] if first else None)
+        if expected is not None and row["grid"] != expected:
+            theirs, ours = row["grid"].get("budget"), expected.get("budget")
+            where = "this run's" if grid is not None else f"line {first[0]}'s" if first else ""
+            differ = sorted(k for k in set(row["grid"]) | set(expected) if row["grid"].get(k) != expected.get(k))
+            what = (f"budget {theirs!r}, not {ours!r} ({where})" if theirs != ours else
+                    f"{', '.join(differ)} other than {where}")
+            if grid is not None:
+                advice = (f"pass --budget {theirs} to continue that reproduction, or give another --out"
+                          if theirs != ours and theirs in BUDGETS else
+                          "continue it with the --suites and --mine it was started with, or give another --out")
+            else:
+                advice = "rows of two reproductions are mixed; keep one reproduction's rows in a folder"
+            raise PitfleetError(f"{who}: line {number} of {shown} holds rows of another grid (grid: {what}); "
+                                f"{advice}")
+        if first is None:
+            first = (number, row["grid"])
+        rows.append(row)
+    if not rows and not resuming:
+        raise PitfleetError(f"{who}: {shown} holds no rows; remove it, or run pitfleet reproduce with --resume on "
+                            "this folder")
+    return rows
 
 
 @dataclass
@@ -185,6 +339,10 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
             raise PitfleetError(f"--out: {root} holds rows of a reproduction ({held[0]}.jsonl); pass --resume to "
                                 "continue it, or give another --out")
         files: dict[str, RowFile] = {}
+        from pitfleet.experiments.rows import grid_record
+
+        for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
+            check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
         for suite in p.suites:
             files[suite] = stack.enter_context(RowFile(
                 root / f"{suite}.jsonl", ROW_KEY, suite_grid(p, suite), resume=resume,
@@ -251,5 +409,17 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
     return Outcome(root, p.total(), kept, len(todo), [f"{s}/{n}: {e}" for (s, n), e in failed.items()], written)
 
 
-__all__ = ["LOCK_NAME", "MAX_CELLS", "MAX_MINES", "MAX_WORKERS", "ROW_KEY", "Outcome", "Plan", "describe", "plan",
-           "reproduce", "suite_grid"]
+__all__ = [
+    "LOCK_NAME",
+    "MAX_CELLS",
+    "MAX_MINES",
+    "MAX_WORKERS",
+    "ROW_KEY",
+    "Outcome",
+    "Plan",
+    "check_rows",
+    "describe",
+    "plan",
+    "reproduce",
+    "suite_grid",
+]
