@@ -388,3 +388,30 @@ def test_resume_validates_rows_with_the_same_checker_and_advises_no_force(tmp_pa
     with pytest.raises(PitfleetError, match=r"^--out: line 1 of .*gmm.jsonl: params: .*--resume") as caught:
         reproduce(p, out, resume=True, progress=False, report=False, log=lambda _line: None)
     assert "force" not in str(caught.value)
+
+
+def test_scaled_fault_rates_are_held_at_the_mine_limits_and_the_report_says_so(tiny: Path, tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from pitfleet.mine import preset
+    from pitfleet.mine.limits import RANGES
+
+    events = replace(preset("moderate", 1).events, closure_rate_per_h=5.0, closure_duration_min=30.0,
+                     truck_mtbf_h=2.0)
+    capped: list[str] = []
+    more = suites.scaled_events(events, 4.0, capped)
+    assert more.closure_rate_per_h == RANGES["events.closure_rate_per_h"].high == 10
+    assert more.truck_mtbf_h == RANGES["events.truck_mtbf_h"].low
+    assert capped == ["events.truck_mtbf_h: 0.5 -> 1", "events.closure_rate_per_h: 20 -> 10"]
+    assert RANGES["events.closure_rate_per_h"].holds(more.closure_rate_per_h)
+    out = tmp_path / "out"
+    out.mkdir()
+    lines = (tiny / "robustness.jsonl").read_text().splitlines()
+    rows = [json.loads(line) for line in lines]
+    for r in rows:
+        if r["params"]["fault_scale"] != 1.0:
+            r["kpis"]["fault_capped"] = ["events.closure_rate_per_h: 20 -> 10"]
+    (out / "robustness.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report_mod.write_report(out)
+    text = (out / "report.md").read_text()
+    assert "The scale was not reached" in text and "events.closure_rate_per_h: 20 -> 10" in text

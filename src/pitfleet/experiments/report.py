@@ -719,6 +719,12 @@ def _robustness(doc: Doc, rows: Rows) -> None:
               "Tons per shift as fault rates grow (mean times between truck and shovel breakdowns divided, road "
               "closures per hour multiplied by the scale; a mine without faults gets the moderate preset's), and "
               "the tons lost, paired on the same shifts:")
+    capped = sorted({(_mine_label(r["mine"]), r["fault_scale"], note) for r in shifts
+                     for note in r.get("fault_capped") or []})
+    if capped:
+        doc.p("The scale was not reached on these mines: the scaled fault rate is held at the mine limit "
+              "(so that column understates the scale):")
+        doc.bullets([f"{mine} at x{scale:g}: {note}" for mine, scale, note in capped])
 
 
 def _fleet(doc: Doc, rows: Rows) -> None:

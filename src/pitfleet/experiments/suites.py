@@ -335,21 +335,38 @@ def task_completion(row: Mapping[str, Any]) -> float | None:
     return float(row["tons_delivered"]) / float(bound) if bound else None
 
 
-def scaled_events(events: Any, scale: float) -> Any:
+def scaled_events(events: Any, scale: float, capped: list[str] | None = None) -> Any:
     """A mine's random events with every fault ``scale`` times as frequent (mean times between faults divided,
-    closure rate multiplied); a mine without a kind of fault gets :data:`FAULT_DEFAULTS`' when ``scale`` > 1."""
+    closure rate multiplied); a mine without a kind of fault gets :data:`FAULT_DEFAULTS`' when ``scale`` > 1.
+
+    A scaled value past the mine limits (:data:`pitfleet.mine.limits.RANGES`: ``events.*_mtbf_h`` >= 1 h,
+    ``events.closure_rate_per_h`` <= 10 per hour, and :data:`~pitfleet.mine.limits.MAX_CONCURRENT_CLOSURES`
+    roads closed at once on average) is held at the limit, and ``capped`` (when given) receives one
+    ``name: wanted -> used`` note for each, so the row and the report say the scale was not reached.
+    """
+    from pitfleet.mine.limits import MAX_CONCURRENT_CLOSURES, RANGES
+
     if scale == 1.0:
         return events
+    notes = capped if capped is not None else []
     values = {}
     for name in ("truck", "shovel"):
         mtbf, mttr = getattr(events, f"{name}_mtbf_h"), getattr(events, f"{name}_mttr_h")
         if mtbf <= 0:
             mtbf, mttr = FAULT_DEFAULTS[f"{name}_mtbf_h"], FAULT_DEFAULTS[f"{name}_mttr_h"]
-        values[f"{name}_mtbf_h"], values[f"{name}_mttr_h"] = mtbf / scale, mttr
+        low = RANGES[f"events.{name}_mtbf_h"].low
+        wanted = mtbf / scale
+        if wanted < low:
+            notes.append(f"events.{name}_mtbf_h: {wanted:g} -> {low:g}")
+        values[f"{name}_mtbf_h"], values[f"{name}_mttr_h"] = max(wanted, low), mttr
     rate, length = events.closure_rate_per_h, events.closure_duration_min
     if rate <= 0:
         rate, length = FAULT_DEFAULTS["closure_rate_per_h"], FAULT_DEFAULTS["closure_duration_min"]
-    values["closure_rate_per_h"], values["closure_duration_min"] = rate * scale, length
+    high = min(RANGES["events.closure_rate_per_h"].high, MAX_CONCURRENT_CLOSURES * 60.0 / length)
+    wanted = rate * scale
+    if wanted > high:
+        notes.append(f"events.closure_rate_per_h: {wanted:g} -> {high:g}")
+    values["closure_rate_per_h"], values["closure_duration_min"] = min(wanted, high), length
     return replace(events, **values)
 
 
@@ -375,7 +392,8 @@ def _faulty_shift(task: Any, scale: float) -> dict[str, Any]:
     mine = resolve_mine(task.mine, task.test_set)
     if task.trucks is not None:
         mine = mine.with_fleet_size(task.trucks)
-    mine = replace(mine, events=scaled_events(mine.events, scale))
+    capped: list[str] = []
+    mine = replace(mine, events=scaled_events(mine.events, scale, capped))
     router = Router(mine)
     result = resolve_policy(task.policy).run(mine, task.hours, task.seed, router)
     bound = upper_bound_tons(mine, 1.0, router) * task.hours
@@ -386,6 +404,7 @@ def _faulty_shift(task: Any, scale: float) -> dict[str, Any]:
     row["shovel_utilisation"] = float(np.mean(util)) if util else None
     row["upper_bound_tons"] = bound
     row["pct_of_upper_bound"] = 100.0 * result.tons_delivered / bound if bound > 0 else None
+    row["fault_capped"] = capped  # the scaled fault rates held at the mine limits (empty: the scale was reached)
     return row
 
 
