@@ -415,3 +415,21 @@ def test_scaled_fault_rates_are_held_at_the_mine_limits_and_the_report_says_so(t
     report_mod.write_report(out)
     text = (out / "report.md").read_text()
     assert "The scale was not reached" in text and "events.closure_rate_per_h: 20 -> 10" in text
+
+
+def test_rows_are_strict_json_nan_written_as_null(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fake(params: dict[str, Any]) -> dict[str, Any]:
+        return {"kpis": {"tons_delivered": 1.0, "wait_min_per_cycle": 0.5, "cycles": 3.0, "upper_bound_tons": 2.0,
+                         "litres_per_ton": float("nan"), "co2_kg_per_ton": float("inf"), "trend": [float("nan")]}}
+
+    monkeypatch.setattr(suites, "_shift", fake)
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=lambda _line: None)
+
+    def refuse(name: str) -> None:
+        raise AssertionError(f"{name} in a row file")
+
+    rows = [json.loads(line, parse_constant=refuse) for line in (out / "fleet.jsonl").read_text().splitlines()]
+    assert rows and all(r["kpis"]["litres_per_ton"] is None and r["kpis"]["co2_kg_per_ton"] is None
+                        and r["kpis"]["trend"] == [None] for r in rows)
+    assert report_mod.read_rows(out / "fleet.jsonl")  # null is "no value" to the reader

@@ -256,6 +256,17 @@ def suite_grid(p: Plan, suite: str) -> dict[str, Any]:
             "mines": mines if suite in COMPARISON_SUITES else []}
 
 
+def strict_json(value: Any) -> Any:
+    """``value`` with every NaN or infinity replaced by None (rows are strict JSON; a reader takes null as no value)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
+
+
 def _seeds(cell: Cell, b: Budget) -> dict[str, Any]:
     params = cell.params
     if params["kind"] == "shift":
@@ -387,7 +398,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
                 row = {"cell": c.name, "attempt": attempts[key], "suite": c.suite, "status": result["status"],
                        "error": result.get("error"), "params": c.params, "seeds": _seeds(c, p.budget),
                        **{k: v for k, v in result.items() if k not in ("status", "error")}}
-                files[c.suite].write(row)
+                files[c.suite].write(strict_json(row))
                 state["done"] += 1
                 state["running"] = max(0, state["running"] - 1)
                 if result["status"] != "ok":
