@@ -433,3 +433,17 @@ def test_rows_are_strict_json_nan_written_as_null(tmp_path: Path, monkeypatch: p
     assert rows and all(r["kpis"]["litres_per_ton"] is None and r["kpis"]["co2_kg_per_ton"] is None
                         and r["kpis"]["trend"] == [None] for r in rows)
     assert report_mod.read_rows(out / "fleet.jsonl")  # null is "no value" to the reader
+
+
+def test_fuel_of_a_mine_without_fuel_burn_is_na_and_identical_results_are_no_difference(tiny: Path,
+                                                                                        tmp_path: Path) -> None:
+    def no_fuel(r: dict[str, Any]) -> None:
+        r["kpis"].update(litres_per_ton=0.0, co2_kg_per_ton=0.0)
+
+    out = _broken_folder(tiny, tmp_path, lambda ls: [_set(line, no_fuel) for line in ls])
+    report_mod.write_report(out)
+    fuel = (out / "report.md").read_text().split("## Fuel and CO2 per ton")[1]
+    assert "n/a (no fuel model)" in fuel and "0.000 ± 0.000" not in fuel
+    assert report_mod._unshown(0.0, 0.0) == "is not shown (no difference: both give the same results)"
+    assert report_mod._unshown(0.0, float("nan")).startswith("is not shown (no difference")
+    assert report_mod._unshown(1.0, 2.0) == "is not shown (the CI straddles 0)"

@@ -405,13 +405,13 @@ def _claims(where: str, heur: list[Method], learned: list[Method], best_h: Metho
     gmm, qmix = by.get("GMM-QMIX"), by.get("QMIX")
     if gmm is not None:
         d, h = gmm.diff(best_h, "task_completion")
-        verdict = "holds" if d - h > 0 else ("does not hold" if d + h < 0 else "is not shown (the CI straddles 0)")
+        verdict = "holds" if d - h > 0 else ("does not hold" if d + h < 0 else _unshown(d, h))
         out.append(f"{where}: *GMM-QMIX outperforms the traditional approaches, with higher task completion* "
                    f"{verdict} here: GMM-QMIX after {top:,} steps minus `{best_h.name}` = "
                    f"{pm(100 * d, 100 * h, '+.1f')} points of task completion.")
         wait = gmm.diff(best_h, "wait_min_per_cycle")
         verdict = "holds" if wait[0] + wait[1] < 0 else ("does not hold" if wait[0] - wait[1] > 0 else
-                                                         "is not shown (the CI straddles 0)")
+                                                         _unshown(*wait))
         out.append(f"{where}: *GMM-QMIX reduces non-working waiting time* {verdict} here: "
                    f"{pm(wait[0], wait[1], '+.2f')} min of waiting per cycle against `{best_h.name}`.")
     if gmm is not None and qmix is not None:
@@ -423,10 +423,18 @@ def _claims(where: str, heur: list[Method], learned: list[Method], best_h: Metho
         other = next((m for m in heur if m.name == name), None)
         if qmix is not None and other is not None:
             d, h = qmix.diff(other)
-            verdict = ("holds" if d - h > 0 else "does not hold" if d + h < 0 else
-                       "is not shown (the CI straddles 0)")
+            verdict = "holds" if d - h > 0 else "does not hold" if d + h < 0 else _unshown(d, h)
             out.append(f"{where}: *QMIX does better than `{name}`* {verdict} here: {pm(d, h, '+,.0f')} t per shift.")
     return out
+
+
+def _unshown(d: float, h: float) -> str:
+    """Why a paired difference shows neither way: none at all, a single value, or a CI that straddles 0."""
+    if d == 0 and (h == 0 or not math.isfinite(h)):
+        return "is not shown (no difference: both give the same results)"
+    if not math.isfinite(h):
+        return "is not shown (a single paired value, no confidence interval)"
+    return "is not shown (the CI straddles 0)"
 
 
 def _scaling_claim(scaling: list[dict[str, Any]]) -> str:
@@ -770,8 +778,11 @@ def _fuel(doc: Doc, rows: Rows) -> None:
     table = []
     for mine, mine_rows in _by(shifts, "mine").items():
         for policy, p_rows in sorted(_by(mine_rows, "policy").items()):
-            table.append([f"`{policy}` on {_mine_label(mine)}", pm(*ci(_kpi(p_rows, "litres_per_ton")), ".3f"),
-                          pm(*ci(_kpi(p_rows, "co2_kg_per_ton")), ".3f")])
+            fuel, co2 = _kpi(p_rows, "litres_per_ton"), _kpi(p_rows, "co2_kg_per_ton")
+            burn = any(v != 0 for v in fuel + co2)  # 0 everywhere: a mine without a fuel model (OpenMines)
+            table.append([f"`{policy}` on {_mine_label(mine)}",
+                          pm(*ci(fuel), ".3f") if burn else "n/a (no fuel model)",
+                          pm(*ci(co2), ".3f") if burn else "n/a (no fuel model)"])
     doc.table(["method", "fuel, L per t", "CO2, kg per t"], table, "Per dispatcher and mine (dispatchers suite):")
 
 
