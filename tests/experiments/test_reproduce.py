@@ -447,3 +447,32 @@ def test_fuel_of_a_mine_without_fuel_burn_is_na_and_identical_results_are_no_dif
     assert report_mod._unshown(0.0, 0.0) == "is not shown (no difference: both give the same results)"
     assert report_mod._unshown(0.0, float("nan")).startswith("is not shown (no difference")
     assert report_mod._unshown(1.0, 2.0) == "is not shown (the CI straddles 0)"
+
+
+def test_two_mine_files_of_one_name_are_told_apart_and_a_clash_is_refused(tmp_path: Path, tiny: Path) -> None:
+    from pitfleet.errors import ConfigError
+    from pitfleet.mine import preset
+    from pitfleet.mine.files import save_mine
+
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        save_mine(preset("simple", 1), tmp_path / sub / "own.toml")
+    a, b = str(tmp_path / "a" / "own.toml"), str(tmp_path / "b" / "own.toml")
+    assert suites.mine_labels([a, b, "simple"]) == {a: "a/own.toml", b: "b/own.toml", "simple": "simple"}
+    assert suites.mine_labels([a]) == {a: "own.toml"}
+    names = [c.name for c in plan("tiny", ["dispatchers"], [a, b]).cells["dispatchers"]]
+    assert all("//" not in n and str(tmp_path) not in n for n in names)
+    assert {n.split("/", 1)[1].rsplit("/", 2)[0] for n in names} == {"a/own.toml", "b/own.toml"}
+    with pytest.raises(ConfigError, match=r"^--mine: .* same label"):
+        plan("tiny", ["dispatchers"], [a, a.lstrip("/")])  # the same path, absolute and relative
+    # the report labels rows of two same-named files apart
+    out = tmp_path / "out"
+    out.mkdir()
+    rows = [json.loads(line) for line in (tiny / "dispatchers.jsonl").read_text().splitlines()]
+    for r in rows:
+        spec = a if r["params"]["mine"] == "simple" else b
+        r["params"]["mine"] = r["kpis"]["mine"] = spec
+    (out / "dispatchers.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report_mod.write_report(out)
+    md = (out / "report.md").read_text()
+    assert "a/own.toml" in md and "b/own.toml" in md and str(tmp_path) not in md

@@ -176,8 +176,16 @@ def _kpi(rows: Sequence[Mapping[str, Any]], name: str) -> list[float]:
     return [float(r[name]) for r in rows if r.get(name) is not None]
 
 
-def _mine_label(spec: str) -> str:
-    return spec if "/" not in spec and not spec.endswith(".toml") else Path(spec).name
+def _mine_label(label: str) -> str:
+    """A shift row's ``mine`` is already its label (:attr:`Rows.labels`, set by :func:`_shift_rows`)."""
+    return label
+
+
+def _file_name(text: str) -> str:
+    """``text`` as one file name (a figure's): path separators and odd characters as ``_``."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]", "_", text)
 
 
 # -- figures ---------------------------------------------------------------------------------------------------
@@ -211,6 +219,9 @@ class Rows:
     failed: list[dict[str, Any]]
     revisions: list[str]
     budget: str
+    labels: dict[str, str] = field(default_factory=dict)
+    """mine spec -> the label that tells it apart from the others (:func:`~pitfleet.experiments.suites.\
+mine_labels`)"""
 
 
 def load(root: Path) -> Rows:
@@ -241,7 +252,11 @@ def load(root: Path) -> Rows:
     if not found:
         raise PitfleetError(f"DIR: {root} holds no rows of pitfleet reproduce (no <suite>.jsonl); give the --out "
                             "folder of a reproduction")
-    return Rows(ok, failed, sorted(revisions), ", ".join(sorted(budgets)))
+    from pitfleet.experiments.suites import mine_labels
+
+    specs = sorted({str(r["params"]["mine"]) for rs in ok.values() for r in rs if r["params"].get("kind") == "shift"
+                    and r["params"].get("mine") is not None})
+    return Rows(ok, failed, sorted(revisions), ", ".join(sorted(budgets)), mine_labels(specs))
 
 
 def build(root: Path) -> Doc:
@@ -289,7 +304,8 @@ def write_report(root: str | Path) -> Path:
 
 
 def _shift_rows(rows: Rows, suite: str) -> list[dict[str, Any]]:
-    return [{**r["kpis"], "fault_scale": r["params"].get("fault_scale", 1.0)} for r in rows.ok.get(suite, [])]
+    return [{**r["kpis"], "mine": rows.labels.get(str(r["params"].get("mine")), r["kpis"].get("mine")),
+             "fault_scale": r["params"].get("fault_scale", 1.0)} for r in rows.ok.get(suite, [])]
 
 
 @dataclass
@@ -634,9 +650,9 @@ def _test_sets(doc: Doc, rows: Rows) -> None:
             ax.legend(fontsize=6, ncol=3)
 
         seeds = sorted({r["seed"] for r in mine_rows})
-        doc.figure(f"test-sets-{mine}", f"{mine}: tons delivered on each test set, every dispatcher (mean ± 95% CI "
-                   f"over {len(seeds)} shift seeds) and the LP upper bound. The learned methods are evaluated on the "
-                   "training suite's grid (see above), not here.", _plot(draw, (8.0, 3.8)))
+        doc.figure(f"test-sets-{_file_name(mine)}", f"{mine}: tons delivered on each test set, every dispatcher "
+                   f"(mean ± 95% CI over {len(seeds)} shift seeds) and the LP upper bound. The learned methods are "
+                   "evaluated on the training suite's grid (see above), not here.", _plot(draw, (8.0, 3.8)))
 
 
 def _curves(doc: Doc, rows: Rows) -> None:
@@ -756,7 +772,7 @@ def _fleet(doc: Doc, rows: Rows) -> None:
                 ax.set_xlabel("trucks")
             axes[0].legend(fontsize=6)
 
-        doc.figure(f"fleet-{_mine_label(mine)}", f"{_mine_label(mine)}: tons and waiting per cycle against fleet "
+        doc.figure(f"fleet-{_file_name(mine)}", f"{_mine_label(mine)}: tons and waiting per cycle against fleet "
                    "size (mean ± 95% CI over shift seeds).", _plot(draw, (9.0, 3.4), 2))
         for policy, p_rows in sorted(_by(mine_rows, "policy").items()):
             per = _by(p_rows, "trucks")

@@ -234,7 +234,15 @@ def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequ
         raise ConfigError(f"--mine: {len(mine_list)} mines given, at most {MAX_MINES}; split the reproduction")
     if len(set(mine_list)) != len(mine_list):
         raise ConfigError("--mine: a mine is listed twice; list each once")
+    from pitfleet.experiments.suites import mine_labels
     from pitfleet.mine import DIFFICULTIES, resolve_mine
+
+    labels = mine_labels(mine_list)
+    for spec, label in labels.items():
+        clash = next((o for o, other in labels.items() if o != spec and other == label), None)
+        if clash is not None:
+            raise ConfigError(f"--mine: {spec} and {clash} have the same label {label!r} in the report; "
+                              "give each mine file a distinct path")
 
     for spec in mine_list:
         resolve_mine(spec, 1 if spec in DIFFICULTIES else None)  # a bad file fails here, before any work

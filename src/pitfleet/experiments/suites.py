@@ -208,6 +208,24 @@ def _fleet(spec: str, trucks: int | None) -> int:
     return int(resolve_mine(spec, 1 if spec in ("simple", "moderate", "difficult") else None).n_trucks)
 
 
+def mine_labels(specs: Sequence[str]) -> dict[str, str]:
+    """A short name for each mine that tells them apart: a preset's own name, a file's shortest path suffix that
+    no other file shares (``own.toml``, or ``a/own.toml`` and ``b/own.toml``), never with a leading ``/``.
+
+    Two files whose whole paths (less the root) are equal get the same label; :func:`~pitfleet.experiments.\
+reproduce.plan` refuses that.
+    """
+    parts = {s: tuple(p for p in Path(s).parts if p not in ("/", "\\")) or (s,) for s in specs}
+    labels: dict[str, str] = {}
+    for spec, mine in parts.items():
+        others = [o for other, o in parts.items() if other != spec]
+        k = 1
+        while k < len(mine) and any(o[-k:] == mine[-k:] for o in others):
+            k += 1
+        labels[spec] = "/".join(mine[-k:])
+    return labels
+
+
 def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) -> list[Cell]:
     """Every cell of a suite at a budget, in the order they run.
 
@@ -219,6 +237,7 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
     Raises:
         ConfigError: an unknown suite.
     """
+    label = mine_labels(list(mines or ()))
     if suite not in SUITES:
         raise ConfigError(f"--suites: unknown suite {suite!r}; use some of {', '.join(SUITES)}")
     b = budget
@@ -230,7 +249,7 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
             for test_set in sets:
                 for seed in b.seeds:
                     for policy in dispatchers(b):
-                        cells.append(Cell(suite, f"{policy}/{spec}/{test_set}/{seed}",
+                        cells.append(Cell(suite, f"{policy}/{label.get(spec, spec)}/{test_set}/{seed}",
                                           {"kind": "shift", "policy": policy, "mine": spec, "test_set": test_set,
                                            "seed": seed, "hours": b.hours, "trucks": b.trucks},
                                           _shift_cost(policy, trucks, b.hours)))
@@ -273,7 +292,7 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                 for test_set in sets:
                     for seed in b.seeds:
                         for policy in b.robust_policies:
-                            cells.append(Cell(suite, f"{policy}/{spec}/x{scale:g}/{test_set}/{seed}",
+                            cells.append(Cell(suite, f"{policy}/{label.get(spec, spec)}/x{scale:g}/{test_set}/{seed}",
                                               {"kind": "shift", "policy": policy, "mine": spec,
                                                "test_set": test_set, "seed": seed, "hours": b.hours,
                                                "trucks": b.trucks, "fault_scale": scale},
@@ -284,7 +303,7 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
             for trucks in b.fleet_sizes:
                 for seed in b.seeds:
                     for policy in b.fleet_policies:
-                        cells.append(Cell(suite, f"{policy}/{spec}/{trucks}/{seed}",
+                        cells.append(Cell(suite, f"{policy}/{label.get(spec, spec)}/{trucks}/{seed}",
                                           {"kind": "shift", "policy": policy, "mine": spec, "test_set": test_set,
                                            "seed": seed, "hours": b.hours, "trucks": trucks},
                                           _shift_cost(policy, trucks, b.hours)))
@@ -589,4 +608,4 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
 
 
 __all__ = ["BUDGETS", "COMPARISON_SUITES", "LEARNED_ALGOS", "SUITES", "Budget", "Cell", "dispatchers",
-           "execute_cell", "learn_config", "scaled_events", "suite_cells", "task_completion"]
+           "execute_cell", "learn_config", "mine_labels", "scaled_events", "suite_cells", "task_completion"]
