@@ -476,3 +476,33 @@ def test_two_mine_files_of_one_name_are_told_apart_and_a_clash_is_refused(tmp_pa
     report_mod.write_report(out)
     md = (out / "report.md").read_text()
     assert "a/own.toml" in md and "b/own.toml" in md and str(tmp_path) not in md
+
+
+def _cli(*words: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pitfleet.cli", *words], capture_output=True, text=True,
+                          timeout=120, cwd=cwd)
+
+
+def test_cli_errors_name_the_flag_come_before_the_banner_and_name_no_temp_file(tmp_path: Path, tiny: Path) -> None:
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    run = _cli("reproduce", "--budget", "tiny", "--suites", "fleet", "--mine", str(empty), "--out",
+               str(tmp_path / "o"))
+    assert run.returncode == 2 and run.stdout == ""
+    assert run.stderr.startswith(f"pitfleet: error: --mine {empty}: ") and run.stderr.count("\n") == 1
+    blocked = tmp_path / "blocked"
+    blocked.write_text("")
+    run = _cli("reproduce", "--budget", "tiny", "--suites", "fleet", "--out", str(blocked / "x"))
+    assert run.returncode == 2 and run.stdout == "" and "--out: " in run.stderr and run.stderr.count("\n") == 1
+    out = _broken_folder(tiny, tmp_path, lambda ls: ls)
+    (out / "figures").write_text("")
+    run = _cli("report", str(out))
+    assert run.returncode == 2 and "DIR: " in run.stderr and "figures is a file" in run.stderr
+    (out / "figures").unlink()
+    (out / "report.md").mkdir()
+    run = _cli("report", str(out))
+    assert run.returncode == 2 and "report.md is a folder" in run.stderr and ".tmp" not in run.stderr
+    (out / "report.md").rmdir()
+    (out / "dispatchers.jsonl").write_text((out / "dispatchers.jsonl").read_text() + "{oops\n")
+    run = _cli("reproduce", "--budget", "tiny", "--suites", "dispatchers", "--out", str(out), "--resume")
+    assert run.returncode == 2 and run.stdout == "" and "is not JSON; remove that line" in run.stderr

@@ -63,7 +63,7 @@ def _suites(text: str | None) -> list[str] | None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from pitfleet.errors import PitfleetError
     from pitfleet.experiments.evaluate import default_workers
-    from pitfleet.experiments.reproduce import describe, plan, reproduce
+    from pitfleet.experiments.reproduce import check_out, describe, plan, reproduce
 
     suites = _suites(args.suites)
     workers = args.workers or min(default_workers(), MAX_WORKERS)
@@ -75,6 +75,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     p = plan(args.budget, suites, args.mine)
     if args.out == DEFAULT_OUT:
         Path(DEFAULT_OUT).parent.mkdir(exist_ok=True)  # runs/ of a fresh checkout
+    check_out(p, args.out, args.resume)  # every error before the banner
     print(f"reproduce: budget {p.budget.name}, {p.total():,} cells of {', '.join(p.suites)} into "
           f"{printable(args.out)} (~{p.est_s() / 60 / workers:.1f} min at {workers} workers, rough)", flush=True)
     outcome = reproduce(p, args.out, workers=workers, backend=args.backend, ray_address=args.ray_address,

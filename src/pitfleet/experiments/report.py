@@ -289,8 +289,13 @@ def write_report(root: str | Path) -> Path:
     from pitfleet._io import atomic_write_bytes, atomic_write_text
 
     root = Path(root)
-    doc = build(root)
     folder = root / FIGURES
+    if folder.exists() and not folder.is_dir():
+        raise PitfleetError(f"DIR: {folder} is a file, where the report's figures folder goes; move it away")
+    for name in (REPORT_MD, REPORT_HTML):
+        if (root / name).is_dir():
+            raise PitfleetError(f"DIR: {root / name} is a folder, where the report's file goes; move it away")
+    doc = build(root)
     folder.mkdir(exist_ok=True)
     for kind, value in doc.blocks:
         if kind == "fig":

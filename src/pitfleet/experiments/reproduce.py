@@ -245,7 +245,10 @@ def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequ
                               "give each mine file a distinct path")
 
     for spec in mine_list:
-        resolve_mine(spec, 1 if spec in DIFFICULTIES else None)  # a bad file fails here, before any work
+        try:
+            resolve_mine(spec, 1 if spec in DIFFICULTIES else None)  # a bad file fails here, before any work
+        except PitfleetError as err:
+            raise ConfigError(f"--mine {spec}: {err}") from None
     b = BUDGETS[budget]
     cells = {s: suite_cells(s, b, mine_list if s in COMPARISON_SUITES else None) for s in chosen}
     total = sum(len(c) for c in cells.values())
@@ -313,6 +316,35 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
     return "\n".join(lines)
 
 
+def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
+    """Check ``--out`` before any work, and create it (the CLI calls this before its banner; :func:`reproduce`
+    too, and again under the lock).
+
+    Raises:
+        PitfleetError: ``out`` is a file or its parent is missing; it holds rows and ``resume`` is not given; a
+            row it holds is damaged or of other settings (:func:`check_rows`).
+    """
+    from pitfleet.experiments.rows import grid_record
+
+    root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise PitfleetError(f"--out: {root} is a file; give a folder for the reproduction")
+    if not root.parent.is_dir():
+        raise PitfleetError(f"--out: folder {root.parent} does not exist; create it first")
+    held = [s for s in p.suites if (root / f"{s}.jsonl").exists()]
+    if held and not resume:
+        raise PitfleetError(f"--out: {root} holds rows of a reproduction ({held[0]}.jsonl); pass --resume to "
+                            "continue it, or give another --out")
+    for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
+        check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
+    try:
+        root.mkdir(exist_ok=True)
+    except OSError as err:
+        raise PitfleetError(f"--out: cannot create folder {root} ({err.strerror or err}); give a folder you can "
+                            "write to") from None
+    return root
+
+
 def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "local", ray_address: str | None = None,
               resume: bool = False, progress: bool = True, report: bool = True,
               log: Callable[[str], None] | None = None) -> Outcome:
@@ -345,23 +377,11 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
     say = log or (lambda line: print(f"pitfleet: {line}", file=sys.stderr))
     if not 1 <= workers <= MAX_WORKERS:
         raise ConfigError(f"--workers: must be 1 to {MAX_WORKERS}, got {workers}")
-    root = Path(out)
-    if root.exists() and not root.is_dir():
-        raise PitfleetError(f"--out: {root} is a file; give a folder for the reproduction")
-    if not root.parent.is_dir():
-        raise PitfleetError(f"--out: folder {root.parent} does not exist; create it first")
-    root.mkdir(exist_ok=True)
+    root = check_out(p, out, resume)
     revision = git_revision()
     with ExclusiveLock(root / LOCK_NAME, f"reproduction {root}"), contextlib.ExitStack() as stack:
-        held = [s for s in p.suites if (root / f"{s}.jsonl").exists()]
-        if held and not resume:
-            raise PitfleetError(f"--out: {root} holds rows of a reproduction ({held[0]}.jsonl); pass --resume to "
-                                "continue it, or give another --out")
+        check_out(p, root, resume)  # again, under the lock
         files: dict[str, RowFile] = {}
-        from pitfleet.experiments.rows import grid_record
-
-        for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
-            check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
         for suite in p.suites:
             files[suite] = stack.enter_context(RowFile(
                 root / f"{suite}.jsonl", ROW_KEY, suite_grid(p, suite), resume=resume,
