@@ -506,3 +506,28 @@ def test_cli_errors_name_the_flag_come_before_the_banner_and_name_no_temp_file(t
     (out / "dispatchers.jsonl").write_text((out / "dispatchers.jsonl").read_text() + "{oops\n")
     run = _cli("reproduce", "--budget", "tiny", "--suites", "dispatchers", "--out", str(out), "--resume")
     assert run.returncode == 2 and run.stdout == "" and "is not JSON; remove that line" in run.stderr
+
+
+def test_mine_without_a_comparison_suite_is_refused_and_list_reads_plainly(capsys: pytest.CaptureFixture[str],
+                                                                          tmp_path: Path) -> None:
+    from pitfleet.cli.main import main
+    from pitfleet.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^--mine: has no effect on --suites scaling,gmm .*drop --mine"):
+        plan("tiny", ["gmm", "scaling"], ["simple"])
+    assert main(["reproduce", "--list", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "meant to take see" not in out and "1 workers" not in out and "at 1 worker (rough" in out
+
+
+def test_a_report_of_partial_rows_draws_no_empty_legend(tiny: Path, tmp_path: Path) -> None:
+    import warnings
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "training.jsonl").write_text("".join(
+        line + "\n" for line in (tiny / "training.jsonl").read_text().splitlines()
+        if json.loads(line)["params"]["kind"] == "level"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        report_mod.write_report(out)

@@ -23,8 +23,8 @@ def add_commands(commands: Any) -> None:
     rp = commands.add_parser("reproduce", help="run the paper's evaluation and ours as a grid of resumable cells, "
                              "then write the report")
     rp.add_argument("--budget", choices=BUDGET_NAMES, default="smoke",
-                    help="how big every grid is: tiny (< 60 s, the tests'), smoke (< 5 min, make demo), small "
-                    "(< 1 h), full (the publication setting; see --list); default smoke")
+                    help="how big every grid is: tiny (under 60 s on an idle machine, the tests'), smoke (< 5 min, "
+                    "make demo), small (< 1 h), full (the publication setting; see --list); default smoke")
     rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITE_NAMES)}")
     rp.add_argument("--mine", nargs="+", default=None, metavar="MINE",
                     help="mine files the comparison suites (dispatchers, robustness, fleet) run on instead of the "
@@ -76,8 +76,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.out == DEFAULT_OUT:
         Path(DEFAULT_OUT).parent.mkdir(exist_ok=True)  # runs/ of a fresh checkout
     check_out(p, args.out, args.resume)  # every error before the banner
+    plural = "s" if workers != 1 else ""
     print(f"reproduce: budget {p.budget.name}, {p.total():,} cells of {', '.join(p.suites)} into "
-          f"{printable(args.out)} (~{p.est_s() / 60 / workers:.1f} min at {workers} workers, rough)", flush=True)
+          f"{printable(args.out)} (~{p.est_s() / 60 / workers:.1f} min at {workers} worker{plural}, rough)", flush=True)
     outcome = reproduce(p, args.out, workers=workers, backend=args.backend, ray_address=args.ray_address,
                         resume=args.resume)
     for line in outcome.failed:

@@ -191,6 +191,12 @@ def _file_name(text: str) -> str:
 # -- figures ---------------------------------------------------------------------------------------------------
 
 
+def _legend(ax: Any, **style: Any) -> None:
+    """A legend when something drawn has a label (partial rows may leave an axis empty: no warning then)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**style)
+
+
 def _plot(draw: Callable[[Any], None], size: tuple[float, float] = (7.0, 3.6), ncols: int = 1) -> bytes:
     """A PNG drawn by ``draw(axes)``: default style, fixed size and dpi, no metadata (byte-identical rebuilds)."""
     import matplotlib
@@ -512,10 +518,10 @@ def _training(doc: Doc, rows: Rows) -> None:
                 right.axhline(m.stat("tons_delivered")[0], color=f"C{(i + 4) % 10}", lw=0.8, ls="--", label=name)
             left.set_xlabel("training episodes")
             left.set_ylabel("episode return")
-            left.legend(fontsize=6)
+            _legend(left, fontsize=6)
             right.set_xlabel("training env steps")
             right.set_ylabel("tons per evaluation shift")
-            right.legend(fontsize=5, ncol=2)
+            _legend(right, fontsize=5, ncol=2)
 
         seeds = sorted({r["params"]["seed"] for r in mine_rows})
         doc.figure(f"training-{where}", f"{where}: left, training-episode return against episodes (mean ± 95% CI "
@@ -614,7 +620,7 @@ def _scaling(doc: Doc, rows: Rows) -> None:
             ax.set_xscale("log")
             ax.set_xlabel("trucks")
             ax.set_ylabel(label)
-        axes[0].legend(fontsize=6)
+        _legend(axes[0], fontsize=6)
 
     steps = sorted({r["params"]["steps"] for r in scaling})
     doc.figure("scaling", f"Training time per env step, fleet-decision latency (mean and p95 of one forward pass "
@@ -652,7 +658,7 @@ def _test_sets(doc: Doc, rows: Rows) -> None:
             ax.set_xlabel("test set")
             ax.set_ylabel("tons per shift")
             ax.set_xticks(sets)
-            ax.legend(fontsize=6, ncol=3)
+            _legend(ax, fontsize=6, ncol=3)
 
         seeds = sorted({r["seed"] for r in mine_rows})
         doc.figure(f"test-sets-{_file_name(mine)}", f"{mine}: tons delivered on each test set, every dispatcher "
@@ -678,7 +684,7 @@ def _curves(doc: Doc, rows: Rows) -> None:
                 ax.fill_between(x, m - h, m + h, alpha=0.25)
                 ax.set_xlabel("training env steps")
                 ax.set_ylabel(metric)
-        axes[0].legend(fontsize=7)
+        _legend(axes[0], fontsize=7)
 
     seeds = len({r["params"]["seed"] for r in train_rows})
     doc.figure("loss-return", f"TD loss and training-episode return against env steps, QMIX and GMM-QMIX (mean and "
@@ -775,7 +781,7 @@ def _fleet(doc: Doc, rows: Rows) -> None:
             axes[1].set_ylabel("waiting, min per cycle")
             for ax in axes:
                 ax.set_xlabel("trucks")
-            axes[0].legend(fontsize=6)
+            _legend(axes[0], fontsize=6)
 
         doc.figure(f"fleet-{_file_name(mine)}", f"{_mine_label(mine)}: tons and waiting per cycle against fleet "
                    "size (mean ± 95% CI over shift seeds).", _plot(draw, (9.0, 3.4), 2))

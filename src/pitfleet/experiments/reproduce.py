@@ -230,6 +230,9 @@ def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequ
         raise ConfigError("--suites: a suite is listed twice; list each once")
     chosen = tuple(s for s in SUITES if s in chosen)  # the report's order
     mine_list = tuple(mines or ())
+    if mine_list and not any(s in COMPARISON_SUITES for s in chosen):
+        raise ConfigError(f"--mine: has no effect on --suites {','.join(chosen)} (only {', '.join(COMPARISON_SUITES)} "
+                          "run on --mine files); add one of those to --suites, or drop --mine")
     if len(mine_list) > MAX_MINES:
         raise ConfigError(f"--mine: {len(mine_list)} mines given, at most {MAX_MINES}; split the reproduction")
     if len(set(mine_list)) != len(mine_list):
@@ -305,6 +308,7 @@ class Outcome:
 def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2) -> str:
     """``--list``: every suite's cells and rough cost at each budget."""
     lines = []
+    plural = "s" if workers != 1 else ""
     for name in budgets or BUDGETS:
         p = plan(name, suites)
         total = p.est_s()
@@ -312,7 +316,7 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
         for suite in p.suites:
             lines.append(f"  {suite:<12} {len(p.cells[suite]):>7,} cells  ~{p.est_s(suite) / 60:8.1f} core-min")
         lines.append(f"  {'total':<12} {p.total():>7,} cells  ~{total / 60:8.1f} core-min, ~{total / 60 / workers:.1f} "
-                     f"min of wall time at --workers {workers} (rough: see EST_* in pitfleet.experiments.suites)")
+                     f"min of wall time at {workers} worker{plural} (rough: see EST_* in pitfleet.experiments.suites)")
     return "\n".join(lines)
 
 

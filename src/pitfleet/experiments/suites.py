@@ -157,7 +157,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            scaling_decisions=2000, gmm_cell=("moderate", 10), gmm_ks=(3, 4, 5), gmm_seeds=(0, 1, 2),
            gmm_steps=50_000, robust_policies=_FEW, robust_scales=(1.0, 2.0, 4.0), robust_sets=tuple(range(7, 13)),
            fleet_policies=_FEW, fleet_sizes=(4, 6, 8, 10, 12, 16, 20, 24, 32), fleet_difficulty="difficult",
-           claimed="see --list (days of one core)"),
+           claimed="days of one core (the total below)"),
 )}
 """the budgets; ``pitfleet reproduce --list`` prints each suite's cells and estimated cost at each"""
 
