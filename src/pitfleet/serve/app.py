@@ -43,7 +43,7 @@ from pitfleet.serve.models import (
     Override,
 )
 from pitfleet.serve.policy import FALLBACK_RESERVE_MS, LoadedPolicy, PolicyRunner
-from pitfleet.serve.state import EventRefused, FleetState, mine_layout
+from pitfleet.serve.state import EventRefused, FleetState, mine_identity, mine_layout
 from pitfleet.serve.store import Store
 from pitfleet.sim.state import Decision
 
@@ -263,7 +263,8 @@ class Service:
         self.mine = config.mine
         self.router = Router(config.mine)
         self.layout = mine_layout(config.mine, self.router)
-        self.store = Store(config.db, config.db_sync)
+        self.identity = mine_identity(config.mine)
+        self.store = Store(config.db, config.db_sync, self.identity)
         self.runner = PolicyRunner(config.policy, make_dispatcher(config.fallback, "fallback"), config.fallback)
         self.metrics = Metrics()
         self.sessions = Sessions()
@@ -624,10 +625,10 @@ def create_app(config: ServiceConfig) -> FastAPI:
 
     @app.get("/v1/models", response_model=ModelInfo, dependencies=[read])
     async def models() -> ModelInfo:
-        """The policy served, its version and the checkpoint's sha256."""
+        """The policy served, its version, the checkpoint's sha256, and the mine served (name and digest)."""
         policy = config.policy
         return ModelInfo(policy=policy.name, kind=policy.kind, version=policy.version, sha256=policy.sha256,  # type: ignore[arg-type]
-                         fallback=config.fallback)
+                         fallback=config.fallback, mine=service.identity[0], mine_digest=service.identity[1])
 
     @app.put("/v1/fleet", response_model=FleetAck, dependencies=[dispatch])
     async def put_fleet(fleet: Fleet) -> FleetAck:

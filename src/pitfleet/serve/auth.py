@@ -70,6 +70,7 @@ def parse_tokens(text: str, separator: str, source: str) -> list[tuple[str, str,
     """
     out: list[tuple[str, str, frozenset[str]]] = []
     names = set()
+    tokens: dict[str, int] = {}
     for number, raw in enumerate(text.split(separator), 1):
         entry = raw.strip()
         if not entry or entry.startswith("#"):
@@ -79,6 +80,9 @@ def parse_tokens(text: str, separator: str, source: str) -> list[tuple[str, str,
             raise ConfigError(f"{source}: entry {number} is not name:token:scope,scope; write one entry as "
                               "fms:<token>:read,dispatch")
         name, token, scopes_text = parts
+        if token != token.strip() or any(c.isspace() for c in token):
+            raise ConfigError(f"{source}: entry {number} ({name}) has whitespace in its token; use a token without "
+                              "spaces (e.g. python -c 'import secrets; print(secrets.token_urlsafe(32))')")
         if not MIN_TOKEN_CHARS <= len(token) <= MAX_TOKEN_CHARS:
             raise ConfigError(f"{source}: entry {number} ({name}) has a token of {len(token)} characters; use "
                               f"{MIN_TOKEN_CHARS} to {MAX_TOKEN_CHARS} (e.g. python -c 'import secrets; "
@@ -91,6 +95,10 @@ def parse_tokens(text: str, separator: str, source: str) -> list[tuple[str, str,
         if name in names:
             raise ConfigError(f"{source}: entry {number} repeats the name {name!r}; give each token its own name")
         names.add(name)
+        if token in tokens:
+            raise ConfigError(f"{source}: entry {number} repeats the token of entry {tokens[token]}; give each name "
+                              "its own token")
+        tokens[token] = number
         out.append((name, token, scopes))
         if len(out) > MAX_TOKENS:
             raise ConfigError(f"{source}: more than {MAX_TOKENS} tokens; keep at most {MAX_TOKENS}")
@@ -101,12 +109,20 @@ def load_tokens(path: str | None, env_value: str | None) -> TokenTable:
     """The tokens of ``--tokens FILE`` (one entry a line) and ``PITFLEET_TOKENS`` (entries separated by ``;``)."""
     entries = []
     if path:
-        entries += parse_tokens(Path(path).read_text(encoding="utf-8"), "\n", "--tokens")
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            reason = err.strerror if isinstance(err, OSError) and err.strerror else type(err).__name__
+            raise ConfigError(f"--tokens: {path} cannot be read ({reason}); check the path, or give a readable "
+                              "UTF-8 file of name:token:scope,scope lines") from None
+        entries += parse_tokens(text, "\n", "--tokens")
     if env_value:
         entries += parse_tokens(env_value, ";", "PITFLEET_TOKENS")
     names = [name for name, _, _ in entries]
     if len(names) != len(set(names)):
         raise ConfigError("--tokens: a name is in both --tokens and PITFLEET_TOKENS; give each token its own name")
+    if len({token for _, token, _ in entries}) != len(entries):  # one token, two names: never the wider scope
+        raise ConfigError("--tokens: a token is in both --tokens and PITFLEET_TOKENS; give each name its own token")
     return TokenTable(entries)
 
 

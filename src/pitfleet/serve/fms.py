@@ -113,6 +113,13 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
     http = _Client(client, token)
     engine = make_engine(mine, config)
     model = http.call("GET", "/v1/models", None)
+    from pitfleet.serve.state import mine_identity
+
+    name, digest = mine_identity(mine)
+    if (model.get("mine"), model.get("mine_digest")) != (name, digest):  # before the fleet is replaced
+        served = model.get("mine", "an unnamed mine")
+        same = " (another version of it)" if served == name else ""
+        raise FmsError(f"--mine: the service serves {served}{same}, not {name}; give the mine the service serves")
     trucks = [{"id": truck_id(t.index), "type": t.kind.name} for t in engine.trucks]
     fleet = http.call("PUT", "/v1/fleet", {"trucks": trucks, "seed": config.seed, "hours": config.hours})
     rule = make_dispatcher(own_rule, "own_rule")

@@ -140,6 +140,8 @@ class ModelInfo(BaseModel):
     version: str
     sha256: str | None
     fallback: str
+    mine: str
+    mine_digest: str
 
 
 class Problem(BaseModel):

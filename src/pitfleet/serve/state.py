@@ -265,6 +265,21 @@ class FleetState:
         return self.engine.now + travel if math.isfinite(travel) else None
 
 
+def mine_identity(mine: Mine) -> tuple[str, str]:
+    """The mine's name and the sha256 of its TOML text without the fleet (a fleet is registered per shift).
+
+    The service's database and ``GET /v1/models`` carry it, so logs of one mine are never replayed into
+    another, and ``pitfleet fms`` refuses to drive a service of another mine.
+    """
+    import dataclasses
+    import hashlib
+
+    from pitfleet.mine.files import dumps_mine
+
+    text = dumps_mine(dataclasses.replace(mine, fleet=()))
+    return mine.name, hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def mine_layout(mine: Mine, router: Router) -> dict[str, Any]:
     """The map's static picture: road cells as rows of 0/1, sites, road-graph segments' cells."""
     road = mine.grid.road

@@ -45,9 +45,11 @@ class Store:
         path: the SQLite file (created if missing); ``:memory:`` for a throwaway store (tests).
         synchronous: SQLite's ``synchronous`` setting: ``FULL`` (default: a commit survives a power cut) or
             ``NORMAL`` (survives a crash of the service, ``kill -9`` included, but not of the machine).
+        mine: ``(name, digest)`` of the mine the logs are of (see :func:`pitfleet.serve.state.mine_identity`):
+            recorded when the database is created, and a database of another mine is refused; None: unchecked.
     """
 
-    def __init__(self, path: str | Path, synchronous: str = "FULL") -> None:
+    def __init__(self, path: str | Path, synchronous: str = "FULL", mine: tuple[str, str] | None = None) -> None:
         self.path = str(path)
         if synchronous not in ("FULL", "NORMAL"):
             raise StoreError(f"db_sync: must be FULL or NORMAL, got {synchronous!r}")
@@ -68,6 +70,8 @@ class Store:
             elif row[0] != str(SCHEMA_VERSION):
                 raise StoreError(f"db: {self.path} has schema {row[0]}, this pitfleet reads {SCHEMA_VERSION}; "
                                  "give a new --db file")
+            if mine is not None:
+                self._check_mine(*mine)
             # reads go through a connection of their own: they see committed rows only, and never join the
             # writer thread's transaction
             self.read = self.db if self.path == ":memory:" else sqlite3.connect(
@@ -75,6 +79,21 @@ class Store:
         except sqlite3.DatabaseError as err:
             raise StoreError(f"db: {self.path} cannot be used as the service database ({err}); "
                              "give a new --db file or fix its permissions") from None
+
+    def _check_mine(self, name: str, digest: str) -> None:
+        rows = dict(self.db.execute("SELECT key, value FROM meta WHERE key IN ('mine_name', 'mine_digest')"))
+        if not rows:
+            if self.db.execute("SELECT 1 FROM fleets LIMIT 1").fetchone() is not None:
+                raise StoreError(f"--db: {self.path} holds logs of an unrecorded mine (written by an older pitfleet); "
+                                 "give another --db")
+            self.db.executemany("INSERT INTO meta VALUES (?, ?)", [("mine_name", name), ("mine_digest", digest)])
+            return
+        if rows.get("mine_name") != name or rows.get("mine_digest") != digest:
+            held = rows.get("mine_name", "?")
+            other = "" if held != name else f" (digest {rows.get('mine_digest', '?')[:12]}, not {digest[:12]}: " \
+                "its content changed)"
+            raise StoreError(f"--db: {self.path} holds the logs of mine {held}{other}; serve --mine {held} or give "
+                             "another --db")
 
     def close(self) -> None:
         """Close the database (every acknowledged row is already committed)."""

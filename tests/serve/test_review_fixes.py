@@ -1,0 +1,82 @@
+"""Defects a reviewer found in ``pitfleet serve`` / ``pitfleet fms``: each test failed before its fix."""
+
+from __future__ import annotations
+
+import pytest
+
+from pitfleet.errors import PitfleetError
+from pitfleet.mine import preset
+from pitfleet.serve.auth import load_tokens, parse_tokens
+from pitfleet.serve.fms import FmsError, run_fms
+from pitfleet.serve.state import mine_identity
+from pitfleet.serve.store import Store, StoreError
+from pitfleet.sim import SimConfig
+
+from .conftest import ADMIN, DISPATCH, READ, auth, fleet_body
+
+
+def test_a_db_of_one_mine_is_refused_for_another(tmp_path):
+    db = tmp_path / "s.sqlite"
+    moderate, difficult = preset("moderate", 1), preset("difficult", 1)
+    Store(db, mine=mine_identity(moderate)).close()
+    Store(db, mine=mine_identity(moderate.with_fleet_size(3))).close()  # the fleet is not the mine's identity
+    with pytest.raises(StoreError, match=r"--db: .*s\.sqlite holds the logs of mine moderate-1; serve --mine "
+                                         r"moderate-1 or give another --db"):
+        Store(db, mine=mine_identity(difficult))
+
+
+def test_a_db_of_a_changed_mine_with_the_same_name_is_refused(tmp_path):
+    import dataclasses
+
+    db = tmp_path / "s.sqlite"
+    mine = preset("moderate", 1)
+    Store(db, mine=mine_identity(mine)).close()
+    changed = dataclasses.replace(mine, description=mine.description + " (edited)")
+    with pytest.raises(StoreError, match="its content changed"):
+        Store(db, mine=mine_identity(changed))
+
+
+def test_the_service_refuses_a_db_of_another_mine(make_client, small_mine, tmp_path):
+    db = str(tmp_path / "s.sqlite")
+    client = make_client(db=db)
+    assert client.put("/v1/fleet", json=fleet_body(small_mine), headers=auth(DISPATCH)).status_code == 200
+    client.__exit__(None, None, None)
+    with pytest.raises(StoreError, match="holds the logs of mine moderate-1"):
+        make_client(mine=preset("difficult", 1), db=db)
+
+
+def test_one_token_under_two_names_is_refused():
+    text = "map:reader-token-0123456789:read\nboss:reader-token-0123456789:read,dispatch,admin"
+    with pytest.raises(PitfleetError, match="--tokens: entry 2 repeats the token of entry 1; give each name its "
+                                            "own token"):
+        parse_tokens(text, "\n", "--tokens")
+
+
+def test_one_token_in_the_file_and_the_environment_is_refused(tmp_path):
+    path = tmp_path / "tokens"
+    path.write_text("map:reader-token-0123456789:read\n", encoding="utf-8")
+    with pytest.raises(PitfleetError, match="a token is in both"):
+        load_tokens(str(path), "boss:reader-token-0123456789:admin")
+
+
+def test_whitespace_in_a_token_is_refused():
+    with pytest.raises(PitfleetError, match=r"entry 1 \(map\) has whitespace in its token"):
+        parse_tokens("map:reader token 0123456789:read", "\n", "--tokens")
+
+
+def test_a_missing_tokens_file_names_tokens(tmp_path):
+    with pytest.raises(PitfleetError, match=r"^--tokens: .*missing.* cannot be read"):
+        load_tokens(str(tmp_path / "missing"), None)
+
+
+def test_models_reports_the_mine_served(make_client, small_mine):
+    body = make_client().get("/v1/models", headers=auth(READ)).json()
+    assert (body["mine"], body["mine_digest"]) == mine_identity(small_mine)
+
+
+def test_fms_with_another_mine_fails_before_replacing_the_fleet(ready_client, small_mine):
+    before = ready_client.get("/v1/fleet", headers=auth(READ)).json()
+    other = preset("moderate", 5).with_fleet_size(4)
+    with pytest.raises(FmsError, match="--mine: the service serves moderate-1, not moderate-5"):
+        run_fms(other, ready_client, ADMIN, SimConfig(hours=0.1))
+    assert ready_client.get("/v1/fleet", headers=auth(READ)).json() == before
