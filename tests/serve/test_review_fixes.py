@@ -80,3 +80,27 @@ def test_fms_with_another_mine_fails_before_replacing_the_fleet(ready_client, sm
     with pytest.raises(FmsError, match="--mine: the service serves moderate-1, not moderate-5"):
         run_fms(other, ready_client, ADMIN, SimConfig(hours=0.1))
     assert ready_client.get("/v1/fleet", headers=auth(READ)).json() == before
+
+
+def test_an_illegal_override_is_refused_naming_site_or_route(ready_client, small_mine):
+    dump = small_mine.dumps[0].symbol  # every truck is empty: a dump is not where it may go
+    answer = ready_client.post("/v1/overrides", json={"truck_id": "truck_1", "site": dump}, headers=auth(ADMIN))
+    assert answer.status_code == 422 and answer.json()["field"] == "site" and "empty" in answer.json()["detail"]
+    loader = small_mine.loaders[0].symbol
+    answer = ready_client.post("/v1/overrides", json={"truck_id": "truck_1", "site": loader, "route": 16},
+                               headers=auth(ADMIN))
+    assert answer.status_code == 422 and answer.json()["field"] == "route"
+    assert ready_client.post("/v1/assignments", json={"truck_id": "truck_1"},
+                             headers=auth(DISPATCH)).json()["source"] == "policy"
+
+
+def test_an_override_that_became_illegal_says_so(ready_client, small_mine):
+    loader = small_mine.loaders[0].symbol
+    assert ready_client.post("/v1/overrides", json={"truck_id": "truck_1", "site": loader},
+                             headers=auth(ADMIN)).status_code == 200
+    service = ready_client.app.state.service
+    service.fleet.engine.trucks[1].loaded = True  # the truck loaded since: a loader is no longer legal
+    service.fleet.engine.trucks[1].material = small_mine.dumps[0].material
+    answer = ready_client.post("/v1/assignments", json={"truck_id": "truck_1"}, headers=auth(DISPATCH)).json()
+    assert answer["source"] != "override" and answer["reason"].startswith("override no longer legal: truck_1 is "
+                                                                          "loaded")

@@ -512,14 +512,16 @@ class Service:
         source: str = "policy"
         reason: str | None = None
         decision: Decision | None = None
+        override_reason: str | None = None
         if mode == "off":
             source, reason = "off", "dispatch is off"
         elif truck_id in self.overrides:
             wanted, wanted_route = self.overrides.pop(truck_id)
-            if state.legal(index, wanted, wanted_route):
+            why = state.illegal(index, wanted, wanted_route)
+            if why is None:
                 source, decision = "override", Decision(wanted, wanted_route)
-            else:
-                reason = f"override to {wanted} is not legal now"
+            else:  # legal when given, not now: the policy decides, and the answer says why
+                override_reason = f"override no longer legal: {why[1]}"
         if source == "policy" and decision is None:
             if age_ms > self.config.stale_after_s * 1000.0:
                 reason = "stale state"
@@ -535,6 +537,8 @@ class Service:
                 self.metrics.fallbacks[reason or "unknown"] += 1
         site = decision.site if decision is not None else None
         route = decision.route if decision is not None else 0
+        if override_reason is not None:
+            reason = override_reason if reason is None else f"{override_reason}; {reason}"
         return {
             "decision_id": 0, "truck_id": truck_id, "site": site, "route": route,
             "eta_s": state.eta_s(index, site, route), "source": source, "reason": reason,
@@ -681,6 +685,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
             raise ApiError(422, f"unknown truck {override.truck_id!r}", "truck_id")
         if override.site not in state.engine.sites:
             raise ApiError(422, f"unknown site {override.site!r}; sites are {state.engine.site_order}", "site")
+        why = state.illegal(state.index[override.truck_id], override.site, override.route)
+        if why is not None:
+            raise ApiError(422, f"override refused: {why[1]}", why[0])
         service.overrides[override.truck_id] = (override.site, override.route)
         return {"truck_id": override.truck_id, "site": override.site, "route": override.route}
 

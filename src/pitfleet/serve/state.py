@@ -245,12 +245,23 @@ class FleetState:
 
     def legal(self, index: int, site: str | None, route: int) -> bool:
         """Whether a decision is one the truck can carry out now."""
+        return self.illegal(index, site, route) is None
+
+    def illegal(self, index: int, site: str | None, route: int) -> tuple[str, str] | None:
+        """Why a decision is not one the truck can carry out now, as ``(field, why)``; None when it is legal."""
         if site is None:
-            return True
+            return None
         truck = self.engine.trucks[index]
-        if site not in self.engine.legal_sites(truck):  # reachable (a finite fastest route) and matching its load
-            return False
-        return route == 0 or 0 <= route < len(self.engine.route_options(truck, site, route + 1))
+        legal = self.engine.legal_sites(truck)  # reachable (a finite fastest route) and matching its load
+        if site not in legal:
+            load = f"loaded with {truck.material}" if truck.loaded else "empty"
+            return "site", f"{self.ids[index]} is {load} and cannot go to {site}; it may go to {legal}"
+        if route == 0:
+            return None
+        options = len(self.engine.route_options(truck, site, route + 1))
+        if not 0 <= route < options:
+            return "route", f"route {route} to {site} does not exist; routes 0 to {options - 1} do"
+        return None
 
     def eta_s(self, index: int, site: str | None, route: int) -> float | None:
         """When the truck would arrive by that route (shift seconds), or None for a wait."""
