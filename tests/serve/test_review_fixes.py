@@ -104,3 +104,35 @@ def test_an_override_that_became_illegal_says_so(ready_client, small_mine):
     answer = ready_client.post("/v1/assignments", json={"truck_id": "truck_1"}, headers=auth(DISPATCH)).json()
     assert answer["source"] != "override" and answer["reason"].startswith("override no longer legal: truck_1 is "
                                                                           "loaded")
+
+
+def test_a_busy_port_and_an_unknown_host_are_flag_errors():
+    import socket
+
+    from pitfleet.cli.serve import _bind
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen(1)
+    try:
+        with pytest.raises(PitfleetError, match=r"^--port: \d+ on 127\.0\.0\.1 is in use .*give another --port"):
+            _bind("127.0.0.1", taken.getsockname()[1])
+    finally:
+        taken.close()
+    with pytest.raises(PitfleetError, match=r"^--host: no-such-host\.invalid does not resolve"):
+        _bind("no-such-host.invalid", 0)
+
+
+def test_port_0_prints_the_port_bound(capsys, monkeypatch, tmp_path):
+    import uvicorn
+
+    from pitfleet.cli.main import main
+
+    served = []
+    monkeypatch.setattr(uvicorn.Server, "run", lambda self, sockets=None: served.extend(sockets or []))
+    monkeypatch.delenv("PITFLEET_TOKENS", raising=False)
+    code = main(["serve", "--mine", "simple", "--insecure-local", "--port", "0", "--db", str(tmp_path / "s.sqlite")])
+    out = capsys.readouterr().out
+    port = served[0].getsockname()[1]
+    served[0].close()
+    assert code == 0 and port != 0 and out.rstrip().endswith(f"http://127.0.0.1:{port}")

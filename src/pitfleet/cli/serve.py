@@ -7,6 +7,7 @@ line how to install it.
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import os
 from typing import Any
@@ -112,10 +113,45 @@ def cmd_serve(args: argparse.Namespace) -> int:
                                        tokens=tokens, insecure_local=args.insecure_local,
                                        deadline_ms=args.deadline_ms, stale_after_s=args.stale_after_s,
                                        max_inflight=args.max_inflight, db_sync=args.db_sync.upper()))
+        sock = _bind(args.host, args.port)
+        bound_host, bound_port = sock.getsockname()[:2]
+        shown = f"[{bound_host}]" if ":" in bound_host else bound_host
         print(f"pitfleet serve: {printable(mine.name)}, policy {policy.name}, database {printable(db)}, "
-              f"http://{printable(args.host)}:{args.port}", flush=True)
-        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
+              f"http://{printable(shown)}:{bound_port}", flush=True)
+        server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False))
+        server.run(sockets=[sock])
     return 0
+
+
+def _bind(host: str, port: int) -> Any:
+    """A listening socket on ``host:port`` (port 0: a free one), or a one-line error naming the flag.
+
+    Binding here, before the banner, means a busy port or an unknown host is a ``--port``/``--host`` error with
+    exit status 2, and the banner shows the port actually bound.
+    """
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as err:
+        raise PitfleetError(f"--host: {printable(host)} does not resolve ({err}); give an address of this machine, "
+                            "e.g. 127.0.0.1") from None
+    family, kind, proto, _, address = infos[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(address)
+        sock.listen(2048)
+    except OSError as err:
+        sock.close()
+        if err.errno in (errno.EADDRINUSE, errno.EACCES):
+            why = "is in use" if err.errno == errno.EADDRINUSE else "needs privileges"
+            raise PitfleetError(f"--port: {port} on {printable(host)} {why} ({err.strerror}); give another --port "
+                                "(0 picks a free one)") from None
+        raise PitfleetError(f"--host: cannot bind {printable(host)} ({err.strerror}); give an address of this "
+                            "machine, e.g. 127.0.0.1") from None
+    sock.setblocking(False)
+    return sock
 
 
 def cmd_fms(args: argparse.Namespace) -> int:
