@@ -136,3 +136,43 @@ def test_port_0_prints_the_port_bound(capsys, monkeypatch, tmp_path):
     port = served[0].getsockname()[1]
     served[0].close()
     assert code == 0 and port != 0 and out.rstrip().endswith(f"http://127.0.0.1:{port}")
+
+
+def _cli(capsys, *args: str) -> tuple[int, str]:
+    from pitfleet.cli.main import main
+
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+def test_a_missing_db_folder_names_db(capsys, monkeypatch, tmp_path):
+    monkeypatch.delenv("PITFLEET_TOKENS", raising=False)
+    code, err = _cli(capsys, "serve", "--mine", "simple", "--insecure-local", "--db", str(tmp_path / "no" / "s.db"))
+    assert code == 2 and err.count("\n") == 1 and "--db: the folder of" in err and ".lock" not in err
+
+
+def test_a_corrupt_checkpoint_gets_the_fix_of_a_corrupt_file(small_mine, tmp_path):
+    from pitfleet.serve.policy import load_policy
+
+    path = tmp_path / "bad.pt"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(PitfleetError, match="^--policy: .*corrupt") as caught:
+        load_policy(str(path), mine=small_mine)
+    assert "of this shape" not in str(caught.value)
+
+
+@pytest.mark.parametrize("token", [None, "wrong-token-0123456789"])
+def test_fms_without_a_valid_token_names_token(make_client, small_mine, token):
+    client = make_client()
+    with pytest.raises(FmsError, match=r"^--token: .*(PITFLEET_TOKEN).* answered 401"):
+        run_fms(small_mine, client, token, SimConfig(hours=0.1))
+
+
+def test_fms_with_a_read_token_names_token(make_client, small_mine):
+    with pytest.raises(FmsError, match=r"^--token: .*lacks a scope"):
+        run_fms(small_mine, make_client(), READ, SimConfig(hours=0.1))
+
+
+def test_fms_own_rule_is_checked_before_any_request(capsys):
+    code, err = _cli(capsys, "fms", "--mine", "simple", "--url", "http://127.0.0.1:9", "--own-rule", "nope")
+    assert code == 2 and "--own-rule: unknown dispatcher 'nope'" in err

@@ -108,6 +108,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     mine = resolve_mine(args.mine, args.test_set)
     policy = load_policy(args.policy, args.policy_sha256, mine)
     db = args.db
+    folder = os.path.dirname(os.path.abspath(db))
+    if not os.path.isdir(folder):
+        raise PitfleetError(f"--db: the folder of {printable(db)} does not exist; create it or give another --db")
     with ExclusiveLock(f"{db}.lock", f"the service database {db}"):
         app = create_app(ServiceConfig(mine=mine, policy=policy, fallback=args.fallback, db=db,
                                        tokens=tokens, insecure_local=args.insecure_local,
@@ -159,6 +162,7 @@ def cmd_fms(args: argparse.Namespace) -> int:
     import httpx
 
     from pitfleet._io import atomic_write_text
+    from pitfleet.dispatch import make_dispatcher
     from pitfleet.mine import resolve_mine
     from pitfleet.serve.fms import run_fms
     from pitfleet.sim import SimConfig
@@ -166,6 +170,7 @@ def cmd_fms(args: argparse.Namespace) -> int:
     if not args.url.startswith(("http://", "https://")):
         raise PitfleetError(f"--url: {printable(args.url)} is not an http(s) URL; e.g. http://127.0.0.1:8000")
     token = args.token or os.environ.get("PITFLEET_TOKEN")
+    make_dispatcher(args.own_rule, "--own-rule")
     json_path = output_path(args.json, ".json", "--json") if args.json else None
     mine = resolve_mine(args.mine, args.test_set)
     if args.trucks is not None:

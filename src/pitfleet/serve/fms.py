@@ -70,6 +70,12 @@ class _Client:
                     wait = 0.1
                 time.sleep(min(RETRY_WAIT_MAX_S, max(0.01, wait)))
                 continue
+            if response.status_code in (401, 403):
+                given = "the token of --token or PITFLEET_TOKEN" if self.headers else "no token (--token or " \
+                    "PITFLEET_TOKEN)"
+                why = "was refused" if response.status_code == 401 else "lacks a scope"
+                raise FmsError(f"--token: {given} {why} ({method} {path} answered {response.status_code}); give a "
+                               "token of the service's --tokens with the read and dispatch scopes")
             if response.status_code >= 400:
                 try:
                     detail = response.json()
@@ -110,6 +116,7 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
         raise FmsError(f"speed: must be a positive number of simulated seconds per second, got {speed}")
     if config.mode != "dispatch":
         raise FmsError("mode: the simulated FMS runs dispatch mode only; drop --mode grid")
+    rule = make_dispatcher(own_rule, "own_rule")  # before any request: a bad rule changes nothing
     http = _Client(client, token)
     engine = make_engine(mine, config)
     model = http.call("GET", "/v1/models", None)
@@ -122,7 +129,6 @@ def run_fms(mine: Mine, client: Any, token: str | None = None, config: SimConfig
         raise FmsError(f"--mine: the service serves {served}{same}, not {name}; give the mine the service serves")
     trucks = [{"id": truck_id(t.index), "type": t.kind.name} for t in engine.trucks]
     fleet = http.call("PUT", "/v1/fleet", {"trucks": trucks, "seed": config.seed, "hours": config.hours})
-    rule = make_dispatcher(own_rule, "own_rule")
     import numpy as np
 
     rule.reset(np.random.default_rng(engine.policy_seed))

@@ -90,6 +90,9 @@ def load_policy(policy: Any, sha256: str | None = None, mine: Mine | None = None
 
         try:
             learned = LearnedPolicy.load(policy)  # weights_only: refuses anything but tensors and plain data
+        except CheckpointError as err:  # the file itself (corrupt, incomplete, old): its own fix, not the mine's
+            raise PitfleetError("--policy: " + one_line(str(err)).removeprefix("checkpoint: ")) from None
+        try:
             suggester = make_dispatcher(learned.suggest, "--policy") if learned.suggest else None
             adapter = LearnedDispatcher(learned, mine, suggester, per_truck_requests=True)  # one request per truck
         except CheckpointError as err:
