@@ -156,7 +156,7 @@ def test_a_corrupt_checkpoint_gets_the_fix_of_a_corrupt_file(small_mine, tmp_pat
 
     path = tmp_path / "bad.pt"
     path.write_bytes(b"not a checkpoint")
-    with pytest.raises(PitfleetError, match="^--policy: .*corrupt") as caught:
+    with pytest.raises(PitfleetError, match=r"^--policy: .*corrupt") as caught:
         load_policy(str(path), mine=small_mine)
     assert "of this shape" not in str(caught.value)
 
