@@ -176,3 +176,35 @@ def test_fms_with_a_read_token_names_token(make_client, small_mine):
 def test_fms_own_rule_is_checked_before_any_request(capsys):
     code, err = _cli(capsys, "fms", "--mine", "simple", "--url", "http://127.0.0.1:9", "--own-rule", "nope")
     assert code == 2 and "--own-rule: unknown dispatcher 'nope'" in err
+
+
+def test_an_event_after_the_shift_is_refused_naming_time_s(make_client, small_mine):
+    from .conftest import idle_event
+
+    client = make_client()
+    client.put("/v1/fleet", json={**fleet_body(small_mine), "hours": 1}, headers=auth(DISPATCH))
+    answer = client.post("/v1/events", json={"events": [idle_event(small_mine, 0, 0, 3600.0),
+                                                        idle_event(small_mine, 1, 0, 500000.0)]},
+                         headers=auth(DISPATCH))
+    assert answer.status_code == 422 and answer.json()["field"] == "events[1].time_s"
+    assert client.get("/v1/fleet", headers=auth(READ)).json()["time_s"] == 0.0  # the batch changed nothing
+
+
+def test_an_earlier_event_is_taken_and_the_clock_never_goes_back(ready_client, small_mine):
+    from .conftest import idle_event
+
+    ack = ready_client.post("/v1/events", json={"events": [idle_event(small_mine, 0, 1, 100.0)]},
+                            headers=auth(DISPATCH)).json()
+    assert ack["state_time_s"] == 100.0
+    ack = ready_client.post("/v1/events", json={"events": [idle_event(small_mine, 1, 1, 50.0)]},
+                            headers=auth(DISPATCH))
+    assert ack.status_code == 200 and ack.json()["state_time_s"] == 100.0
+
+
+@pytest.mark.parametrize(("state", "kind"), [("load", "dump"), ("queue_dump", "loader"), ("loading_event", "dump")])
+def test_a_state_at_the_wrong_kind_of_site_is_refused(ready_client, small_mine, state, kind):
+    site = (small_mine.dumps if kind == "dump" else small_mine.loaders)[0].symbol
+    event = {"seq": 1, "time_s": 1.0, "truck_id": "truck_0", "site": site}
+    event.update({"type": "load"} if state == "loading_event" else {"type": "state", "state": state})
+    answer = ready_client.post("/v1/events", json={"events": [event]}, headers=auth(DISPATCH))
+    assert answer.status_code == 422 and answer.json()["field"] == "events[0].site"

@@ -384,6 +384,7 @@ class Service:
             where = f"events[{i}]"
             try:
                 stream = state.stream_of(event, where)
+                state.check_time(event, where)
             except EventRefused as err:
                 raise ApiError(err.status, err.problem, err.field) from None
             key = f"{state.fleet_id}/{stream}"

@@ -115,6 +115,8 @@ class FleetState:
         site = event.get("site")
         if site is not None and site not in self.engine.sites:
             raise EventRefused(f"{where}.site", f"unknown site {site!r}; sites are {list(self.engine.site_order)}")
+        if site is not None:
+            self._check_site_fits_state(event, site, where)
         cell = event.get("cell")
         if cell is not None:
             rows, cols = self.mine.grid.road.shape
@@ -128,6 +130,31 @@ class FleetState:
         if material is not None and material not in {loader.material for loader in self.mine.loaders}:
             raise EventRefused(f"{where}.material", f"unknown material {material!r}")
         return truck_id  # type: ignore[no-any-return]
+
+    def check_time(self, event: dict[str, Any], where: str) -> None:
+        """Refuse an event after the end of the fleet's shift (``hours`` of ``PUT /v1/fleet``).
+
+        An event earlier than the fleet's clock is taken (trucks' clocks and batches interleave): it updates
+        what it reports, and the clock never goes back.
+        """
+        end_s = self.engine.end_s
+        if float(event["time_s"]) > end_s:
+            raise EventRefused(f"{where}.time_s", f"{event['time_s']:g} s is after the end of the fleet's shift "
+                               f"({end_s:g} s); register a longer shift with PUT /v1/fleet (hours) first")
+
+    def _check_site_fits_state(self, event: dict[str, Any], site: str, where: str) -> None:
+        """A truck loads, spots and queues to load at a loader, dumps at a dump, refuels at a fuel bay."""
+        state = event.get("state")
+        kind = event["type"]
+        need = _SITE_OF_STATE.get(str(state)) if state is not None else _SITE_OF_EVENT.get(kind)
+        if need is None:
+            return
+        groups = {"loader": self.mine.loaders, "dump": self.mine.dumps, "fuel bay": self.mine.fuel_bays}
+        allowed = [p.symbol for p in groups[need]]
+        if site not in allowed:
+            what = f"state {state}" if state is not None else f"a {kind} event"
+            raise EventRefused(f"{where}.site", f"{what} happens at a {need}, and {site!r} is not one; the mine's "
+                               f"{need}s are {allowed}")
 
     # --- applying ----------------------------------------------------------------------------------------
     def apply(self, event: dict[str, Any]) -> None:
@@ -274,6 +301,12 @@ class FleetState:
             options = self.engine.route_options(truck, site, route + 1)
             travel = options[route][0] if route < len(options) else math.inf
         return self.engine.now + travel if math.isfinite(travel) else None
+
+
+_SITE_OF_STATE = {"queue_load": "loader", "spot": "loader", "load": "loader", "queue_dump": "dump", "dump": "dump",
+                  "queue_fuel": "fuel bay", "refuel": "fuel bay"}
+"""the kind of site a truck in this state is at (its ``site``)"""
+_SITE_OF_EVENT = {"load": "loader", "dump": "dump"}
 
 
 def mine_identity(mine: Mine) -> tuple[str, str]:
