@@ -208,3 +208,37 @@ def test_a_state_at_the_wrong_kind_of_site_is_refused(ready_client, small_mine, 
     event.update({"type": "load"} if state == "loading_event" else {"type": "state", "state": state})
     answer = ready_client.post("/v1/events", json={"events": [event]}, headers=auth(DISPATCH))
     assert answer.status_code == 422 and answer.json()["field"] == "events[0].site"
+
+
+def test_a_json_body_without_the_json_content_type_is_415(ready_client):
+    answer = ready_client.post("/v1/assignments", content=b'{"truck_id": "truck_0"}',
+                               headers={**auth(DISPATCH), "Content-Type": "text/plain"})
+    assert answer.status_code == 415 and answer.json()["field"] == "Content-Type"
+    assert answer.headers["content-type"].startswith("application/problem+json")
+    assert "application/json" in answer.json()["detail"]
+    answer = ready_client.post("/v1/assignments", content=b'{"truck_id": "truck_0"}',
+                               headers={**auth(DISPATCH), "Content-Type": "application/json; charset=utf-8"})
+    assert answer.status_code == 200
+
+
+@pytest.mark.parametrize(("path", "body", "field"), [
+    ("/v1/assignments", {"truck_id": "truck_0", "deadline_ms": True}, "deadline_ms"),
+    ("/v1/assignments", {"truck_id": "truck_0", "deadline_ms": "100"}, "deadline_ms"),
+    ("/v1/fleet", {"trucks": [{"id": "a", "type": "x"}], "seed": True}, "seed"),
+    ("/v1/events", {"events": [{"seq": "1", "time_s": 0, "type": "position", "truck_id": "truck_0"}]},
+     "events[0].seq"),
+    ("/v1/events", {"events": [{"seq": 1, "time_s": True, "type": "position", "truck_id": "truck_0"}]},
+     "events[0].time_s"),
+    ("/v1/events", {"events": [{"seq": 1, "time_s": 0, "type": "state", "truck_id": "truck_0", "loaded": "yes"}]},
+     "events[0].loaded"),
+])
+def test_json_types_are_strict(ready_client, path, body, field):
+    send = ready_client.put if path == "/v1/fleet" else ready_client.post
+    answer = send(path, json=body, headers=auth(DISPATCH))
+    assert answer.status_code == 422 and answer.json()["field"] == field
+
+
+def test_a_repeated_key_is_refused_naming_it(ready_client):
+    answer = ready_client.post("/v1/assignments", content=b'{"truck_id": "truck_0", "truck_id": "truck_1"}',
+                               headers={**auth(DISPATCH), "Content-Type": "application/json"})
+    assert answer.status_code == 400 and "'truck_id' is repeated" in answer.json()["detail"]

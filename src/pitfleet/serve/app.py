@@ -156,10 +156,26 @@ def _depth(value: Any) -> int:
     return depth
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def strict_json(body: bytes) -> str | None:
-    """Why a body is not acceptable JSON, or None."""
+    """Why a body is not acceptable JSON (NaN, infinities, bad UTF-8, deep nesting, a repeated key), or None."""
     try:
-        value = json.loads(body.decode("utf-8"), parse_constant=_reject_constant, parse_float=_finite_float)
+        value = json.loads(body.decode("utf-8"), parse_constant=_reject_constant, parse_float=_finite_float,
+                           object_pairs_hook=_unique_keys)
+    except _DuplicateKey as err:
+        return f"not acceptable: the key {str(err)[:60]!r} is repeated in an object; send each key once"
     except UnicodeDecodeError:
         return "not UTF-8; send JSON text in UTF-8"
     except RecursionError:
@@ -232,6 +248,11 @@ class Guard:
                         break
                 body = b"".join(chunks)
                 if body and path.startswith("/v1/"):
+                    media = headers.get(b"content-type", b"").split(b";")[0].strip().lower()
+                    if media != b"application/json":
+                        await reply(problem(415, "a request body must be JSON; send it with Content-Type: "
+                                                 "application/json", "Content-Type"))
+                        return
                     why = strict_json(body)
                     if why:
                         await reply(problem(400, f"request body is {why}", "body"))

@@ -24,7 +24,10 @@ STATE_NAMES = ("idle", "travel_empty", "queue_load", "spot", "load", "travel_loa
                "queue_fuel", "refuel", "broken")
 
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[A-Za-z0-9_.:\-]+$")]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+"""a finite JSON number (strict: ``true`` or ``"1"`` is refused, an integer is taken)"""
+StrictInt = Annotated[int, Field(strict=True)]
+"""a JSON integer (strict: ``true``, ``1.0`` or ``"1"`` is refused)"""
 
 
 class _Body(BaseModel):
@@ -42,7 +45,7 @@ class Fleet(_Body):
     """``PUT /v1/fleet``: the trucks the FMS will report on (replaces the fleet; event sequences start again)."""
 
     trucks: list[FleetTruck] = Field(min_length=1, max_length=MAX_TRUCKS)
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds the policy's own random draws, as the simulator")
+    seed: int = Field(0, strict=True, ge=0, le=MAX_SEED, description="seeds the policy's own random draws, as the simulator")
     hours: Finite = Field(8.0, gt=0, le=168, description="shift length, hours")
 
 
@@ -62,19 +65,19 @@ class Event(_Body):
     stream for roads); a repeated (truck, seq) is a duplicate and is skipped, a lower unseen one is refused.
     """
 
-    seq: int = Field(ge=0, le=MAX_SEQ)
+    seq: int = Field(strict=True, ge=0, le=MAX_SEQ)
     time_s: Finite = Field(ge=0, le=MAX_TIME_S, description="shift time of the event, seconds")
     type: Literal["position", "state", "load", "dump", "breakdown", "repair", "road_closed", "road_opened"]
     truck_id: Name | None = None
     site: Name | None = Field(None, description="where the truck is heading, queued or served; a shovel")
     state: Literal[STATE_NAMES] | None = None  # type: ignore[valid-type]
-    cell: tuple[int, int] | None = Field(None, description="(row, column) of the truck")
-    loaded: bool | None = None
+    cell: tuple[StrictInt, StrictInt] | None = Field(None, description="(row, column) of the truck")
+    loaded: bool | None = Field(None, strict=True)
     material: Name | None = None
     eta_s: Finite | None = Field(None, ge=0, le=2 * MAX_TIME_S)
     fuel_l: Finite | None = Field(None, ge=0, le=1e6)
-    edge: int | None = Field(None, ge=-1, le=10**7, description="directed road-graph edge driven on, -1 none")
-    segment: int | None = Field(None, ge=0, le=10**7, description="road-graph segment of a road event")
+    edge: int | None = Field(None, strict=True, ge=-1, le=10**7, description="directed road-graph edge driven on, -1 none")
+    segment: int | None = Field(None, strict=True, ge=0, le=10**7, description="road-graph segment of a road event")
 
 
 class EventBatch(_Body):
@@ -95,7 +98,7 @@ class AssignmentRequest(_Body):
     """``POST /v1/assignments``."""
 
     truck_id: Name
-    deadline_ms: int | None = Field(None, ge=1, le=MAX_DEADLINE_MS,
+    deadline_ms: int | None = Field(None, strict=True, ge=1, le=MAX_DEADLINE_MS,
                                     description="answer within this many ms (default: the service's)")
 
 
@@ -129,7 +132,7 @@ class Override(_Body):
 
     truck_id: Name
     site: Name
-    route: int = Field(0, ge=0, le=16)
+    route: int = Field(0, strict=True, ge=0, le=16)
 
 
 class ModelInfo(BaseModel):
