@@ -242,3 +242,17 @@ def test_a_repeated_key_is_refused_naming_it(ready_client):
     answer = ready_client.post("/v1/assignments", content=b'{"truck_id": "truck_0", "truck_id": "truck_1"}',
                                headers={**auth(DISPATCH), "Content-Type": "application/json"})
     assert answer.status_code == 400 and "'truck_id' is repeated" in answer.json()["detail"]
+
+
+@pytest.mark.parametrize("path", ["/v1/health/live", "/v1/health/ready", "/", "/static/map.js", "/openapi.json"])
+def test_head_answers_as_get_without_a_body(make_client, path):
+    client = make_client()
+    got = client.get(path)
+    answer = client.head(path)
+    assert answer.status_code == 200 == got.status_code and answer.content == b""
+    assert answer.headers["content-type"] == got.headers["content-type"]
+    assert answer.headers.get("content-length") == got.headers.get("content-length")
+
+
+def test_head_keeps_auth(make_client):
+    assert make_client().head("/v1/fleet").status_code == 401

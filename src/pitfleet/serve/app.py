@@ -207,9 +207,15 @@ class Guard:
         method = scope.get("method", "GET")
         status = [500]
 
+        head = method == "HEAD" and path != "/v1/stream"
+        if head:  # HEAD is the GET without its body (RFC 9110 9.3.2): the routes see a GET
+            scope = {**scope, "method": "GET"}
+
         async def send_timed(message: MutableMapping[str, Any]) -> None:
             if message["type"] == "http.response.start":
                 status[0] = int(message["status"])
+            elif head and message["type"] == "http.response.body":
+                message = {**message, "body": b""}
             await send(message)
 
         async def reply(response: Response) -> None:
