@@ -256,3 +256,59 @@ def test_head_answers_as_get_without_a_body(make_client, path):
 
 def test_head_keeps_auth(make_client):
     assert make_client().head("/v1/fleet").status_code == 401
+
+
+class SlowFirstCall:
+    """A policy whose first decision pays a lazy setup longer than any deadline (as a checkpoint's does)."""
+
+    name = "slow-first"
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def reset(self, rng) -> None:
+        pass
+
+    def decide(self, view, trucks):
+        import time
+
+        from pitfleet.sim.state import Decision
+
+        self.calls += 1
+        if self.calls == 1:
+            time.sleep(0.4)
+        return {i: Decision(None) for i in trucks}
+
+
+def test_a_checkpoint_is_warmed_up_before_it_serves(make_client, small_mine):
+    import warnings
+
+    from pitfleet.serve.app import ServiceConfig, create_app
+    from pitfleet.serve.auth import TokenTable
+    from pitfleet.serve.policy import LoadedPolicy
+
+    from .conftest import TOKENS
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    policy = SlowFirstCall()
+    config = ServiceConfig(mine=small_mine, policy=LoadedPolicy("slow-first", policy, kind="checkpoint",
+                                                                version="test"),
+                           tokens=TokenTable(parse_tokens(TOKENS, ";", "test")))
+    with TestClient(create_app(config), raise_server_exceptions=False) as client:
+        _check_warm(client, policy, small_mine)
+
+
+def _check_warm(client, policy, small_mine) -> None:
+    ready = client.get("/v1/health/ready").json()
+    assert policy.calls == 1 and ready["warm_up"]["failed"] is None and ready["warm_up"]["ms"] >= 400
+    from .conftest import idle_event
+
+    client.put("/v1/fleet", json=fleet_body(small_mine), headers=auth(DISPATCH))
+    events = [idle_event(small_mine, i, 0) for i in range(small_mine.n_trucks)]
+    assert client.post("/v1/events", json={"events": events}, headers=auth(DISPATCH)).status_code == 200
+    answer = client.post("/v1/assignments", json={"truck_id": "truck_0", "deadline_ms": 200},
+                         headers=auth(DISPATCH)).json()
+    assert answer["source"] == "policy" and answer["reason"] is None

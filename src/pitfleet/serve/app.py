@@ -311,7 +311,27 @@ class Service:
         self.writer = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pitfleet-db")
         self.version = 0
         self._sent_version = -1
+        self.warm_up: dict[str, Any] | None = None
+        if config.policy.kind == "checkpoint":
+            self.warm_up = self._warm_up()
         self.rebuild()
+
+    def _warm_up(self) -> dict[str, Any]:
+        """A checkpoint's first decision pays for lazy setup (hundreds of ms): pay it on a synthetic fleet of the
+        mine before the service answers, so the first real request is not a ``deadline`` fallback. The policy
+        is reset by every fleet registered (and by :meth:`rebuild`), so the warm-up leaves nothing behind."""
+        types = self.mine.fleet_types() or list(self.mine.truck_types[:1])
+        body = {"trucks": [{"id": f"warm_up_{i}", "type": t.name} for i, t in enumerate(types)]}
+        state = FleetState(self.mine, self.router, body, 0)
+        start = self.mine.depot.cell if self.mine.depot is not None else self.mine.sites[0].cell
+        for truck in body["trucks"]:  # every truck idle where a fleet starts, as an FMS first reports it
+            state.apply({"seq": 0, "time_s": 0.0, "type": "state", "truck_id": truck["id"], "state": "idle",
+                         "cell": list(start), "loaded": False, "site": None})
+        state.settle()
+        seed = state.policy_seed
+        self.runner.reset(np.random.default_rng(seed), np.random.default_rng(seed.spawn(1)[0]))
+        seconds, failed = self.runner.warm_up(state.view, 0)
+        return {"ms": round(seconds * 1000.0, 3), "failed": failed}
 
     # --- startup --------------------------------------------------------------------------------------
     def rebuild(self) -> None:
@@ -653,7 +673,10 @@ def create_app(config: ServiceConfig) -> FastAPI:
             return problem(503, "the database is not open", headers={"Retry-After": "1"})
         if service.failed:
             return problem(503, "a database write failed; restart the service", headers={"Retry-After": "5"})
-        return JSONResponse({"status": "ready", "policy": config.policy.name, "fleet": service.fleet is not None})
+        body: dict[str, Any] = {"status": "ready", "policy": config.policy.name, "fleet": service.fleet is not None}
+        if service.warm_up is not None:
+            body["warm_up"] = service.warm_up
+        return JSONResponse(body)
 
     @app.get("/v1/models", response_model=ModelInfo, dependencies=[read])
     async def models() -> ModelInfo:

@@ -45,7 +45,8 @@ class Fleet(_Body):
     """``PUT /v1/fleet``: the trucks the FMS will report on (replaces the fleet; event sequences start again)."""
 
     trucks: list[FleetTruck] = Field(min_length=1, max_length=MAX_TRUCKS)
-    seed: int = Field(0, strict=True, ge=0, le=MAX_SEED, description="seeds the policy's own random draws, as the simulator")
+    seed: int = Field(0, strict=True, ge=0, le=MAX_SEED,
+                      description="seeds the policy's own random draws, as the simulator")
     hours: Finite = Field(8.0, gt=0, le=168, description="shift length, hours")
 
 
@@ -76,7 +77,8 @@ class Event(_Body):
     material: Name | None = None
     eta_s: Finite | None = Field(None, ge=0, le=2 * MAX_TIME_S)
     fuel_l: Finite | None = Field(None, ge=0, le=1e6)
-    edge: int | None = Field(None, strict=True, ge=-1, le=10**7, description="directed road-graph edge driven on, -1 none")
+    edge: int | None = Field(None, strict=True, ge=-1, le=10**7,
+                             description="directed road-graph edge driven on, -1 none")
     segment: int | None = Field(None, strict=True, ge=0, le=10**7, description="road-graph segment of a road event")
 
 

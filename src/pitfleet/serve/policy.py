@@ -13,6 +13,7 @@ import concurrent.futures
 import hashlib
 import queue
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,9 @@ from pitfleet.sim.view import SimView
 FALLBACK_RESERVE_MS = 20.0
 """of every deadline, the time kept for the fallback rule to answer after the policy is given up (at most half
 the deadline)"""
+WARM_UP_TIMEOUT_S = 60.0
+"""longest wait at startup for a checkpoint policy's first (warm-up) decision; past it the service starts
+anyway and the policy's first requests go to the fallback (``policy busy``)"""
 
 
 def sha256_file(path: str | Path) -> str:
@@ -140,6 +144,21 @@ class PolicyRunner:
                 future.set_result(fn(*args))
             except BaseException as err:
                 future.set_exception(err)
+
+    def warm_up(self, view: SimView, index: int, timeout_s: float = WARM_UP_TIMEOUT_S) -> tuple[float, str | None]:
+        """One decision in the policy's thread, waited for (a first call pays for lazy setup: allocations,
+        thread pools); returns (seconds it took, why it failed or None). Reset the policy after it."""
+        future: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        start = time.perf_counter()
+        self._jobs.put((self.policy.dispatcher.decide, (view, [index]), future))
+        self._running = future
+        try:
+            future.result(timeout=timeout_s)
+        except concurrent.futures.TimeoutError:
+            return time.perf_counter() - start, "timed out"
+        except Exception as err:  # a policy that raises is answered by the fallback later, as always
+            return time.perf_counter() - start, f"raised {type(err).__name__}"
+        return time.perf_counter() - start, None
 
     def reset(self, rng_policy: Any, rng_fallback: Any) -> None:
         """A new fleet: reset both rules with their generators."""

@@ -149,8 +149,10 @@ class FleetState:
         need = _SITE_OF_STATE.get(str(state)) if state is not None else _SITE_OF_EVENT.get(kind)
         if need is None:
             return
-        groups = {"loader": self.mine.loaders, "dump": self.mine.dumps, "fuel bay": self.mine.fuel_bays}
-        allowed = [p.symbol for p in groups[need]]
+        groups: dict[str, list[str]] = {"loader": [p.symbol for p in self.mine.loaders],
+                                         "dump": [p.symbol for p in self.mine.dumps],
+                                         "fuel bay": [p.symbol for p in self.mine.fuel_bays]}
+        allowed = groups[need]
         if site not in allowed:
             what = f"state {state}" if state is not None else f"a {kind} event"
             raise EventRefused(f"{where}.site", f"{what} happens at a {need}, and {site!r} is not one; the mine's "
