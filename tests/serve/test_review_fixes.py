@@ -21,8 +21,12 @@ def test_a_db_of_one_mine_is_refused_for_another(tmp_path):
     Store(db, mine=mine_identity(moderate)).close()
     Store(db, mine=mine_identity(moderate.with_fleet_size(3))).close()  # the fleet is not the mine's identity
     with pytest.raises(StoreError, match=r"--db: .*s\.sqlite holds the logs of mine moderate-1; serve --mine "
-                                         r"moderate-1 or give another --db"):
+                                         r"moderate or give another --db"):
         Store(db, mine=mine_identity(difficult))
+    other = tmp_path / "t.sqlite"
+    Store(other, mine=mine_identity(preset("moderate", 5))).close()
+    with pytest.raises(StoreError, match="serve --mine moderate --test-set 5 or give another --db"):
+        Store(other, mine=mine_identity(moderate))
 
 
 def test_a_db_of_a_changed_mine_with_the_same_name_is_refused(tmp_path):

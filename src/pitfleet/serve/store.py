@@ -34,6 +34,17 @@ CREATE TABLE IF NOT EXISTS modes (id INTEGER PRIMARY KEY, mode TEXT NOT NULL, cr
 """
 
 
+def _mine_flags(name: str) -> str:
+    """The ``serve`` flags that name a mine: a preset's ``moderate-5`` is ``--mine moderate --test-set 5``."""
+    import re
+
+    match = re.fullmatch(r"(simple|moderate|difficult)-(\d+)", name)
+    if match is None:
+        return f"the mine file of {name} (--mine)"
+    test_set = "" if match[2] == "1" else f" --test-set {match[2]}"
+    return f"--mine {match[1]}{test_set}"
+
+
 class StoreError(PitfleetError):
     """The database cannot be opened or is not a pitfleet service database."""
 
@@ -92,8 +103,8 @@ class Store:
             held = rows.get("mine_name", "?")
             other = "" if held != name else f" (digest {rows.get('mine_digest', '?')[:12]}, not {digest[:12]}: " \
                 "its content changed)"
-            raise StoreError(f"--db: {self.path} holds the logs of mine {held}{other}; serve --mine {held} or give "
-                             "another --db")
+            raise StoreError(f"--db: {self.path} holds the logs of mine {held}{other}; serve {_mine_flags(held)} "
+                             "or give another --db")
 
     def close(self) -> None:
         """Close the database (every acknowledged row is already committed)."""
