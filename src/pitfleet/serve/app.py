@@ -43,7 +43,7 @@ from pitfleet.serve.models import (
     Override,
 )
 from pitfleet.serve.policy import FALLBACK_RESERVE_MS, LoadedPolicy, PolicyRunner
-from pitfleet.serve.state import EventRefused, FleetState, mine_layout
+from pitfleet.serve.state import EventRefused, FleetState, mine_identity, mine_layout
 from pitfleet.serve.store import Store
 from pitfleet.sim.state import Decision
 
@@ -156,10 +156,26 @@ def _depth(value: Any) -> int:
     return depth
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def strict_json(body: bytes) -> str | None:
-    """Why a body is not acceptable JSON, or None."""
+    """Why a body is not acceptable JSON (NaN, infinities, bad UTF-8, deep nesting, a repeated key), or None."""
     try:
-        value = json.loads(body.decode("utf-8"), parse_constant=_reject_constant, parse_float=_finite_float)
+        value = json.loads(body.decode("utf-8"), parse_constant=_reject_constant, parse_float=_finite_float,
+                           object_pairs_hook=_unique_keys)
+    except _DuplicateKey as err:
+        return f"not acceptable: the key {str(err)[:60]!r} is repeated in an object; send each key once"
     except UnicodeDecodeError:
         return "not UTF-8; send JSON text in UTF-8"
     except RecursionError:
@@ -191,9 +207,15 @@ class Guard:
         method = scope.get("method", "GET")
         status = [500]
 
+        head = method == "HEAD" and path != "/v1/stream"
+        if head:  # HEAD is the GET without its body (RFC 9110 9.3.2): the routes see a GET
+            scope = {**scope, "method": "GET"}
+
         async def send_timed(message: MutableMapping[str, Any]) -> None:
             if message["type"] == "http.response.start":
                 status[0] = int(message["status"])
+            elif head and message["type"] == "http.response.body":
+                message = {**message, "body": b""}
             await send(message)
 
         async def reply(response: Response) -> None:
@@ -232,6 +254,11 @@ class Guard:
                         break
                 body = b"".join(chunks)
                 if body and path.startswith("/v1/"):
+                    media = headers.get(b"content-type", b"").split(b";")[0].strip().lower()
+                    if media != b"application/json":
+                        await reply(problem(415, "a request body must be JSON; send it with Content-Type: "
+                                                 "application/json", "Content-Type"))
+                        return
                     why = strict_json(body)
                     if why:
                         await reply(problem(400, f"request body is {why}", "body"))
@@ -263,7 +290,8 @@ class Service:
         self.mine = config.mine
         self.router = Router(config.mine)
         self.layout = mine_layout(config.mine, self.router)
-        self.store = Store(config.db, config.db_sync)
+        self.identity = mine_identity(config.mine)
+        self.store = Store(config.db, config.db_sync, self.identity)
         self.runner = PolicyRunner(config.policy, make_dispatcher(config.fallback, "fallback"), config.fallback)
         self.metrics = Metrics()
         self.sessions = Sessions()
@@ -283,7 +311,27 @@ class Service:
         self.writer = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pitfleet-db")
         self.version = 0
         self._sent_version = -1
+        self.warm_up: dict[str, Any] | None = None
+        if config.policy.kind == "checkpoint":
+            self.warm_up = self._warm_up()
         self.rebuild()
+
+    def _warm_up(self) -> dict[str, Any]:
+        """A checkpoint's first decision pays for lazy setup (hundreds of ms): pay it on a synthetic fleet of the
+        mine before the service answers, so the first real request is not a ``deadline`` fallback. The policy
+        is reset by every fleet registered (and by :meth:`rebuild`), so the warm-up leaves nothing behind."""
+        types = self.mine.fleet_types() or list(self.mine.truck_types[:1])
+        body = {"trucks": [{"id": f"warm_up_{i}", "type": t.name} for i, t in enumerate(types)]}
+        state = FleetState(self.mine, self.router, body, 0)
+        start = self.mine.depot.cell if self.mine.depot is not None else self.mine.sites[0].cell
+        for truck in body["trucks"]:  # every truck idle where a fleet starts, as an FMS first reports it
+            state.apply({"seq": 0, "time_s": 0.0, "type": "state", "truck_id": truck["id"], "state": "idle",
+                         "cell": list(start), "loaded": False, "site": None})
+        state.settle()
+        seed = state.policy_seed
+        self.runner.reset(np.random.default_rng(seed), np.random.default_rng(seed.spawn(1)[0]))
+        seconds, failed = self.runner.warm_up(state.view, 0)
+        return {"ms": round(seconds * 1000.0, 3), "failed": failed}
 
     # --- startup --------------------------------------------------------------------------------------
     def rebuild(self) -> None:
@@ -383,6 +431,7 @@ class Service:
             where = f"events[{i}]"
             try:
                 stream = state.stream_of(event, where)
+                state.check_time(event, where)
             except EventRefused as err:
                 raise ApiError(err.status, err.problem, err.field) from None
             key = f"{state.fleet_id}/{stream}"
@@ -511,14 +560,16 @@ class Service:
         source: str = "policy"
         reason: str | None = None
         decision: Decision | None = None
+        override_reason: str | None = None
         if mode == "off":
             source, reason = "off", "dispatch is off"
         elif truck_id in self.overrides:
             wanted, wanted_route = self.overrides.pop(truck_id)
-            if state.legal(index, wanted, wanted_route):
+            why = state.illegal(index, wanted, wanted_route)
+            if why is None:
                 source, decision = "override", Decision(wanted, wanted_route)
-            else:
-                reason = f"override to {wanted} is not legal now"
+            else:  # legal when given, not now: the policy decides, and the answer says why
+                override_reason = f"override no longer legal: {why[1]}"
         if source == "policy" and decision is None:
             if age_ms > self.config.stale_after_s * 1000.0:
                 reason = "stale state"
@@ -534,6 +585,8 @@ class Service:
                 self.metrics.fallbacks[reason or "unknown"] += 1
         site = decision.site if decision is not None else None
         route = decision.route if decision is not None else 0
+        if override_reason is not None:
+            reason = override_reason if reason is None else f"{override_reason}; {reason}"
         return {
             "decision_id": 0, "truck_id": truck_id, "site": site, "route": route,
             "eta_s": state.eta_s(index, site, route), "source": source, "reason": reason,
@@ -620,14 +673,17 @@ def create_app(config: ServiceConfig) -> FastAPI:
             return problem(503, "the database is not open", headers={"Retry-After": "1"})
         if service.failed:
             return problem(503, "a database write failed; restart the service", headers={"Retry-After": "5"})
-        return JSONResponse({"status": "ready", "policy": config.policy.name, "fleet": service.fleet is not None})
+        body: dict[str, Any] = {"status": "ready", "policy": config.policy.name, "fleet": service.fleet is not None}
+        if service.warm_up is not None:
+            body["warm_up"] = service.warm_up
+        return JSONResponse(body)
 
     @app.get("/v1/models", response_model=ModelInfo, dependencies=[read])
     async def models() -> ModelInfo:
-        """The policy served, its version and the checkpoint's sha256."""
+        """The policy served, its version, the checkpoint's sha256, and the mine served (name and digest)."""
         policy = config.policy
         return ModelInfo(policy=policy.name, kind=policy.kind, version=policy.version, sha256=policy.sha256,  # type: ignore[arg-type]
-                         fallback=config.fallback)
+                         fallback=config.fallback, mine=service.identity[0], mine_digest=service.identity[1])
 
     @app.put("/v1/fleet", response_model=FleetAck, dependencies=[dispatch])
     async def put_fleet(fleet: Fleet) -> FleetAck:
@@ -680,6 +736,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
             raise ApiError(422, f"unknown truck {override.truck_id!r}", "truck_id")
         if override.site not in state.engine.sites:
             raise ApiError(422, f"unknown site {override.site!r}; sites are {state.engine.site_order}", "site")
+        why = state.illegal(state.index[override.truck_id], override.site, override.route)
+        if why is not None:
+            raise ApiError(422, f"override refused: {why[1]}", why[0])
         service.overrides[override.truck_id] = (override.site, override.route)
         return {"truck_id": override.truck_id, "site": override.site, "route": override.route}
 

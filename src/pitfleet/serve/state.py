@@ -115,6 +115,8 @@ class FleetState:
         site = event.get("site")
         if site is not None and site not in self.engine.sites:
             raise EventRefused(f"{where}.site", f"unknown site {site!r}; sites are {list(self.engine.site_order)}")
+        if site is not None:
+            self._check_site_fits_state(event, site, where)
         cell = event.get("cell")
         if cell is not None:
             rows, cols = self.mine.grid.road.shape
@@ -128,6 +130,33 @@ class FleetState:
         if material is not None and material not in {loader.material for loader in self.mine.loaders}:
             raise EventRefused(f"{where}.material", f"unknown material {material!r}")
         return truck_id  # type: ignore[no-any-return]
+
+    def check_time(self, event: dict[str, Any], where: str) -> None:
+        """Refuse an event after the end of the fleet's shift (``hours`` of ``PUT /v1/fleet``).
+
+        An event earlier than the fleet's clock is taken (trucks' clocks and batches interleave): it updates
+        what it reports, and the clock never goes back.
+        """
+        end_s = self.engine.end_s
+        if float(event["time_s"]) > end_s:
+            raise EventRefused(f"{where}.time_s", f"{event['time_s']:g} s is after the end of the fleet's shift "
+                               f"({end_s:g} s); register a longer shift with PUT /v1/fleet (hours) first")
+
+    def _check_site_fits_state(self, event: dict[str, Any], site: str, where: str) -> None:
+        """A truck loads, spots and queues to load at a loader, dumps at a dump, refuels at a fuel bay."""
+        state = event.get("state")
+        kind = event["type"]
+        need = _SITE_OF_STATE.get(str(state)) if state is not None else _SITE_OF_EVENT.get(kind)
+        if need is None:
+            return
+        groups: dict[str, list[str]] = {"loader": [p.symbol for p in self.mine.loaders],
+                                         "dump": [p.symbol for p in self.mine.dumps],
+                                         "fuel bay": [p.symbol for p in self.mine.fuel_bays]}
+        allowed = groups[need]
+        if site not in allowed:
+            what = f"state {state}" if state is not None else f"a {kind} event"
+            raise EventRefused(f"{where}.site", f"{what} happens at a {need}, and {site!r} is not one; the mine's "
+                               f"{need}s are {allowed}")
 
     # --- applying ----------------------------------------------------------------------------------------
     def apply(self, event: dict[str, Any]) -> None:
@@ -245,12 +274,23 @@ class FleetState:
 
     def legal(self, index: int, site: str | None, route: int) -> bool:
         """Whether a decision is one the truck can carry out now."""
+        return self.illegal(index, site, route) is None
+
+    def illegal(self, index: int, site: str | None, route: int) -> tuple[str, str] | None:
+        """Why a decision is not one the truck can carry out now, as ``(field, why)``; None when it is legal."""
         if site is None:
-            return True
+            return None
         truck = self.engine.trucks[index]
-        if site not in self.engine.legal_sites(truck):  # reachable (a finite fastest route) and matching its load
-            return False
-        return route == 0 or 0 <= route < len(self.engine.route_options(truck, site, route + 1))
+        legal = self.engine.legal_sites(truck)  # reachable (a finite fastest route) and matching its load
+        if site not in legal:
+            load = f"loaded with {truck.material}" if truck.loaded else "empty"
+            return "site", f"{self.ids[index]} is {load} and cannot go to {site}; it may go to {legal}"
+        if route == 0:
+            return None
+        options = len(self.engine.route_options(truck, site, route + 1))
+        if not 0 <= route < options:
+            return "route", f"route {route} to {site} does not exist; routes 0 to {options - 1} do"
+        return None
 
     def eta_s(self, index: int, site: str | None, route: int) -> float | None:
         """When the truck would arrive by that route (shift seconds), or None for a wait."""
@@ -263,6 +303,27 @@ class FleetState:
             options = self.engine.route_options(truck, site, route + 1)
             travel = options[route][0] if route < len(options) else math.inf
         return self.engine.now + travel if math.isfinite(travel) else None
+
+
+_SITE_OF_STATE = {"queue_load": "loader", "spot": "loader", "load": "loader", "queue_dump": "dump", "dump": "dump",
+                  "queue_fuel": "fuel bay", "refuel": "fuel bay"}
+"""the kind of site a truck in this state is at (its ``site``)"""
+_SITE_OF_EVENT = {"load": "loader", "dump": "dump"}
+
+
+def mine_identity(mine: Mine) -> tuple[str, str]:
+    """The mine's name and the sha256 of its TOML text without the fleet (a fleet is registered per shift).
+
+    The service's database and ``GET /v1/models`` carry it, so logs of one mine are never replayed into
+    another, and ``pitfleet fms`` refuses to drive a service of another mine.
+    """
+    import dataclasses
+    import hashlib
+
+    from pitfleet.mine.files import dumps_mine
+
+    text = dumps_mine(dataclasses.replace(mine, fleet=()))
+    return mine.name, hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def mine_layout(mine: Mine, router: Router) -> dict[str, Any]:
