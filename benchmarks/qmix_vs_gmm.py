@@ -18,7 +18,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -31,6 +30,7 @@ def cell(algo: str, difficulty: str, trucks: int, steps: int, decisions: int) ->
     import psutil
     import torch
 
+    from pitfleet.experiments.resources import ResourceSampler
     from pitfleet.learn import LearnConfig, LearnedPolicy, train
     from pitfleet.mine import preset
 
@@ -40,25 +40,12 @@ def cell(algo: str, difficulty: str, trucks: int, steps: int, decisions: int) ->
                       eval_hours=0.5, gmm_fit_after=2000, gmm_refit_every=max(1, steps // 3))
     mines = {t: preset(difficulty, t).with_fleet_size(trucks) for t in range(1, 7)}
     evals = {7: preset(difficulty, 7).with_fleet_size(trucks)}
-    samples: list[float] = []
-    peak = [process.memory_info().rss]
-    done = threading.Event()
-
-    def sample() -> None:
-        process.cpu_percent(None)
-        while not done.wait(0.5):
-            samples.append(process.cpu_percent(None))
-            peak[0] = max(peak[0], process.memory_info().rss)
-
-    sampler = threading.Thread(target=sample, daemon=True)
     with tempfile.TemporaryDirectory() as tmp:
-        sampler.start()
-        start = time.perf_counter()
-        result = train(cfg, mines, Path(tmp) / "run", train_sets=list(range(1, 7)), eval_mines=evals,
-                       progress=False, log=lambda _: None)
-        train_s = time.perf_counter() - start
-        done.set()
-        sampler.join()
+        with ResourceSampler(interval_s=0.5) as sampler:
+            start = time.perf_counter()
+            result = train(cfg, mines, Path(tmp) / "run", train_sets=list(range(1, 7)), eval_mines=evals,
+                           progress=False, log=lambda _: None)
+            train_s = time.perf_counter() - start
         policy = LearnedPolicy.load(Path(tmp) / "run" / "checkpoints" / "last.pt")
     env = policy.make_env(evals[7], 1.0)
     env.reset(0)
@@ -71,19 +58,19 @@ def cell(algo: str, difficulty: str, trucks: int, steps: int, decisions: int) ->
         t = time.perf_counter()
         policy.act(obs, masks)
         times[i] = time.perf_counter() - t
-    peak[0] = max(peak[0], process.memory_info().rss)
+    peak = max(sampler.peak_rss, process.memory_info().rss)
     try:
         import resource
 
-        peak[0] = max(peak[0], resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+        peak = max(peak, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     except ImportError:  # not on every platform
         pass
     return {"algo": algo, "trucks": trucks, "difficulty": difficulty, "steps": result.steps,
             "train_s": round(train_s, 2),
             "updates": result.updates, "mean_ms": round(1000 * float(times.mean()), 4),
             "p95_ms": round(1000 * float(np.percentile(times, 95)), 4),
-            "cpu_pct": round(float(np.median(samples)), 1) if samples else None,
-            "peak_mb": round(peak[0] / 2**20, 1)}
+            "cpu_pct": round(float(np.median(sampler.samples)), 1) if sampler.samples else None,
+            "peak_mb": round(peak / 2**20, 1)}
 
 
 def main() -> None:

@@ -539,11 +539,11 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
     (as ``benchmarks/qmix_vs_gmm.py``)."""
     import resource
     import tempfile
-    import threading
 
     import numpy as np
     import psutil
 
+    from pitfleet.experiments.resources import ResourceSampler
     from pitfleet.experiments.stats import mean_ci
     from pitfleet.learn import LearnedPolicy, train
     from pitfleet.learn.config import config_from_dict
@@ -559,27 +559,14 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
     cfg = config_from_dict(values, source="reproduce scaling")
     mines: dict[int | None, Any] = {t: preset(difficulty, t).with_fleet_size(trucks) for t in b.train_sets}
     evals: dict[int | None, Any] = {7: preset(difficulty, 7).with_fleet_size(trucks)}
-    samples: list[float] = []
-    peak = [process.memory_info().rss]
-    done = threading.Event()
-
-    def sample() -> None:
-        process.cpu_percent(None)
-        while not done.wait(0.2):
-            samples.append(process.cpu_percent(None))
-            peak[0] = max(peak[0], process.memory_info().rss)
-
-    sampler = threading.Thread(target=sample, daemon=True)
     cpu0 = time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
-        sampler.start()
-        start = time.perf_counter()
-        result = train(cfg, mines, Path(tmp) / "run", train_sets=list(b.train_sets), eval_mines=evals,
-                       progress=False, log=lambda _line: None)
-        train_s = time.perf_counter() - start
-        cpu_s = time.process_time() - cpu0
-        done.set()
-        sampler.join()
+        with ResourceSampler() as sampler:
+            start = time.perf_counter()
+            result = train(cfg, mines, Path(tmp) / "run", train_sets=list(b.train_sets), eval_mines=evals,
+                           progress=False, log=lambda _line: None)
+            train_s = time.perf_counter() - start
+            cpu_s = time.process_time() - cpu0
         policy = LearnedPolicy.load(Path(tmp) / "run" / "checkpoints" / "last.pt")
         wall = read_metrics(Path(tmp) / "run").get("wall_s", [])
     # per round: wall seconds per env step (the rounds' own sample, for a CI of the time per step)
@@ -596,15 +583,15 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
         t = time.perf_counter()
         policy.act(obs, masks)
         times[i] = time.perf_counter() - t
-    peak[0] = max(peak[0], process.memory_info().rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+    peak = max(sampler.peak_rss, process.memory_info().rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     mean_ms, mean_half = mean_ci(list(1000.0 * times))
     step_ms, step_half = mean_ci(per_step) if per_step else (1000.0 * train_s / max(1, result.steps), math.nan)
     return {"steps": int(result.steps), "train_s": train_s, "train_ms_per_step": step_ms,
             "train_ms_per_step_ci": step_half, "cpu_pct": 100.0 * cpu_s / train_s if train_s > 0 else None,
-            "cpu_pct_sampled": float(np.median(samples)) if samples else None,
+            "cpu_pct_sampled": float(np.median(sampler.samples)) if sampler.samples else None,
             "infer_mean_ms": mean_ms, "infer_mean_ms_ci": mean_half,
             "infer_p95_ms": 1000.0 * float(np.percentile(times, 95)), "decisions": len(times),
-            "peak_rss_mb": peak[0] / 2**20}
+            "peak_rss_mb": peak / 2**20}
 
 
 __all__ = ["BUDGETS", "COMPARISON_SUITES", "LEARNED_ALGOS", "SUITES", "Budget", "Cell", "dispatchers",
