@@ -15,7 +15,7 @@ from pitfleet.env.observe import decode_prior_cost, encode_prior_cost
 from pitfleet.errors import ConfigError
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, masked_argmax, train
 from pitfleet.learn.checkpoint import load_checkpoint
-from pitfleet.learn.learner import build_inputs
+from pitfleet.learn.learner import build_inputs, gate_to_prior
 from pitfleet.mine import preset
 from pitfleet.sim.shift import simulate
 from pitfleet.sim.state import SimConfig
@@ -250,3 +250,60 @@ def test_prior_targets_bootstrap_on_the_priors_next_action_not_the_best_one():
         LearnConfig(prior="none", prior_margin=0.0, target_policy="prior")
     with pytest.raises(ConfigError, match="target_policy"):
         LearnConfig(target_policy="sarsa")
+
+
+def test_td_weight_zero_leaves_only_the_priors_losses():
+    """With ``td_weight = 0`` the loss is the L2 and margin losses alone: rewards no longer enter it; with the
+    default weight 1 they do. A weight of 0 needs a prior, a margin and a teacher (nothing else would learn)."""
+    env = MineDispatchEnv(preset("simple", 1), PRIOR.env_config(hours=0.3))
+    cfg = replace(PRIOR, prior_margin=0.5, prior_margin_steps=10_000, prior_teacher="rollout", td_weight=0.0)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    batch = rollout_batch(learner, env)
+    torch.manual_seed(0)
+    with torch.no_grad():  # move the correction off zero, so every loss term is live
+        for p in learner.agent.fc2.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    louder = dict(batch, rewards=batch["rewards"] * 50.0 + 3.0)
+
+    def loss(b: dict, weight: float) -> float:
+        learner.cfg = replace(cfg, td_weight=weight)
+        with torch.no_grad():
+            return float(learner.loss(b, env_steps=0)[0])
+
+    assert loss(louder, 0.0) == pytest.approx(loss(batch, 0.0), rel=1e-6) and loss(batch, 0.0) > 0
+    assert loss(louder, 1.0) > 10 * loss(batch, 1.0)
+    for bad in (dict(td_weight=0.0), dict(td_weight=0.0, prior_teacher="rollout", prior_margin=0.0),
+                dict(td_weight=1.5), dict(td_weight=-0.1)):
+        with pytest.raises(ConfigError, match="td_weight"):
+            replace(PRIOR, **bad)
+
+
+def test_gate_to_prior_departs_only_where_the_learned_gain_exceeds_the_gate():
+    q = np.array([[0.0, 1.0, 1.4, 0.2], [0.0, 2.0, 0.5, 3.0]])
+    prior_q = np.array([[-9.0, -1.0, -2.0, -3.0], [-9.0, -1.0, -2.0, -0.5]])
+    avail = np.array([[0, 1, 1, 1], [0, 1, 1, 0]])  # the prior's best (action 3) is illegal in the second row
+    assert gate_to_prior(q, prior_q, avail, 0.0) is q
+    gated = gate_to_prior(q, prior_q, avail, 0.5)  # the prior picks 1 in both rows
+    np.testing.assert_array_equal(np.where(avail > 0, gated, -np.inf).argmax(-1), [1, 1])
+    np.testing.assert_array_equal(q, [[0.0, 1.0, 1.4, 0.2], [0.0, 2.0, 0.5, 3.0]])  # not changed in place
+    looser = gate_to_prior(q, prior_q, avail, 0.3)  # action 2's gain of 0.4 passes a gate of 0.3
+    np.testing.assert_array_equal(np.where(avail > 0, looser, -np.inf).argmax(-1), [2, 1])
+    with pytest.raises(ConfigError, match="prior_gate"):
+        LearnConfig(prior="none", prior_margin=0.0, prior_gate=1.0)
+    with pytest.raises(ConfigError, match="prior_gate"):
+        replace(PRIOR, prior_gate=-1.0)
+
+
+def test_a_wide_gate_keeps_a_trained_correction_on_sptf_over_a_whole_shift():
+    """A correction moved far off zero changes the greedy policy; a gate wider than any learned difference
+    puts every deciding truck back on ``sptf``'s choice, truck by truck, step by step."""
+    mine = preset("moderate", 7)
+    policy = untrained_policy(replace(PRIOR, prior_gate=1000.0), mine, 0.0)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in policy.agent.fc2.parameters():
+            p.add_(5.0 * torch.randn_like(p))
+    acts_as_sptf_over_a_shift(policy, mine, 0.0)
+    policy.cfg = replace(policy.cfg, prior_gate=0.0)
+    with pytest.raises(AssertionError):
+        acts_as_sptf_over_a_shift(policy, mine, 0.0)

@@ -102,6 +102,10 @@ class LearnConfig:
             heuristic: the next action is the one the prior picks, so Q learns "take this action, then follow
             the heuristic" and acting greedily on it is one step of policy improvement over the heuristic;
             no maximum, so no maximisation bias compounds; needs a ``prior``).
+        td_weight: weight of the TD loss (1: reinforcement learning; 0: none, so a residual prior's correction
+            learns only from the margin loss towards ``prior_teacher``'s labels: distillation of the teacher,
+            DAgger-style, on the states the learner's own epsilon-greedy policy visits; needs a prior, a
+            margin and a teacher).
         target_update: ``hard`` (copy every ``target_interval`` updates) or ``soft`` (Polyak with ``tau``).
         target_interval: updates between hard target copies.
         tau: soft target rate.
@@ -161,6 +165,10 @@ class LearnConfig:
             (e.g. ``rollout``, a lookahead over ``sptf``) that labels the deciding trucks' steps during
             training only, so the network learns where it departs from the prior; acting never calls it. The
             caller passes the dispatcher (``train(..., make_teacher=...)``; ``pitfleet train`` does this).
+        prior_gate: acting only (training's epsilon-greedy choice, evaluation, the service): a truck departs
+            from the prior's choice only where the learned Q of another action is higher by more than this
+            many Q units (0: off, the plain greedy choice). A conservative policy improvement: small learned
+            differences, most of them noise, leave the heuristic's choice in place.
         prior_teacher_fraction: the share of decision steps the teacher labels (the rest keep the prior's
             choice as the margin's expert): an expensive teacher labels only some.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
@@ -217,6 +225,7 @@ class LearnConfig:
     td_lambda: float = 0.8
     double_q: bool = True
     target_policy: str = "greedy"
+    td_weight: float = 1.0
     target_update: str = "hard"
     target_interval: int = 50
     tau: float = 0.005
@@ -247,6 +256,7 @@ class LearnConfig:
     prior_margin_steps: int = 50_000
     prior_teacher: str = ""
     prior_teacher_fraction: float = 1.0
+    prior_gate: float = 0.0
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4
@@ -306,6 +316,9 @@ class LearnConfig:
             ("target_policy", self.target_policy == "greedy" or (self.target_policy == "prior"
                                                                  and self.prior != "none"),
              'greedy, or prior with a prior other than "none" (it evaluates the prior\'s policy)'),
+            ("td_weight", 0 <= self.td_weight <= 1 and (self.td_weight > 0 or (
+                self.prior != "none" and self.prior_margin > 0 and bool(self.prior_teacher))),
+             'in [0, 1]; 0 only with a prior, prior_margin above 0 and a prior_teacher (nothing else would learn)'),
             ("target_update", self.target_update in ("hard", "soft"), "hard or soft"),
             ("target_interval", 1 <= self.target_interval <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("tau", 0 < self.tau <= 1, "in (0, 1]"),
@@ -334,6 +347,8 @@ class LearnConfig:
              'empty, or used with prior = "sptf" and prior_margin above 0 (the teacher\'s labels enter through '
              "the prior's margin loss; the paper recipe turns the prior off)"),
             ("prior_teacher_fraction", 0 < self.prior_teacher_fraction <= 1, "above 0 and at most 1"),
+            ("prior_gate", 0 <= self.prior_gate <= MAX_PRIOR_WEIGHT and (self.prior_gate == 0 or self.prior != "none"),
+             f"0 (off) to {MAX_PRIOR_WEIGHT:g} Q units, and above 0 only with a prior"),
             ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
             ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),

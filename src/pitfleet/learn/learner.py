@@ -290,6 +290,7 @@ class Learner:
         loss = (td ** 2).sum() / denominator.clamp(min=1.0)
         stats = {"loss": float(loss.detach()), "q_taken": float((chosen.detach().mean(-1) * filled).sum()
                                                                  / filled.sum().clamp(min=1.0))}
+        loss = cfg.td_weight * loss
         if prior is not None:
             teacher = torch.as_tensor(batch["teacher"], device=dev) if "teacher" in batch else None
             loss = loss + self._prior_losses(correction[:, :-1], prior[:, :-1], q[:, :-1], avail[:, :-1], filled,
@@ -378,6 +379,18 @@ class Learner:
         self.optimizer.load_state_dict(data["optimizer"])
         self.updates = int(data["updates"])
         self.reward_count, self.reward_mean, self.reward_m2 = data["reward_stats"]
+
+
+def gate_to_prior(q: np.ndarray, prior_q: np.ndarray, avail: np.ndarray, gate: float) -> np.ndarray:
+    """Q values (..., n_actions) with ``gate`` added to the prior's own legal choice, so a greedy choice
+    departs from the heuristic only where the learned Q of another action is higher by more than ``gate``
+    (``LearnConfig.prior_gate``). A new array; ``q`` is not changed. ``gate`` 0 returns ``q`` itself."""
+    if gate <= 0:
+        return q
+    choice = np.where(avail > 0, prior_q, -np.inf).argmax(axis=-1)
+    gated = q.copy()
+    np.put_along_axis(gated, choice[..., None], np.take_along_axis(q, choice[..., None], -1) + gate, -1)
+    return gated
 
 
 def select_actions(q: np.ndarray, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:

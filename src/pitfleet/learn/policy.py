@@ -12,7 +12,7 @@ from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint
 from pitfleet.learn.config import saved_config
-from pitfleet.learn.learner import make_agent
+from pitfleet.learn.learner import gate_to_prior, make_agent
 
 
 class LearnedPolicy:
@@ -145,7 +145,11 @@ class LearnedPolicy:
         """Greedy legal actions (n,) from observations (n, obs) and masks (n, actions)."""
         inputs = torch.from_numpy(self.agent_inputs(obs))
         q, self._h = self.agent(inputs, self._h)
-        actions = np.where(masks != 0, q.numpy(), -np.inf).argmax(axis=-1)  # masked_argmax, in numpy
+        q_np = q.numpy()
+        if self.cfg.prior_gate > 0 and self.agent.prior is not None:
+            prior_q = self.agent.prior(inputs[:, :self.agent.obs_size]).numpy()
+            q_np = gate_to_prior(q_np, prior_q, masks, self.cfg.prior_gate)
+        actions = np.where(masks != 0, q_np, -np.inf).argmax(axis=-1)  # masked_argmax, in numpy
         self._last = actions
         return actions
 

@@ -11,7 +11,7 @@ import torch
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn.buffer import Episode
 from pitfleet.learn.config import LearnConfig
-from pitfleet.learn.learner import build_inputs, select_actions
+from pitfleet.learn.learner import build_inputs, gate_to_prior, select_actions
 from pitfleet.learn.networks import AgentNetwork
 
 
@@ -123,7 +123,11 @@ class Runner:
             inputs = build_inputs(self.cfg, torch.as_tensor(obs, device=self.device), last.to(self.device),
                                   n_actions)
             q, h = self.agent(inputs.view(k * n, -1), h)
-            actions = select_actions(q.view(k, n, n_actions).cpu().numpy(), avail, epsilon, rng)
+            q_np = q.view(k, n, n_actions).cpu().numpy()
+            if self.cfg.prior_gate > 0 and self.agent.prior is not None:
+                prior_q = self.agent.prior(inputs.view(k * n, -1)[:, :self.agent.obs_size])
+                q_np = gate_to_prior(q_np, prior_q.view(k, n, n_actions).cpu().numpy(), avail, self.cfg.prior_gate)
+            actions = select_actions(q_np, avail, epsilon, rng)
             for i, env in enumerate(envs):
                 if not active[i]:
                     continue
