@@ -16,6 +16,8 @@ DEFAULT_OUT = "runs/reproduce"
 BUDGET_NAMES = ("tiny", "smoke", "small", "full")
 SUITE_NAMES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet")
 MAX_WORKERS = 64
+DEFAULT_DOCS = "docs/results"
+EXIT_STALE = 1
 
 
 def add_commands(commands: Any) -> None:
@@ -44,8 +46,14 @@ def add_commands(commands: Any) -> None:
                     "run nothing")
     rp.set_defaults(handler=cmd_reproduce)
 
-    rep = commands.add_parser("report", help="rebuild report.md and report.html of a reproduction from its rows")
-    rep.add_argument("dir", metavar="DIR", help="the --out folder of pitfleet reproduce")
+    rep = commands.add_parser("report", help="rebuild report.md and report.html of a reproduction from its rows, "
+                              "or (--docs) the generated blocks of the results pages from their committed rows")
+    rep.add_argument("dir", metavar="DIR", nargs="?", default=None, help="the --out folder of pitfleet reproduce")
+    rep.add_argument("--docs", nargs="?", const=DEFAULT_DOCS, default=None, metavar="DOCS_DIR",
+                     help="rebuild every generated block of the results pages in DOCS_DIR (default "
+                     f"{DEFAULT_DOCS}) from the rows each names, in place")
+    rep.add_argument("--check", action="store_true", help="with --docs: rewrite nothing; exit 1 naming each "
+                     "block that is out of date")
     rep.set_defaults(handler=cmd_report)
 
 
@@ -94,9 +102,38 @@ def cmd_report(args: argparse.Namespace) -> int:
     from pitfleet.errors import PitfleetError
     from pitfleet.experiments.report import write_report
 
+    if args.docs is not None:
+        if args.dir is not None:
+            raise PitfleetError(f"DIR: give a reproduction folder or --docs, not both (got {args.dir!r}); to name "
+                                "the results folder write --docs DOCS_DIR")
+        return _docs(args.docs, args.check)
+    if args.check:
+        raise PitfleetError("--check: works with --docs only; add --docs, or drop --check")
+    if args.dir is None:
+        raise PitfleetError("DIR: missing; give the --out folder of pitfleet reproduce, or --docs for the results "
+                            "pages")
     root = Path(args.dir)
     if not root.is_dir():
         raise PitfleetError(f"DIR: {root} is not a folder; give the --out folder of pitfleet reproduce")
     path = write_report(root)
     print(f"report: {printable(str(path))} (and {printable(str(root / 'report.md'))})")
+    return 0
+
+
+def _docs(docs: str, check: bool) -> int:
+    from pitfleet.experiments.docs import update_docs
+
+    outcome = update_docs(docs, check=check)
+    for stale in outcome.stale:
+        print(f"pitfleet: {printable(str(stale))}" + ("; run pitfleet report --docs to rebuild it" if check else
+                                                      ""), file=sys.stderr if check else sys.stdout)
+    if check:
+        if outcome.stale:
+            print(f"pitfleet: {len(outcome.stale)} of {outcome.blocks} generated blocks are out of date",
+                  file=sys.stderr)
+            return EXIT_STALE
+        print(f"docs: {outcome.blocks} generated blocks in {outcome.pages} pages are up to date")
+        return 0
+    names = ", ".join(printable(p.name) for p in outcome.rewritten) or "none"
+    print(f"docs: {outcome.blocks} generated blocks in {outcome.pages} pages; rewritten: {names}")
     return 0

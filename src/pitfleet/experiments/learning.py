@@ -647,19 +647,9 @@ def _nan_to_none(value: Any) -> Any:
 
 
 def _read_rows(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    data = path.read_bytes()
-    end = data.rfind(b"\n") + 1  # a line a live or killed writer left unfinished is not a row yet
-    rows = []
-    for number, line in enumerate(data[:end].split(b"\n"), 1):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                raise PitfleetError(f"report: line {number} of {path} is not JSON; remove it or rerun the study with "
-                                    "--resume") from None
-    return rows
+    from pitfleet.experiments.rows import read_jsonl
+
+    return read_jsonl(path, "report", fix="remove it or rerun the study with --resume")
 
 
 def study_report(out: str | Path) -> StudyReport:

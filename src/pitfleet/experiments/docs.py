@@ -1,0 +1,529 @@
+"""``pitfleet report --docs``: the generated blocks of the results pages, rebuilt from their committed rows.
+
+A results page (``docs/results/*.md``) is hand-written prose around *generated blocks*; the prose says what was
+run and what it means, the blocks hold every measured number, produced from the rows the page keeps under
+``docs/results/data/``::
+
+    <!-- generated: paired source=data/screen.jsonl baseline=sptf date=2026-12-15 -->
+    (the tool writes this part: a line naming the rows, their revisions and date, then the table)
+    <!-- end generated -->
+
+Each marker is a line of its own; the start marker names the block's kind and its attributes (``key=value`` or
+``key="value with spaces"``). The kinds:
+
+- ``study``: the tables of ``scripts/learning_study.py report`` for a study folder (``source=data/DIR``).
+- ``paired``: tons per policy and the paired difference to ``baseline`` on common random numbers, from
+  ``pitfleet evaluate --json`` rows (``source`` may name several files, comma-separated; ``policies`` keeps the
+  policies that match one of its comma-separated ``fnmatch`` patterns, in the pattern order).
+- ``runs``: steps, wall time and greedy evaluations of training run folders (``metrics.csv``).
+- ``service``: the figures of ``benchmarks/service_load.py`` rows against the service's targets.
+
+Every block states the revisions found in its rows and a date: the rows' ``date`` fields, or else the marker's
+``date=YYYY-MM-DD`` (the day the rows were made; rows of ``pitfleet evaluate`` carry no date). Paths are relative
+to the results folder and must stay inside it. :func:`update_docs` rewrites the stale blocks in place (each page
+atomically); with ``check`` it rewrites nothing and returns the stale blocks.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pitfleet.errors import PitfleetError
+
+DEFAULT_DOCS = "docs/results"
+MAX_PAGE_BYTES = 2_000_000
+"""a results page larger than this is refused (they are a few tens of kB)"""
+MAX_ROWS_BYTES = 64_000_000
+"""a rows file larger than this is refused"""
+MAX_SOURCES = 16
+"""files one block may name"""
+MAX_BLOCKS = 200
+"""generated blocks one page may hold"""
+
+_START = re.compile(r"<!--\s*generated:\s*(?P<spec>.*?)\s*-->")
+_END = re.compile(r"<!--\s*end generated\s*-->")
+_ATTR = re.compile(r'(?P<key>[a-z_]+)=(?:"(?P<quoted>[^"]*)"|(?P<plain>[^\s"]+))')
+_DATE = re.compile(r"\d{4}-\d{2}-\d{2}")
+
+
+@dataclass
+class Block:
+    """One generated block of a page."""
+
+    page: Path
+    line: int
+    """1-based line of the start marker"""
+    kind: str
+    attrs: dict[str, str]
+    indent: str
+    """the start marker's leading whitespace, given to every non-empty line of the body (a block in a list item)"""
+    start: int
+    """index of the first body line"""
+    end: int
+    """index of the end marker's line"""
+
+    def where(self) -> str:
+        return f"{self.page.name} line {self.line} ({self.kind} block)"
+
+
+@dataclass
+class Stale:
+    """A block whose text differs from what its rows give."""
+
+    page: Path
+    line: int
+    kind: str
+    source: str
+
+    def __str__(self) -> str:
+        return f"{self.page.name} line {self.line}: the {self.kind} block of {self.source} is out of date"
+
+
+@dataclass
+class DocsOutcome:
+    """What :func:`update_docs` did."""
+
+    pages: int
+    blocks: int
+    stale: list[Stale]
+    rewritten: list[Path]
+
+
+def parse_blocks(page: Path, lines: Sequence[str]) -> list[Block]:
+    """The generated blocks of a page's lines (without their newlines).
+
+    Raises:
+        PitfleetError: a marker without its pair, a nested start marker, a bad attribute, an unknown kind.
+    """
+    blocks: list[Block] = []
+    open_at: tuple[int, str, str, dict[str, str]] | None = None
+    for index, text in enumerate(lines):
+        stripped = text.strip()
+        start, end = _START.fullmatch(stripped), _END.fullmatch(stripped)
+        if start:
+            if open_at is not None:
+                raise PitfleetError(f"{page.name} line {index + 1}: a generated block starts inside the block of line "
+                                    f"{open_at[0] + 1}; add `<!-- end generated -->` before it")
+            kind, attrs = _spec(page, index + 1, start["spec"])
+            open_at = (index, text[:len(text) - len(text.lstrip())], kind, attrs)
+        elif end:
+            if open_at is None:
+                raise PitfleetError(f"{page.name} line {index + 1}: `<!-- end generated -->` without a start marker "
+                                    "above it; remove it or add `<!-- generated: KIND source=... -->`")
+            first, indent, kind, attrs = open_at
+            blocks.append(Block(page, first + 1, kind, attrs, indent, first + 1, index))
+            open_at = None
+            if len(blocks) > MAX_BLOCKS:
+                raise PitfleetError(f"{page.name}: more than {MAX_BLOCKS} generated blocks; split the page")
+        elif "generated:" in stripped and stripped.startswith("<!--"):
+            raise PitfleetError(f"{page.name} line {index + 1}: a generated marker must be the whole line and end "
+                                "with `-->`; write `<!-- generated: KIND source=... -->`")
+    if open_at is not None:
+        raise PitfleetError(f"{page.name} line {open_at[0] + 1}: the generated block has no "
+                            "`<!-- end generated -->`; add it after the block")
+    return blocks
+
+
+def _spec(page: Path, line: int, spec: str) -> tuple[str, dict[str, str]]:
+    kind, _, rest = spec.partition(" ")
+    if kind not in KINDS:
+        raise PitfleetError(f"{page.name} line {line}: unknown block kind {kind!r}; use one of "
+                            f"{', '.join(sorted(KINDS))}")
+    attrs: dict[str, str] = {}
+    position = 0
+    rest = rest.strip()
+    for match in _ATTR.finditer(rest):
+        gap = rest[position:match.start()]
+        if gap.strip():
+            break
+        key = match["key"]
+        if key in attrs:
+            raise PitfleetError(f"{page.name} line {line}: attribute {key} is given twice; keep one")
+        attrs[key] = match["quoted"] if match["quoted"] is not None else match["plain"]
+        position = match.end()
+    if rest[position:].strip():
+        raise PitfleetError(f"{page.name} line {line}: cannot read the attributes at {rest[position:][:40]!r}; write "
+                            'key=value or key="value with spaces"')
+    allowed = KINDS[kind].attrs
+    unknown = sorted(set(attrs) - allowed - {"source", "date"})
+    if unknown:
+        raise PitfleetError(f"{page.name} line {line}: the {kind} block has no attribute {unknown[0]}; use "
+                            f"{', '.join(sorted(allowed | {'source', 'date'}))}")
+    if "source" not in attrs:
+        raise PitfleetError(f"{page.name} line {line}: the {kind} block needs source=data/FILE, the rows it is made "
+                            "from")
+    if "date" in attrs and not _DATE.fullmatch(attrs["date"]):
+        raise PitfleetError(f"{page.name} line {line}: date={attrs['date']!r} is not a date; write date=YYYY-MM-DD")
+    return kind, attrs
+
+
+# -- generating ------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Source:
+    """What a block's generator gets: its attributes and its files, resolved inside the results folder."""
+
+    block: Block
+    root: Path
+    paths: list[Path]
+
+    def attr(self, name: str, default: str | None = None) -> str:
+        value = self.block.attrs.get(name, default)
+        if value is None:
+            raise PitfleetError(f"the {self.block.kind} block needs {name}=...")
+        return value
+
+    def rows(self, path: Path) -> list[dict[str, Any]]:
+        from pitfleet.experiments.rows import read_jsonl
+
+        if path.is_file() and path.stat().st_size > MAX_ROWS_BYTES:
+            raise PitfleetError(f"{self.name(path)} is larger than {MAX_ROWS_BYTES:,} bytes; split it")
+        return read_jsonl(path, self.name(path), fix="fix or remove that line", complete=True)
+
+    def name(self, path: Path) -> str:
+        return path.relative_to(self.root).as_posix()
+
+    def header(self, revisions: Sequence[Any], dates: Sequence[Any] = ()) -> str:
+        """The line that opens every block: its rows (linked), their revisions and date."""
+        revs = sorted({str(r) for r in revisions if r not in (None, "")})
+        found = sorted({str(d)[:10] for d in dates if d})
+        if not found and "date" in self.block.attrs:
+            found = [self.block.attrs["date"]]
+        if not found:
+            raise PitfleetError(f"the rows of {', '.join(self.name(p) for p in self.paths)} carry no date; add "
+                                "date=YYYY-MM-DD (the day they were made) to the block's marker")
+        links = ", ".join(f"[{self.name(p)}]({self.name(p)}{'/' if p.is_dir() else ''})" for p in self.paths)
+        plural = "s" if len(revs) > 1 else ""
+        rev = f"revision{plural} {', '.join(revs)}" if revs else "revision not recorded"
+        return f"_Generated by `pitfleet report --docs` from {links}: {rev}; {', '.join(found)}._"
+
+
+@dataclass(frozen=True)
+class _Kind:
+    make: Callable[[_Source], list[str]]
+    attrs: frozenset[str]
+
+
+def _resolve(block: Block, root: Path) -> list[Path]:
+    names = [n.strip() for n in block.attrs["source"].split(",")]
+    if not all(names):
+        raise PitfleetError(f"source={block.attrs['source']!r} has an empty item; separate paths by single commas")
+    if len(names) > MAX_SOURCES:
+        raise PitfleetError(f"source names {len(names)} files; at most {MAX_SOURCES}")
+    paths = []
+    for name in names:
+        if Path(name).is_absolute():
+            raise PitfleetError(f"source {name!r} is an absolute path; give it relative to the results folder, "
+                                "e.g. data/FILE")
+        path = (root / name).resolve()
+        if not path.is_relative_to(root):
+            raise PitfleetError(f"source {name!r} is outside the results folder; keep the rows under it (data/)")
+        if not path.exists():
+            raise PitfleetError(f"source {name} does not exist; commit the rows or fix the path")
+        paths.append(path)
+    return paths
+
+
+def generate(block: Block, root: Path) -> list[str]:
+    """The body of a block (its lines, indented like its marker), from its rows.
+
+    Raises:
+        PitfleetError: missing or malformed rows, a bad attribute (one line naming the page, line and the fix).
+    """
+    try:
+        source = _Source(block, root, _resolve(block, root))
+        lines = KINDS[block.kind].make(source)
+    except PitfleetError as err:
+        raise PitfleetError(f"{block.where()}: {err}") from None
+    return [block.indent + line if line else "" for line in lines]
+
+
+# -- study -----------------------------------------------------------------------------------------------------
+
+
+def _study(src: _Source) -> list[str]:
+    from pitfleet.experiments.learning import study_report
+
+    if len(src.paths) != 1 or not src.paths[0].is_dir():
+        raise PitfleetError("source must be one study folder (written by learning_study.py run)")
+    report = study_report(src.paths[0])
+    revisions = [r for cell in report.cells for r in cell.revisions]
+    return [src.header(revisions), "", *report.to_markdown().rstrip("\n").splitlines()]
+
+
+# -- paired ----------------------------------------------------------------------------------------------------
+
+_EVAL_FIELDS = ("policy", "mine", "test_set", "seed", "hours", "trucks", "tons_delivered")
+
+
+def short_policy(name: str) -> str:
+    """A policy's name in a table: a checkpoint ``.../RUN/checkpoints/FILE`` as ``RUN/FILE``."""
+    parts = name.split("/")
+    if len(parts) >= 3 and parts[-2] == "checkpoints":
+        return f"{parts[-3]}/{parts[-1]}"
+    return name
+
+
+def _eval_rows(src: _Source) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for path in src.paths:
+        if path.is_dir():
+            raise PitfleetError(f"source {src.name(path)} is a folder; give the rows file (pitfleet evaluate --json)")
+        for number, row in enumerate(src.rows(path), 1):
+            missing = [f for f in _EVAL_FIELDS if f not in row]
+            tons = row.get("tons_delivered")
+            if missing or not isinstance(tons, (int, float)) or not math.isfinite(tons):
+                why = f"no {missing[0]}" if missing else "tons_delivered is not a number"
+                raise PitfleetError(f"row {number} of {src.name(path)} is not a row of pitfleet evaluate ({why}); "
+                                    "fix or remove it")
+            rows.append(row)
+    for name in ("hours", "trucks"):
+        values = {row[name] for row in rows}
+        if len(values) > 1:
+            raise PitfleetError(f"the rows mix {name} {sorted(values, key=str)}; a paired table compares shifts of "
+                                "one setting: give files of one setting")
+    keys = set()
+    for row in rows:
+        key = (row["policy"], row["mine"], row["test_set"], row["seed"])
+        if key in keys:
+            raise PitfleetError(f"the rows hold shift {key} twice; remove one")
+        keys.add(key)
+    return rows
+
+
+def _paired(src: _Source) -> list[str]:
+    from pitfleet.experiments.evaluate import paired_difference
+    from pitfleet.experiments.stats import mean_ci
+
+    rows = _eval_rows(src)
+    baseline = src.attr("baseline")
+    names = list(dict.fromkeys(row["policy"] for row in rows))
+    if baseline not in names:
+        raise PitfleetError(f"baseline={baseline!r} has no rows in the source; name a policy of its rows "
+                            f"({', '.join(names[:6])})")
+    patterns = [p.strip() for p in src.block.attrs.get("policies", "").split(",") if p.strip()]
+    if patterns:
+        shown = []
+        for pattern in patterns:
+            matched = [n for n in names if fnmatch.fnmatchcase(n, pattern) and n not in shown]
+            if not matched:
+                raise PitfleetError(f"policies: {pattern!r} matches no policy of the rows; fix the pattern")
+            shown += matched
+    else:
+        shown = [baseline] + [n for n in names if n != baseline]
+    base_tons = {(r["mine"], r["test_set"], r["seed"]): float(r["tons_delivered"]) for r in rows
+                 if r["policy"] == baseline}
+    label = f"`{short_policy(baseline)}`"
+    out = [src.header([r.get("revision") for r in rows if r["policy"] in shown],
+                      [r.get("date") for r in rows if r["policy"] in shown]), "",
+           f"| policy | shifts | tons (95% CI) | Δ vs {label}, paired (95% CI) | Δ % |",
+           "|---|---:|---:|---:|---:|"]
+    for name in shown:
+        mine = [r for r in rows if r["policy"] == name]
+        tons, half = mean_ci([float(r["tons_delivered"]) for r in mine])
+        cells = ["", ""]
+        if name != baseline:
+            keys = [(r["mine"], r["test_set"], r["seed"]) for r in mine]
+            lacking = [k for k in keys if k not in base_tons]
+            if lacking:
+                raise PitfleetError(f"{short_policy(name)} has {len(lacking)} shifts the baseline {baseline} lacks "
+                                    f"(e.g. {lacking[0]}); add the baseline's rows of those shifts to source")
+            diff, diff_half, _ = paired_difference(rows, name, baseline)
+            base_mean = sum(base_tons[k] for k in keys) / len(keys)
+            cells = [_pm(diff, diff_half, ",.0f", sign=True), _pm(100 * diff / base_mean, 100 * diff_half / base_mean,
+                                                                  ".2f", sign=True) + "%"]
+        out.append(f"| `{short_policy(name)}` | {len(mine)} | {_pm(tons, half, ',.0f')} | {cells[0]} | {cells[1]} |")
+    return out
+
+
+def _pm(value: float, half: float, fmt: str, sign: bool = False) -> str:
+    text = format(value, ("+" if sign else "") + fmt)
+    return text if not math.isfinite(half) else f"{text} ± {format(half, fmt)}"
+
+
+# -- runs ------------------------------------------------------------------------------------------------------
+
+
+def _runs(src: _Source) -> list[str]:
+    from pitfleet.learn.plot import read_metrics
+
+    if len(src.paths) != 1 or not src.paths[0].is_dir():
+        raise PitfleetError("source must be one folder of run folders (each with the metrics.csv of pitfleet train)")
+    runs = sorted(p for p in src.paths[0].iterdir() if (p / "metrics.csv").is_file())
+    if not runs:
+        raise PitfleetError(f"{src.name(src.paths[0])} holds no run folder with a metrics.csv")
+    out = [src.header([]), "", "| run | env steps | wall min | greedy evaluations (t, in step order) |",
+           "|---|---:|---:|---|"]
+    for run in runs:
+        try:
+            metrics = read_metrics(run)
+        except PitfleetError as err:
+            raise PitfleetError(str(err).removeprefix("plot: ")) from None
+        wall = dict(metrics.get("wall_s", []))
+        if not wall:
+            raise PitfleetError(f"{src.name(run)}/metrics.csv has no wall_s column; give a run of pitfleet train")
+        last = max(wall)
+        evals = ", ".join(f"{tons:,.0f}" for _, tons in metrics.get("eval_tons", [])) or "none"
+        out.append(f"| {run.name} | {int(last):,} | {wall[last] / 60:.1f} | {evals} |")
+    return out
+
+
+# -- service ---------------------------------------------------------------------------------------------------
+
+STEADY_P99_MS = 50.0
+PEAK_PER_S = 200.0
+EVENTS_PER_S = 1000.0
+SHED_MS = 10.0
+ADMITTED_P99_MS = 250.0
+RECOVERY_S = 5.0
+RATE_SHARE = 0.95
+"""the service's load targets (see docs/guide/serve.md); the steady phase meets its rate at this share of it"""
+
+
+def _met(ok: bool, target: str) -> str:
+    return f"{target}: met" if ok else f"{target}: **not met**"
+
+
+def _service(src: _Source) -> list[str]:
+    if len(src.paths) != 1 or src.paths[0].is_dir():
+        raise PitfleetError("source must be one rows file of benchmarks/service_load.py")
+    path = src.paths[0]
+    phases: dict[str, Mapping[str, Any]] = {}
+    for number, row in enumerate(src.rows(path), 1):
+        phase = row.get("phase")
+        if phase not in ("steady", "peak", "overload"):
+            raise PitfleetError(f"row {number} of {src.name(path)} has no phase steady, peak or overload; fix or "
+                                "remove it")
+        if phase in phases:
+            raise PitfleetError(f"{src.name(path)} holds phase {phase} twice; keep one run's rows")
+        phases[phase] = row
+
+    def num(row: Mapping[str, Any], field: str) -> float:
+        value = row.get(field)
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise PitfleetError(f"the {row['phase']} row of {src.name(path)} has no number {field}; fix the row")
+        return float(value)
+
+    out = [src.header([r.get("revision") for r in phases.values()], [r.get("date") for r in phases.values()]), "",
+           "| phase | figure | value | target |", "|---|---|---:|---|"]
+    if "steady" in phases:
+        s = phases["steady"]
+        rate, per_s = num(s, "rate"), num(s, "per_s")
+        out += [f"| steady ({rate:g} pairs/s offered, {num(s, 'seconds'):g} s) | pairs/s achieved | {per_s:.1f} | "
+                f"{_met(per_s >= RATE_SHARE * rate, f'{rate:g}')} |",
+                f"| | assignment p50 / p95 / p99, end to end | {num(s, 'p50_ms'):.1f} / {num(s, 'p95_ms'):.1f} / "
+                f"{num(s, 'p99_ms'):.1f} ms | "
+                f"{_met(num(s, 'p99_ms') <= STEADY_P99_MS, f'p99 ≤ {STEADY_P99_MS:g} ms')} |",
+                f"| | assignment p50 / p99 inside the service | {num(s, 'service_p50_ms'):.1f} / "
+                f"{num(s, 'service_p99_ms'):.1f} ms | |",
+                f"| | event p50 / p99, end to end | {num(s, 'event_p50_ms'):.1f} / {num(s, 'event_p99_ms'):.1f} ms | |",
+                f"| | service CPU per pair | {num(s, 'service_cpu_ms_per_pair'):.1f} ms | |",
+                f"| | errors | {num(s, 'errors'):,.0f} | {_met(num(s, 'errors') == 0, '0')} |"]
+    if "peak" in phases:
+        p = phases["peak"]
+        out += [f"| peak (closed loop, {num(p, 'seconds'):.0f} s) | stateful assignments/s | {num(p, 'per_s'):.1f} "
+                f"(p99 {num(p, 'p99_ms'):.1f} ms) | {_met(num(p, 'per_s') >= PEAK_PER_S, f'≥ {PEAK_PER_S:g}')} |",
+                f"| events (batches of {num(p, 'event_batch'):.0f}, closed loop) | events/s | "
+                f"{num(p, 'events_per_s'):,.0f} | "
+                f"{_met(num(p, 'events_per_s') >= EVENTS_PER_S, f'≥ {EVENTS_PER_S:,.0f}')} |"]
+    if "overload" in phases:
+        o = phases["overload"]
+        shed, shed_p99 = num(o, "shed"), o.get("shed_p99_ms")
+        shed_ok = shed > 0 and isinstance(shed_p99, (int, float)) and shed_p99 <= SHED_MS
+        admitted_s, recovery = num(o, "admitted_p99_ms") / 1000, num(o, "recovery_s")
+        out += [f"| overload ({num(o, 'offered_per_s'):,.0f} offered/s, {num(o, 'seconds'):g} s) | offered / admitted "
+                f"/ shed / other errors | {num(o, 'offered'):,.0f} / {num(o, 'admitted'):,.0f} / {shed:,.0f} / "
+                f"{num(o, 'other_errors'):,.0f} | {_met(shed_ok, f'excess shed with 429/503 within {SHED_MS:g} ms')} |",
+                f"| | admitted p99; recovery | {admitted_s:.2f} s; {recovery:.2f} s | "
+                f"{_met(admitted_s * 1000 <= ADMITTED_P99_MS, f'≤ {ADMITTED_P99_MS:g} ms')}; "
+                f"{_met(recovery <= RECOVERY_S, f'≤ {RECOVERY_S:g} s')} |"]
+    return out
+
+
+KINDS: dict[str, _Kind] = {
+    "study": _Kind(_study, frozenset()),
+    "paired": _Kind(_paired, frozenset({"baseline", "policies"})),
+    "runs": _Kind(_runs, frozenset()),
+    "service": _Kind(_service, frozenset()),
+}
+
+
+# -- pages -----------------------------------------------------------------------------------------------------
+
+
+def _read_page(page: Path) -> str:
+    if page.stat().st_size > MAX_PAGE_BYTES:
+        raise PitfleetError(f"{page.name} is larger than {MAX_PAGE_BYTES:,} bytes; split the page")
+    try:
+        return page.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise PitfleetError(f"{page.name} is not UTF-8 text; save it as UTF-8") from None
+
+
+def render_page(page: Path, text: str, root: Path) -> tuple[str, list[Stale], int]:
+    """A page's text with every generated block rebuilt; the blocks that differed; how many blocks it has."""
+    lines = text.split("\n")
+    blocks = parse_blocks(page, lines)
+    stale: list[Stale] = []
+    out: list[str] = []
+    position = 0
+    for block in blocks:
+        body = generate(block, root)
+        out += lines[position:block.start]
+        if lines[block.start:block.end] != body:
+            stale.append(Stale(page, block.line, block.kind, block.attrs["source"]))
+        out += body
+        position = block.end
+    out += lines[position:]
+    return "\n".join(out), stale, len(blocks)
+
+
+def update_docs(docs: str | Path = DEFAULT_DOCS, *, check: bool = False) -> DocsOutcome:
+    """Rebuild the generated blocks of every page (``*.md``) of a results folder from their rows.
+
+    Args:
+        docs: the results folder; every block's rows must lie inside it.
+        check: rewrite nothing; the outcome lists the stale blocks.
+
+    Returns:
+        Pages and blocks seen, the stale blocks (before the rewrite), the pages rewritten.
+
+    Raises:
+        PitfleetError: no such folder, a bad marker or attribute, missing or malformed rows (one line each).
+    """
+    from pitfleet._io import atomic_write_text
+
+    root = Path(docs)
+    if not root.is_dir():
+        raise PitfleetError(f"--docs: {root} is not a folder; give the results folder (default {DEFAULT_DOCS})")
+    root = root.resolve()
+    pages = sorted(root.glob("*.md"))
+    if not pages:
+        raise PitfleetError(f"--docs: {docs} holds no .md page; give the results folder (default {DEFAULT_DOCS})")
+    rendered: list[tuple[Path, str, str]] = []
+    stale: list[Stale] = []
+    blocks = 0
+    for page in pages:  # every page is rendered (and every error found) before any is written
+        text = _read_page(page)
+        new, page_stale, count = render_page(page, text, root)
+        rendered.append((page, text, new))
+        stale += page_stale
+        blocks += count
+    rewritten = []
+    if not check:
+        for page, text, new in rendered:
+            if new != text:
+                atomic_write_text(page, new)
+                rewritten.append(page)
+    return DocsOutcome(len(pages), blocks, stale, rewritten)
+
+
+__all__ = ["DEFAULT_DOCS", "KINDS", "Block", "DocsOutcome", "Stale", "generate", "parse_blocks", "render_page",
+           "short_policy", "update_docs"]
