@@ -359,7 +359,7 @@ def _runs(src: _Source) -> list[str]:
     runs = sorted(p for p in src.paths[0].iterdir() if (p / "metrics.csv").is_file())
     if not runs:
         raise PitfleetError(f"{src.name(src.paths[0])} holds no run folder with a metrics.csv")
-    out = [src.header([]), "", "| run | env steps | wall min | greedy evaluations (t, in step order) |",
+    out = [src.header([]), "", "| run | env steps | wall min | greedy evaluations: tons (at env steps) |",
            "|---|---:|---:|---|"]
     for run in runs:
         try:
@@ -370,7 +370,7 @@ def _runs(src: _Source) -> list[str]:
         if not wall:
             raise PitfleetError(f"{src.name(run)}/metrics.csv has no wall_s column; give a run of pitfleet train")
         last = max(wall)
-        evals = ", ".join(f"{tons:,.0f}" for _, tons in metrics.get("eval_tons", [])) or "none"
+        evals = ", ".join(f"{tons:,.0f} ({step / 1000:.0f}k)" for step, tons in metrics.get("eval_tons", [])) or "none"
         out.append(f"| {run.name} | {int(last):,} | {wall[last] / 60:.1f} | {evals} |")
     return out
 
