@@ -430,6 +430,7 @@ def _service(src: _Source) -> list[str]:
         p = phases["peak"]
         out += [f"| peak (closed loop, {num(p, 'seconds'):.0f} s) | stateful assignments/s | {num(p, 'per_s'):.1f} "
                 f"(p99 {num(p, 'p99_ms'):.1f} ms) | {_met(num(p, 'per_s') >= PEAK_PER_S, f'≥ {PEAK_PER_S:g}')} |",
+                f"| | service CPU share (CPU s per s) | {num(p, 'service_cpu_share'):.2f} | |",
                 f"| events (batches of {num(p, 'event_batch'):.0f}, closed loop) | events/s | "
                 f"{num(p, 'events_per_s'):,.0f} | "
                 f"{_met(num(p, 'events_per_s') >= EVENTS_PER_S, f'≥ {EVENTS_PER_S:,.0f}')} |"]
