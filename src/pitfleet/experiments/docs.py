@@ -185,7 +185,7 @@ class _Source:
 
         if path.is_file() and path.stat().st_size > MAX_ROWS_BYTES:
             raise PitfleetError(f"{self.name(path)} is larger than {MAX_ROWS_BYTES:,} bytes; split it")
-        return read_jsonl(path, self.name(path), fix="fix or remove that line", complete=True)
+        return read_jsonl(path, "rows", fix="fix or remove that line", complete=True, label=self.name(path))
 
     def name(self, path: Path) -> str:
         return path.relative_to(self.root).as_posix()

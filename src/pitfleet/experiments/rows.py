@@ -64,7 +64,7 @@ def file_digest(path: str | os.PathLike[str]) -> str:
 
 
 def read_jsonl(path: str | os.PathLike[str], what: str, *, fix: str = "remove that line",
-               complete: bool = False) -> list[dict[str, Any]]:
+               complete: bool = False, label: str | None = None) -> list[dict[str, Any]]:
     """The rows of a JSON-lines file, for reading only (reports); no lock, no grid check.
 
     Args:
@@ -73,31 +73,33 @@ def read_jsonl(path: str | os.PathLike[str], what: str, *, fix: str = "remove th
         fix: what a message about a damaged line tells the user to do.
         complete: the file must exist, hold a row and end with a newline (committed rows); otherwise a last line
             without its newline is one a live or killed writer left unfinished, and is left out.
+        label: how messages name the file (default: its path).
 
     Raises:
         PitfleetError: a line that is not a JSON object (naming the file and line), or an incomplete file.
     """
     file = Path(path)
+    name = label or str(file)
     if not file.is_file():
         if complete:
-            raise PitfleetError(f"{what}: {file} is missing or not a file; commit the rows it names, or fix the path")
+            raise PitfleetError(f"{what}: {name} is missing or not a file; commit the rows it names, or fix the path")
         return []
     data = file.read_bytes()
     end = data.rfind(b"\n") + 1
     if complete and end < len(data.rstrip(b" \t\r\n")):
-        raise PitfleetError(f"{what}: the last line of {file} has no newline (a write cut off?); {fix}")
+        raise PitfleetError(f"{what}: the last line of {name} has no newline (a write cut off?); {fix}")
     rows = []
     for number, line in enumerate(data[:end].split(b"\n"), 1):
         if line.strip():
             try:
                 row = json.loads(line)
             except ValueError:
-                raise PitfleetError(f"{what}: line {number} of {file} is not JSON; {fix}") from None
+                raise PitfleetError(f"{what}: line {number} of {name} is not JSON; {fix}") from None
             if not isinstance(row, dict):
-                raise PitfleetError(f"{what}: line {number} of {file} is not a JSON object; {fix}")
+                raise PitfleetError(f"{what}: line {number} of {name} is not a JSON object; {fix}")
             rows.append(row)
     if complete and not rows:
-        raise PitfleetError(f"{what}: {file} holds no rows; commit its rows, or fix the path")
+        raise PitfleetError(f"{what}: {name} holds no rows; commit its rows, or fix the path")
     return rows
 
 
