@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint venv clean
+.PHONY: demo test docs lint venv clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/mypy
 	$(BIN)/pytest -q -n 2
+
+docs: $(STAMP)
+	# the measured tables of docs/results, rebuilt from the rows committed under docs/results/data
+	$(BIN)/pitfleet report --docs
 
 clean:
 	rm -rf $(VENV) out runs/demo
