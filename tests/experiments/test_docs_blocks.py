@@ -128,6 +128,8 @@ def test_the_date_comes_from_the_rows_when_they_carry_one(tmp_path) -> None:
     ("<!-- generated: paired source=data/rows.jsonl baseline=a -->", None,
      "carry no date; add date=YYYY-MM-DD"),
     ("<!-- generated: paired source=data/rows.jsonl baseline=a date=yesterday -->", None, "is not a date"),
+    (START, json.dumps({**_row("a", 0, 100), "hours": [8]}) + "\n", "its rows are not what a paired block reads"),
+    ("<!-- generated: study source=data date=2026-12-01 -->", None, "holds no study"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, start, rows_text, message) -> None:
     docs = _folder(tmp_path, start=start)
@@ -190,3 +192,41 @@ def test_the_committed_pages_regenerate_identically(tmp_path) -> None:
     assert outcome.rewritten == [] and outcome.stale == []
     for page in RESULTS.glob("*.md"):
         assert (copy / page.name).read_bytes() == page.read_bytes()
+
+
+def test_a_marker_in_a_code_example_is_not_a_block(tmp_path) -> None:
+    docs = _folder(tmp_path)
+    page = docs / "page.md"
+    example = "```markdown\n<!-- generated: nope source=x -->\n```\n\n"
+    page.write_text(example + page.read_text(encoding="utf-8"), encoding="utf-8")
+    outcome = update_docs(docs)
+    assert outcome.blocks == 1
+    assert page.read_text(encoding="utf-8").startswith(example)
+
+
+def test_a_runs_block_lists_each_runs_evaluations(tmp_path) -> None:
+    docs = _folder(tmp_path, start="<!-- generated: runs source=data/runs levels=data/rows.jsonl date=2026-12-02 -->")
+    run = docs / "data" / "runs" / "seed0"
+    run.mkdir(parents=True)
+    (run / "metrics.csv").write_text("step,eval_tons,wall_s\n1000,,30\n25000,80100.4,600\n50000,79000,1200\n",
+                                     encoding="utf-8")
+    update_docs(docs)
+    text = (docs / "page.md").read_text(encoding="utf-8")
+    assert "| seed0 | 50,000 | 20.0 | 80,100 (25k), 79,000 (50k) |" in text
+    assert "Mean tons of the dispatchers on the same grid (2 shifts): `run-b/best.pt` 170, `a` 150." in text
+
+
+def test_a_service_block_judges_the_targets(tmp_path, capsys) -> None:
+    docs = _folder(tmp_path, start="<!-- generated: service source=data/load.jsonl -->")
+    steady = {"phase": "steady", "revision": "abc1234", "date": "2026-12-03", "rate": 50.0, "seconds": 60.0,
+              "per_s": 49.9, "p50_ms": 9.0, "p95_ms": 40.0, "p99_ms": 61.0, "errors": 0, "event_p50_ms": 1.0,
+              "event_p99_ms": 2.0, "service_p50_ms": 1.0, "service_p99_ms": 2.0, "service_cpu_ms_per_pair": 3.0}
+    (docs / "data" / "load.jsonl").write_text(json.dumps(steady) + "\n", encoding="utf-8")
+    update_docs(docs)
+    text = (docs / "page.md").read_text(encoding="utf-8")
+    assert "| | assignment p50 / p95 / p99, end to end | 9.0 / 40.0 / 61.0 ms | p99 ≤ 50 ms: **not met** |" in text
+    assert "| steady (50 pairs/s offered, 60 s) | pairs/s achieved | 49.9 | 50: met |" in text
+    del steady["p99_ms"]
+    (docs / "data" / "load.jsonl").write_text(json.dumps(steady) + "\n", encoding="utf-8")
+    rc, _, err = _run(capsys, "--docs", str(docs))
+    assert rc == 2 and "the steady row of data/load.jsonl has no number p99_ms" in err
