@@ -125,8 +125,11 @@ def _docs(docs: str, check: bool) -> int:
 
     outcome = update_docs(docs, check=check)
     for stale in outcome.stale:
-        print(f"pitfleet: {printable(str(stale))}" + ("; run pitfleet report --docs to rebuild it" if check else
-                                                      ""), file=sys.stderr if check else sys.stdout)
+        if check:
+            print(f"pitfleet: {printable(str(stale))}; run pitfleet report --docs to rebuild it", file=sys.stderr)
+        else:
+            print(f"rebuilt {printable(stale.page.name)} line {stale.line}: the {stale.kind} block of "
+                  f"{printable(stale.source)}")
     if check:
         if outcome.stale:
             print(f"pitfleet: {len(outcome.stale)} of {outcome.blocks} generated blocks are out of date",
