@@ -17,6 +17,9 @@ from pitfleet.console import printable
 from pitfleet.errors import PitfleetError
 from pitfleet.mine.limits import MAX_TRUCKS
 
+MAX_SHED_AFTER_MS = 10_000
+"""the largest ``--shed-after-ms`` (the service's own constant; the CLI must not import the serve extra)"""
+
 DEFAULT_DB = "pitfleet-serve.sqlite"
 """the service's database when ``--db`` is not given (in the current folder)"""
 INSTALL_HINT = "pip install 'pitfleet[serve]'"
@@ -57,6 +60,9 @@ def add_commands(commands: Any) -> None:
                        help="the fallback answers when no event came for this long, s (default 120)")
     serve.add_argument("--max-inflight", type=positive_int("--max-inflight", maximum=10_000), default=64,
                        help="requests in progress before new ones are shed with 503 (default 64)")
+    serve.add_argument("--shed-after-ms", type=positive_int("--shed-after-ms", minimum=0, maximum=MAX_SHED_AFTER_MS),
+                       default=100, help="while the service runs more than this late, new requests are shed with "
+                                         "503, ms (default 100; 0: never)")
     serve.set_defaults(handler=cmd_serve)
 
     fms = commands.add_parser("fms", help="run a simulated shift whose decisions come from a pitfleet service")
@@ -115,7 +121,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         app = create_app(ServiceConfig(mine=mine, policy=policy, fallback=args.fallback, db=db,
                                        tokens=tokens, insecure_local=args.insecure_local,
                                        deadline_ms=args.deadline_ms, stale_after_s=args.stale_after_s,
-                                       max_inflight=args.max_inflight, db_sync=args.db_sync.upper()))
+                                       max_inflight=args.max_inflight, shed_after_ms=args.shed_after_ms,
+                                       db_sync=args.db_sync.upper()))
         sock = _bind(args.host, args.port)
         bound_host, bound_port = sock.getsockname()[:2]
         shown = f"[{bound_host}]" if ":" in bound_host else bound_host

@@ -60,6 +60,10 @@ STREAM_QUEUE = 256
 """messages buffered per subscriber (a slow one loses the oldest)"""
 MAX_LOCK_WAITERS = 64
 """assignment and event requests waiting for the fleet state; more are refused with 429"""
+MAX_SHED_AFTER_MS = 10_000
+"""the largest ``--shed-after-ms``"""
+LAG_TICK_S = 0.01
+"""how often the event loop's lateness is measured"""
 
 _ROUTES = frozenset({"/", "/openapi.json", "/docs", "/metrics", "/v1/health/live", "/v1/health/ready",
                      "/v1/models", "/v1/fleet", "/v1/events", "/v1/assignments", "/v1/mode", "/v1/decisions",
@@ -81,6 +85,8 @@ class ServiceConfig:
         deadline_ms: an assignment's deadline when the request gives none.
         stale_after_s: the fallback answers when no event came for this long.
         max_inflight: requests in progress before new ones are shed with 503.
+        shed_after_ms: new requests are shed with 503 while the event loop runs later than this (0: never);
+            a request read from its socket waits about that long before the service can start it.
         db_sync: SQLite ``synchronous``: FULL or NORMAL.
         stream_interval_s: how often the stream sends the fleet's state.
     """
@@ -94,6 +100,7 @@ class ServiceConfig:
     deadline_ms: int = 200
     stale_after_s: float = 120.0
     max_inflight: int = 64
+    shed_after_ms: int = 100
     db_sync: str = "FULL"
     stream_interval_s: float = 0.5
 
@@ -194,6 +201,7 @@ class Guard:
         self.app = app
         self.service = service
         self.inflight = 0
+        self.shed_after_s = service.config.shed_after_ms / 1000.0
 
     async def __call__(self, scope: dict[str, Any], receive: Callable[[], Awaitable[dict[str, Any]]],
                        send: Callable[[MutableMapping[str, Any]], Awaitable[None]]) -> None:
@@ -224,10 +232,17 @@ class Guard:
 
         metered = path not in _UNMETERED
         if metered and self.inflight >= service.config.max_inflight:
-            service.metrics.shed += 1
+            service.metrics.shed_one("inflight")
             await reply(problem(503, f"overloaded: {self.inflight} requests in progress; retry after 1 s",
                                 headers={"Retry-After": "1"}))
             return
+        if metered and self.shed_after_s:
+            late = service.lateness_s()
+            if late > self.shed_after_s:  # the loop is behind: what waits in the sockets waits this long too
+                service.metrics.shed_one("late")
+                await reply(problem(503, f"overloaded: the service runs {late * 1000:.0f} ms behind; retry "
+                                         "after 1 s", headers={"Retry-After": "1"}))
+                return
         if metered:
             self.inflight += 1
         try:
@@ -304,6 +319,9 @@ class Service:
         self.subscribers: set[asyncio.Queue[str]] = set()
         self._pending_keys: dict[str, asyncio.Future[dict[str, Any]]] = {}
         self._pending_events: dict[tuple[str, int], asyncio.Future[Any]] = {}
+        self._lag_s = self._lag_before_s = 0.0
+        self._watch_due = math.inf
+        """when the loop watch should next wake (inf: not watching, as before the service runs)"""
         self.failed = False
         """a commit failed: nothing more is acknowledged until a restart rebuilds the state from the database"""
         # one writer thread: a commit (an fsync with --db-sync full) never stalls the event loop, so health,
@@ -520,7 +538,7 @@ class Service:
                            "truck_id")
         deadline_s = (request.deadline_ms or self.config.deadline_ms) / 1000.0
         if self.waiting >= MAX_LOCK_WAITERS:
-            self.metrics.shed += 1
+            self.metrics.shed_one("lock")
             raise ApiError(429, f"{self.waiting} requests wait for the fleet state; retry after 1 s", None,
                            {"Retry-After": "1"})
         self.waiting += 1
@@ -595,6 +613,23 @@ class Service:
             "latency_ms": round((time.perf_counter() - start) * 1000.0, 3),
         }
 
+    # --- load -------------------------------------------------------------------------------------------
+    def lateness_s(self) -> float:
+        """How late the event loop has been running, standing (not one stall): the smaller of the last two
+        lateness measurements of :meth:`watch_loop`, or of the last one and how overdue the watch is now (so a
+        loop that is late and stalls again shows before the watch gets to run)."""
+        overdue = time.monotonic() - self._watch_due
+        return max(min(self._lag_before_s, self._lag_s), min(self._lag_s, overdue))
+
+    async def watch_loop(self) -> None:
+        """Measure every ``LAG_TICK_S`` how late the event loop wakes a sleeper: how long everything ready to
+        run waits, a request read from its socket included (the guard sheds on it; ``/metrics`` shows it)."""
+        while True:
+            self._watch_due = time.monotonic() + LAG_TICK_S
+            await asyncio.sleep(LAG_TICK_S)
+            self._lag_before_s, self._lag_s = self._lag_s, max(0.0, time.monotonic() - self._watch_due)
+            self.metrics.loop_lag(self._lag_s)
+
     # --- stream -----------------------------------------------------------------------------------------
     def broadcast(self, kind: str, data: dict[str, Any]) -> None:
         """Send a message to every stream subscriber (a full queue drops its oldest)."""
@@ -622,10 +657,12 @@ def create_app(config: ServiceConfig) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         task = asyncio.create_task(service.ticker())
+        watch = asyncio.create_task(service.watch_loop())
         try:
             yield
         finally:
             task.cancel()
+            watch.cancel()
             service.runner.close()
             service.writer.shutdown(wait=True)
             service.store.close()
@@ -704,7 +741,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
             if isinstance(event.get("cell"), tuple):
                 event["cell"] = list(event["cell"])
         if service.waiting >= MAX_LOCK_WAITERS:
-            service.metrics.shed += 1
+            service.metrics.shed_one("lock")
             raise ApiError(429, "too many requests wait for the fleet state; retry after 1 s", None,
                            {"Retry-After": "1"})
         service.waiting += 1

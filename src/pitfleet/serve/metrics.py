@@ -19,6 +19,10 @@ class Metrics:
         self.decisions: Counter[str] = Counter()
         self.fallbacks: Counter[str] = Counter()
         self.shed = 0
+        self.shed_by: Counter[str] = Counter()
+        self.loop_lag_s = 0.0
+        """how late the event loop ran at its last check"""
+        self.loop_lag_max_s = 0.0
         self.events = 0
         self.duplicates = 0
 
@@ -29,6 +33,17 @@ class Metrics:
         buckets[bisect.bisect_left(BUCKETS_S, seconds)] += 1
         self._sum[route] = self._sum.get(route, 0.0) + seconds
         self._count[route] += 1
+
+    def shed_one(self, reason: str) -> None:
+        """Count one request refused for load (``inflight``, ``late`` or ``lock``)."""
+        self.shed += 1
+        self.shed_by[reason] += 1
+
+    def loop_lag(self, seconds: float) -> None:
+        """Record how late the event loop ran."""
+        self.loop_lag_s = seconds
+        if seconds > self.loop_lag_max_s:
+            self.loop_lag_max_s = seconds
 
     def text(self) -> str:
         """The exposition text."""
@@ -54,7 +69,16 @@ class Metrics:
                   "# TYPE pitfleet_fallbacks_total counter"]
         for reason, n in sorted(self.fallbacks.items()):
             lines.append(f'pitfleet_fallbacks_total{{reason="{reason}"}} {n}')
-        lines += ["# TYPE pitfleet_shed_total counter", f"pitfleet_shed_total {self.shed}",
+        lines += ["# HELP pitfleet_shed_by_reason_total Requests refused for load, by reason.",
+                  "# TYPE pitfleet_shed_by_reason_total counter"]
+        for reason, n in sorted(self.shed_by.items()):
+            lines.append(f'pitfleet_shed_by_reason_total{{reason="{reason}"}} {n}')
+        lines += ["# HELP pitfleet_loop_lag_seconds How late the event loop ran at its last check.",
+                  "# TYPE pitfleet_loop_lag_seconds gauge", f"pitfleet_loop_lag_seconds {self.loop_lag_s:.6f}",
+                  "# HELP pitfleet_loop_lag_max_seconds The latest the event loop ran since the start.",
+                  "# TYPE pitfleet_loop_lag_max_seconds gauge",
+                  f"pitfleet_loop_lag_max_seconds {self.loop_lag_max_s:.6f}",
+                  "# TYPE pitfleet_shed_total counter", f"pitfleet_shed_total {self.shed}",
                   "# TYPE pitfleet_events_total counter", f"pitfleet_events_total {self.events}",
                   "# TYPE pitfleet_event_duplicates_total counter",
                   f"pitfleet_event_duplicates_total {self.duplicates}"]
