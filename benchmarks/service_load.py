@@ -1,18 +1,26 @@
 """Load on ``pitfleet serve`` over loopback: steady latency, peak rates, and shedding under overload.
 
-Starts the service (``python -m pitfleet.cli serve``, moderate-1, sptf, a database in a temporary folder,
-``--db-sync full``) on 127.0.0.1, registers --trucks trucks standing on road-graph nodes, then, from one asyncio
-client process with --clients HTTP clients:
+Starts the service (``benchmarks/_traced_serve.py serve``: ``pitfleet serve`` plus an ``X-Seen-Ns`` stamp;
+moderate-1, sptf, a database in a temporary folder, ``--db-sync full``, any --serve-arg) on 127.0.0.1,
+registers --trucks trucks standing on road-graph nodes, then, from one asyncio client process with --clients
+HTTP clients (httpx):
 
 1. steady: --rate assignment requests per second in all (open loop, spread over the clients), each after its
    truck's event (one ``POST /v1/events`` of one event), for --seconds: p50/p95/p99 of the assignment and event
    requests, errors (any non-200);
 2. peak: the clients closed loop as fast as the service answers, event + assignment, for --peak-seconds:
    sustained stateful assignments/s; then batches of --batch events, closed loop: events/s;
-3. overload: open loop at --overload x the peak assignment rate for --overload-seconds (at most --max-tasks
-   requests in flight on the client side): how many were shed (429/503), the shed answers' p99, the admitted
-   requests' p99, and recovery: seconds from the end of the overload until 10 requests in a row succeed within
-   twice the steady p99.
+3. overload: open loop at --overload x the peak assignment rate for --overload-seconds, from --overload-procs
+   client processes (default 2, each its own trucks; with --overload-client raw, a minimal HTTP/1.1 client:
+   httpx's own CPU per request made one httpx process the queue) with at most --max-tasks requests in flight
+   in all: how many were shed (429/503), the shed answers' p50/p99, the admitted requests' p50/p99, and
+   recovery: seconds from the end of the overload until 10 requests in a row succeed within twice the steady
+   p99. Where the time went: ``client_lag`` (how late each pair started against its due time; a pair more
+   than 1 s late is dropped by the client, ``client_dropped``), ``client_loop_lag`` (how late the client's
+   event loop woke a 10 ms sleeper), ``transit`` (from the client's ``time.time_ns()`` just before it sent a
+   request to the service's first sight of it: the service runs through ``_traced_serve.py``, which stamps
+   each response with ``X-Seen-Ns``), ``service_loop_lag_max_ms`` and the shed counts by rule (the service's
+   ``/metrics``), and the load average.
 
 Every number is wall time on the machine it ran on; a loaded machine (the client shares it) slows the tails.
 ``service_cpu_ms_per_pair`` (the service process's CPU time per event + assignment in the steady phase) and

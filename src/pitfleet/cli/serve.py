@@ -58,8 +58,8 @@ def add_commands(commands: Any) -> None:
                        help="an assignment's deadline when the request gives none, ms (default 200)")
     serve.add_argument("--stale-after-s", type=positive_float("--stale-after-s"), default=120.0,
                        help="the fallback answers when no event came for this long, s (default 120)")
-    serve.add_argument("--max-inflight", type=positive_int("--max-inflight", maximum=10_000), default=64,
-                       help="requests in progress before new ones are shed with 503 (default 64)")
+    serve.add_argument("--max-inflight", type=positive_int("--max-inflight", maximum=10_000), default=16,
+                       help="requests in progress before new ones are shed with 503 (default 16)")
     serve.add_argument("--shed-after-ms", type=positive_int("--shed-after-ms", minimum=0, maximum=MAX_SHED_AFTER_MS),
                        default=100, help="while the service runs more than this late, new requests are shed with "
                                          "503, ms (default 100; 0: never)")

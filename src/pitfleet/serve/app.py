@@ -99,7 +99,7 @@ class ServiceConfig:
     insecure_local: bool = False
     deadline_ms: int = 200
     stale_after_s: float = 120.0
-    max_inflight: int = 64
+    max_inflight: int = 16
     shed_after_ms: int = 100
     db_sync: str = "FULL"
     stream_interval_s: float = 0.5
