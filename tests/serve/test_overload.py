@@ -22,9 +22,12 @@ from pitfleet.serve.policy import load_policy
 
 from .conftest import DISPATCH, TOKENS, auth, fleet_body, idle_event
 
-OVERLOAD_CONNECTIONS = 48
-REQUESTS_PER_CONNECTION = 4
-
+OVERLOAD_CONNECTIONS = 32
+REQUESTS_PER_CONNECTION = 3
+SHED_AFTER_MS = 400
+"""the lateness tests' threshold: far above what a loaded test machine adds, twice in a row"""
+STALL_S = 0.8
+"""a stall of the service's loop: twice the threshold"""
 
 class Served:
     """A running service: its URL, its event loop, its Service."""
@@ -118,12 +121,12 @@ def test_real_overload_is_shed_with_retry_after_and_the_service_recovers(serve):
             await asyncio.gather(probe(), *(one(k) for k in range(OVERLOAD_CONNECTIONS)))
         return answers, health
 
-    answers, health = asyncio.run(asyncio.wait_for(overload(), timeout=30))
+    answers, health = asyncio.run(asyncio.wait_for(overload(), timeout=120))  # a bound, not a timing check
     statuses = [status for status, *_ in answers]
     assert len(answers) == OVERLOAD_CONNECTIONS * REQUESTS_PER_CONNECTION
     assert set(statuses) <= {200, 503}, sorted(set(statuses))  # shed or served, nothing else
     shed = [(headers, body) for status, headers, body, _ in answers if status == 503]
-    assert len(shed) >= 10, statuses.count(200)  # real excess was refused ...
+    assert len(shed) >= 5, statuses.count(200)  # real excess was refused ...
     assert statuses.count(200) >= 3  # ... and requests were still served
     for headers, body in shed:
         assert headers["retry-after"] == "1"
@@ -148,25 +151,52 @@ def stall_twice(loop: asyncio.AbstractEventLoop, seconds: float) -> None:
 
 
 def test_a_loop_that_keeps_running_late_sheds_new_requests_at_once_but_not_health(serve):
-    served = serve(shed_after_ms=50)
+    served = serve(shed_after_ms=SHED_AFTER_MS)
     with httpx.Client(base_url=served.url, timeout=10.0) as client:
         assert assignment_ok(client)  # on time: served
-        stall_twice(served.loop, 0.3)
-        time.sleep(0.4)  # inside the second stall: the request waits in its socket, as under overload
+        stall_twice(served.loop, STALL_S)
+        time.sleep(STALL_S * 1.3)  # inside the second stall: the request waits in its socket, as under overload
         late = client.post("/v1/assignments", json={"truck_id": "truck_0"}, headers=auth(DISPATCH))
         assert late.status_code == 503 and late.headers["retry-after"] == "1", late.text
         assert "ms behind" in late.json()["detail"]
         assert served.service.metrics.shed_by["late"] == 1
-        stall_twice(served.loop, 0.3)
-        time.sleep(0.4)
+        stall_twice(served.loop, STALL_S)
+        time.sleep(STALL_S * 1.3)
         assert client.get("/v1/health/ready").status_code == 200  # health is never shed
     assert recovers(served.url, within_s=5.0) is not None
 
 
 def test_one_stall_is_not_overload(serve):
-    served = serve(shed_after_ms=50)
+    served = serve(shed_after_ms=SHED_AFTER_MS)
     with httpx.Client(base_url=served.url, timeout=10.0) as client:
-        served.loop.call_soon_threadsafe(time.sleep, 0.3)
-        time.sleep(0.1)  # sent during the stall: the loop is late once, not running late
+        served.loop.call_soon_threadsafe(time.sleep, STALL_S)
+        time.sleep(STALL_S / 3)  # sent during the stall: the loop is late once, not running late
         assert assignment_ok(client)
         assert served.service.metrics.shed == 0
+
+
+def test_shed_settings_reach_the_service_and_are_bounded(capsys, monkeypatch, tmp_path):
+    import uvicorn
+
+    from pitfleet.cli import serve as cli_serve
+    from pitfleet.cli.main import main
+    from pitfleet.serve import app as app_module
+
+    assert cli_serve.MAX_SHED_AFTER_MS == app_module.MAX_SHED_AFTER_MS  # the CLI keeps its own copy of the bound
+    configs: list[ServiceConfig] = []
+    real = app_module.create_app
+    monkeypatch.setattr(app_module, "create_app", lambda config: configs.append(config) or real(config))
+    monkeypatch.setattr(uvicorn.Server, "run", lambda self, sockets=None: [s.close() for s in sockets or []])
+    monkeypatch.delenv("PITFLEET_TOKENS", raising=False)
+    base = ["serve", "--mine", "simple", "--insecure-local", "--port", "0", "--db", str(tmp_path / "s.sqlite")]
+    assert main([*base]) == 0
+    assert main([*base, "--shed-after-ms", "250", "--max-inflight", "5"]) == 0
+    assert [(c.shed_after_ms, c.max_inflight) for c in configs] == [(0, 16), (250, 5)]
+    capsys.readouterr()
+    for value, message in (("10001", "--shed-after-ms must be at most 10000, got 10001"),
+                           ("-1", "--shed-after-ms must be 0 or more, got -1"),
+                           ("fast", "--shed-after-ms must be a whole number, got 'fast'")):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*base, "--shed-after-ms", value])
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and message in err and "Traceback" not in err

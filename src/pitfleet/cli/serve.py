@@ -61,8 +61,8 @@ def add_commands(commands: Any) -> None:
     serve.add_argument("--max-inflight", type=positive_int("--max-inflight", maximum=10_000), default=16,
                        help="requests in progress before new ones are shed with 503 (default 16)")
     serve.add_argument("--shed-after-ms", type=positive_int("--shed-after-ms", minimum=0, maximum=MAX_SHED_AFTER_MS),
-                       default=100, help="while the service runs more than this late, new requests are shed with "
-                                         "503, ms (default 100; 0: never)")
+                       default=0, help="while the service keeps running more than this late, new requests are shed "
+                                       "with 503, ms (default 0: never)")
     serve.set_defaults(handler=cmd_serve)
 
     fms = commands.add_parser("fms", help="run a simulated shift whose decisions come from a pitfleet service")

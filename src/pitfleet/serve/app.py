@@ -85,8 +85,9 @@ class ServiceConfig:
         deadline_ms: an assignment's deadline when the request gives none.
         stale_after_s: the fallback answers when no event came for this long.
         max_inflight: requests in progress before new ones are shed with 503.
-        shed_after_ms: new requests are shed with 503 while the event loop runs later than this (0: never);
-            a request read from its socket waits about that long before the service can start it.
+        shed_after_ms: new requests are shed with 503 while the event loop keeps running later than this
+            (0: never, the default); a request read from its socket waits about that long before the service
+            can start it.
         db_sync: SQLite ``synchronous``: FULL or NORMAL.
         stream_interval_s: how often the stream sends the fleet's state.
     """
@@ -100,7 +101,7 @@ class ServiceConfig:
     deadline_ms: int = 200
     stale_after_s: float = 120.0
     max_inflight: int = 16
-    shed_after_ms: int = 100
+    shed_after_ms: int = 0
     db_sync: str = "FULL"
     stream_interval_s: float = 0.5
 
