@@ -140,9 +140,10 @@ class RawResponse:
 class RawClient:
     """A minimal HTTP/1.1 keep-alive client on asyncio streams, for the overload phase.
 
-    httpx costs the client process about a millisecond of CPU per request; at 5 x the peak on the same cores
-    that makes the client, not the service, the queue. This one writes a prebuilt request and reads the answer
-    (status line, headers, Content-Length body): two awaits per request, one request per connection at a time.
+    With httpx clients at 5 x the peak on the same cores, the clients' own event loops ran seconds late and
+    the requests queued in the clients, not in the service (docs/results/service.md). This one writes a
+    prebuilt request and reads the answer (status line, headers, Content-Length body): two awaits per
+    request, one request per connection at a time.
     """
 
     def __init__(self, url: str, timeout_s: float) -> None:
