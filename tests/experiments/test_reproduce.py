@@ -25,7 +25,8 @@ from pitfleet.experiments.suites import BUDGETS, SUITES, dispatchers, suite_cell
 
 SECTIONS = ("## Summary", "## Learning: return, waiting and task completion", "## Resource utilisation",
             "## Scaling with fleet size", "## Tons delivered per test set", "## Loss and return, QMIX against GMM-QMIX",
-            "## The number of GMM components", "## Robustness", "## Fleet-size sweep", "## Fuel and CO2 per ton")
+            "## The number of GMM components", "## Robustness", "## Fleet-size sweep", "## Fuel and CO2 per ton",
+            "## Learning study")
 
 
 def _rows(path: Path) -> list[dict[str, Any]]:
@@ -146,6 +147,8 @@ def test_tiny_run_writes_every_row_and_every_section(tiny: Path) -> None:
         assert heading in md, heading
     summary = md.split("## Summary")[1].split("\n## ")[0]
     assert "simple-2" in summary and "| simple (dispatchers) |" in summary
+    # the learning study covers simple: its row is the summary's verdict there, not the training suite's
+    assert "| simple-3 (learning study) |" in summary and "| simple-2 |" not in summary
     assert re.search(r"\d ± \d", md) and "nan" not in md.lower()
 
 
@@ -531,3 +534,104 @@ def test_a_report_of_partial_rows_draws_no_empty_legend(tiny: Path, tmp_path: Pa
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         report_mod.write_report(out)
+
+
+# -- the learning suite (the learning study of pitfleet.experiments.learning) ----------------------------------
+
+
+def test_the_learning_suite_is_the_study_at_each_budget(capsys: pytest.CaptureFixture[str]) -> None:
+    from pitfleet.experiments.learning import plan_study
+
+    assert [c.name for c in plan("tiny", ["learning"]).cells["learning"]] == ["simple-3/heuristics",
+                                                                             "simple-3/qmix_plain/seed0"]
+    full = plan("full", ["learning"]).cells["learning"]
+    study = plan_study("full")
+    assert len(full) == len(study.cells) + len(study.runs) == 3 + 22
+    assert {c.params["cell"] for c in full} == {"simple-6", "moderate-10", "difficult-16"}
+    assert sum(c.params["item"] == "run" and c.params["cell"] == "difficult-16" for c in full) == 10
+    assert all(c.params["study"] == "full" and c.est_s > 15 * 60 for c in full if c.params["item"] == "run")
+    small = plan("small", ["learning"])
+    assert small.est_s() < 20 * 60 and plan("smoke", ["learning"]).est_s() < 60  # the guide's cost bounds
+    from pitfleet.cli.main import main
+
+    assert main(["reproduce", "--list", "--suites", "learning", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("learning") >= len(BUDGETS)
+
+
+def _learning_rows(root: Path) -> list[dict[str, Any]]:
+    return _rows(root / "learning.jsonl")
+
+
+@pytest.mark.slow
+def test_the_learning_section_matches_its_rows_and_the_study_folder(tiny: Path) -> None:
+    from dataclasses import asdict
+
+    from pitfleet.experiments.learning import report_from_rows, study_report
+
+    rows = _learning_rows(tiny)
+    assert [r["cell"] for r in rows] == ["simple-3/heuristics", "simple-3/qmix_plain/seed0"]
+    heur = rows[0]["rows"]["report"]
+    run = [s for s in rows[1]["rows"] if s["checkpoint"] == "best"]
+    by_policy: dict[str, list[float]] = {}
+    for s in heur:
+        by_policy.setdefault(s["policy"], []).append(s["tons_delivered"])
+    best = max(sorted(by_policy), key=lambda k: sum(by_policy[k]) / len(by_policy[k]))
+    best_tons = sum(by_policy[best]) / len(by_policy[best])
+    learned = sum(s["tons_delivered"] for s in run) / len(run)
+    diff = learned - best_tons
+    md = (tiny / "report.md").read_text()
+    section = md.split("## Learning study")[1].split("\n## ")[0]
+    assert f"Best heuristic: `{best}` ({best_tons:,.0f} t)" in section
+    assert (f"| qmix_plain (best, 1 seed) | {learned:,.0f} | {diff:+,.0f} | {100 * diff / best_tons:+.2f}% | "
+            f"{diff:+,.0f} (1 pairs) | n/a (1 seed) | n/a (1 seed) |") in section
+    for policy, tons in by_policy.items():
+        assert f"| {policy} | {sum(tons) / len(tons):,.0f} |" in section
+    bound = sum(s["upper_bound_tons"] for s in heur if s["policy"] == best) / len(by_policy[best])
+    assert f"| upper bound (`upper_bound_tons`, LP) | {bound:,.0f} |" in section
+    assert "Time-to-quality" in section
+    # one implementation: the rows give the numbers the study's own report gives for its folder
+    from_rows = asdict(report_from_rows(rows))
+    from_folder = asdict(study_report(tiny / "learning"))
+    from_rows.pop("path"), from_folder.pop("path")
+    assert from_rows == from_folder
+    script = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[2] / "scripts" /
+                                                 "learning_study.py"), "report", str(tiny / "learning")],
+                            capture_output=True, text=True, timeout=120,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src")})
+    assert script.returncode == 0, script.stderr
+    assert f"| qmix_plain (best, 1 seed) | {learned:,.0f} |" in script.stdout
+
+
+@pytest.mark.slow
+def test_resume_keeps_finished_learning_cells_and_reruns_only_a_missing_one(tiny: Path, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "o"
+    out.mkdir()
+    shutil.copytree(tiny / "learning", out / "learning")
+    rows = (tiny / "learning.jsonl").read_text().splitlines(keepends=True)
+    (out / "learning.jsonl").write_text(rows[0])  # the run's row lost (killed before it was written)
+    checkpoint = out / "learning" / "simple-3" / "qmix_plain-seed0" / "checkpoints" / "last.pt"
+    stamp = checkpoint.stat().st_mtime_ns
+    outcome = reproduce(plan("tiny", ["learning"]), out, workers=1, resume=True, progress=False,
+                        log=lambda _line: None)
+    assert (outcome.kept, outcome.ran, outcome.failed) == (1, 1, [])
+    after = _learning_rows(out)
+    assert after[0] == json.loads(rows[0])  # the heuristics' row kept as written
+    assert after[1]["rows"] == json.loads(rows[1])["rows"] and after[1]["study_status"] == "kept"
+    assert checkpoint.stat().st_mtime_ns == stamp  # the finished run was not trained again
+    again = reproduce(plan("tiny", ["learning"]), out, workers=1, resume=True, progress=False, report=False,
+                      log=lambda _line: None)
+    assert (again.kept, again.ran) == (2, 0)
+    with pytest.raises(PitfleetError, match="--resume"):
+        reproduce(plan("tiny", ["learning"]), out, workers=1, progress=False, log=lambda _line: None)
+
+
+def test_a_learning_folder_of_another_study_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    (out / "learning").mkdir(parents=True)
+    (out / "learning" / "study.json").write_text(json.dumps({"budget": "screen"}))
+    with pytest.raises(PitfleetError, match="another budget"):
+        reproduce(plan("tiny", ["learning"]), out, workers=1, progress=False, log=lambda _line: None)
+    assert not (out / "learning.jsonl").exists()

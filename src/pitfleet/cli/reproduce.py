@@ -14,7 +14,7 @@ DEFAULT_OUT = "runs/reproduce"
 # The parser is built for every command: it names budgets and suites without importing pitfleet.experiments
 # (numpy, scipy); a test checks these against pitfleet.experiments.suites and reproduce.
 BUDGET_NAMES = ("tiny", "smoke", "small", "full")
-SUITE_NAMES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet")
+SUITE_NAMES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet", "learning")
 MAX_WORKERS = 64
 DEFAULT_DOCS = "docs/results"
 EXIT_STALE = 1

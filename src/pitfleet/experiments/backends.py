@@ -62,7 +62,7 @@ def _preload(cells: Sequence[CellDict]) -> None:
     import pitfleet.experiments.evaluate
     import pitfleet.experiments.suites
 
-    if any(c.get("params", {}).get("kind") in ("train", "scale") for c in cells):
+    if any(c.get("params", {}).get("kind") in ("train", "scale", "study") for c in cells):
         import torch
 
         import pitfleet.learn

@@ -171,16 +171,27 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
     Budget("tiny", minutes=0.0, steps=60, cells=("simple-3",), recipes=("qmix_plain",), seeds=1,
            train_sets=(1,), select_sets=(1,), select_seeds=(10,), report_sets=(7,), report_seeds=(0,), hours=1.0,
            overrides=_TINY_NETS),
+    Budget("smoke", minutes=0.0, steps=300, cells=("simple-5",), recipes=("qmix", "gmm_qmix"), seeds=2,
+           train_sets=(1, 2), select_sets=(1,), select_seeds=(10,), report_sets=(7, 8), report_seeds=(0, 1),
+           hours=2.0, overrides=_TINY_NETS),
+    Budget("small", minutes=1.0, steps=0, cells=("simple-6", "moderate-10", "difficult-16"),
+           recipes=("qmix", "gmm_qmix"), seeds=2, select_sets=(1, 3, 5), select_seeds=(10,),
+           report_sets=(7, 8, 9, 10, 11, 12), report_seeds=(0, 1), hours=4.0,
+           overrides={"eval_every": 2000, "gmm_fit_after": 2000}),
     Budget("screen", minutes=10.0, steps=0, cells=("difficult-16",), recipes=("qmix_plain", "qmix_prior"), seeds=3,
            select_seeds=(10, 11), report_seeds=(0, 1)),
     Budget("full", minutes=15.0, steps=0, cells=("simple-6", "moderate-10", "difficult-16"),
            recipes=("qmix", "gmm_qmix"), seeds=3, claim_cell="difficult-16", claim_recipes=("qmix", "gmm_qmix"),
            claim_seeds=5),
 )}
-"""``tiny`` (the test's: one cell of 3 trucks, 60 steps, quarter-hour shifts, 1 test set, 1 seed, a few
-seconds), ``screen`` (the issue's screening protocol: difficult at 16 trucks, plain QMIX against QMIX with the
-prior, 10-minute runs, 3 seeds, selection on seeds 10-11 and report on seeds 0-1) and ``full`` (the bar: three
-cells, the default recipes of QMIX and GMM-QMIX, 15-minute runs, 3 seeds, 5 on difficult; 22 runs)"""
+"""``tiny`` (the test's: one cell of 3 trucks, 60 steps, half-hour training episodes and 1-hour evaluation
+shifts, 1 test set, 1 seed, a few seconds), ``smoke`` (``make demo``'s: simple at 5 trucks, the default QMIX and
+GMM-QMIX recipes with tiny networks, 2 seeds of 300 steps, 2-hour shifts on test sets 7-8 x seeds 0-1),
+``small`` (a preview of the bar: its three cells, the default recipes, 2 seeds of 1 minute each, 4-hour shifts,
+selection on test sets 1,3,5 x seed 10 and report on 7-12 x seeds 0-1), ``screen`` (the issue's screening
+protocol: difficult at 16 trucks, plain QMIX against QMIX with the prior, 10-minute runs, 3 seeds, selection
+on seeds 10-11 and report on seeds 0-1) and ``full`` (the bar: three cells, the default recipes of QMIX and
+GMM-QMIX, 15-minute runs, 3 seeds, 5 on difficult; 22 runs)"""
 
 
 @dataclass(frozen=True)
@@ -399,7 +410,7 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
             its protocol differs from the plan's.
         OutputLockedError: another process runs a study in ``out``.
     """
-    from pitfleet._io import ExclusiveLock, atomic_write_text
+    from pitfleet._io import ExclusiveLock
     from pitfleet.experiments.workers import run_in_processes
 
     say = log or _say
@@ -410,27 +421,9 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
         raise PitfleetError(f"DIR: {root} is a file; give a folder for the study")
     if not root.parent.is_dir():
         raise PitfleetError(f"DIR: folder {root.parent} does not exist; create it first")
-    manifest = root / STUDY_FILE
-    protocol = plan.protocol()
     root.mkdir(exist_ok=True)
     with ExclusiveLock(root / LOCK_NAME, f"study {root}"):
-        resumed = manifest.exists()
-        if resumed:
-            if not resume:
-                raise PitfleetError(f"DIR: {root} holds a study; pass --resume to continue it, or give another folder")
-            try:
-                old = json.loads(manifest.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as err:
-                raise PitfleetError(f"DIR: {manifest} cannot be read ({err}); give another folder") from None
-            differ = sorted(k for k in protocol if old.get(k) != protocol[k])
-            if differ:
-                raise PitfleetError(f"--resume: {root} was started with another {differ[0]} "
-                                    f"({old.get(differ[0])!r}, now {protocol[differ[0]]!r}); resume with the same "
-                                    "--budget and --heuristics, or give another folder")
-        else:
-            atomic_write_text(manifest, json.dumps(protocol, indent=1) + "\n")
-        for cell in plan.cells:
-            (root / cell.name).mkdir(exist_ok=True)
+        resumed = prepare_study(plan, root, resume)
         jobs: list[tuple[Any, ...]] = [("heuristics", str(root), plan, cell) for cell in plan.cells]
         jobs += [("run", str(root), plan, run, resumed) for run in plan.runs]
         results: list[dict[str, Any]] = []
@@ -450,6 +443,83 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
     return results
 
 
+def prepare_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR") -> bool:
+    """Write a study folder's protocol (``study.json``) and cell folders, or check those of a study it holds.
+
+    The caller holds the folder's lock (:data:`LOCK_NAME`). Returns whether the folder held a study already.
+
+    Raises:
+        PitfleetError: the folder holds a study and ``resume`` is not given, or one of another protocol.
+    """
+    from pitfleet._io import atomic_write_text
+
+    manifest = root / STUDY_FILE
+    protocol = plan.protocol()
+    resumed = manifest.exists()
+    if resumed:
+        if not resume:
+            raise PitfleetError(f"{who}: {root} holds a study; pass --resume to continue it, or give another folder")
+        try:
+            old = json.loads(manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise PitfleetError(f"{who}: {manifest} cannot be read ({err}); give another folder") from None
+        differ = sorted(k for k in protocol if old.get(k) != protocol[k])
+        if differ:
+            flag = "--resume" if who == "DIR" else who
+            raise PitfleetError(f"{flag}: {root} was started with another {differ[0]} "
+                                f"({old.get(differ[0])!r}, now {protocol[differ[0]]!r}); resume with the same "
+                                "--budget and --heuristics, or give another folder")
+    else:
+        atomic_write_text(manifest, json.dumps(protocol, indent=1) + "\n")
+    for cell in plan.cells:
+        (root / cell.name).mkdir(exist_ok=True)
+    return resumed
+
+
+def study_items(plan: StudyPlan) -> list[Cell | StudyRun]:
+    """The items of a study in the order they run: each cell's heuristics, then each run."""
+    return [*plan.cells, *plan.runs]
+
+
+def item_name(item: Cell | StudyRun) -> str:
+    """An item's name as ``pitfleet reproduce`` keys its row: ``<cell>/heuristics`` or ``<cell>/<recipe>/seed<S>``."""
+    if isinstance(item, Cell):
+        return f"{item.name}/heuristics"
+    return f"{item.cell.name}/{item.recipe}/seed{item.seed}"
+
+
+def run_item(root: Path, plan: StudyPlan, item: Cell | StudyRun, *, resumed: bool = True,
+             log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run one item of a study into its folder (prepared by :func:`prepare_study`) and return its rows.
+
+    The one runner of :func:`run_study` and of the ``learning`` suite of ``pitfleet reproduce``: a cell's
+    heuristics on both grids, or one run trained (continued from its last checkpoint when ``resumed``, kept when
+    finished) and evaluated. Rows are written row by row through :class:`~pitfleet.experiments.rows.RowFile`.
+
+    Returns:
+        ``study_status`` (``ran``, ``kept``, ``resumed``), ``protocol`` (:meth:`StudyPlan.protocol`) and the
+        item's rows: ``rows`` (``select`` and ``report`` lists of a cell's heuristics; the list of a run's
+        evaluation rows), and for a run ``metrics`` (its ``wall_s`` and ``eval_tons`` curves, which
+        time-to-quality reads), so that :func:`report_from_rows` rebuilds the report from these results alone.
+        ``log`` receives the training run's lines (default: none).
+    """
+    from pitfleet.learn.plot import read_metrics
+
+    result: dict[str, Any] = {"protocol": plan.protocol()}
+    if isinstance(item, Cell):
+        result["study_status"] = _heuristics(root, plan, item)
+        result["rows"] = {g: _read_rows(root / item.name / f"heuristics-{g}.jsonl") for g in ("select", "report")}
+        return result
+    result["study_status"] = _train_and_evaluate(root, plan, item, resumed=resumed, log=log)
+    result["rows"] = _read_rows(root / item.cell.name / f"{item.folder}.jsonl")
+    try:
+        metrics = read_metrics(root / item.cell.name / item.folder)
+    except PitfleetError:
+        metrics = {}
+    result["metrics"] = {k: [[float(a), float(b)] for a, b in metrics.get(k, [])] for k in ("wall_s", "eval_tons")}
+    return result
+
+
 def _job_name(job: tuple[Any, ...]) -> str:
     if job[0] == "heuristics":
         return f"{job[3].name} heuristics"
@@ -465,6 +535,16 @@ def run_job(job: tuple[Any, ...]) -> dict[str, Any]:
     else:
         status = _train_and_evaluate(root, plan, job[3], resumed=job[4])
     return {"item": _job_name(job), "status": status, "wall_s": time.perf_counter() - start}
+
+
+def study_cell(params: Mapping[str, Any], root: Path) -> dict[str, Any]:
+    """One cell of ``pitfleet reproduce``'s ``learning`` suite (``params``: ``study`` budget, ``item``
+    ``heuristics`` or ``run``, ``cell``, and a run's ``recipe`` and ``seed``): :func:`run_item` in ``root``."""
+    plan = plan_study(str(params["study"]))
+    cell = Cell.parse(str(params["cell"]))
+    item: Cell | StudyRun = cell if params["item"] == "heuristics" else StudyRun(cell, str(params["recipe"]),
+                                                                                   int(params["seed"]))
+    return run_item(root, plan, item)
 
 
 def _revision() -> str:
@@ -491,7 +571,8 @@ def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
     return "ran" if ran else "kept"
 
 
-def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: bool) -> str:
+def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: bool,
+                        log: Callable[[str], None] | None = _say) -> str:
     from pitfleet.experiments.gmm_sweep import run_finished
     from pitfleet.experiments.training import training_mines
     from pitfleet.learn import train
@@ -509,7 +590,7 @@ def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: boo
         # that already holds a run is refused by train() (nothing of a user's is replaced)
         train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
               force=resumed and not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
-              log=lambda line: _say(f"{tag}: {line}"))
+              log=(lambda line: log(f"{tag}: {line}")) if log is not None else (lambda _line: None))
         status = "resumed" if again else "ran"
     _evaluate_run(root, plan, run, replace_rows=status != "kept")
     return status
@@ -672,12 +753,70 @@ def study_report(out: str | Path) -> StudyReport:
         raise PitfleetError(f"DIR: {manifest} cannot be read ({err}); rerun the study") from None
     cells = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir() and _CELL.fullmatch(p.name)):
-        report = _cell_report(folder, protocol)
+        runs: dict[str, list[dict[str, Any]]] = {}
+        for path in sorted(folder.glob("*-seed*.jsonl")):
+            runs[path.stem] = _read_rows(path)
+        metrics: dict[str, dict[str, list[tuple[float, float]]]] = {}
+        for run_dir in sorted(p for p in folder.iterdir() if p.is_dir() and "-seed" in p.name):
+            metrics[run_dir.name] = _run_metrics(run_dir)
+        report = cell_report(folder.name, protocol, _read_rows(folder / "heuristics-report.jsonl"),
+                             _read_rows(folder / "heuristics-select.jsonl"), runs, metrics)
         if report is not None:
             cells.append(report)
+    return StudyReport(str(root), protocol, _ordered(cells))
+
+
+def _ordered(cells: list[CellReport]) -> list[CellReport]:
     order = {"simple": 0, "moderate": 1, "difficult": 2}
-    cells.sort(key=lambda c: (order.get(c.cell.split("-")[0], 9), c.trucks))
-    return StudyReport(str(root), protocol, cells)
+    return sorted(cells, key=lambda c: (order.get(c.cell.split("-")[0], 9), c.trucks, c.cell))
+
+
+def _run_metrics(run_dir: Path) -> dict[str, list[tuple[float, float]]]:
+    from pitfleet.learn.plot import read_metrics
+
+    try:
+        metrics = read_metrics(run_dir)
+    except PitfleetError:
+        return {}
+    return {k: [(float(a), float(b)) for a, b in metrics.get(k, [])] for k in ("wall_s", "eval_tons")}
+
+
+def report_from_rows(results: Sequence[Mapping[str, Any]], path: str = "") -> StudyReport:
+    """The report of a study from the results of :func:`run_item` (the rows of ``pitfleet reproduce``'s
+    ``learning`` suite), with the numbers :func:`study_report` gives for the folder those items ran in.
+
+    Args:
+        results: one result per item; each has ``params`` (``cell``, ``item``, a run's ``recipe`` and ``seed``)
+            besides :func:`run_item`'s fields.
+        path: what the report names as its folder.
+
+    Raises:
+        PitfleetError: the results are of two protocols.
+    """
+    protocol: dict[str, Any] | None = None
+    per: dict[str, dict[str, Any]] = {}
+    for result in results:
+        params = result["params"]
+        if protocol is None:
+            protocol = dict(result["protocol"])
+        elif result["protocol"] != protocol:
+            raise PitfleetError("DIR: the learning suite's rows hold two study protocols; keep one reproduction's "
+                                "rows in a folder")
+        cell = per.setdefault(str(params["cell"]), {"report": [], "select": [], "runs": {}, "metrics": {}})
+        if params["item"] == "heuristics":
+            cell["report"], cell["select"] = result["rows"]["report"], result["rows"]["select"]
+        else:
+            name = f"{params['recipe']}-seed{params['seed']}"
+            cell["runs"][name] = result["rows"]
+            cell["metrics"][name] = {k: [(float(a), float(b)) for a, b in v]
+                                     for k, v in (result.get("metrics") or {}).items()}
+    cells = []
+    for name, cell in sorted(per.items()):
+        report = cell_report(name, protocol or {}, cell["report"], cell["select"], dict(sorted(cell["runs"].items())),
+                             dict(sorted(cell["metrics"].items())))
+        if report is not None:
+            cells.append(report)
+    return StudyReport(path, protocol or {}, _ordered(cells))
 
 
 def _by_policy(rows: Sequence[dict[str, Any]]) -> dict[str, dict[tuple[int, int], float]]:
@@ -687,16 +826,20 @@ def _by_policy(rows: Sequence[dict[str, Any]]) -> dict[str, dict[tuple[int, int]
     return out
 
 
-def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
-    report_rows = _read_rows(folder / "heuristics-report.jsonl")
+def cell_report(name: str, protocol: Mapping[str, Any], report_rows: Sequence[dict[str, Any]],
+                select_rows: Sequence[dict[str, Any]], runs: Mapping[str, Sequence[dict[str, Any]]],
+                metrics: Mapping[str, Mapping[str, Sequence[tuple[float, float]]]]) -> CellReport | None:
+    """The report of one cell from its rows: the heuristics' on the report and selection grids, each run's
+    evaluation rows (``runs``, by ``<recipe>-seed<S>``) and each run's ``wall_s`` and ``eval_tons`` curves
+    (``metrics``, by the same names). None while no heuristic covers the report grid."""
     if not report_rows:
         return None
     grid = {(t, s) for t in protocol["report_sets"] for s in protocol["report_seeds"]}
     heur = _by_policy(report_rows)
     heuristics: list[dict[str, Any]] = []
-    for name, tons in heur.items():
+    for policy, tons in heur.items():
         mean, half = mean_ci(list(tons.values()))
-        heuristics.append({"policy": name, "tons": mean, "ci": half, "shifts": len(tons)})
+        heuristics.append({"policy": policy, "tons": mean, "ci": half, "shifts": len(tons)})
     heuristics.sort(key=lambda h: -float(h["tons"]))
     complete = [h for h in heuristics if h["shifts"] == len(grid)]
     if not complete:
@@ -704,7 +847,7 @@ def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
     best = str(complete[0]["policy"])
     best_tons = float(complete[0]["tons"])
     base = heur[best]
-    select = _by_policy(_read_rows(folder / "heuristics-select.jsonl"))
+    select = _by_policy(select_rows)
     random_select = float(np.mean(list(select["random"].values()))) if select.get("random") else math.nan
     best_select = float(np.mean(list(select[best].values()))) if select.get(best) else math.nan
     learners: list[LearnerRow] = []
@@ -712,29 +855,28 @@ def _cell_report(folder: Path, protocol: dict[str, Any]) -> CellReport | None:
     incomplete: list[str] = []
     revisions = {str(r.get("revision")) for r in report_rows}
     per: dict[tuple[str, str], dict[int, dict[tuple[int, int], float]]] = {}
-    for path in sorted(folder.glob("*-seed*.jsonl")):
-        recipe, _, seed_text = path.stem.rpartition("-seed")
+    for stem, rows in runs.items():
+        recipe, _, seed_text = stem.rpartition("-seed")
         if not seed_text.isdigit():
             continue
         seed = int(seed_text)
-        rows = _read_rows(path)
         revisions |= {str(r.get("revision")) for r in rows}
         for kind in ("best", "last"):
             mine = [r for r in rows if r.get("checkpoint") == kind]
             tons = {(r["test_set"], r["seed"]): float(r["tons_delivered"]) for r in mine}
             if set(tons) != grid:
-                incomplete.append(f"{path.stem}/{kind}")
+                incomplete.append(f"{stem}/{kind}")
                 continue
             per.setdefault((recipe, kind), {})[seed] = tons
     for (recipe, kind), seeds in sorted(per.items()):
         learners.append(_learner_row(recipe, kind, seeds, base, best_tons))
-    for run_dir in sorted(p for p in folder.iterdir() if p.is_dir() and "-seed" in p.name):
-        qt = _quality_time(run_dir, random_select, best_select)
+    for run_name, curves in metrics.items():
+        qt = _quality_time(run_name, curves, random_select, best_select)
         if qt is not None:
             times.append(qt)
     bounds = [float(r["upper_bound_tons"]) for r in report_rows if r.get("policy") == best
               and r.get("upper_bound_tons") is not None]
-    return CellReport(folder.name, int(report_rows[0]["trucks"]), len(grid), heuristics, best, best_tons,
+    return CellReport(name, int(report_rows[0]["trucks"]), len(grid), heuristics, best, best_tons,
                       float(np.mean(bounds)) if bounds else math.nan, learners, times, random_select, best_select,
                       incomplete, sorted(revisions))
 
@@ -756,16 +898,10 @@ def _learner_row(recipe: str, kind: str, seeds: dict[int, dict[tuple[int, int], 
                       bool(low > 0) if have_ci else None)
 
 
-def _quality_time(run_dir: Path, random_level: float, best_level: float) -> QualityTime | None:
-    from pitfleet.learn.plot import read_metrics
-
-    name = run_dir.name
+def _quality_time(name: str, metrics: Mapping[str, Sequence[tuple[float, float]]], random_level: float,
+                  best_level: float) -> QualityTime | None:
     recipe, _, seed = name.rpartition("-seed")
     if not seed.isdigit():
-        return None
-    try:
-        metrics = read_metrics(run_dir)
-    except PitfleetError:
         return None
     wall = dict(metrics.get("wall_s", []))
     evals = metrics.get("eval_tons", [])
@@ -801,41 +937,78 @@ def _verdict(value: bool | None) -> str:
     return "n/a (1 seed)" if value is None else ("**yes**" if value else "no")
 
 
+def protocol_line(protocol: Mapping[str, Any]) -> str:
+    """The sentence that opens a study's report: its budget, grids and shifts."""
+    p = protocol
+    return (f"Study `{p.get('budget')}`: report grid test sets {_span(p['report_sets'])} x shift seeds "
+            f"{_span(p['report_seeds'])}, selection grid test sets {_span(p['select_sets'])} x seeds "
+            f"{_span(p['select_seeds'])}, {p['hours']:g}-hour shifts, paired on common random numbers.")
+
+
+def cell_heading(cell: CellReport) -> tuple[str, str]:
+    """A cell's heading and the sentence under it (its best heuristic, shifts and revisions)."""
+    return (f"{cell.cell} ({cell.trucks} trucks)",
+            f"Best heuristic: `{cell.best_heuristic}` ({cell.best_tons:,.0f} t); {cell.shifts} shifts per "
+            f"policy; rows of revision {', '.join(cell.revisions)}.")
+
+
+CELL_HEADER = ("policy", "tons", "Δ vs best heuristic, t over seeds (95%)", "Δ %", "pooled shift-level Δ (95%)",
+               "> -1%", "> 0")
+"""the columns of a cell's final table (:func:`cell_table`)"""
+QUALITY_HEADER = ("recipe", "seed", "steps", "wall min", "steps/s", "passes random (min)",
+                  "reaches best heuristic (min)")
+"""the columns of a cell's time-to-quality table (:func:`quality_table`)"""
+
+
+def cell_table(cell: CellReport) -> list[list[str]]:
+    """The rows of a cell's final table (:data:`CELL_HEADER`): each learner's mean ± sd over seeds, its
+    difference to the best heuristic (t-interval over seeds, percent, pooled shift-level) and the bar's verdicts;
+    then each heuristic (mean ± 95% CI over shifts) and the LP upper bound."""
+    rows = []
+    for row in cell.learners:
+        seeds = f"{len(row.seeds)} seed{'s' if len(row.seeds) != 1 else ''}"
+        rows.append([f"{row.recipe} ({row.checkpoint}, {seeds})", _pm(row.tons, row.tons_sd, " sd"),
+                     _pm(row.diff, row.diff_ci, sign=True), f"{_pm(row.diff_pct, row.diff_ci_pct, '', '.2f', True)}%",
+                     f"{_pm(row.pooled, row.pooled_ci, sign=True)} ({row.pairs} pairs)", _verdict(row.not_worse),
+                     _verdict(row.beats)])
+    for h in cell.heuristics:
+        rows.append([str(h["policy"]), _pm(h["tons"], h["ci"], " CI"), "", "", "", "", ""])
+    rows.append(["upper bound (`upper_bound_tons`, LP)", _num(cell.upper_bound_tons), "", "", "", "", ""])
+    return rows
+
+
+def quality_caption(cell: CellReport) -> str:
+    """The sentence above a cell's time-to-quality table."""
+    return (f"Time-to-quality (greedy evaluations on the selection grid; `random` there "
+            f"{_num(cell.random_select_tons)} t, `{cell.best_heuristic}` {_num(cell.best_select_tons)} t):")
+
+
+def quality_table(cell: CellReport) -> list[list[str]]:
+    """The rows of a cell's time-to-quality table (:data:`QUALITY_HEADER`), one per run."""
+    rows = []
+    for qt in cell.quality_times:
+        rate = qt.steps / (60.0 * qt.wall_min) if qt.wall_min > 0 else math.nan
+        rows.append([qt.recipe, str(qt.seed), f"{qt.steps:,}", f"{qt.wall_min:.1f}", _num(rate),
+                     _num(qt.passes_random_min, '.1f') if qt.passes_random_min is not None else 'never',
+                     _num(qt.reaches_best_min, '.1f') if qt.reaches_best_min is not None else 'never'])
+    return rows
+
+
 def report_markdown(report: StudyReport) -> str:
     """Markdown of a study's report: per cell the final table, then time-to-quality (see :class:`CellReport`)."""
-    p = report.protocol
-    lines = [f"Study `{p.get('budget')}`: report grid test sets {_span(p['report_sets'])} x shift seeds "
-             f"{_span(p['report_seeds'])}, selection grid test sets {_span(p['select_sets'])} x seeds "
-             f"{_span(p['select_seeds'])}, {p['hours']:g}-hour shifts, paired on common random numbers.", ""]
+    def md(cells: Sequence[str]) -> str:
+        return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
+
+    lines = [protocol_line(report.protocol), ""]
     for cell in report.cells:
-        lines += [f"### {cell.cell} ({cell.trucks} trucks)", "",
-                  f"Best heuristic: `{cell.best_heuristic}` ({cell.best_tons:,.0f} t); {cell.shifts} shifts per "
-                  f"policy; rows of revision {', '.join(cell.revisions)}.", "",
-                  "| policy | tons | Δ vs best heuristic, t over seeds (95%) | Δ % | pooled shift-level Δ (95%) "
-                  "| > -1% | > 0 |",
-                  "|---|---:|---:|---:|---:|---|---|"]
-        for row in cell.learners:
-            seeds = f"{len(row.seeds)} seed{'s' if len(row.seeds) != 1 else ''}"
-            lines.append(f"| {row.recipe} ({row.checkpoint}, {seeds}) | {_pm(row.tons, row.tons_sd, ' sd')} | "
-                         f"{_pm(row.diff, row.diff_ci, sign=True)} | "
-                         f"{_pm(row.diff_pct, row.diff_ci_pct, '', '.2f', True)}% "
-                         f"| {_pm(row.pooled, row.pooled_ci, sign=True)} ({row.pairs} pairs) | "
-                         f"{_verdict(row.not_worse)} | {_verdict(row.beats)} |")
-        for h in cell.heuristics:
-            lines.append(f"| {h['policy']} | {_pm(h['tons'], h['ci'], ' CI')} | | | | | |")
-        lines.append(f"| upper bound (`upper_bound_tons`, LP) | {_num(cell.upper_bound_tons)} | | | | | |")
+        heading, about = cell_heading(cell)
+        lines += [f"### {heading}", "", about, "", md(CELL_HEADER), "|---|---:|---:|---:|---:|---|---|"]
+        lines += [md(r) for r in cell_table(cell)]
         if cell.incomplete:
             lines += ["", f"Left out (rows incomplete): {', '.join(cell.incomplete)}."]
         if cell.quality_times:
-            lines += ["", f"Time-to-quality (greedy evaluations on the selection grid; `random` there "
-                      f"{_num(cell.random_select_tons)} t, `{cell.best_heuristic}` {_num(cell.best_select_tons)} t):",
-                      "", "| recipe | seed | steps | wall min | steps/s | passes random (min) | reaches best heuristic "
-                      "(min) |", "|---|---:|---:|---:|---:|---:|---:|"]
-            for qt in cell.quality_times:
-                rate = qt.steps / (60.0 * qt.wall_min) if qt.wall_min > 0 else math.nan
-                lines.append(f"| {qt.recipe} | {qt.seed} | {qt.steps:,} | {qt.wall_min:.1f} | {_num(rate)} | "
-                             f"{_num(qt.passes_random_min, '.1f') if qt.passes_random_min is not None else 'never'} | "
-                             f"{_num(qt.reaches_best_min, '.1f') if qt.reaches_best_min is not None else 'never'} |")
+            lines += ["", quality_caption(cell), "", md(QUALITY_HEADER), "|---|---:|---:|---:|---:|---:|---:|"]
+            lines += [md(r) for r in quality_table(cell)]
         lines.append("")
     return "\n".join(lines)
 
@@ -863,6 +1036,8 @@ def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["BUDGETS", "RECIPES", "Budget", "Cell", "CellReport", "LearnerRow", "QualityTime", "Recipe",
-           "StudyPlan", "StudyReport", "StudyRun", "describe_plan", "load_recipes", "plan_study", "report_markdown",
-           "run_job", "run_study", "study_report"]
+__all__ = ["BUDGETS", "CELL_HEADER", "QUALITY_HEADER", "RECIPES", "Budget", "Cell", "CellReport", "LearnerRow",
+           "QualityTime", "Recipe", "StudyPlan", "StudyReport", "StudyRun", "cell_heading", "cell_report",
+           "cell_table", "describe_plan", "item_name", "load_recipes", "plan_study", "prepare_study",
+           "protocol_line", "quality_caption", "quality_table", "report_from_rows", "report_markdown", "run_item",
+           "run_job", "run_study", "study_cell", "study_items", "study_report"]

@@ -277,6 +277,7 @@ def build(root: Path) -> Doc:
           "shift delivered (tons delivered / `upper_bound_tons`).")
     _summary(doc, rows)
     _training(doc, rows)
+    _learning(doc, rows)
     _utilisation(doc, rows)
     _scaling(doc, rows)
     _test_sets(doc, rows)
@@ -373,10 +374,94 @@ def _best(methods: Iterable[Method], kpi: str = "tons_delivered") -> Method | No
     return ranked[0] if ranked else None
 
 
+def _study(rows: Rows) -> Any:
+    """The learning suite's study report (:func:`pitfleet.experiments.learning.report_from_rows`), or None."""
+    results = rows.ok.get("learning", [])
+    if not results:
+        return None
+    from pitfleet.experiments.learning import report_from_rows
+
+    return report_from_rows(results)
+
+
+def _learning(doc: Doc, rows: Rows) -> None:
+    from pitfleet.experiments import learning
+
+    study = _study(rows)
+    if study is None:
+        return
+    doc.h(2, "Learning study: learned dispatchers against the best heuristic")
+    doc.p(learning.protocol_line(study.protocol) + " Each learner's tons are the mean ± standard deviation over "
+          "its training seeds (`best` is the checkpoint its selection-grid evaluations picked, `last` the last); "
+          "Δ is the t-interval over training seeds of each seed's mean paired difference to the cell's best "
+          "heuristic, with the pooled shift-level paired interval beside it; each heuristic's tons carry their "
+          "95% CI over shifts. `> -1%`: the interval lies above -1% of the best heuristic's tons (not worse); "
+          "`> 0`: it lies above zero (beats it); one training seed gives no interval (`n/a`). Rebuilt from the "
+          "learning suite's rows (`scripts/learning_study.py report DIR/learning` prints the same tables).")
+    if not study.cells:
+        doc.p("No cell of the study has its heuristics' rows yet.")
+    for cell in study.cells:
+        heading, about = learning.cell_heading(cell)
+        doc.h(3, heading)
+        doc.table(list(learning.CELL_HEADER), learning.cell_table(cell), about)
+        if cell.incomplete:
+            doc.p(f"Left out (rows incomplete): {', '.join(cell.incomplete)}.")
+        if cell.quality_times:
+            doc.table(list(learning.QUALITY_HEADER), learning.quality_table(cell), learning.quality_caption(cell))
+
+
+def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
+    """The learning study's rows of the summary table (one per cell), its statements, and its difficulties."""
+    study = _study(rows)
+    if study is None:
+        return [], [], set()
+    by_cell: dict[str, list[dict[str, Any]]] = {}
+    for r in rows.ok.get("learning", []):
+        by_cell.setdefault(str(r["params"]["cell"]), []).append(r)
+    table, statements = [], []
+    for cell in study.cells:
+        best_learners = sorted((r for r in cell.learners if r.checkpoint == "best"), key=lambda r: (-r.tons, r.recipe))
+        results = by_cell.get(cell.cell, [])
+        heur_rows = [s for r in results if r["params"]["item"] == "heuristics" for s in r["rows"]["report"]]
+        if not best_learners:
+            continue
+        top = best_learners[0]
+        label = f"`{top.recipe}` (best.pt, {len(top.seeds)} seed{'s' if len(top.seeds) != 1 else ''})"
+        if top.tons > cell.best_tons:
+            name, tons = label, ci(top.seed_tons)
+            per_seed: dict[int, list[float]] = {}
+            for r in results:
+                if r["params"]["item"] == "run" and r["params"]["recipe"] == top.recipe:
+                    per_seed[int(r["params"]["seed"])] = [s["tons_delivered"] / s["upper_bound_tons"]
+                                                          for s in r["rows"] if s.get("checkpoint") == "best"]
+            tc = ci([float(np.mean(v)) for v in per_seed.values() if v]) if len(per_seed) > 1 else \
+                ci([x for v in per_seed.values() for x in v])
+        else:
+            best = next(h for h in cell.heuristics if h["policy"] == cell.best_heuristic)
+            name, tons = f"`{cell.best_heuristic}`", (float(best["tons"]), float(best["ci"]))
+            tc = ci(s["tons_delivered"] / s["upper_bound_tons"] for s in heur_rows
+                    if s["policy"] == cell.best_heuristic)
+        table.append([f"{cell.cell} (learning study)", name, pm(*tons),
+                      f"{pm(top.diff, top.diff_ci, '+,.0f')} ({pm(top.diff_pct, top.diff_ci_pct, '+.2f')} %): "
+                      f"{label} vs best heuristic `{cell.best_heuristic}`",
+                      pm(100 * tc[0], 100 * tc[1], ".1f") + " %"])
+        for row in best_learners:
+            def verdict(value: bool | None) -> str:
+                return ("is not shown (one training seed, no interval)" if value is None else
+                        "holds" if value else "does not hold")
+
+            statements.append(
+                f"{cell.cell} (learning study): `{row.recipe}` (best.pt) minus `{cell.best_heuristic}` = "
+                f"{pm(row.diff, row.diff_ci, '+,.0f')} t per shift ({pm(row.diff_pct, row.diff_ci_pct, '+.2f')} %); "
+                f"*not worse than the best heuristic* (interval above -1 %, issue 13's bar) {verdict(row.not_worse)}"
+                f"; *beats the best heuristic* (interval above 0, the paper's central claim) {verdict(row.beats)}.")
+    return table, statements, {c.cell.split("-")[0] for c in study.cells}
+
+
 def _summary(doc: Doc, rows: Rows) -> None:
     doc.h(2, "Summary")
-    table = []
-    statements: list[str] = []
+    table, statements, studied = _study_summary(rows)
+    replaced = []
     for where, lengths in sorted(_training_methods(rows).items()):
         heur = list(lengths.get("level", {}).values())
         learned_lengths = sorted(k for k in lengths if k != "level")
@@ -393,11 +478,14 @@ def _summary(doc: Doc, rows: Rows) -> None:
             vs = f"next heuristic `{second.name}`" if second else "-"
         else:
             margin, vs = best.diff(best_h), f"best heuristic `{best_h.name}`"
+        statements += _claims(where, heur, learned, best_h, top)
+        if where.split("-")[0] in studied:  # the learning study's row is the verdict for this difficulty
+            replaced.append(where)
+            continue
         tc = best.stat("task_completion")
         table.append([where, f"`{best.name}`" + (f" ({top:,} steps)" if best.learned else ""),
                       pm(*best.stat("tons_delivered")), f"{pm(*margin, '+,.0f')} vs {vs}",
                       pm(100 * tc[0], 100 * tc[1], ".1f") + " %"])
-        statements += _claims(where, heur, learned, best_h, top)
     for mine, shifts in _by(_shift_rows(rows, "dispatchers"), "mine").items():
         per = _by(shifts, "policy")
         means = sorted(((ci(_kpi(v, "tons_delivered"))[0], k) for k, v in per.items()), key=lambda x: (-x[0], x[1]))
@@ -410,12 +498,18 @@ def _summary(doc: Doc, rows: Rows) -> None:
                       "tons_delivered"))), f"{pm(*d, '+,.0f')} vs next heuristic `{second}`",
                       pm(100 * tc[0], 100 * tc[1], ".1f") + " %"])
     if not table:
-        doc.p("No rows of the dispatchers or training suites yet.")
+        doc.p("No rows of the dispatchers, training or learning suites yet.")
         return
     doc.table(["where", "best method", "tons per shift", "margin (t per shift)", "task completion"], table,
               "Per mine (difficulty-trucks for the training suite's grid, where the learned methods are evaluated "
               "at their longest training), the method of most tons, its paired margin over the best heuristic "
-              "(or, when a heuristic is best, over the next one) on the same shifts:")
+              "(or, when a heuristic is best, over the next one) on the same shifts; for a cell of the learning "
+              "study, the margin of its best learner (best.pt, t-interval over training seeds) over the cell's "
+              "best heuristic, whichever delivers more:")
+    if replaced:
+        doc.p(f"The learning study's row stands for its difficulties; the training suite's shorter runs on "
+              f"{', '.join(replaced)} are in its own section (the claims below name the steps they were "
+              "trained for).")
     if statements:
         doc.p("Where the paper's claims hold here, and where they do not:")
         doc.bullets(statements)

@@ -103,7 +103,48 @@ def _row_problem(row: Any, suite: str) -> str | None:
             if row.get(name) is not None and not isinstance(row[name], (int, float)):
                 return f"{name}: {row[name]!r}, not a number or null"
         return None
+    if kind == "study":
+        return _study_problem(row, params)
     return f"params.kind: {kind!r} is not a cell kind"
+
+
+STUDY_ROW_KPIS = ("tons_delivered", "upper_bound_tons")
+"""the KPIs of a learning-study shift row the report needs"""
+
+
+def _study_problem(row: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
+    """What is wrong with an ok row of the learning suite (its study rows, as the study's report reads them)."""
+    if not isinstance(row.get("protocol"), dict):
+        return "protocol: missing or not a JSON object"
+    for name in ("report_sets", "report_seeds", "select_sets", "select_seeds"):
+        value = row["protocol"].get(name)
+        if not isinstance(value, list) or not all(isinstance(v, int) for v in value):
+            return f"protocol.{name}: missing or not a list of whole numbers"
+    if not isinstance(params.get("cell"), str) or params.get("item") not in ("heuristics", "run"):
+        return "params: not a learning-study item (cell, and item heuristics or run)"
+    rows = row.get("rows")
+    if params["item"] == "heuristics":
+        if not isinstance(rows, dict):
+            return "rows: missing or not a JSON object of select and report rows"
+        lists = [(f"rows.{g}", rows.get(g)) for g in ("select", "report")]
+    else:
+        if not isinstance(params.get("recipe"), str) or not isinstance(params.get("seed"), int):
+            return "params: a run's recipe and seed are missing"
+        if not isinstance(row.get("metrics"), dict):
+            return "metrics: missing or not a JSON object"
+        lists = [("rows", rows)]
+    for where, shifts in lists:
+        if not isinstance(shifts, list):
+            return f"{where}: missing or not a list of shift rows"
+        for i, shift in enumerate(shifts):
+            if not isinstance(shift, dict) or not isinstance(shift.get("policy"), str):
+                return f"{where}[{i}]: not a shift row with its policy"
+            if not isinstance(shift.get("test_set"), int) or not isinstance(shift.get("seed"), int):
+                return f"{where}[{i}]: test_set or seed missing"
+            for name in STUDY_ROW_KPIS:
+                if not _number(shift.get(name)):
+                    return f"{where}[{i}].{name}: {shift.get(name)!r}, not a finite number"
+    return None
 
 
 def _kpis_problem(kpis: Any, where: str) -> str | None:
@@ -289,6 +330,12 @@ def _seeds(cell: Cell, b: Budget) -> dict[str, Any]:
         return {"shift": list(b.train_eval_seeds)}
     if params["kind"] == "train":
         return {"train": params["seed"], "shift": list(b.train_eval_seeds)}
+    if params["kind"] == "study":
+        from pitfleet.experiments.learning import BUDGETS as STUDY_BUDGETS
+
+        study = STUDY_BUDGETS[params["study"]]
+        shift = {"select": list(study.select_seeds), "report": list(study.report_seeds)}
+        return {"train": params["seed"], "shift": shift} if params["item"] == "run" else {"shift": shift}
     return {"train": 0, "shift": 0}
 
 
@@ -349,6 +396,27 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     return root
 
 
+def _prepare_study(p: Plan, root: Path, stack: Any) -> list[Path]:
+    """The learning suite's study folder (``OUT/learning/``), locked for the run as ``learning_study.py run``
+    locks it, its protocol written or checked; the lock files the workers must not hold."""
+    if "learning" not in p.suites:
+        return []
+    from pitfleet._io import ExclusiveLock
+    from pitfleet.experiments import learning
+    from pitfleet.experiments.suites import STUDY_FOLDER
+
+    folder = root / STUDY_FOLDER
+    if folder.exists() and not folder.is_dir():
+        raise PitfleetError(f"--out: {folder} is a file, where the learning study's folder goes; move it away")
+    folder.mkdir(exist_ok=True)
+    stack.enter_context(ExclusiveLock(folder / learning.LOCK_NAME, f"study {folder}"))
+    # a study folder of this reproduction's budget is continued whether or not --resume is given (as the training
+    # cells' run folders are): reproduce refuses a folder with rows unless --resume, and a finished item's row
+    # is what --resume keeps; a folder of another protocol is refused
+    learning.prepare_study(learning.plan_study(p.budget.learning_study), folder, True, who="--out")
+    return [folder / learning.LOCK_NAME]
+
+
 def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "local", ray_address: str | None = None,
               resume: bool = False, progress: bool = True, report: bool = True,
               log: Callable[[str], None] | None = None) -> Outcome:
@@ -385,6 +453,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
     revision = git_revision()
     with ExclusiveLock(root / LOCK_NAME, f"reproduction {root}"), contextlib.ExitStack() as stack:
         check_out(p, root, resume)  # again, under the lock
+        study_lock = _prepare_study(p, root, stack)
         files: dict[str, RowFile] = {}
         for suite in p.suites:
             files[suite] = stack.enter_context(RowFile(
@@ -410,7 +479,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
         state = {"done": kept, "running": 0, "failed": 0}
         if kept:
             say(f"{kept:,} of {p.total():,} cells kept from before in {root}")
-        release = [path for f in files.values() for path in f.held_files()] + [root / LOCK_NAME]
+        release = [path for f in files.values() for path in f.held_files()] + [root / LOCK_NAME, *study_lock]
         runner = make_backend(backend, workers, ray_address, release)
         bar = progress_bar("cells") if progress else PlainProgress("cells", io.StringIO(), MAX_INTERVAL_S)
         with bar as shown:

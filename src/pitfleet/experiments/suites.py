@@ -28,9 +28,12 @@ from typing import Any
 
 from pitfleet.errors import ConfigError
 
-SUITES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet")
+SUITES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet", "learning")
 """every suite, in the order they run and the report shows them"""
 COMPARISON_SUITES = ("dispatchers", "robustness", "fleet")
+STUDY_FOLDER = "learning"
+"""the learning suite's study folder inside a reproduction's folder (``OUT/learning/``: what
+``scripts/learning_study.py report`` reads too)"""
 """the suites ``--mine FILE`` runs on the user's mines instead of the presets"""
 LEARNED_ALGOS = ("qmix", "qmix_gmm", "vdn", "dqn")
 """the learners of the training suite (the paper's QMIX, GMM-QMIX, VDN and DQN)"""
@@ -111,9 +114,11 @@ class Budget:
     fleet_sizes: tuple[int, ...]
     fleet_difficulty: str
     claimed: str = ""
+    """the wall time the budget is meant to stay under, as ``--list`` states it"""
     train_sets: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     """the test sets training episodes are drawn from"""
-    """the wall time the budget is meant to stay under, as ``--list`` states it"""
+    learning_study: str = "tiny"
+    """the budget of :data:`pitfleet.experiments.learning.BUDGETS` the ``learning`` suite runs"""
     overrides_extra: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -128,7 +133,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            gmm_cell=("simple", 2), gmm_ks=(3, 4, 5), gmm_seeds=(0,), gmm_steps=80,
            robust_policies=("greedy", "sptf"), robust_scales=(1.0, 4.0), robust_sets=(1,),
            fleet_policies=("greedy", "sptf"), fleet_sizes=(1, 2, 4), fleet_difficulty="simple",
-           claimed="under 60 s", train_sets=(1,)),
+           claimed="under 60 s", train_sets=(1,), learning_study="tiny"),
     Budget("smoke", "make demo: 2-hour shifts, 5 trucks, all 12 test sets, 2 seeds; 2 training seeds of 400 steps",
            hours=2.0, difficulties=_ALL, test_sets=tuple(range(1, 13)), seeds=(0, 1), trucks=5, rollout=False,
            train_cells=(("simple", 5),), train_seeds=(0, 1), train_lengths=(150, 400), train_hours=1.0,
@@ -137,7 +142,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            gmm_cell=("simple", 5), gmm_ks=(3, 4, 5), gmm_seeds=(0,), gmm_steps=200,
            robust_policies=("greedy", "sptf", "auction"), robust_scales=(1.0, 4.0), robust_sets=(1,),
            fleet_policies=("greedy", "sptf", "auction"), fleet_sizes=(2, 4, 8, 12, 16), fleet_difficulty="moderate",
-           claimed="under 5 minutes on 2 cores"),
+           claimed="under 5 minutes on 2 cores", learning_study="smoke"),
     Budget("small", "8-hour shifts, each mine's fleet, 12 test sets x 3 seeds; 2 training seeds to 10,000 steps",
            hours=8.0, difficulties=_ALL, test_sets=tuple(range(1, 13)), seeds=(0, 1, 2), trucks=None,
            rollout=False, train_cells=(("moderate", 10),), train_seeds=(0, 1), train_lengths=(2000, 5000, 10_000),
@@ -146,7 +151,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            scaling_decisions=1000, gmm_cell=("moderate", 10), gmm_ks=(3, 4, 5), gmm_seeds=(0, 1), gmm_steps=5000,
            robust_policies=_FEW, robust_scales=(1.0, 2.0, 4.0), robust_sets=(7, 8, 9),
            fleet_policies=_FEW, fleet_sizes=(4, 6, 8, 10, 12, 16, 20, 24), fleet_difficulty="moderate",
-           claimed="under 1 hour on 2 cores"),
+           claimed="under 1 hour on 2 cores", learning_study="small"),
     Budget("full", "the publication setting: 8-hour shifts, 12 test sets x 10 seeds, every dispatcher with "
            "rollout, 3 difficulties x 5 training seeds to 100,000 steps", hours=8.0, difficulties=_ALL,
            test_sets=tuple(range(1, 13)), seeds=tuple(range(10)), trucks=None, rollout=True,
@@ -157,7 +162,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            scaling_decisions=2000, gmm_cell=("moderate", 10), gmm_ks=(3, 4, 5), gmm_seeds=(0, 1, 2),
            gmm_steps=50_000, robust_policies=_FEW, robust_scales=(1.0, 2.0, 4.0), robust_sets=tuple(range(7, 13)),
            fleet_policies=_FEW, fleet_sizes=(4, 6, 8, 10, 12, 16, 20, 24, 32), fleet_difficulty="difficult",
-           claimed="days of one core (the total below)"),
+           claimed="days of one core (the total below)", learning_study="full"),
 )}
 """the budgets; ``pitfleet reproduce --list`` prints each suite's cells and estimated cost at each"""
 
@@ -297,6 +302,8 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                                                "test_set": test_set, "seed": seed, "hours": b.hours,
                                                "trucks": b.trucks, "fault_scale": scale},
                                               _shift_cost(policy, trucks, b.hours)))
+    elif suite == "learning":
+        cells = _study_cells(b)
     else:  # fleet
         for spec in mines or (b.fleet_difficulty,):
             test_set = None if mines else b.robust_sets[0]
@@ -309,6 +316,23 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                                           _shift_cost(policy, trucks, b.hours)))
     for cell in cells:
         cell.params["budget"] = b.name
+    return cells
+
+
+def _study_cells(b: Budget) -> list[Cell]:
+    """The learning study of :mod:`pitfleet.experiments.learning` at the budget's ``learning_study``: one cell per
+    item (each difficulty-trucks cell's heuristics, each training run), costed by the study's own estimate."""
+    from pitfleet.experiments.learning import StudyRun, item_name, plan_study, study_items
+
+    study = plan_study(b.learning_study)
+    cells = []
+    for item, cost in zip(study_items(study), study.estimate(), strict=True):
+        if isinstance(item, StudyRun):
+            params = {"kind": "study", "study": study.budget.name, "item": "run", "cell": item.cell.name,
+                      "recipe": item.recipe, "seed": item.seed}
+        else:
+            params = {"kind": "study", "study": study.budget.name, "item": "heuristics", "cell": item.name}
+        cells.append(Cell("learning", item_name(item), params, EST_CELL_OVERHEAD_S + float(cost["est_s"])))
     return cells
 
 
@@ -343,6 +367,10 @@ def execute_cell(cell: Mapping[str, Any], out: str) -> dict[str, Any]:
     torch.set_num_threads(1)
     if kind == "train":
         return _train_cell(cell, params, budget, Path(out))
+    if kind == "study":
+        from pitfleet.experiments.learning import study_cell
+
+        return study_cell(params, Path(out) / STUDY_FOLDER)
     if kind == "scale":
         return _scale(params, budget)
     raise ValueError(f"cell {cell['name']}: unknown kind {kind!r}")
