@@ -565,8 +565,6 @@ def _learning_rows(root: Path) -> list[dict[str, Any]]:
 
 @pytest.mark.slow
 def test_the_learning_section_matches_its_rows_and_the_study_folder(tiny: Path) -> None:
-    from dataclasses import asdict
-
     from pitfleet.experiments.learning import report_from_rows, study_report
 
     rows = _learning_rows(tiny)
@@ -591,10 +589,10 @@ def test_the_learning_section_matches_its_rows_and_the_study_folder(tiny: Path) 
     assert f"| upper bound (`upper_bound_tons`, LP) | {bound:,.0f} |" in section
     assert "Time-to-quality" in section
     # one implementation: the rows give the numbers the study's own report gives for its folder
-    from_rows = asdict(report_from_rows(rows))
-    from_folder = asdict(study_report(tiny / "learning"))
+    from_rows = json.loads(report_from_rows(rows).to_json())  # NaN as null: comparable
+    from_folder = json.loads(study_report(tiny / "learning").to_json())
     from_rows.pop("path"), from_folder.pop("path")
-    assert from_rows == from_folder
+    assert from_rows == from_folder and from_rows["cells"][0]["quality_times"]
     script = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[2] / "scripts" /
                                                  "learning_study.py"), "report", str(tiny / "learning")],
                             capture_output=True, text=True, timeout=120,
