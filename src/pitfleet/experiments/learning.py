@@ -16,7 +16,9 @@ heuristics' rows (``heuristics-select.jsonl``, ``heuristics-report.jsonl``), all
 finished runs and rows, continues unfinished runs from their last checkpoint and runs what is missing;
 :func:`study_report` turns the folder into the tables of ``docs/results/learning.md``.
 
-The entry point is ``scripts/learning_study.py`` (``run``, ``run --dry-run``, ``report``).
+The entry point is ``scripts/learning_study.py`` (``run``, ``run --dry-run``, ``report``). The same items run as
+the ``learning`` suite of ``pitfleet reproduce`` (one cell each, through :func:`run_item`, in ``OUT/learning/``);
+:func:`report_from_rows` gives that suite's rows the report :func:`study_report` gives the folder.
 """
 
 from __future__ import annotations

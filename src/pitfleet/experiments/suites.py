@@ -2,7 +2,10 @@
 
 A **cell** is one unit of work with JSON-ready parameters: a shift of one dispatcher (``dispatchers``,
 ``robustness``, ``fleet``), one training run trained in stages to a few lengths and evaluated at each
-(``training``, ``gmm``), or one resource measurement (``scaling``). A **budget** (:data:`BUDGETS`) sets how
+(``training``, ``gmm``), one resource measurement (``scaling``), or one item of the learning study of
+:mod:`pitfleet.experiments.learning` (``learning``: a cell's heuristics or one training run, run by
+:func:`~pitfleet.experiments.learning.run_item` into ``OUT/learning/`` at the budget's ``learning_study``,
+the row holding that item's study rows). A **budget** (:data:`BUDGETS`) sets how
 big every grid is. :func:`suite_cells` expands a suite's grid; :func:`execute_cell` runs one cell (in whatever
 process a backend chose) and returns its result, which :mod:`pitfleet.experiments.reproduce` writes as a row.
 
