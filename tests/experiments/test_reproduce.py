@@ -588,6 +588,8 @@ def test_the_learning_section_matches_its_rows_and_the_study_folder(tiny: Path) 
     bound = sum(s["upper_bound_tons"] for s in heur if s["policy"] == best) / len(by_policy[best])
     assert f"| upper bound (`upper_bound_tons`, LP) | {bound:,.0f} |" in section
     assert "Time-to-quality" in section
+    page = (tiny / "report.html").read_text()
+    assert f"<tr><td>qmix_plain (best, 1 seed)</td><td>{learned:,.0f}</td><td>{diff:+,.0f}</td>" in page
     # one implementation: the rows give the numbers the study's own report gives for its folder
     from_rows = json.loads(report_from_rows(rows).to_json())  # NaN as null: comparable
     from_folder = json.loads(study_report(tiny / "learning").to_json())
@@ -626,10 +628,29 @@ def test_resume_keeps_finished_learning_cells_and_reruns_only_a_missing_one(tiny
         reproduce(plan("tiny", ["learning"]), out, workers=1, progress=False, log=lambda _line: None)
 
 
-def test_a_learning_folder_of_another_study_is_refused(tmp_path: Path) -> None:
+def test_a_learning_folder_of_another_study_is_refused_before_the_banner(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pitfleet.cli.main import main
+
     out = tmp_path / "o"
     (out / "learning").mkdir(parents=True)
     (out / "learning" / "study.json").write_text(json.dumps({"budget": "screen"}))
-    with pytest.raises(PitfleetError, match="another budget"):
+    with pytest.raises(PitfleetError, match=r"^--out: .* another budget"):
         reproduce(plan("tiny", ["learning"]), out, workers=1, progress=False, log=lambda _line: None)
+    assert main(["reproduce", "--budget", "tiny", "--suites", "learning", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "reproduce: budget" not in captured.out and len(captured.err.strip().splitlines()) == 1
     assert not (out / "learning.jsonl").exists()
+
+
+@pytest.mark.slow
+def test_report_refuses_a_bad_learning_row_in_one_line(tiny: Path, tmp_path: Path) -> None:
+    lines = (tiny / "learning.jsonl").read_text().splitlines()
+    for change, message in ((lambda r: r["rows"][0].update(tons_delivered="lots"), "rows\\[0\\].tons_delivered"),
+                            (lambda r: r.pop("metrics"), "metrics: missing"),
+                            (lambda r: r["protocol"].pop("report_sets"), "protocol.report_sets")):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        out.mkdir()
+        (out / "learning.jsonl").write_text(lines[0] + "\n" + _set(lines[1], change) + "\n")
+        with pytest.raises(PitfleetError, match="^DIR: line 2 of .*learning.jsonl: " + message):
+            report_mod.write_report(out)

@@ -455,6 +455,20 @@ def prepare_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR"
     """
     from pitfleet._io import atomic_write_text
 
+    resumed = check_study(plan, root, resume, who=who)
+    if not resumed:
+        atomic_write_text(root / STUDY_FILE, json.dumps(plan.protocol(), indent=1) + "\n")
+    for cell in plan.cells:
+        (root / cell.name).mkdir(exist_ok=True)
+    return resumed
+
+
+def check_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR") -> bool:
+    """Whether ``root`` holds a study (``study.json``) that ``plan`` may continue; writes nothing.
+
+    Raises:
+        PitfleetError: it holds a study and ``resume`` is not given, or one of another protocol.
+    """
     manifest = root / STUDY_FILE
     protocol = plan.protocol()
     resumed = manifest.exists()
@@ -471,10 +485,6 @@ def prepare_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR"
             raise PitfleetError(f"{flag}: {root} was started with another {differ[0]} "
                                 f"({old.get(differ[0])!r}, now {protocol[differ[0]]!r}); resume with the same "
                                 "--budget and --heuristics, or give another folder")
-    else:
-        atomic_write_text(manifest, json.dumps(protocol, indent=1) + "\n")
-    for cell in plan.cells:
-        (root / cell.name).mkdir(exist_ok=True)
     return resumed
 
 
@@ -1038,8 +1048,38 @@ def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["BUDGETS", "CELL_HEADER", "QUALITY_HEADER", "RECIPES", "Budget", "Cell", "CellReport", "LearnerRow",
-           "QualityTime", "Recipe", "StudyPlan", "StudyReport", "StudyRun", "cell_heading", "cell_report",
-           "cell_table", "describe_plan", "item_name", "load_recipes", "plan_study", "prepare_study",
-           "protocol_line", "quality_caption", "quality_table", "report_from_rows", "report_markdown", "run_item",
-           "run_job", "run_study", "study_cell", "study_items", "study_report"]
+__all__ = [
+    "BUDGETS",
+    "CELL_HEADER",
+    "QUALITY_HEADER",
+    "RECIPES",
+    "Budget",
+    "Cell",
+    "CellReport",
+    "LearnerRow",
+    "QualityTime",
+    "Recipe",
+    "StudyPlan",
+    "StudyReport",
+    "StudyRun",
+    "cell_heading",
+    "cell_report",
+    "cell_table",
+    "check_study",
+    "describe_plan",
+    "item_name",
+    "load_recipes",
+    "plan_study",
+    "prepare_study",
+    "protocol_line",
+    "quality_caption",
+    "quality_table",
+    "report_from_rows",
+    "report_markdown",
+    "run_item",
+    "run_job",
+    "run_study",
+    "study_cell",
+    "study_items",
+    "study_report",
+]

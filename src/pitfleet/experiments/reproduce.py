@@ -388,6 +388,15 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
                             "continue it, or give another --out")
     for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
         check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
+    if "learning" in p.suites:
+        from pitfleet.experiments import learning
+        from pitfleet.experiments.suites import STUDY_FOLDER
+
+        folder = root / STUDY_FOLDER
+        if folder.exists() and not folder.is_dir():
+            raise PitfleetError(f"--out: {folder} is a file, where the learning study's folder goes; move it away")
+        if folder.is_dir():  # a study of another protocol is refused here, before any work
+            learning.check_study(learning.plan_study(p.budget.learning_study), folder, True, who="--out")
     try:
         root.mkdir(exist_ok=True)
     except OSError as err:
@@ -406,9 +415,7 @@ def _prepare_study(p: Plan, root: Path, stack: Any) -> list[Path]:
     from pitfleet.experiments.suites import STUDY_FOLDER
 
     folder = root / STUDY_FOLDER
-    if folder.exists() and not folder.is_dir():
-        raise PitfleetError(f"--out: {folder} is a file, where the learning study's folder goes; move it away")
-    folder.mkdir(exist_ok=True)
+    folder.mkdir(exist_ok=True)  # check_out refused a file there
     stack.enter_context(ExclusiveLock(folder / learning.LOCK_NAME, f"study {folder}"))
     # a study folder of this reproduction's budget is continued whether or not --resume is given (as the training
     # cells' run folders are): reproduce refuses a folder with rows unless --resume, and a finished item's row
