@@ -654,3 +654,33 @@ def test_report_refuses_a_bad_learning_row_in_one_line(tiny: Path, tmp_path: Pat
         (out / "learning.jsonl").write_text(lines[0] + "\n" + _set(lines[1], change) + "\n")
         with pytest.raises(PitfleetError, match="^DIR: line 2 of .*learning.jsonl: " + message):
             report_mod.write_report(out)
+
+
+def test_a_failing_learning_item_is_recorded_reported_and_run_again_on_resume(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pitfleet.experiments import learning
+
+    real = learning.study_cell
+
+    def broken(params: dict[str, Any], root: Path) -> dict[str, Any]:
+        if params["item"] == "run":
+            raise RuntimeError("no training today")
+        return real(params, root)
+
+    monkeypatch.setattr(learning, "study_cell", broken)
+    out = tmp_path / "o"
+    p = plan("tiny", ["learning"])
+    outcome = reproduce(p, out, workers=1, progress=False, log=lambda _line: None)
+    assert outcome.failed and "simple-3/qmix_plain/seed0" in outcome.failed[0] and "no training" in outcome.failed[0]
+    md = (out / "report.md").read_text()
+    assert "## Failed cells" in md and "## Learning study" in md and "Best heuristic:" in md
+    assert "(learning study)" not in md.split("## Summary")[1].split("\n## ")[0]  # no learner, no verdict
+    monkeypatch.setattr(learning, "study_cell", real)
+    again = reproduce(p, out, workers=1, resume=True, progress=False, log=lambda _line: None)
+    assert (again.kept, again.ran, again.failed) == (1, 1, [])
+    rows = _learning_rows(out)
+    assert [(r["cell"], r["attempt"], r["status"]) for r in rows] == [
+        ("simple-3/heuristics", 0, "ok"), ("simple-3/qmix_plain/seed0", 0, "failed"),
+        ("simple-3/qmix_plain/seed0", 1, "ok")]
+    md = (out / "report.md").read_text()
+    assert "## Failed cells" not in md and "| simple-3 (learning study) |" in md
