@@ -431,7 +431,8 @@ def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
             name, tons = label, ci(top.seed_tons)
             per_seed: dict[int, list[float]] = {}
             for r in results:
-                if r["params"]["item"] == "run" and r["params"]["recipe"] == top.recipe:
+                if (r["params"]["item"] == "run" and r["params"]["recipe"] == top.recipe
+                        and int(r["params"]["seed"]) in top.seeds):  # the seeds whose rows are complete
                     per_seed[int(r["params"]["seed"])] = [s["tons_delivered"] / s["upper_bound_tons"]
                                                           for s in r["rows"] if s.get("checkpoint") == "best"]
             tc = ci([float(np.mean(v)) for v in per_seed.values() if v]) if len(per_seed) > 1 else \
