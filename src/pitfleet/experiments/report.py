@@ -411,7 +411,8 @@ def _learning(doc: Doc, rows: Rows) -> None:
 
 
 def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
-    """The learning study's rows of the summary table (one per cell), its statements, and its difficulties."""
+    """The learning study's rows of the summary table (one per cell with a learner), its statements, and the
+    difficulties those rows cover (where they replace the training suite's row)."""
     study = _study(rows)
     if study is None:
         return [], [], set()
@@ -419,6 +420,7 @@ def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
     for r in rows.ok.get("learning", []):
         by_cell.setdefault(str(r["params"]["cell"]), []).append(r)
     table, statements = [], []
+    studied: set[str] = set()
     for cell in study.cells:
         best_learners = sorted((r for r in cell.learners if r.checkpoint == "best"), key=lambda r: (-r.tons, r.recipe))
         results = by_cell.get(cell.cell, [])
@@ -442,21 +444,24 @@ def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
             name, tons = f"`{cell.best_heuristic}`", (float(best["tons"]), float(best["ci"]))
             tc = ci(s["tons_delivered"] / s["upper_bound_tons"] for s in heur_rows
                     if s["policy"] == cell.best_heuristic)
+        studied.add(cell.cell.split("-")[0])
         table.append([f"{cell.cell} (learning study)", name, pm(*tons),
                       f"{pm(top.diff, top.diff_ci, '+,.0f')} ({pm(top.diff_pct, top.diff_ci_pct, '+.2f')} %): "
                       f"{label} vs best heuristic `{cell.best_heuristic}`",
                       pm(100 * tc[0], 100 * tc[1], ".1f") + " %"])
         for row in best_learners:
-            def verdict(value: bool | None) -> str:
-                return ("is not shown (one training seed, no interval)" if value is None else
-                        "holds" if value else "does not hold")
-
             statements.append(
                 f"{cell.cell} (learning study): `{row.recipe}` (best.pt) minus `{cell.best_heuristic}` = "
                 f"{pm(row.diff, row.diff_ci, '+,.0f')} t per shift ({pm(row.diff_pct, row.diff_ci_pct, '+.2f')} %); "
-                f"*not worse than the best heuristic* (interval above -1 %, issue 13's bar) {verdict(row.not_worse)}"
-                f"; *beats the best heuristic* (interval above 0, the paper's central claim) {verdict(row.beats)}.")
-    return table, statements, {c.cell.split("-")[0] for c in study.cells}
+                f"*not worse than the best heuristic* (interval above -1 %, issue 13's bar) {_bar(row.not_worse)}"
+                f"; *beats the best heuristic* (interval above 0, the paper's central claim) {_bar(row.beats)}.")
+    return table, statements, studied
+
+
+def _bar(value: bool | None) -> str:
+    """A verdict of the learning study's bar as the summary states it."""
+    return "is not shown (one training seed, no interval)" if value is None else ("holds" if value else
+                                                                                  "does not hold")
 
 
 def _summary(doc: Doc, rows: Rows) -> None:
