@@ -557,6 +557,8 @@ def test_the_learning_suite_is_the_study_at_each_budget(capsys: pytest.CaptureFi
     assert main(["reproduce", "--list", "--suites", "learning", "--workers", "2"]) == 0
     out = capsys.readouterr().out
     assert out.count("learning") >= len(BUDGETS)
+    assert "study tiny: " in out and "on simple-3; runs qmix_plain x 1" in out
+    assert "15 min on simple-6, moderate-10, difficult-16; runs qmix x 11, gmm_qmix x 11" in out  # 3 + 3 + 5 each
 
 
 def _learning_rows(root: Path) -> list[dict[str, Any]]:

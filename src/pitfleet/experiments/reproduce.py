@@ -352,6 +352,18 @@ class Outcome:
     report: Path | None
 
 
+def _study_line(budget: str) -> str:
+    """What the learning suite runs at a study budget, in one line of ``--list``."""
+    from pitfleet.experiments.learning import plan_study
+
+    study = plan_study(budget)
+    length = " and ".join(x for x in (f"{study.minutes:g} min" if study.minutes else "",
+                                      f"{study.steps:,} steps" if study.steps else "") if x)
+    recipes = ", ".join(f"{name} x {sum(r.recipe == name for r in study.runs)}" for name in study.recipes)
+    return (f"(study {budget}: each cell's heuristics and each run of {length} on "
+            f"{', '.join(c.name for c in study.cells)}; runs {recipes})")
+
+
 def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2) -> str:
     """``--list``: every suite's cells and rough cost at each budget."""
     lines = []
@@ -362,6 +374,8 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
         lines.append(f"budget {name} ({p.budget.about}); meant to take {p.budget.claimed}:")
         for suite in p.suites:
             lines.append(f"  {suite:<12} {len(p.cells[suite]):>7,} cells  ~{p.est_s(suite) / 60:8.1f} core-min")
+            if suite == "learning":
+                lines.append(f"  {'':<12} {_study_line(p.budget.learning_study)}")
         lines.append(f"  {'total':<12} {p.total():>7,} cells  ~{total / 60:8.1f} core-min, ~{total / 60 / workers:.1f} "
                      f"min of wall time at {workers} worker{plural} (rough: see EST_* in pitfleet.experiments.suites)")
     return "\n".join(lines)
