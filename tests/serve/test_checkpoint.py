@@ -38,7 +38,9 @@ def untrained_checkpoint(mine: Mine, path: Path, cfg: LearnConfig = PRIOR, noise
     ``noise_seed``, seeded noise on every agent weight (a policy of its own, whose GRU state matters)."""
     settings = cfg.env_config(decision_window_s=0.0)
     env = MineDispatchEnv(mine, settings)
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    with torch.random.fork_rng(devices=[]):  # the initial weights from a seed of their own, not from whatever
+        torch.manual_seed(0 if noise_seed is None else noise_seed)  # the global generator holds in this worker
+        learner = Learner(cfg, env.spec, torch.device("cpu"))
     env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
                   "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
                   "prior_scale_s": settings.prior_scale_s}
@@ -133,7 +135,7 @@ of 8 initialisations, 0 in the others. The same requests in process are exact
 (test_one_request_per_truck_replays_the_moments_step), and so is an mlp agent."""
 
 
-@pytest.mark.parametrize("noise_seed", [1, 2])
+@pytest.mark.parametrize("noise_seed", [1, 2, 3, 4])
 def test_a_shift_through_the_service_on_a_gru_checkpoint_is_near_the_evaluated_shift(make_client, tmp_path,
                                                                                      noise_seed):
     """A policy of its own (noisy weights, a GRU agent): the FMS asks truck by truck and every answer comes
