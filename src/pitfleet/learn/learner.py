@@ -254,40 +254,43 @@ class Learner:
         correction, prior, embeds = self.q_parts(self.agent, obs, actions, last0, rows)
         q = correction if prior is None else correction + prior
         chosen = q[:, :-1].gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # (B, T, n)
-        with torch.no_grad():
-            target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0, rows)
-            target_q = target_q[:, 1:]
-            if cfg.target_policy == "prior":
-                assert prior is not None
-                best = masked_argmax(prior[:, 1:].detach(), avail[:, 1:])  # the heuristic's next action
-                next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
-            elif cfg.double_q:
-                best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
-                next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
-            else:
-                next_q = target_q.masked_fill(avail[:, 1:] == 0, float("-inf")).max(dim=-1).values
-        discounts = (torch.full_like(rewards, cfg.gamma) if cfg.discount == "step"
-                     else cfg.gamma ** (dt / cfg.time_unit_s))
-        rewards = self._scale_rewards(rewards, filled)
-        if self.mixer is not None:
-            assert self.target_mixer is not None
-            attend = self.cfg.mixer_attention
-            chosen_tot = self.mixer(chosen, state[:, :-1], embeds[:, :-1] if attend else None)
+        if cfg.td_weight > 0:
             with torch.no_grad():
-                next_tot = self.target_mixer(next_q, state[:, 1:], target_embeds[:, 1:] if attend else None)
-            targets = td_lambda_targets(rewards, terminated, filled, next_tot, discounts, cfg.td_lambda)
-            td = (chosen_tot - targets) * filled
-            denominator = filled.sum()
-        else:
-            # independent learners: every truck learns from the team reward on its own Q
-            n = self.n_agents
-            per_agent = lambda x: x.unsqueeze(-1).expand(-1, -1, n).permute(0, 2, 1).reshape(-1, x.shape[1])  # noqa: E731
-            flat_next = next_q.permute(0, 2, 1).reshape(-1, next_q.shape[1])
-            targets = td_lambda_targets(per_agent(rewards), per_agent(terminated), per_agent(filled), flat_next,
-                                        per_agent(discounts), cfg.td_lambda)
-            td = (chosen.permute(0, 2, 1).reshape(-1, chosen.shape[1]) - targets) * per_agent(filled)
-            denominator = per_agent(filled).sum()
-        loss = (td ** 2).sum() / denominator.clamp(min=1.0)
+                target_q, target_embeds = self.q_values_with_states(self.target_agent, obs, actions, last0, rows)
+                target_q = target_q[:, 1:]
+                if cfg.target_policy == "prior":
+                    assert prior is not None
+                    best = masked_argmax(prior[:, 1:].detach(), avail[:, 1:])  # the heuristic's next action
+                    next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+                elif cfg.double_q:
+                    best = masked_argmax(q[:, 1:].detach(), avail[:, 1:])
+                    next_q = target_q.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+                else:
+                    next_q = target_q.masked_fill(avail[:, 1:] == 0, float("-inf")).max(dim=-1).values
+            discounts = (torch.full_like(rewards, cfg.gamma) if cfg.discount == "step"
+                         else cfg.gamma ** (dt / cfg.time_unit_s))
+            rewards = self._scale_rewards(rewards, filled)
+            if self.mixer is not None:
+                assert self.target_mixer is not None
+                attend = self.cfg.mixer_attention
+                chosen_tot = self.mixer(chosen, state[:, :-1], embeds[:, :-1] if attend else None)
+                with torch.no_grad():
+                    next_tot = self.target_mixer(next_q, state[:, 1:], target_embeds[:, 1:] if attend else None)
+                targets = td_lambda_targets(rewards, terminated, filled, next_tot, discounts, cfg.td_lambda)
+                td = (chosen_tot - targets) * filled
+                denominator = filled.sum()
+            else:
+                # independent learners: every truck learns from the team reward on its own Q
+                n = self.n_agents
+                per_agent = lambda x: x.unsqueeze(-1).expand(-1, -1, n).permute(0, 2, 1).reshape(-1, x.shape[1])  # noqa: E731
+                flat_next = next_q.permute(0, 2, 1).reshape(-1, next_q.shape[1])
+                targets = td_lambda_targets(per_agent(rewards), per_agent(terminated), per_agent(filled), flat_next,
+                                            per_agent(discounts), cfg.td_lambda)
+                td = (chosen.permute(0, 2, 1).reshape(-1, chosen.shape[1]) - targets) * per_agent(filled)
+                denominator = per_agent(filled).sum()
+            loss = (td ** 2).sum() / denominator.clamp(min=1.0)
+        else:  # distillation alone: no target-network pass and no TD targets (their loss would be weighted 0)
+            loss = torch.zeros((), device=dev)
         stats = {"loss": float(loss.detach()), "q_taken": float((chosen.detach().mean(-1) * filled).sum()
                                                                  / filled.sum().clamp(min=1.0))}
         loss = cfg.td_weight * loss
