@@ -15,6 +15,7 @@ from pitfleet.env.observe import decode_prior_cost, encode_prior_cost
 from pitfleet.errors import ConfigError
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, masked_argmax, train
 from pitfleet.learn.checkpoint import load_checkpoint
+from pitfleet.learn.config import load_config
 from pitfleet.learn.learner import build_inputs, gate_to_prior
 from pitfleet.mine import preset
 from pitfleet.sim.shift import simulate
@@ -307,3 +308,47 @@ def test_a_wide_gate_keeps_a_trained_correction_on_sptf_over_a_whole_shift():
     policy.cfg = replace(policy.cfg, prior_gate=0.0)
     with pytest.raises(AssertionError):
         acts_as_sptf_over_a_shift(policy, mine, 0.0)
+
+
+@pytest.mark.slow
+def test_gate_selection_keeps_the_gate_of_most_tons_in_best_pt(tmp_path):
+    """After training, best.pt is evaluated at each candidate gate; the gate of most tons (the smallest of
+    equals) goes into its config, and acting from the checkpoint gives the tons recorded for it. A resumed,
+    finished run does not select again."""
+    mines, evals = {1: preset("simple", 1)}, {7: preset("simple", 7)}
+    quiet = {"progress": False, "log": lambda _: None, "train_sets": [1], "eval_mines": evals}
+    cfg = replace(TINY, gate_candidates=(1000.0, 0.5))
+    train(cfg, mines, tmp_path / "r", **quiet)
+    best = tmp_path / "r" / "checkpoints" / "best.pt"
+    data = load_checkpoint(best)
+    selection = data["gate_selection"]
+    assert selection["gates"] == [0.0, 0.5, 1000.0]
+    tons = dict(zip(selection["gates"], selection["tons"], strict=True))
+    top = max(tons.values())
+    assert selection["chosen"] == min(g for g, t in tons.items() if t == top)
+    assert data["config"]["prior_gate"] == selection["chosen"]
+    assert tons[0.0] == data["best_eval"]
+    for gate in selection["gates"]:
+        policy = LearnedPolicy.load(best)
+        policy.cfg = replace(policy.cfg, prior_gate=gate)
+        assert policy.run_episode(policy.make_env(preset("simple", 7), hours=0.3), 0).tons_delivered == tons[gate]
+    # a gate wider than any learned difference is the prior alone: sptf's own tons through the env
+    untrained = untrained_policy(replace(PRIOR, prior_gate=0.0), preset("simple", 7), TINY.decision_window_s)
+    env = untrained.make_env(preset("simple", 7), hours=0.3)
+    assert untrained.run_episode(env, 0).tons_delivered == tons[1000.0]
+    before = best.stat().st_mtime_ns
+    train(cfg, mines, tmp_path / "r", resume=True, **quiet)
+    assert best.stat().st_mtime_ns == before
+
+
+def test_gate_candidates_are_checked_and_read_from_toml(tmp_path):
+    with pytest.raises(ConfigError, match="gate_candidates"):
+        LearnConfig(gate_candidates=(-1.0,))
+    with pytest.raises(ConfigError, match="gate_candidates"):
+        LearnConfig(gate_candidates=tuple(float(i) for i in range(17)))
+    path = tmp_path / "c.toml"
+    path.write_text("gate_candidates = [0, 2.5]\n", encoding="utf-8")
+    assert load_config(path).gate_candidates == (0.0, 2.5)
+    path.write_text('gate_candidates = ["wide"]\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match="gate_candidates must be a list of numbers"):
+        load_config(path)

@@ -23,6 +23,8 @@ PRIORS = ("none", "sptf")
 """``LearnConfig.prior``: the heuristic a residual Q is anchored to (the env computes its costs)"""
 MAX_PRIOR_WEIGHT = 1000.0
 """``prior_beta``, ``prior_l2`` and ``prior_margin``: far above any useful value (Q values are a few units)"""
+MAX_GATE_CANDIDATES = 16
+"""the most gates ``gate_candidates`` may list (each costs one evaluation after training)"""
 ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
 # The GMM's default inputs (see pitfleet.learn.gmm.DEFAULT_FEATURES; repeated here so the config module stays
 # free of torch and scikit-learn imports).
@@ -169,6 +171,12 @@ class LearnConfig:
             from the prior's choice only where the learned Q of another action is higher by more than this
             many Q units (0: off, the plain greedy choice). A conservative policy improvement: small learned
             differences, most of them noise, leave the heuristic's choice in place.
+        gate_candidates: after training, ``best.pt`` is evaluated again on the evaluation grid with each of
+            these gates (Q units) in place of ``prior_gate``, and keeps the one of most tons, ``prior_gate``'s
+            own evaluation included (ties keep the smaller gate). The selection a held-out grid makes between
+            the learned departures and the heuristic: where they lose, a large gate wins and the policy stays
+            on the prior's choice. Empty: no selection. Ignored without a prior; costs one evaluation per
+            gate, after the training's ``max_minutes``.
         prior_teacher_fraction: the share of decision steps the teacher labels (the rest keep the prior's
             choice as the margin's expert): an expensive teacher labels only some.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
@@ -257,6 +265,7 @@ class LearnConfig:
     prior_teacher: str = ""
     prior_teacher_fraction: float = 1.0
     prior_gate: float = 0.0
+    gate_candidates: tuple[float, ...] = (0.25, 1.0, 4.0)
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4
@@ -349,6 +358,9 @@ class LearnConfig:
             ("prior_teacher_fraction", 0 < self.prior_teacher_fraction <= 1, "above 0 and at most 1"),
             ("prior_gate", 0 <= self.prior_gate <= MAX_PRIOR_WEIGHT and (self.prior_gate == 0 or self.prior != "none"),
              f"0 (off) to {MAX_PRIOR_WEIGHT:g} Q units, and above 0 only with a prior"),
+            ("gate_candidates", len(self.gate_candidates) <= MAX_GATE_CANDIDATES
+             and all(0 <= g <= MAX_PRIOR_WEIGHT for g in self.gate_candidates),
+             f"at most {MAX_GATE_CANDIDATES} gates, each 0 to {MAX_PRIOR_WEIGHT:g} Q units"),
             ("eval_every", 1 <= self.eval_every <= MAX_STEPS, f"1 to {MAX_STEPS:,}"),
             ("eval_hours", 0 < self.eval_hours <= 24 * 7, "positive and at most a week (hours)"),
             ("eval_seeds", 1 <= len(self.eval_seeds) <= 1000 and all(0 <= s <= MAX_SEED for s in self.eval_seeds),
@@ -398,7 +410,8 @@ class LearnConfig:
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,
                                    "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
                                    "prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "agent": "gru",
-                                   "eval_seeds": (0, 1), "eval_test_sets": tuple(range(7, 13))}
+                                   "eval_seeds": (0, 1), "eval_test_sets": tuple(range(7, 13)),
+                                   "gate_candidates": ()}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
 
 RECIPES: dict[str, dict[str, Any]] = {
@@ -442,6 +455,11 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
             if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
                 raise ConfigError(f"{source}: {key} must be a list of names, got {value!r}")
             value = tuple(value)
+        elif str(known[key].type).startswith("tuple[float"):
+            if not isinstance(value, list | tuple) or not all(
+                    isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+                raise ConfigError(f"{source}: {key} must be a list of numbers, got {value!r}")
+            value = tuple(float(v) for v in value)
         elif isinstance(default, tuple):
             if not isinstance(value, list | tuple) or not all(
                     isinstance(v, int) and not isinstance(v, bool) for v in value):

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -225,12 +226,12 @@ class _Training:
                                   "resume with the same `test_set`")
         old_cfg = saved_config(data.get("config", {}), source=str(last_path)).to_dict()
         # What may change on resume: how long to go on and where to run; everything else shapes the run.
-        free = {"steps", "max_minutes", "device", "threads"}
+        free = {"steps", "max_minutes", "device", "threads", "gate_candidates"}
         changed = sorted(k for k, v in cfg.to_dict().items() if k not in free and old_cfg.get(k) != v)
         if changed:
             raise CheckpointError(f"resume: {', '.join(changed)} differ from the run's config.toml "
                                   f"({changed[0]} was {old_cfg.get(changed[0])!r}); resume with the run's settings "
-                                  "(only steps, max_minutes, device and threads may change)")
+                                  "(only steps, max_minutes, device, threads and gate_candidates may change)")
         self.learner.load_state_dict(data["learner"])
         self.buffer.load_state_dict(data["buffer"])
         self.rng.bit_generator.state = data["rng"]
@@ -286,6 +287,7 @@ class _Training:
         self.start = time.perf_counter() - self.wall0
         self.steps0 = self.steps
         bar = _progress(progress)
+        timed_out = False
         task = bar.add_task("train", total=cfg.steps, completed=self.steps, elapsed_s=self.wall0) if bar else None
         try:
             if bar:
@@ -308,7 +310,10 @@ class _Training:
                     break
                 if out_of_time:
                     self.say(f"stopped at the {cfg.max_minutes:g}-minute limit after {self.steps:,} steps")
+                    timed_out = True
                     break
+            if timed_out or self.steps >= cfg.steps:
+                self.select_gate()
         finally:
             if bar:
                 bar.stop()
@@ -358,16 +363,53 @@ class _Training:
     def evaluate(self) -> float:
         """Greedy evaluation on every evaluation test set x ``cfg.eval_seeds`` (mean tons); best.pt when it is
         the best so far. Schedules the next one."""
-        cfg = self.cfg
-        self.next_eval += cfg.eval_every
-        seeds = [s for _ in self.eval_keys for s in cfg.eval_seeds]
-        keys = [k for k in self.eval_keys for _ in cfg.eval_seeds]
-        evals = self.eval_runner.run(seeds, keys, 0.0, np.random.default_rng(0), record=False)
-        self.last_eval = float(np.mean([r.tons for r in evals]))
+        self.next_eval += self.cfg.eval_every
+        self.last_eval = self._evaluate_once()
         if self.last_eval > self.best_eval:
             self.best_eval = self.last_eval
             self.checkpoint(self.run_folder.best, with_buffer=False)
         return self.last_eval
+
+    def select_gate(self) -> None:
+        """After the last round: evaluate ``best.pt`` with each of ``cfg.gate_candidates`` and keep the gate of
+        most tons in its config (``prior_gate``'s own evaluation, the best one, included; ties keep the
+        smaller gate). Done once per best.pt: a best.pt that says it was selected is left alone."""
+        cfg, best = self.cfg, self.run_folder.best
+        gates = sorted({float(g) for g in cfg.gate_candidates} - {float(cfg.prior_gate)})
+        if not gates or self.agent_prior() is None or not best.is_file():
+            return
+        data = load_checkpoint(best)
+        if "gate_selection" in data:
+            return
+        agent = self.learner.agent  # the evaluation runner acts with it (a GMM encoder's buffers included)
+        current = copy.deepcopy(agent.state_dict())
+        agent.load_state_dict(data["learner"]["agent"])
+        runner_cfg = self.eval_runner.cfg
+        tons = {float(cfg.prior_gate): float(data["best_eval"])}
+        try:
+            for gate in gates:
+                self.eval_runner.cfg = replace(cfg, prior_gate=gate)
+                tons[gate] = self._evaluate_once()
+        finally:
+            self.eval_runner.cfg = runner_cfg
+            agent.load_state_dict(current)
+        chosen = max(sorted(tons), key=lambda g: tons[g])  # sorted + max: the first (smallest) of equal tons
+        data["config"] = {**data["config"], "prior_gate": chosen}
+        data["gate_selection"] = {"gates": sorted(tons), "tons": [tons[g] for g in sorted(tons)], "chosen": chosen}
+        save_checkpoint(data, best)
+        self.say("gate selection on best.pt: " + ", ".join(f"{g:g} -> {tons[g]:,.0f} t" for g in sorted(tons))
+                 + f"; kept prior_gate = {chosen:g}")
+
+    def agent_prior(self) -> Any:
+        """The agent's prior module (None without one)."""
+        return getattr(self.learner.agent, "prior", None)
+
+    def _evaluate_once(self) -> float:
+        """Mean tons of one greedy evaluation on the evaluation grid (nothing saved or scheduled)."""
+        seeds = [s for _ in self.eval_keys for s in self.cfg.eval_seeds]
+        keys = [k for k in self.eval_keys for _ in self.cfg.eval_seeds]
+        evals = self.eval_runner.run(seeds, keys, 0.0, np.random.default_rng(0), record=False)
+        return float(np.mean([r.tons for r in evals]))
 
     def checkpoint(self, path: Path, with_buffer: bool) -> None:
         """Networks, random streams, counters and settings (and the replay, for last.pt) to ``path``."""
