@@ -276,7 +276,8 @@ def test_report_statistics_by_hand(tmp_path: Path) -> None:
                                                   + json.dumps(_row("sptf", 1, 10, 55.0)) + "\n")
     learned = {0: [61.0, 61.5, 57.0, 63.0], 1: [59.0, 63.0, 59.0, 65.5], 2: [60.5, 60.0, 58.5, 62.0]}
     for seed, values in learned.items():
-        lines = [_row(f"r/seed{seed}/best", t, s, v, checkpoint="best", recipe="r", train_seed=seed)
+        lines = [_row(f"r/seed{seed}/best", t, s, v, checkpoint="best", recipe="r", train_seed=seed,
+                      prior_gate=[0.25, 4.0, 0.0][seed])
                  for (t, s), v in zip(keys, values, strict=True)]
         (cell / f"r-seed{seed}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
     run_dir = cell / "r-seed0"
@@ -306,6 +307,7 @@ def test_report_statistics_by_hand(tmp_path: Path) -> None:
     assert qt.passes_random_min == 2.0 and qt.reaches_best_min == 3.0 and qt.wall_min == 3.0
     text = study_report(root).to_markdown()
     assert f"{mean:+,.0f} ± {half:,.0f}" in text and "| r | 0 | 400 | 3.0 | 2 | 2.0 | 3.0 |" in text
+    assert row.gates == [0.25, 4.0, 0.0] and "r (best, 3 seeds; gate 0.25, 4, 0)" in text
 
 
 def test_report_of_a_folder_without_a_study(tmp_path: Path) -> None:

@@ -627,12 +627,14 @@ def _evaluate_run(root: Path, plan: StudyPlan, run: StudyRun, replace_rows: bool
                         "revision": _revision()}) as rows:
         for kind, checkpoint in checkpoints.items():
             label = f"{run.recipe}/seed{run.seed}/{kind}"
-            policy = resolve_policy(LearnedPolicy.load(checkpoint), name=label)
+            learned = LearnedPolicy.load(checkpoint)
+            policy = resolve_policy(learned, name=label)
+            gate = {"prior_gate": learned.cfg.prior_gate} if learned.cfg.prior != "none" else {}
             for task in make_tasks([label], [run.cell.difficulty], b.report_sets, b.report_seeds, b.hours,
                                    run.cell.trucks):
                 order.append(task_key(task))
                 if task_key(task) not in rows:
-                    rows.write({**_shift_row(policy, task), "checkpoint": kind})
+                    rows.write({**_shift_row(policy, task), "checkpoint": kind, **gate})
         rows.finish(order)
 
 
@@ -656,6 +658,8 @@ class LearnerRow:
         not_worse: the interval's lower end lies above :data:`NOT_WORSE_PCT` of the heuristic's tons (None: one
             seed, no interval).
         beats: the interval's lower end lies above 0 (None: one seed).
+        gates: each seed's ``prior_gate`` as its rows record it (``gate_candidates`` picks ``best.pt``'s);
+            empty when the rows do not record one.
     """
 
     recipe: str
@@ -673,6 +677,7 @@ class LearnerRow:
     pairs: int
     not_worse: bool | None
     beats: bool | None
+    gates: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -867,6 +872,7 @@ def cell_report(name: str, protocol: Mapping[str, Any], report_rows: Sequence[di
     incomplete: list[str] = []
     revisions = {str(r.get("revision")) for r in report_rows}
     per: dict[tuple[str, str], dict[int, dict[tuple[int, int], float]]] = {}
+    gates: dict[tuple[str, str], dict[int, float]] = {}
     for stem, rows in runs.items():
         recipe, _, seed_text = stem.rpartition("-seed")
         if not seed_text.isdigit():
@@ -880,8 +886,15 @@ def cell_report(name: str, protocol: Mapping[str, Any], report_rows: Sequence[di
                 incomplete.append(f"{stem}/{kind}")
                 continue
             per.setdefault((recipe, kind), {})[seed] = tons
+            recorded = {float(r["prior_gate"]) for r in mine if r.get("prior_gate") is not None}
+            if len(recorded) == 1:
+                gates.setdefault((recipe, kind), {})[seed] = recorded.pop()
     for (recipe, kind), seeds in sorted(per.items()):
-        learners.append(_learner_row(recipe, kind, seeds, base, best_tons))
+        row = _learner_row(recipe, kind, seeds, base, best_tons)
+        kept = gates.get((recipe, kind), {})
+        if set(kept) == set(seeds):
+            row.gates = [kept[s] for s in sorted(seeds)]
+        learners.append(row)
     for run_name, curves in metrics.items():
         qt = _quality_time(run_name, curves, random_select, best_select)
         if qt is not None:
@@ -979,6 +992,8 @@ def cell_table(cell: CellReport) -> list[list[str]]:
     rows = []
     for row in cell.learners:
         seeds = f"{len(row.seeds)} seed{'s' if len(row.seeds) != 1 else ''}"
+        if row.gates:
+            seeds += "; gate " + ", ".join(f"{g:g}" for g in row.gates)
         rows.append([f"{row.recipe} ({row.checkpoint}, {seeds})", _pm(row.tons, row.tons_sd, " sd"),
                      _pm(row.diff, row.diff_ci, sign=True), f"{_pm(row.diff_pct, row.diff_ci_pct, '', '.2f', True)}%",
                      f"{_pm(row.pooled, row.pooled_ci, sign=True)} ({row.pairs} pairs)", _verdict(row.not_worse),
