@@ -352,3 +352,47 @@ def test_gate_candidates_are_checked_and_read_from_toml(tmp_path):
     path.write_text('gate_candidates = ["wide"]\n', encoding="utf-8")
     with pytest.raises(ConfigError, match="gate_candidates must be a list of numbers"):
         load_config(path)
+
+
+@pytest.mark.parametrize(("name", "window"), [("lp_dispatch", 0.0), ("auction", 0.0), ("lp_dispatch", 30.0)])
+def test_the_untrained_suggestion_prior_policy_is_its_dispatcher_over_a_whole_shift(name, window):
+    """``prior = "suggest"``: each deciding truck's greedy action is the suggesting dispatcher's own choice,
+    trucks deciding ahead wait; with no window the shift's KPIs are ``simulate``'s under that dispatcher."""
+    mine = preset("simple", 7)
+    cfg = replace(PRIOR, prior="suggest", suggest=name, prior_beta=1.0)
+    settings = cfg.env_config(decision_window_s=window)
+    env = MineDispatchEnv(mine, settings, suggest=make_dispatcher(name))
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": window, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": cfg.wait_action, "suggest": name, "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, "untrained")
+    env = policy.make_env(mine, hours=1.0, suggester=make_dispatcher(name))
+    reference = DispatcherPolicy(make_dispatcher(name))
+    env.reset(3)
+    reference.reset(env)
+    policy.reset(env.n_agents)
+    decisions = 0
+    while True:
+        theirs = reference.actions(env)
+        ours = policy.act(env.get_obs_array(), env.get_avail_actions())
+        asked = env.deciding + env.planning
+        np.testing.assert_array_equal(ours[asked], theirs[asked])
+        decisions += len(env.deciding)
+        _, terminated, truncated, _ = env.step(ours)
+        if terminated or truncated:
+            break
+    assert decisions > 50 and env.invalid_actions == 0
+    if window == 0:
+        kpis = simulate(mine, make_dispatcher(name), SimConfig(hours=1.0, seed=3))
+        assert env.kpis().tons_delivered == kpis.tons_delivered
+
+
+def test_a_suggestion_prior_needs_a_suggester():
+    with pytest.raises(ConfigError, match="set suggest"):
+        LearnConfig(prior="suggest")
+    cfg = LearnConfig(prior="suggest", suggest="lp_dispatch")
+    env = MineDispatchEnv(preset("simple", 7), cfg.env_config())
+    with pytest.raises(ConfigError, match="suggestion features"):
+        Learner(cfg, env.spec, torch.device("cpu"))

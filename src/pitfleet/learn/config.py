@@ -19,8 +19,9 @@ if TYPE_CHECKING:
 ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
 AGENTS = ("gru", "mlp")
 """``LearnConfig.agent``: the agent network's core, recurrent or feed-forward"""
-PRIORS = ("none", "sptf")
-"""``LearnConfig.prior``: the heuristic a residual Q is anchored to (the env computes its costs)"""
+PRIORS = ("none", "sptf", "suggest")
+"""``LearnConfig.prior``: the heuristic a residual Q is anchored to (``sptf``: the env computes its costs;
+``suggest``: the choices of the dispatcher ``suggest`` names, which the env appends to the observation)"""
 MAX_PRIOR_WEIGHT = 1000.0
 """``prior_beta``, ``prior_l2`` and ``prior_margin``: far above any useful value (Q values are a few units)"""
 MAX_GATE_CANDIDATES = 16
@@ -153,7 +154,11 @@ class LearnConfig:
             action ``-prior_beta`` times ``sptf``'s cost of it (the expected completion time of the truck's
             next service there, which the env appends to the observation: ``EnvConfig.prior_features``) plus
             a learned correction whose last layers start at zero, so the untrained greedy policy is ``sptf``
-            and moves only where the TD error pushes it. ``none``: the plain network.
+            and moves only where the TD error pushes it. ``suggest``: the same with the dispatcher that
+            ``suggest`` names as the heuristic, whatever its rule (e.g. ``lp_dispatch``): the prior's Q is
+            ``prior_beta`` for the action it suggests to a deciding truck, 0 for the others, and ``prior_beta``
+            for NOOP where it suggests nothing (trucks deciding ahead wait, as ``DispatcherPolicy`` has them
+            do), so the untrained greedy policy is that dispatcher. ``none``: the plain network.
         prior_beta: Q units per ``prior_scale_s`` (10 minutes) of cost: about what ten minutes of one
             truck's hauling are worth in reward (0.01 per ton at about 700 t per truck-hour is 1.2; queueing
             costs 0.5 more), so the prior's gaps are on the scale of the TD targets.
@@ -348,6 +353,8 @@ class LearnConfig:
             ("bc_epochs", 1 <= self.bc_epochs <= 10_000, "1 to 10,000"),
             ("bc_lr", self.bc_lr > 0, "positive"),
             ("prior", self.prior in PRIORS, f"one of {', '.join(PRIORS)}"),
+            ("prior", self.prior != "suggest" or bool(self.suggest),
+             '"suggest" anchors to the dispatcher `suggest` names; set suggest (e.g. suggest = "lp_dispatch")'),
             ("prior_beta", 0 < self.prior_beta <= MAX_PRIOR_WEIGHT, f"positive and at most {MAX_PRIOR_WEIGHT:g}"),
             ("prior_l2", 0 <= self.prior_l2 <= MAX_PRIOR_WEIGHT, f"0 to {MAX_PRIOR_WEIGHT:g}"),
             ("prior_margin", 0 <= self.prior_margin <= MAX_PRIOR_WEIGHT, f"0 (off) to {MAX_PRIOR_WEIGHT:g}"),
@@ -404,7 +411,7 @@ class LearnConfig:
             "episode_limit": self.episode_limit or AUTO, "sensing_radius_cells": self.sensing_radius_cells,
             "wait_action": self.wait_action, "reward_per_ton": self.reward_per_ton,
             "penalty_per_wait_min": self.penalty_per_wait_min, "penalty_per_litre": self.penalty_per_litre,
-            "prior_features": self.prior, **overrides})
+            "prior_features": "sptf" if self.prior == "sptf" else "none", **overrides})
 
 
 LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False, "wait_action": True,

@@ -26,6 +26,7 @@ from pitfleet.learn.networks import (
     QMixer,
     ResidualPrior,
     SiteHead,
+    SuggestionPrior,
     VDNMixer,
     masked_argmax,
 )
@@ -96,6 +97,13 @@ def prior_for(cfg: LearnConfig, spec: EnvSpec) -> ResidualPrior | None:
     if cfg.prior == "none":
         return None
     names = {name: i for i, name in enumerate(spec.obs_features or ())}
+    if cfg.prior == "suggest":
+        hints = [i for name, i in names.items() if name.startswith("suggest_")]
+        if len(hints) != spec.n_actions - 1:
+            raise ConfigError(f"prior: \"suggest\" needs the env's suggestion features (suggest_<action>) for "
+                              f"every action; build the env with a suggester ({cfg.suggest!r}: train(..., "
+                              "make_suggester=...) does)")
+        return SuggestionPrior(torch.tensor(sorted(hints)), cfg.prior_beta)
     k = spec.k_routes
     if k is None and spec.sites and (spec.n_actions - 1) % len(spec.sites) == 0:
         k = (spec.n_actions - 1) // len(spec.sites)

@@ -115,6 +115,23 @@ class ResidualPrior(nn.Module):
         return (2.0 / (1.0 - f).clamp(min=self.min_gap) - 1.0) * -self.beta
 
 
+class SuggestionPrior(ResidualPrior):
+    """A dispatcher's choices as a prior: ``beta`` for the action it suggests, 0 for every other, and
+    ``beta`` for NOOP (action 0) where it suggests nothing, from the env's one-hot ``suggest_*`` features
+    (1 for the suggested action, -1 for the others).
+
+    Args:
+        index: (actions - 1,) observation index of each non-NOOP action's suggestion feature.
+        beta: the suggested action's Q above the others'.
+    """
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Observations (..., obs) -> (..., actions) prior Q values."""
+        s = (obs.index_select(-1, self.index) + 1.0) * 0.5
+        none = 1.0 - s.sum(-1, keepdim=True).clamp(max=1.0)
+        return torch.cat([none, s], dim=-1) * self.beta
+
+
 class AgentNetwork(nn.Module):
     """Linear -> ReLU -> GRU cell -> Linear: one Q value per action, one network for every truck.
 
