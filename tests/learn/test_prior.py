@@ -396,3 +396,37 @@ def test_a_suggestion_prior_needs_a_suggester():
     env = MineDispatchEnv(preset("simple", 7), cfg.env_config())
     with pytest.raises(ConfigError, match="suggestion features"):
         Learner(cfg, env.spec, torch.device("cpu"))
+
+
+@pytest.mark.slow
+def test_prior_selection_starts_from_the_candidate_of_most_tons(tmp_path):
+    """Each candidate runs the evaluation grid before training; the one of most tons is the prior (``sptf``
+    as its cost prior, any other as a suggestion prior); the checkpoint acts with it; a resumed run keeps it."""
+    mines, evals = {1: preset("simple", 1)}, {7: preset("simple", 7)}
+    lines: list[str] = []
+    quiet = {"progress": False, "log": lines.append, "train_sets": [1], "eval_mines": evals,
+             "make_dispatcher": make_dispatcher}
+    cfg = replace(TINY, prior_candidates=("sptf", "fixed", "lp_dispatch"), gate_candidates=())
+    train(cfg, mines, tmp_path / "r", **quiet)
+    expected = {name: simulate(preset("simple", 7), make_dispatcher(name),
+                               SimConfig(hours=TINY.eval_hours, seed=0)).tons_delivered
+                for name in cfg.prior_candidates}
+    chosen = max(cfg.prior_candidates, key=lambda n: expected[n])
+    (said,) = [line for line in lines if line.startswith("prior selection")]
+    assert said.endswith(f"the prior is {chosen}")
+    saved = load_checkpoint(tmp_path / "r" / "checkpoints" / "last.pt")["config"]
+    assert (saved["prior"], saved["suggest"]) == (("sptf", "") if chosen == "sptf" else ("suggest", chosen))
+    policy = LearnedPolicy.load(tmp_path / "r" / "checkpoints" / "last.pt")
+    assert policy.suggest == saved["suggest"]
+    lines.clear()
+    train(replace(cfg, steps=800), mines, tmp_path / "r", resume=True, **quiet)
+    assert not [line for line in lines if line.startswith("prior selection")]
+    assert load_checkpoint(tmp_path / "r" / "checkpoints" / "last.pt")["config"]["prior"] == saved["prior"]
+
+
+def test_prior_selection_needs_known_dispatchers(tmp_path):
+    mines = {1: preset("simple", 1)}
+    cfg = replace(TINY, prior_candidates=("sptf", "no_such_rule"))
+    with pytest.raises(ConfigError, match="prior_candidates: 'no_such_rule' is not a dispatcher"):
+        train(cfg, mines, tmp_path / "r", progress=False, log=lambda _: None, train_sets=[1],
+              make_dispatcher=make_dispatcher)

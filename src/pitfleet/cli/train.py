@@ -108,11 +108,13 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise PitfleetError(f"--test-set: applies to presets only, but {args.mine} is a mine file; drop it")
         train_sets = eval_sets = [None]
 
+    from pitfleet.dispatch import make_dispatcher as make_any_dispatcher
+
     mines, eval_mines = training_mines(args.mine, train_sets, eval_sets, args.trucks)
     run_dir = run_folder(args.run_dir or _default_run_dir(args, cfg.algo, cfg.seed), "--run-dir")
     result = train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=args.resume,
                    force=args.force, progress=True, mine_spec=args.mine, teacher=teacher,
-                   make_suggester=make_suggester, make_teacher=make_teacher)
+                   make_suggester=make_suggester, make_teacher=make_teacher, make_dispatcher=make_any_dispatcher)
     # a run stops at the end of the round in which it reaches --steps: say so where it went past them
     past = (f" (steps = {cfg.steps:,}: a run stops at the end of the round in which it reaches them, a round "
             f"being {cfg.n_envs} whole episodes)" if result.steps > cfg.steps else "")

@@ -98,6 +98,7 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             of the sweep already holds a run (nothing is trained);
             a setting of a run is invalid (before any run trains).
     """
+    from pitfleet.dispatch import make_dispatcher
     from pitfleet.learn import LearnConfig, train
     from pitfleet.learn.config import config_from_dict
     from pitfleet.learn.plot import plot_runs, read_metrics
@@ -144,7 +145,7 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             on_run(run, "resuming" if again else "training into")
         # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
         train(cfg, mines, run.run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=True,
-              mine_spec=mine_spec, resume=again, force=resume and not again)
+              mine_spec=mine_spec, resume=again, force=resume and not again, make_dispatcher=make_dispatcher)
     runs = [run for run, _ in configs]
     plot = plot_runs([run.run_dir for run in runs], out / "sweep.png")
     rows = []

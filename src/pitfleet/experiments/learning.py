@@ -585,6 +585,7 @@ def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
 
 def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: bool,
                         log: Callable[[str], None] | None = _say) -> str:
+    from pitfleet.dispatch import make_dispatcher
     from pitfleet.experiments.gmm_sweep import run_finished
     from pitfleet.experiments.training import training_mines
     from pitfleet.learn import train
@@ -602,6 +603,7 @@ def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: boo
         # that already holds a run is refused by train() (nothing of a user's is replaced)
         train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
               force=resumed and not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
+              make_dispatcher=make_dispatcher,
               log=(lambda line: log(f"{tag}: {line}")) if log is not None else (lambda _line: None))
         status = "resumed" if again else "ran"
     _evaluate_run(root, plan, run, replace_rows=status != "kept")

@@ -482,6 +482,7 @@ def learn_config(params: Mapping[str, Any], b: Budget, steps: int) -> Any:
 def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, out: Path) -> dict[str, Any]:
     from dataclasses import asdict
 
+    from pitfleet.dispatch import make_dispatcher
     from pitfleet.experiments.evaluate import EvalTask, _shift_row
     from pitfleet.experiments.gmm_sweep import run_finished
     from pitfleet.experiments.policies import resolve_policy
@@ -506,7 +507,7 @@ def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, o
                 again = (run_dir / "checkpoints" / "last.pt").is_file()
                 train(cfg, mines, run_dir, train_sets=train_sets, eval_mines=eval_mines, resume=again,
                       force=not again and holds_run(run_dir), progress=False, mine_spec=difficulty,
-                      log=lambda _line: None)
+                      make_dispatcher=make_dispatcher, log=lambda _line: None)
             shutil.copyfile(run_dir / "checkpoints" / "last.pt", keep)
         learned = LearnedPolicy.load(keep)
         label = f"{params['algo']}@{length}"
@@ -584,7 +585,9 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
     difficulty, trucks, steps = params["difficulty"], int(params["trucks"]), int(params["steps"])
     process = psutil.Process()
     values = {**dict(b.overrides), "algo": params["algo"], "steps": steps, "hours": 1.0, "eval_every": 10**9,
-              "eval_seeds": [0], "eval_test_sets": [7], "eval_hours": 0.5, "threads": 1, "device": "cpu"}
+              "eval_seeds": [0], "eval_test_sets": [7], "eval_hours": 0.5, "threads": 1, "device": "cpu",
+              # what is timed is training: no choice of prior before it, no choice of gate after it
+              "prior_candidates": [], "gate_candidates": []}
     if params["algo"] == "qmix_gmm":
         values["gmm_fit_after"] = min(int(values.get("gmm_fit_after", 2000)), 2000)
     cfg = config_from_dict(values, source="reproduce scaling")

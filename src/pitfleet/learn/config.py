@@ -26,6 +26,8 @@ MAX_PRIOR_WEIGHT = 1000.0
 """``prior_beta``, ``prior_l2`` and ``prior_margin``: far above any useful value (Q values are a few units)"""
 MAX_GATE_CANDIDATES = 16
 """the most gates ``gate_candidates`` may list (each costs one evaluation after training)"""
+MAX_PRIOR_CANDIDATES = 16
+"""the most dispatchers ``prior_candidates`` may list (each runs the evaluation grid before training)"""
 ALGO_ALIASES = {"gmm_qmix": "qmix_gmm"}
 # The GMM's default inputs (see pitfleet.learn.gmm.DEFAULT_FEATURES; repeated here so the config module stays
 # free of torch and scikit-learn imports).
@@ -182,6 +184,13 @@ class LearnConfig:
             the learned departures and the heuristic: where they lose, a large gate wins and the policy stays
             on the prior's choice. Empty: no selection. Ignored without a prior; costs one evaluation per
             gate, after the training's ``max_minutes``.
+        prior_candidates: before training, each of these dispatchers runs the evaluation grid
+            (``eval_test_sets`` x ``eval_seeds``, ``eval_hours``) and the one of most tons becomes the prior:
+            ``sptf`` as ``prior = "sptf"``, any other as ``prior = "suggest"`` with ``suggest`` set to it. So a
+            run starts from the best of these heuristics on its own mine (``lp_dispatch`` leads on some mines,
+            ``auction`` or ``sptf`` on others). Empty: ``prior`` and ``suggest`` as given. Ignored with
+            ``prior = "none"``; the caller passes the dispatchers (``train(..., make_dispatcher=...)``; without
+            them ``prior`` is kept, with a log line). A resumed run keeps the prior it chose.
         prior_teacher_fraction: the share of decision steps the teacher labels (the rest keep the prior's
             choice as the margin's expert): an expensive teacher labels only some.
         gmm_k: mixture components (latent operational modes) of ``qmix_gmm`` (the paper's 3, kept after a
@@ -271,6 +280,7 @@ class LearnConfig:
     prior_teacher_fraction: float = 1.0
     prior_gate: float = 0.0
     gate_candidates: tuple[float, ...] = (0.25, 1.0, 4.0)
+    prior_candidates: tuple[str, ...] = ("sptf", "auction", "lp_dispatch")
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4
@@ -365,6 +375,10 @@ class LearnConfig:
             ("prior_teacher_fraction", 0 < self.prior_teacher_fraction <= 1, "above 0 and at most 1"),
             ("prior_gate", 0 <= self.prior_gate <= MAX_PRIOR_WEIGHT and (self.prior_gate == 0 or self.prior != "none"),
              f"0 (off) to {MAX_PRIOR_WEIGHT:g} Q units, and above 0 only with a prior"),
+            ("prior_candidates", len(self.prior_candidates) <= MAX_PRIOR_CANDIDATES
+             and all(isinstance(n, str) and 0 < len(n) <= 64 for n in self.prior_candidates)
+             and len(set(self.prior_candidates)) == len(self.prior_candidates),
+             f"at most {MAX_PRIOR_CANDIDATES} distinct dispatcher names"),
             ("gate_candidates", len(self.gate_candidates) <= MAX_GATE_CANDIDATES
              and all(0 <= g <= MAX_PRIOR_WEIGHT for g in self.gate_candidates),
              f"at most {MAX_GATE_CANDIDATES} gates, each 0 to {MAX_PRIOR_WEIGHT:g} Q units"),
@@ -418,7 +432,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False,
                                    "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
                                    "prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "agent": "gru",
                                    "eval_seeds": (0, 1), "eval_test_sets": tuple(range(7, 13)),
-                                   "gate_candidates": ()}
+                                   "gate_candidates": (), "prior_candidates": ()}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
 
 RECIPES: dict[str, dict[str, Any]] = {
@@ -458,7 +472,7 @@ def config_from_dict(values: dict[str, Any], base: LearnConfig | None = None, so
             hint = f"; did you mean {close[0]}?" if close else f"; known keys: {', '.join(sorted(known))}"
             raise ConfigError(f"{source}: unknown key {key!r}{hint}")
         default = merged[key]
-        if isinstance(default, tuple) and default and isinstance(default[0], str):
+        if str(known[key].type).startswith("tuple[str"):
             if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
                 raise ConfigError(f"{source}: {key} must be a list of names, got {value!r}")
             value = tuple(value)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -16,7 +17,7 @@ import torch
 
 from pitfleet.env import MineDispatchEnv, step_bound
 from pitfleet.env.spec import SHAPE_FIELDS
-from pitfleet.errors import ConfigError
+from pitfleet.errors import ConfigError, PitfleetError
 from pitfleet.learn.buffer import EpisodeBuffer
 from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint, save_checkpoint
 from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
@@ -66,6 +67,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
           stop_after_rounds: int | None = None, teacher: Dispatcher | None = None,
           make_suggester: Callable[[], Dispatcher] | None = None,
           make_teacher: Callable[[], Dispatcher] | None = None,
+          make_dispatcher: Callable[[str], Dispatcher] | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -85,6 +87,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         make_suggester: makes a new dispatcher named ``cfg.suggest`` (one per env), when that is set.
         make_teacher: makes a new dispatcher named ``cfg.prior_teacher`` (one per training env), when that is
             set; the evaluation envs have none.
+        make_dispatcher: makes a new dispatcher by name, for ``cfg.prior_candidates`` (the prior is chosen
+            among them before training, :func:`select_prior`); None keeps ``cfg.prior``.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -93,10 +97,56 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     Raises:
         pitfleet._io.OutputLockedError: another process is writing to ``run_dir`` (see ``run_dir.open_run``).
     """
+    say = log or print
     with open_run(run_dir, resume=resume, force=force) as run:
+        if cfg.prior != "none" and cfg.prior_candidates:
+            cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say)
+            if cfg.prior == "suggest" and chosen is not None:
+                make_suggester = functools.partial(chosen, cfg.suggest)
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
                       progress=progress, mine_spec=mine_spec, stop_after_rounds=stop_after_rounds, teacher=teacher,
                       make_suggester=make_suggester, make_teacher=make_teacher, log=log)
+
+
+def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
+                 make_dispatcher: Callable[[str], Dispatcher] | None, last: Path | None,
+                 say: Callable[[str], None]) -> tuple[LearnConfig, Callable[[str], Dispatcher] | None]:
+    """The config with the prior of most tons among ``cfg.prior_candidates`` on the evaluation grid (each
+    dispatcher's own shifts, ``simulate``: what the untrained prior policy delivers), and the factory to make
+    the chosen one with (None when nothing was chosen).
+
+    ``sptf`` becomes ``prior = "sptf"``, any other name ``prior = "suggest"`` with ``suggest`` set to it; ties
+    keep the earlier candidate. A resumed run (``last``, its last.pt) keeps the prior it chose, with no
+    evaluation. Without ``make_dispatcher`` the config is returned as it is (and a line says so).
+    """
+    if last is not None and last.is_file():
+        saved = load_checkpoint(last).get("config", {})
+        if list(saved.get("prior_candidates", [])) == list(cfg.prior_candidates):
+            kept = replace(cfg, prior=str(saved.get("prior", cfg.prior)), suggest=str(saved.get("suggest", "")))
+            return kept, make_dispatcher
+    if make_dispatcher is None:
+        say(f"prior_candidates: no dispatchers passed to train(); keeping prior = {cfg.prior!r}")
+        return cfg, None
+    from pitfleet.sim.shift import simulate
+    from pitfleet.sim.state import SimConfig
+
+    for name in cfg.prior_candidates:
+        try:
+            make_dispatcher(name)  # an unknown name fails here, before any shift
+        except PitfleetError:
+            raise ConfigError(f"prior_candidates: {name!r} is not a dispatcher; list names of pitfleet.dispatch "
+                              "(e.g. sptf, auction, lp_dispatch)") from None
+    tons: dict[str, float] = {}
+    for name in cfg.prior_candidates:
+        shifts = [simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed)).tons_delivered
+                  for mine in eval_mines.values() for seed in cfg.eval_seeds]
+        tons[name] = float(np.mean(shifts))
+    chosen = max(cfg.prior_candidates, key=lambda n: tons[n])  # the first of equal tons
+    say("prior selection on the evaluation grid: " + ", ".join(f"{n} {t:,.0f} t" for n, t in tons.items())
+        + f"; the prior is {chosen}")
+    if chosen == "sptf":
+        return replace(cfg, prior="sptf"), make_dispatcher
+    return replace(cfg, prior="suggest", suggest=chosen), make_dispatcher
 
 
 def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, train_sets: Sequence[int | None],
