@@ -603,11 +603,25 @@ def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: boo
         # that already holds a run is refused by train() (nothing of a user's is replaced)
         train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
               force=resumed and not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
-              make_dispatcher=make_dispatcher,
+              make_dispatcher=make_dispatcher, prior_levels=_select_levels(root, plan, run),
               log=(lambda line: log(f"{tag}: {line}")) if log is not None else (lambda _line: None))
         status = "resumed" if again else "ran"
     _evaluate_run(root, plan, run, replace_rows=status != "kept")
     return status
+
+
+def _select_levels(root: Path, plan: StudyPlan, run: StudyRun) -> dict[str, float] | None:
+    """Each heuristic's mean tons on the selection grid from the cell's rows, when they cover it (the run's
+    prior selection then needs no shift of its own); None otherwise."""
+    b = plan.budget
+    path = root / run.cell.name / "heuristics-select.jsonl"
+    if not path.is_file():
+        return None
+    grid = {(t, s) for t in b.select_sets for s in b.select_seeds}
+    tons: dict[str, dict[tuple[int, int], float]] = {}
+    for row in _read_rows(path):
+        tons.setdefault(str(row["policy"]), {})[(int(row["test_set"]), int(row["seed"]))] = float(row["tons_delivered"])
+    return {name: float(np.mean([by[k] for k in sorted(grid)])) for name, by in tons.items() if set(by) >= grid}
 
 
 def _evaluate_run(root: Path, plan: StudyPlan, run: StudyRun, replace_rows: bool) -> None:

@@ -7,7 +7,7 @@ import csv
 import functools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -68,6 +68,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
           make_suggester: Callable[[], Dispatcher] | None = None,
           make_teacher: Callable[[], Dispatcher] | None = None,
           make_dispatcher: Callable[[str], Dispatcher] | None = None,
+          prior_levels: Mapping[str, float] | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -89,6 +90,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             set; the evaluation envs have none.
         make_dispatcher: makes a new dispatcher by name, for ``cfg.prior_candidates`` (the prior is chosen
             among them before training, :func:`select_prior`); None keeps ``cfg.prior``.
+        prior_levels: the candidates' mean tons on the evaluation grid when the caller has them already
+            (a study's heuristic rows of the same grid); the selection then runs no shift.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -100,7 +103,8 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     say = log or print
     with open_run(run_dir, resume=resume, force=force) as run:
         if cfg.prior != "none" and cfg.prior_candidates:
-            cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say)
+            cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say,
+                                       prior_levels)
             if cfg.prior == "suggest" and chosen is not None:
                 make_suggester = functools.partial(chosen, cfg.suggest)
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
@@ -110,14 +114,16 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
 
 def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
                  make_dispatcher: Callable[[str], Dispatcher] | None, last: Path | None,
-                 say: Callable[[str], None]) -> tuple[LearnConfig, Callable[[str], Dispatcher] | None]:
+                 say: Callable[[str], None], levels: Mapping[str, float] | None = None,
+                 ) -> tuple[LearnConfig, Callable[[str], Dispatcher] | None]:
     """The config with the prior of most tons among ``cfg.prior_candidates`` on the evaluation grid (each
     dispatcher's own shifts, ``simulate``: what the untrained prior policy delivers), and the factory to make
     the chosen one with (None when nothing was chosen).
 
     ``sptf`` becomes ``prior = "sptf"``, any other name ``prior = "suggest"`` with ``suggest`` set to it; ties
     keep the earlier candidate. A resumed run (``last``, its last.pt) keeps the prior it chose, with no
-    evaluation. Without ``make_dispatcher`` the config is returned as it is (and a line says so).
+    evaluation. Without ``make_dispatcher`` the config is returned as it is (and a line says so). ``levels``
+    (each candidate's mean tons on that grid, from the caller) replaces the shifts when it covers every one.
     """
     if last is not None and last.is_file():
         saved = load_checkpoint(last).get("config", {})
@@ -137,12 +143,18 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
             raise ConfigError(f"prior_candidates: {name!r} is not a dispatcher; list names of pitfleet.dispatch "
                               "(e.g. sptf, auction, lp_dispatch)") from None
     tons: dict[str, float] = {}
+    known = dict(levels or {})
+    given = all(name in known for name in cfg.prior_candidates)
     for name in cfg.prior_candidates:
+        if given:
+            tons[name] = float(known[name])
+            continue
         shifts = [simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed)).tons_delivered
                   for mine in eval_mines.values() for seed in cfg.eval_seeds]
         tons[name] = float(np.mean(shifts))
     chosen = max(cfg.prior_candidates, key=lambda n: tons[n])  # the first of equal tons
-    say("prior selection on the evaluation grid: " + ", ".join(f"{n} {t:,.0f} t" for n, t in tons.items())
+    where = " (levels given)" if given else ""
+    say(f"prior selection on the evaluation grid{where}: " + ", ".join(f"{n} {t:,.0f} t" for n, t in tons.items())
         + f"; the prior is {chosen}")
     if chosen == "sptf":
         return replace(cfg, prior="sptf"), make_dispatcher
