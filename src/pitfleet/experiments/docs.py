@@ -18,17 +18,33 @@ Each marker is a line of its own; the start marker names the block's kind and it
 - ``runs``: steps, wall time and greedy evaluations of training run folders (``metrics.csv``); ``levels`` names
   ``pitfleet evaluate`` rows of the evaluations' grid, whose policies' mean tons follow the table.
 - ``service``: the figures of ``benchmarks/service_load.py`` rows against the service's targets.
+- ``dispatchers``: the dispatcher comparison of one mine (``mine=``): per dispatcher tons, cycles, waiting, truck
+  and shovel utilisation, match factor, fuel, CO2 and task completion with their 95% CIs and the paired
+  difference to each of ``baselines`` (default ``greedy,random``) (``table=summary``, the default), or the mean
+  tons per test set with the LP upper bound (``table=test-sets``); from the rows of ``pitfleet reproduce``'s
+  ``dispatchers`` suite (each cell's latest attempt; failed cells are counted, not shown) or of ``pitfleet
+  evaluate --json``.
+- ``summary``: the summary table of ``pitfleet reproduce``'s report (the same code writes both) for a
+  reproduction folder committed under the results folder (``source=data/DIR``, holding the ``<suite>.jsonl``
+  rows); ``claims=yes`` adds the statements on the paper's claims that follow it in the report.
 
 Every block states the revisions found in its rows and a date: the rows' ``date`` fields, or else the marker's
 ``date=YYYY-MM-DD`` (the day the rows were made; rows of ``pitfleet evaluate`` carry no date). Paths are relative
 to the results folder and must stay inside it. :func:`update_docs` rewrites the stale blocks in place (each page
 atomically); with ``check`` it rewrites nothing and returns the stale blocks.
+
+One page outside the results folder is handled too: when the results folder is ``REPO/docs/results``, the
+repository's ``README.md`` (``REPO/README.md``) is a page as well if it holds a start marker. Its blocks' sources
+are resolved relative to the results folder like every other page's (``source=data/...``) and must stay inside
+it; the links a block writes are relative to the page that holds it (``docs/results/data/...`` in the README).
+No other file outside the folder is read or written.
 """
 
 from __future__ import annotations
 
 import fnmatch
 import math
+import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -46,6 +62,8 @@ MAX_SOURCES = 16
 """files one block may name"""
 MAX_BLOCKS = 200
 """generated blocks one page may hold"""
+README = "README.md"
+"""the repository's page that is handled with the results folder ``REPO/docs/results`` (see the module doc)"""
 
 _START = re.compile(r"<!--\s*generated:\s*(?P<spec>.*?)\s*-->")
 _END = re.compile(r"<!--\s*end generated\s*-->")
@@ -196,6 +214,10 @@ class _Source:
     def name(self, path: Path) -> str:
         return path.relative_to(self.root).as_posix()
 
+    def link(self, path: Path) -> str:
+        """A path as the page holding the block links it: relative to the page's folder."""
+        return Path(os.path.relpath(path, self.block.page.parent)).as_posix()
+
     def header(self, revisions: Sequence[Any], dates: Sequence[Any] = (), extra: Sequence[Path] = ()) -> str:
         """The line that opens every block: its rows (linked), their revisions and date."""
         revs = sorted({str(r) for r in revisions if r not in (None, "")})
@@ -205,7 +227,7 @@ class _Source:
         if not found:
             raise PitfleetError(f"the rows of {', '.join(self.name(p) for p in self.paths)} carry no date; add "
                                 "date=YYYY-MM-DD (the day they were made) to the block's marker")
-        links = ", ".join(f"[{self.name(p)}]({self.name(p)}{'/' if p.is_dir() else ''})"
+        links = ", ".join(f"[{self.link(p)}]({self.link(p)}{'/' if p.is_dir() else ''})"
                           for p in [*self.paths, *extra])
         plural = "s" if len(revs) > 1 else ""
         rev = f"revision{plural} {', '.join(revs)}" if revs else "revision not recorded"
@@ -281,18 +303,22 @@ def short_policy(name: str) -> str:
     return name
 
 
+def _check_eval_row(src: _Source, path: Path, number: int, row: Mapping[str, Any]) -> None:
+    missing = [f for f in _EVAL_FIELDS if f not in row]
+    tons = row.get("tons_delivered")
+    if missing or not isinstance(tons, (int, float)) or not math.isfinite(tons):
+        why = f"no {missing[0]}" if missing else "tons_delivered is not a number"
+        raise PitfleetError(f"row {number} of {src.name(path)} is not a row of pitfleet evaluate ({why}); "
+                            "fix or remove it")
+
+
 def _eval_rows(src: _Source, paths: Sequence[Path] | None = None) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for path in src.paths if paths is None else paths:
         if path.is_dir():
             raise PitfleetError(f"source {src.name(path)} is a folder; give the rows file (pitfleet evaluate --json)")
         for number, row in enumerate(src.rows(path), 1):
-            missing = [f for f in _EVAL_FIELDS if f not in row]
-            tons = row.get("tons_delivered")
-            if missing or not isinstance(tons, (int, float)) or not math.isfinite(tons):
-                why = f"no {missing[0]}" if missing else "tons_delivered is not a number"
-                raise PitfleetError(f"row {number} of {src.name(path)} is not a row of pitfleet evaluate ({why}); "
-                                    "fix or remove it")
+            _check_eval_row(src, path, number, row)
             rows.append(row)
     for name in ("hours", "trucks"):
         values = {row[name] for row in rows}
@@ -467,15 +493,171 @@ def _service(src: _Source) -> list[str]:
     return out
 
 
+# -- dispatchers -----------------------------------------------------------------------------------------------
+
+DISPATCHER_TABLES = ("summary", "test-sets")
+_DISPATCHER_COLUMNS = (("tons_delivered", 1.0, ",.0f"), ("cycles", 1.0, ".1f"), ("wait_min_per_cycle", 1.0, ".2f"),
+                       ("truck_utilisation", 100.0, ".1f"), ("shovel_utilisation", 100.0, ".1f"),
+                       ("match_factor_observed", 1.0, ".2f"), ("litres_per_ton", 1.0, ".3f"),
+                       ("co2_kg_per_ton", 1.0, ".3f"), ("pct_of_upper_bound", 1.0, ".1f"))
+
+
+def _shift_rows(src: _Source) -> tuple[list[dict[str, Any]], int]:
+    """The shifts of the source files, and the failed cells left out.
+
+    A row of ``pitfleet reproduce`` (it has ``suite``) gives its ``kpis``, of the latest attempt of its cell, when
+    that attempt is ``ok``; a row of ``pitfleet evaluate --json`` is a shift itself.
+    """
+    shifts: list[dict[str, Any]] = []
+    failed = 0
+    for path in src.paths:
+        if path.is_dir():
+            raise PitfleetError(f"source {src.name(path)} is a folder; give the rows file (DIR/dispatchers.jsonl of "
+                                "pitfleet reproduce, or pitfleet evaluate --json)")
+        latest: dict[str, tuple[int, dict[str, Any]]] = {}
+        for number, row in enumerate(src.rows(path), 1):
+            if "suite" not in row:
+                _check_eval_row(src, path, number, row)
+                shifts.append(row)
+                continue
+            if row["suite"] != "dispatchers":
+                raise PitfleetError(f"row {number} of {src.name(path)} is a row of the {row['suite']} suite; a "
+                                    "dispatchers block reads the dispatchers suite's rows (DIR/dispatchers.jsonl)")
+            cell = str(row["cell"])
+            if cell not in latest or int(row["attempt"]) >= int(latest[cell][1]["attempt"]):
+                latest[cell] = (number, row)
+        for number, row in latest.values():
+            if row.get("status") != "ok":
+                failed += 1
+                continue
+            _check_eval_row(src, path, number, row["kpis"])
+            shifts.append({"revision": row.get("revision"), **row["kpis"]})
+    keys = set()
+    for row in shifts:
+        key = (row["policy"], row["mine"], row["test_set"], row["seed"])
+        if key in keys:
+            raise PitfleetError(f"the rows hold shift {key} twice; remove one")
+        keys.add(key)
+    return shifts, failed
+
+
+def _dispatchers(src: _Source) -> list[str]:
+    from pitfleet.experiments.evaluate import paired_difference, summarise
+    from pitfleet.experiments.stats import mean_ci
+
+    table = src.attr("table", "summary")
+    if table not in DISPATCHER_TABLES:
+        raise PitfleetError(f"table={table!r} is not a table of a dispatchers block; use one of "
+                            f"{', '.join(DISPATCHER_TABLES)}")
+    shifts, failed = _shift_rows(src)
+    if not shifts:
+        raise PitfleetError("the rows hold no finished shift")
+    mines = list(dict.fromkeys(str(r["mine"]) for r in shifts))
+    if "mine" in src.block.attrs:
+        mine = src.block.attrs["mine"]
+        if mine not in mines:
+            raise PitfleetError(f"mine={mine!r} has no rows in the source; name one of {', '.join(mines[:6])}")
+    elif len(mines) == 1:
+        mine = mines[0]
+    else:
+        raise PitfleetError(f"the rows hold {len(mines)} mines; add mine=NAME (one of {', '.join(mines[:6])})")
+    rows = [r for r in shifts if str(r["mine"]) == mine]
+    for name in ("hours", "trucks"):
+        settings = {r[name] for r in rows}
+        if len(settings) > 1:
+            raise PitfleetError(f"the rows of {mine} mix {name} {sorted(settings, key=str)}; a dispatchers table "
+                                "compares shifts of one setting: give files of one setting")
+    summaries = sorted(summarise(rows, ("policy",)), key=lambda m: (-float(m["tons_delivered"]), str(m["policy"])))
+    order = [str(m["policy"]) for m in summaries]
+    sets, seeds = sorted({r["test_set"] for r in rows}), sorted({r["seed"] for r in rows})
+    left_out = f"; {failed} failed cell{'s' if failed != 1 else ''} left out" if failed else ""
+    lead = (f"{mine}: {len(sets)} test set{'s' if len(sets) != 1 else ''} x {len(seeds)} seed"
+            f"{'s' if len(seeds) != 1 else ''}, {rows[0]['hours']:g} h, {rows[0]['trucks']} trucks{left_out}.")
+    out = [src.header([r.get("revision") for r in rows], [r.get("date") for r in rows]), "", lead, ""]
+    if table == "test-sets":
+        out += ["| test set | " + " | ".join(f"`{short_policy(p)}`" for p in order) + " | upper bound |",
+                "|---:|" + "---:|" * (len(order) + 1)]
+        for test_set in sets:
+            here = [r for r in rows if r["test_set"] == test_set]
+            cells = [str(test_set)]
+            for policy in order:
+                tons = [float(r["tons_delivered"]) for r in here if r["policy"] == policy]
+                cells.append(f"{sum(tons) / len(tons):,.0f}" if tons else "-")
+            bounds = [float(r["upper_bound_tons"]) for r in here if r.get("upper_bound_tons") is not None]
+            cells.append(f"{sum(bounds) / len(bounds):,.0f}" if bounds else "-")
+            out.append("| " + " | ".join(cells) + " |")
+        return out
+    baselines = [b.strip() for b in src.attr("baselines", "greedy,random").split(",") if b.strip()]
+    for base in baselines:
+        if base not in order:
+            raise PitfleetError(f"baselines: {base!r} has no rows of {mine}; name policies of its rows "
+                                f"({', '.join(order[:6])})")
+    out += ["| dispatcher | shifts | tons delivered | cycles | wait min/cycle | truck util % | shovel util % | match "
+            "factor | L/t | kg CO2/t | task completion % | " + " | ".join(f"Δ tons vs `{b}`" for b in baselines) + " |",
+            "|---|" + "---:|" * (10 + len(baselines))]
+    for summary in summaries:
+        policy = str(summary["policy"])
+        mine_rows = [r for r in rows if r["policy"] == policy]
+        cells = [f"`{short_policy(policy)}`", str(len(mine_rows))]
+        for kpi, scale, fmt in _DISPATCHER_COLUMNS:
+            values = [float(r[kpi]) for r in mine_rows if isinstance(r.get(kpi), (int, float))]
+            if not values:
+                cells.append("-")
+                continue
+            mean, half = mean_ci(values)
+            cells.append(_pm(scale * mean, scale * half, fmt))
+        for base in baselines:
+            if base == policy:
+                cells.append("-")
+                continue
+            diff, half, pairs = paired_difference(rows, policy, base)
+            if not pairs:
+                cells.append("no common shifts")
+                continue
+            mark = " **beats**" if diff - half > 0 else (" worse" if diff + half < 0 else "")
+            cells.append(_pm(diff, half, ",.0f", sign=True) + mark)
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+# -- summary ---------------------------------------------------------------------------------------------------
+
+
+def _summary(src: _Source) -> list[str]:
+    from pitfleet.experiments.report import summary_markdown
+
+    if len(src.paths) != 1 or not src.paths[0].is_dir():
+        raise PitfleetError("source must be one folder of pitfleet reproduce (its --out DIR, with the <suite>.jsonl "
+                            "rows)")
+    claims = src.attr("claims", "no")
+    if claims not in ("yes", "no"):
+        raise PitfleetError(f"claims={claims!r}: write claims=yes or claims=no")
+    lines, revisions = summary_markdown(src.paths[0], claims == "yes")
+    return [src.header(revisions), "", *lines]
+
+
 KINDS: dict[str, _Kind] = {
     "study": _Kind(_study, frozenset()),
     "paired": _Kind(_paired, frozenset({"baseline", "policies"})),
     "runs": _Kind(_runs, frozenset({"levels"})),
     "service": _Kind(_service, frozenset()),
+    "dispatchers": _Kind(_dispatchers, frozenset({"mine", "table", "baselines"})),
+    "summary": _Kind(_summary, frozenset({"claims"})),
 }
 
 
 # -- pages -----------------------------------------------------------------------------------------------------
+
+
+def readme_page(root: Path) -> Path | None:
+    """The repository's ``README.md`` when the results folder is ``REPO/docs/results`` and the README holds a
+    start marker; else None. Its blocks' sources are resolved relative to the results folder."""
+    if root.parent.name != "docs":
+        return None
+    readme = root.parent.parent / README
+    if not readme.is_file() or _START.search(_read_page(readme)) is None:
+        return None
+    return readme
 
 
 def _read_page(page: Path) -> str:
@@ -508,6 +690,8 @@ def render_page(page: Path, text: str, root: Path) -> tuple[str, list[Stale], in
 def update_docs(docs: str | Path = DEFAULT_DOCS, *, check: bool = False) -> DocsOutcome:
     """Rebuild the generated blocks of every page (``*.md``) of a results folder from their rows.
 
+    The repository's README is one of the pages when it holds blocks (:func:`readme_page`).
+
     Args:
         docs: the results folder; every block's rows must lie inside it.
         check: rewrite nothing; the outcome lists the stale blocks.
@@ -527,6 +711,9 @@ def update_docs(docs: str | Path = DEFAULT_DOCS, *, check: bool = False) -> Docs
     pages = sorted(root.glob("*.md"))
     if not pages:
         raise PitfleetError(f"--docs: {docs} holds no .md page; give the results folder (default {DEFAULT_DOCS})")
+    readme = readme_page(root)
+    if readme is not None:
+        pages.append(readme)
     rendered: list[tuple[Path, str, str]] = []
     stale: list[Stale] = []
     blocks = 0
@@ -545,5 +732,5 @@ def update_docs(docs: str | Path = DEFAULT_DOCS, *, check: bool = False) -> Docs
     return DocsOutcome(len(pages), blocks, stale, rewritten)
 
 
-__all__ = ["DEFAULT_DOCS", "KINDS", "Block", "DocsOutcome", "Stale", "generate", "parse_blocks", "render_page",
-           "short_policy", "update_docs"]
+__all__ = ["DEFAULT_DOCS", "KINDS", "README", "Block", "DocsOutcome", "Stale", "generate", "parse_blocks",
+           "readme_page", "render_page", "short_policy", "update_docs"]

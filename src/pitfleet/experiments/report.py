@@ -291,6 +291,23 @@ def build(root: Path) -> Doc:
     return doc
 
 
+def summary_markdown(root: Path, claims: bool = False) -> tuple[list[str], list[str]]:
+    """The report's summary (without its heading) as Markdown lines, and the revisions of the folder's rows.
+
+    Args:
+        root: a reproduction folder.
+        claims: also the statements on the paper's claims that follow the table in the report.
+
+    Raises:
+        PitfleetError: the folder holds no rows, or damaged ones.
+    """
+    rows = load(root)
+    doc = Doc()
+    _summary(doc, rows, claims)
+    doc.blocks = [block for block in doc.blocks if block[0] != "h"]
+    return doc.markdown().rstrip("\n").split("\n"), rows.revisions
+
+
 def write_report(root: str | Path) -> Path:
     """Write ``report.md``, ``report.html`` and ``figures/`` into a reproduction folder; the HTML's path."""
     from pitfleet._io import atomic_write_bytes, atomic_write_text
@@ -464,7 +481,7 @@ def _bar(value: bool | None) -> str:
                                                                                   "does not hold")
 
 
-def _summary(doc: Doc, rows: Rows) -> None:
+def _summary(doc: Doc, rows: Rows, claims: bool = True) -> None:
     doc.h(2, "Summary")
     table, statements, studied = _study_summary(rows)
     replaced = []
@@ -516,6 +533,8 @@ def _summary(doc: Doc, rows: Rows) -> None:
         doc.p(f"The learning study's row stands for its difficulties; the training suite's shorter runs on "
               f"{', '.join(replaced)} are in its own section (the claims below name the steps they were "
               "trained for).")
+    if not claims:
+        return
     if statements:
         doc.p("Where the paper's claims hold here, and where they do not:")
         doc.bullets(statements)
@@ -932,4 +951,4 @@ def _failures(doc: Doc, rows: Rows) -> None:
               "again:")
 
 
-__all__ = ["REPORT_HTML", "REPORT_MD", "build", "load", "pm", "read_rows", "write_report"]
+__all__ = ["REPORT_HTML", "REPORT_MD", "build", "load", "pm", "read_rows", "summary_markdown", "write_report"]
