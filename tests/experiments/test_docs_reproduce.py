@@ -83,6 +83,7 @@ def test_a_dispatchers_block_compares_every_dispatcher_of_one_mine(tmp_path) -> 
             "0.100 ± 0.000 | 0.200 ± 0.000 | 73.5 ± 235.1 | +20 ± 127 |") in lines
     assert ("| `greedy` | 2 | 150 ± 635 | 1.5 ± 6.4 | 2.00 ± 0.00 | 50.0 ± 0.0 | 25.0 ± 0.0 | 0.75 ± 0.00 | "
             "0.100 ± 0.000 | 0.200 ± 0.000 | 65.0 ± 190.6 | - |") in lines
+    assert "simple: mean tons delivered per test set over 1 seed, 8 h, 6 trucks; 1 failed cell left out." in lines
     assert "| test set | `sptf` | `greedy` | upper bound |" in lines
     assert "| 1 | 110 | 100 | 200 |" in lines and "| 2 | 230 | 200 | 250 |" in lines
 

@@ -571,8 +571,12 @@ def _dispatchers(src: _Source) -> list[str]:
     order = [str(m["policy"]) for m in summaries]
     sets, seeds = sorted({r["test_set"] for r in rows}), sorted({r["seed"] for r in rows})
     left_out = f"; {failed} failed cell{'s' if failed != 1 else ''} left out" if failed else ""
-    lead = (f"{mine}: {len(sets)} test set{'s' if len(sets) != 1 else ''} x {len(seeds)} seed"
-            f"{'s' if len(seeds) != 1 else ''}, {rows[0]['hours']:g} h, {rows[0]['trucks']} trucks{left_out}.")
+    setting = f"{rows[0]['hours']:g} h, {rows[0]['trucks']} trucks{left_out}."
+    seeds_text = f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''}"
+    if table == "test-sets":
+        lead = f"{mine}: mean tons delivered per test set over {seeds_text}, {setting}"
+    else:
+        lead = f"{mine}: {len(sets)} test set{'s' if len(sets) != 1 else ''} x {seeds_text}, {setting}"
     out = [src.header([r.get("revision") for r in rows], [r.get("date") for r in rows]), "", lead, ""]
     if table == "test-sets":
         out += ["| test set | " + " | ".join(f"`{short_policy(p)}`" for p in order) + " | upper bound |",
