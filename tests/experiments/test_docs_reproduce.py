@@ -1,4 +1,4 @@
-"""``pitfleet report --docs`` on reproduce rows: the ``dispatchers`` and ``summary`` blocks, and the repository's
+"""``pitfleet report --docs`` on reproduce rows: the ``dispatchers`` and ``report`` blocks, and the repository's
 README as a page of ``docs/results``."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 
 from pitfleet.cli.main import main
 from pitfleet.experiments.docs import update_docs
-from pitfleet.experiments.report import build
+from pitfleet.experiments.report import build, write_report
 
 END = "<!-- end generated -->"
 GRID = {"budget": "tiny", "suite": "dispatchers", "cells": "sha256:0", "mines": "sha256:0"}
@@ -44,7 +44,7 @@ ROWS = [_row("greedy", 1, 100, 200), _row("sptf", 1, 110, 200), _row("greedy", 2
         _row("sptf", 2, 230, 250, attempt=1), _row("greedy", 1, 300, 400, mine="moderate"),
         _row("sptf", 1, 320, 400, mine="moderate")]
 
-SUMMARY = "<!-- generated: summary source=data/small date=2026-12-21 -->"
+SUMMARY = "<!-- generated: report source=data/small date=2026-12-21 -->"
 README_TEXT = f"# Project\n\nSome prose.\n\n{SUMMARY}\n{END}\n\n![a figure](docs/results/data/small/figures/x.png)\n"
 
 
@@ -128,7 +128,7 @@ def test_check_names_a_stale_readme_block(tmp_path, capsys) -> None:
     edited = readme.read_text(encoding="utf-8").replace("170 ± 762", "171 ± 762")
     readme.write_text(edited, encoding="utf-8")
     rc, _, err = _run(capsys, "--docs", str(results), "--check")
-    assert rc == 1 and "README.md line 5: the summary block of data/small is out of date" in err
+    assert rc == 1 and "README.md line 5: the report block of data/small is out of date" in err
     assert readme.read_text(encoding="utf-8") == edited
     update_docs(results)  # and the rows changing makes it stale too
     rows = results / "data" / "small" / "dispatchers.jsonl"
@@ -161,10 +161,16 @@ def test_the_readme_is_a_page_only_beside_docs_results_and_with_blocks(tmp_path)
     ("<!-- generated: dispatchers source=data/small/dispatchers.jsonl mine=simple baselines=zz date=2026-12-21 -->",
      "baselines: 'zz' has no rows of simple"),
     ("<!-- generated: dispatchers source=data/small mine=simple date=2026-12-21 -->", "is a folder"),
-    ("<!-- generated: summary source=data/small/dispatchers.jsonl date=2026-12-21 -->",
+    ("<!-- generated: report source=data/small/dispatchers.jsonl date=2026-12-21 -->",
      "source must be one folder of pitfleet reproduce"),
-    ("<!-- generated: summary source=data/small claims=maybe date=2026-12-21 -->", "write claims=yes or claims=no"),
-    ("<!-- generated: summary source=data date=2026-12-21 -->", "holds no rows of pitfleet reproduce"),
+    ("<!-- generated: report source=data/small claims=maybe date=2026-12-21 -->", "write claims=yes or claims=no"),
+    ("<!-- generated: report source=data/small section=fuel claims=yes date=2026-12-21 -->",
+     "claims=yes belongs to section=summary"),
+    ("<!-- generated: report source=data/small section=sumary date=2026-12-21 -->",
+     "section='sumary' is not a section of the report; use one of summary, training"),
+    ("<!-- generated: report source=data/small section=test-sets date=2026-12-21 -->",
+     "data/small/figures/test-sets-simple.png does not exist; run pitfleet report data/small and commit"),
+    ("<!-- generated: report source=data date=2026-12-21 -->", "holds no rows of pitfleet reproduce"),
 ])
 def test_bad_blocks_are_one_line_and_exit_2(tmp_path, capsys, start, message) -> None:
     results = _repo(tmp_path, _block(start))
@@ -181,3 +187,23 @@ def test_a_summary_block_outside_the_results_folder_is_refused(tmp_path, capsys)
     readme.write_text(README_TEXT.replace("source=data/small", "source=../../README.md"), encoding="utf-8")
     rc, _, err = _run(capsys, "--docs", str(results))
     assert rc == 2 and "is outside the results folder" in err
+
+
+def test_a_report_section_links_its_committed_figures_from_the_page(tmp_path) -> None:
+    results = _repo(tmp_path, _block("<!-- generated: report source=data/small section=test-sets date=2026-12-21 -->")
+                    + _block("<!-- generated: report source=data/small section=fuel date=2026-12-21 -->"))
+    write_report(results / "data" / "small")
+    readme = tmp_path / "repo" / "README.md"
+    readme.write_text(README_TEXT.replace("source=data/small", "source=data/small section=test-sets"),
+                      encoding="utf-8")
+    update_docs(results)
+    page = (results / "page.md").read_text(encoding="utf-8")
+    report = (results / "data" / "small" / "report.md").read_text(encoding="utf-8")
+    caption = ("simple: tons delivered on each test set, every dispatcher (mean ± 95% CI over 1 shift seeds) and the "
+               "LP upper bound. The learned methods are evaluated on the training suite's grid (see above), not here.")
+    assert f"![{caption}](data/small/figures/test-sets-simple.png)" in page
+    assert f"![Figure 1: {caption}](figures/test-sets-simple.png)" in report  # the report's own, numbered
+    assert "| `sptf` on simple | 0.100 ± 0.000 | 0.200 ± 0.000 |" in page
+    assert "| `sptf` on simple | 0.100 ± 0.000 | 0.200 ± 0.000 |" in report
+    assert "Tons delivered per test set" not in page  # the section's heading stays the page's to write
+    assert f"![{caption}](docs/results/data/small/figures/test-sets-simple.png)" in readme.read_text(encoding="utf-8")

@@ -24,9 +24,11 @@ Each marker is a line of its own; the start marker names the block's kind and it
   tons per test set with the LP upper bound (``table=test-sets``); from the rows of ``pitfleet reproduce``'s
   ``dispatchers`` suite (each cell's latest attempt; failed cells are counted, not shown) or of ``pitfleet
   evaluate --json``.
-- ``summary``: the summary table of ``pitfleet reproduce``'s report (the same code writes both) for a
-  reproduction folder committed under the results folder (``source=data/DIR``, holding the ``<suite>.jsonl``
-  rows); ``claims=yes`` adds the statements on the paper's claims that follow it in the report.
+- ``report``: one section of ``pitfleet reproduce``'s report (the same code writes both), without its heading,
+  for a reproduction folder committed under the results folder (``source=data/DIR``, holding the
+  ``<suite>.jsonl`` rows): ``section=summary`` (the default; ``claims=yes`` adds the statements on the paper's
+  claims that follow its table) or any other of :data:`pitfleet.experiments.report.SECTIONS`. A figure of the
+  section is a link to the folder's ``figures/`` PNG, which must be committed (``pitfleet report DIR`` writes it).
 
 Every block states the revisions found in its rows and a date: the rows' ``date`` fields, or else the marker's
 ``date=YYYY-MM-DD`` (the day the rows were made; rows of ``pitfleet evaluate`` carry no date). Paths are relative
@@ -624,19 +626,27 @@ def _dispatchers(src: _Source) -> list[str]:
     return out
 
 
-# -- summary ---------------------------------------------------------------------------------------------------
+# -- report ----------------------------------------------------------------------------------------------------
 
 
-def _summary(src: _Source) -> list[str]:
-    from pitfleet.experiments.report import summary_markdown
+def _report(src: _Source) -> list[str]:
+    from pitfleet.experiments.report import FIGURES, section_markdown
 
     if len(src.paths) != 1 or not src.paths[0].is_dir():
         raise PitfleetError("source must be one folder of pitfleet reproduce (its --out DIR, with the <suite>.jsonl "
                             "rows)")
+    folder = src.paths[0]
+    section = src.attr("section", "summary")
     claims = src.attr("claims", "no")
     if claims not in ("yes", "no"):
         raise PitfleetError(f"claims={claims!r}: write claims=yes or claims=no")
-    lines, revisions = summary_markdown(src.paths[0], claims == "yes")
+    if claims == "yes" and section != "summary":
+        raise PitfleetError("claims=yes belongs to section=summary; drop it")
+    lines, revisions, figures = section_markdown(folder, section, claims == "yes", src.link(folder / FIGURES))
+    missing = [name for name in figures if not (folder / FIGURES / name).is_file()]
+    if missing:
+        raise PitfleetError(f"{src.name(folder)}/{FIGURES}/{missing[0]} does not exist; run pitfleet report "
+                            f"{src.name(folder)} and commit its figures")
     return [src.header(revisions), "", *lines]
 
 
@@ -646,7 +656,7 @@ KINDS: dict[str, _Kind] = {
     "runs": _Kind(_runs, frozenset({"levels"})),
     "service": _Kind(_service, frozenset()),
     "dispatchers": _Kind(_dispatchers, frozenset({"mine", "table", "baselines"})),
-    "summary": _Kind(_summary, frozenset({"claims"})),
+    "report": _Kind(_report, frozenset({"section", "claims"})),
 }
 
 

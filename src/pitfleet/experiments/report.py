@@ -291,21 +291,49 @@ def build(root: Path) -> Doc:
     return doc
 
 
-def summary_markdown(root: Path, claims: bool = False) -> tuple[list[str], list[str]]:
-    """The report's summary (without its heading) as Markdown lines, and the revisions of the folder's rows.
+SECTIONS: dict[str, Callable[[Doc, Rows], None]] = {}
+"""the report's sections by name, as a page of docs/results may show one (:func:`section_markdown`); filled below"""
+
+
+def section_markdown(root: Path, section: str = "summary", claims: bool = False,
+                     figures: str = FIGURES) -> tuple[list[str], list[str], list[str]]:
+    """One section of a reproduction folder's report (without its heading) as Markdown lines.
 
     Args:
         root: a reproduction folder.
-        claims: also the statements on the paper's claims that follow the table in the report.
+        section: a name of :data:`SECTIONS`.
+        claims: for ``summary``: also the statements on the paper's claims that follow the table in the report.
+        figures: the path the figures' links start with (the report's own: ``figures``).
+
+    Returns:
+        The lines, the revisions of the folder's rows, and the file names of the section's figures (in
+        ``root/figures/``, as ``pitfleet report`` writes them).
 
     Raises:
-        PitfleetError: the folder holds no rows, or damaged ones.
+        PitfleetError: an unknown section; the folder holds no rows, or damaged ones.
     """
+    if section not in SECTIONS:
+        raise PitfleetError(f"section={section!r} is not a section of the report; use one of "
+                            f"{', '.join(SECTIONS)}")
     rows = load(root)
     doc = Doc()
-    _summary(doc, rows, claims)
-    doc.blocks = [block for block in doc.blocks if block[0] != "h"]
-    return doc.markdown().rstrip("\n").split("\n"), rows.revisions
+    if section == "summary":
+        _summary(doc, rows, claims)
+    else:
+        SECTIONS[section](doc, rows)
+    kept: list[tuple[str, Any]] = []
+    names: list[str] = []
+    for kind, value in doc.blocks:
+        if kind == "h" and value[0] <= 2:
+            continue
+        if kind == "fig":
+            caption = value.caption.split(": ", 1)[1]  # without the report's own "Figure N: "
+            names.append(f"{value.name}.png")
+            kind, value = "p", f"![{caption}]({figures}/{value.name}.png)\n\n*{caption}*"
+        kept.append((kind, value))
+    doc.blocks = kept
+    text = doc.markdown().rstrip("\n")
+    return (text.split("\n") if text else []), rows.revisions, names
 
 
 def write_report(root: str | Path) -> Path:
@@ -951,4 +979,10 @@ def _failures(doc: Doc, rows: Rows) -> None:
               "again:")
 
 
-__all__ = ["REPORT_HTML", "REPORT_MD", "build", "load", "pm", "read_rows", "summary_markdown", "write_report"]
+SECTIONS.update({"summary": _summary, "training": _training, "learning": _learning, "utilisation": _utilisation,
+                 "scaling": _scaling, "test-sets": _test_sets, "curves": _curves, "gmm": _gmm,
+                 "robustness": _robustness, "fleet": _fleet, "fuel": _fuel})
+
+
+__all__ = ["REPORT_HTML", "REPORT_MD", "SECTIONS", "build", "load", "pm", "read_rows", "section_markdown",
+           "write_report"]
