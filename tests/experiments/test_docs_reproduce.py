@@ -207,3 +207,20 @@ def test_a_report_section_links_its_committed_figures_from_the_page(tmp_path) ->
     assert "| `sptf` on simple | 0.100 ± 0.000 | 0.200 ± 0.000 |" in report
     assert "Tons delivered per test set" not in page  # the section's heading stays the page's to write
     assert f"![{caption}](docs/results/data/small/figures/test-sets-simple.png)" in readme.read_text(encoding="utf-8")
+
+
+COMMITTED = Path(__file__).resolve().parents[2] / "docs" / "results" / "data" / "reproduce-small"
+
+
+def test_the_committed_small_reproduction_rebuilds_its_report_byte_identically(tmp_path) -> None:
+    """pitfleet report on a copy of the committed rows gives the committed report.md and figures."""
+    copy = tmp_path / "small"
+    copy.mkdir()
+    for path in COMMITTED.glob("*.jsonl"):
+        (copy / path.name).write_bytes(path.read_bytes())
+    write_report(copy)
+    assert (copy / "report.md").read_bytes() == (COMMITTED / "report.md").read_bytes()
+    figures = sorted(p.name for p in (COMMITTED / "figures").glob("*.png"))
+    assert figures == sorted(p.name for p in (copy / "figures").glob("*.png"))
+    for name in figures:
+        assert (copy / "figures" / name).read_bytes() == (COMMITTED / "figures" / name).read_bytes(), name

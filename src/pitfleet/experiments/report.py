@@ -559,8 +559,8 @@ def _summary(doc: Doc, rows: Rows, claims: bool = True) -> None:
               "best heuristic, whichever delivers more:")
     if replaced:
         doc.p(f"The learning study's row stands for its difficulties; the training suite's shorter runs on "
-              f"{', '.join(replaced)} are in its own section (the claims below name the steps they were "
-              "trained for).")
+              f"{', '.join(replaced)} are in its own section" + (" (the claims below name the steps they were "
+                                                                  "trained for)." if claims else "."))
     if not claims:
         return
     if statements:
