@@ -212,6 +212,7 @@ def test_a_report_section_links_its_committed_figures_from_the_page(tmp_path) ->
 COMMITTED = Path(__file__).resolve().parents[2] / "docs" / "results" / "data" / "reproduce-small"
 
 
+@pytest.mark.slow
 def test_the_committed_small_reproduction_rebuilds_its_report_byte_identically(tmp_path) -> None:
     """pitfleet report on a copy of the committed rows gives the committed report.md and figures."""
     copy = tmp_path / "small"
