@@ -291,6 +291,51 @@ def build(root: Path) -> Doc:
     return doc
 
 
+SECTIONS: dict[str, Callable[[Doc, Rows], None]] = {}
+"""the report's sections by name, as a page of docs/results may show one (:func:`section_markdown`); filled below"""
+
+
+def section_markdown(root: Path, section: str = "summary", claims: bool = False,
+                     figures: str = FIGURES) -> tuple[list[str], list[str], list[str]]:
+    """One section of a reproduction folder's report (without its heading) as Markdown lines.
+
+    Args:
+        root: a reproduction folder.
+        section: a name of :data:`SECTIONS`.
+        claims: for ``summary``: also the statements on the paper's claims that follow the table in the report.
+        figures: the path the figures' links start with (the report's own: ``figures``).
+
+    Returns:
+        The lines, the revisions of the folder's rows, and the file names of the section's figures (in
+        ``root/figures/``, as ``pitfleet report`` writes them).
+
+    Raises:
+        PitfleetError: an unknown section; the folder holds no rows, or damaged ones.
+    """
+    if section not in SECTIONS:
+        raise PitfleetError(f"section={section!r} is not a section of the report; use one of "
+                            f"{', '.join(SECTIONS)}")
+    rows = load(root)
+    doc = Doc()
+    if section == "summary":
+        _summary(doc, rows, claims)
+    else:
+        SECTIONS[section](doc, rows)
+    kept: list[tuple[str, Any]] = []
+    names: list[str] = []
+    for kind, value in doc.blocks:
+        if kind == "h" and value[0] <= 2:
+            continue
+        if kind == "fig":
+            caption = value.caption.split(": ", 1)[1]  # without the report's own "Figure N: "
+            names.append(f"{value.name}.png")
+            kind, value = "p", f"![{caption}]({figures}/{value.name}.png)\n\n*{caption}*"
+        kept.append((kind, value))
+    doc.blocks = kept
+    text = doc.markdown().rstrip("\n")
+    return (text.split("\n") if text else []), rows.revisions, names
+
+
 def write_report(root: str | Path) -> Path:
     """Write ``report.md``, ``report.html`` and ``figures/`` into a reproduction folder; the HTML's path."""
     from pitfleet._io import atomic_write_bytes, atomic_write_text
@@ -464,7 +509,7 @@ def _bar(value: bool | None) -> str:
                                                                                   "does not hold")
 
 
-def _summary(doc: Doc, rows: Rows) -> None:
+def _summary(doc: Doc, rows: Rows, claims: bool = True) -> None:
     doc.h(2, "Summary")
     table, statements, studied = _study_summary(rows)
     replaced = []
@@ -514,8 +559,10 @@ def _summary(doc: Doc, rows: Rows) -> None:
               "best heuristic, whichever delivers more:")
     if replaced:
         doc.p(f"The learning study's row stands for its difficulties; the training suite's shorter runs on "
-              f"{', '.join(replaced)} are in its own section (the claims below name the steps they were "
-              "trained for).")
+              f"{', '.join(replaced)} are in its own section" + (" (the claims below name the steps they were "
+                                                                  "trained for)." if claims else "."))
+    if not claims:
+        return
     if statements:
         doc.p("Where the paper's claims hold here, and where they do not:")
         doc.bullets(statements)
@@ -932,4 +979,10 @@ def _failures(doc: Doc, rows: Rows) -> None:
               "again:")
 
 
-__all__ = ["REPORT_HTML", "REPORT_MD", "build", "load", "pm", "read_rows", "write_report"]
+SECTIONS.update({"summary": _summary, "training": _training, "learning": _learning, "utilisation": _utilisation,
+                 "scaling": _scaling, "test-sets": _test_sets, "curves": _curves, "gmm": _gmm,
+                 "robustness": _robustness, "fleet": _fleet, "fuel": _fuel})
+
+
+__all__ = ["REPORT_HTML", "REPORT_MD", "SECTIONS", "build", "load", "pm", "read_rows", "section_markdown",
+           "write_report"]
