@@ -29,6 +29,14 @@ Each marker is a line of its own; the start marker names the block's kind and it
   ``<suite>.jsonl`` rows): ``section=summary`` (the default; ``claims=yes`` adds the statements on the paper's
   claims that follow its table) or any other of :data:`pitfleet.experiments.report.SECTIONS`. A figure of the
   section is a link to the folder's ``figures/`` PNG, which must be committed (``pitfleet report DIR`` writes it).
+- ``table``: chosen fields of any JSON-lines rows (e.g. a ``benchmarks/*.py`` script's output) as a markdown
+  table, a row per kept row in file order: ``fields=a,b,c`` (the columns, in order; at most
+  :data:`MAX_TABLE_FIELDS`), ``labels="A,B,C"`` (their headings; default the field names), ``where="key=value,..."``
+  (keep the rows whose fields all equal these values: a string as written, a number by value, a bool as
+  true/false; a row lacking the key is left out), ``format="field=SPEC,..."`` (a Python number format per field,
+  e.g. ``wall_s=.1f`` or ``trucks=,d``). Without a format an integer is written with thousands separators and a
+  float with :data:`FLOAT_FORMAT` (two decimals); null is ``-``. A kept row lacking a shown field is an error, and
+  so are more than :data:`MAX_TABLE_ROWS` kept rows.
 
 Every block states the revisions found in its rows and a date: the rows' ``date`` fields, or else the marker's
 ``date=YYYY-MM-DD`` (the day the rows were made; rows of ``pitfleet evaluate`` carry no date). Paths are relative
@@ -626,6 +634,135 @@ def _dispatchers(src: _Source) -> list[str]:
     return out
 
 
+# -- table -----------------------------------------------------------------------------------------------------
+
+MAX_TABLE_FIELDS = 24
+"""columns one table block may show"""
+MAX_TABLE_ROWS = 500
+"""rows one table block may show (narrow them with ``where``)"""
+FLOAT_FORMAT = ",.2f"
+"""a float's default format in a table block (an integer's is ``,d``)"""
+_FIELD = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
+_PAIR_SPLIT = re.compile(r",(?=\s*[A-Za-z_][A-Za-z0-9_.-]*\s*=)")
+
+
+def _names(src: _Source, attr: str) -> list[str]:
+    names = [n.strip() for n in src.block.attrs[attr].split(",")]
+    if not all(names):
+        raise PitfleetError(f"{attr}={src.block.attrs[attr]!r} has an empty item; separate them by single commas")
+    return names
+
+
+def _pairs(src: _Source, attr: str) -> dict[str, str]:
+    """``key=value,key2=value2`` of an attribute (a comma not followed by ``key=`` belongs to the value, so
+    ``format="tons=,.0f"`` reads)."""
+    pairs: dict[str, str] = {}
+    if attr not in src.block.attrs:
+        return pairs
+    for item in _PAIR_SPLIT.split(src.block.attrs[attr]):
+        key, eq, value = (part.strip() for part in item.partition("="))
+        if not eq or not _FIELD.fullmatch(key) or not value:
+            raise PitfleetError(f"{attr}: cannot read {item!r}; write {attr}=\"field=value,field2=value2\"")
+        if key in pairs:
+            raise PitfleetError(f"{attr}: field {key} is given twice; keep one")
+        pairs[key] = value
+    return pairs
+
+
+def _matches(value: Any, wanted: str) -> bool:
+    """Whether a row's field equals a ``where`` value: a string as written, a number by value, a bool as
+    true/false."""
+    if isinstance(value, bool):
+        return wanted.lower() == str(value).lower()
+    if isinstance(value, (int, float)):
+        try:
+            return float(wanted) == float(value)
+        except ValueError:
+            return False
+    return isinstance(value, str) and value == wanted
+
+
+def _formats(value: float, spec: str) -> bool:
+    try:
+        format(value, spec)
+    except ValueError:
+        return False
+    return True
+
+
+def _cell(value: Any, spec: str | None) -> str:
+    if value is None:
+        return "-"
+    if spec is not None:
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise PitfleetError(f"its value {value!r} is not a number, so format= does not apply")
+        return format(value, spec)
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return f"{value:,d}"
+    if isinstance(value, float):
+        return format(value, FLOAT_FORMAT) if math.isfinite(value) else str(value)
+    if isinstance(value, str):
+        return value.replace("|", "\\|").replace("\n", " ")
+    raise PitfleetError(f"its value {value!r} is not a string, number or bool")
+
+
+def _table(src: _Source) -> list[str]:
+    """Chosen fields of JSON-lines rows as a markdown table (see the module doc)."""
+    fields = _names(src, "fields") if "fields" in src.block.attrs else []
+    if not fields:
+        raise PitfleetError('the table block needs fields=a,b,c, the row fields to show, in order')
+    if len(fields) > MAX_TABLE_FIELDS:
+        raise PitfleetError(f"fields names {len(fields)} columns; at most {MAX_TABLE_FIELDS}")
+    bad = [f for f in fields if not _FIELD.fullmatch(f)]
+    if bad:
+        raise PitfleetError(f"fields: {bad[0]!r} is not a field name; give the rows' keys, comma-separated")
+    labels = _names(src, "labels") if "labels" in src.block.attrs else fields
+    if len(labels) != len(fields):
+        raise PitfleetError(f"labels gives {len(labels)} labels for {len(fields)} fields; give one label per field")
+    formats = _pairs(src, "format")
+    for field, spec in formats.items():
+        if field not in fields:
+            raise PitfleetError(f"format: {field} is not one of fields; format only the fields shown")
+        if not any(_formats(sample, spec) for sample in (1234.5678, 1234)):
+            raise PitfleetError(f"format: {spec!r} of {field} is not a number format; write e.g. {field}=.2f or "
+                                f"{field}=,d")
+    where = _pairs(src, "where")
+    kept: list[tuple[Path, int, dict[str, Any]]] = []
+    for path in src.paths:
+        if path.is_dir():
+            raise PitfleetError(f"source {src.name(path)} is a folder; give JSON-lines rows files")
+        for number, row in enumerate(src.rows(path), 1):
+            if all(key in row and _matches(row[key], value) for key, value in where.items()):
+                kept.append((path, number, row))
+    if not kept:
+        condition = f" match where={src.block.attrs['where']!r}" if where else ""
+        raise PitfleetError(f"no row of the source{condition}; fix where= or the source")
+    if len(kept) > MAX_TABLE_ROWS:
+        raise PitfleetError(f"{len(kept)} rows would be shown; at most {MAX_TABLE_ROWS}: narrow them with where=")
+    body = []
+    for path, number, row in kept:
+        cells = []
+        for field in fields:
+            if field not in row:
+                raise PitfleetError(f"row {number} of {src.name(path)} has no field {field}; drop it from fields or "
+                                    "narrow the rows with where=")
+            try:
+                cells.append(_cell(row[field], formats.get(field)))
+            except (PitfleetError, ValueError) as err:
+                raise PitfleetError(f"field {field} of row {number} of {src.name(path)}: "
+                                    f"{str(err) or 'its format does not fit its value'}; fix the row or "
+                                    "format=") from None
+        body.append("| " + " | ".join(cells) + " |")
+    numeric = [all(row[f] is None or (isinstance(row[f], (int, float)) and not isinstance(row[f], bool))
+                   for _, _, row in kept) for f in fields]
+    rows = [row for _, _, row in kept]
+    return [src.header([r.get("revision") for r in rows], [r.get("date") for r in rows]), "",
+            "| " + " | ".join(label.replace("|", "\\|") for label in labels) + " |",
+            "|" + "".join("---:|" if n else "---|" for n in numeric), *body]
+
+
 # -- report ----------------------------------------------------------------------------------------------------
 
 
@@ -657,6 +794,7 @@ KINDS: dict[str, _Kind] = {
     "service": _Kind(_service, frozenset()),
     "dispatchers": _Kind(_dispatchers, frozenset({"mine", "table", "baselines"})),
     "report": _Kind(_report, frozenset({"section", "claims"})),
+    "table": _Kind(_table, frozenset({"fields", "labels", "where", "format"})),
 }
 
 
