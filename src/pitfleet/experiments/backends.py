@@ -71,6 +71,34 @@ def _preload(cells: Sequence[CellDict]) -> None:
         torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # its first use imports torch._dynamo (seconds)
 
 
+class CellQueue:
+    """Cells in their order, each handed out once the cells of its suite it comes ``after`` have finished in this
+    run (a cell not in this run, kept from before, counts as finished); a cell whose ``after`` cell failed is still
+    handed out, and records its own error."""
+
+    def __init__(self, cells: Sequence[CellDict]) -> None:
+        self.pending = list(cells)
+        self.unfinished = {(str(c["suite"]), str(c["name"])) for c in self.pending}
+
+    def next(self, busy: bool) -> CellDict | None:
+        """The first ready cell; None when none is ready (and some cell is running: ``busy``) or none is left."""
+        for index, cell in enumerate(self.pending):
+            if not any((str(cell["suite"]), str(name)) in self.unfinished for name in cell.get("after", ())):
+                return self.pending.pop(index)
+        if self.pending and not busy:  # nothing running can make one ready: never wait forever
+            return self.pending.pop(0)
+        return None
+
+    def finished(self, cell: CellDict) -> None:
+        """A cell has its row."""
+        self.unfinished.discard((str(cell["suite"]), str(cell["name"])))
+
+    def rest(self) -> list[CellDict]:
+        """The cells not handed out, in order."""
+        rest, self.pending = self.pending, []
+        return rest
+
+
 def _died(error: str) -> dict[str, Any]:
     return {"status": "failed", "error": error, "wall_s": None}
 
@@ -112,19 +140,20 @@ class LocalBackend:
 
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(), initializer=_worker_start,
                                    initargs=(os.getpid(), _file_ids(self.release)))
-        queue = iter(cells)
+        queue = CellQueue(cells)
         running: dict[Future[dict[str, Any]], CellDict] = {}
         lost: list[CellDict] = []
 
         def submit() -> None:
-            for cell in queue:
+            while len(running) < workers:
+                cell = queue.next(busy=bool(running))
+                if cell is None:
+                    return
                 running[pool.submit(self.fn, cell, out)] = cell
                 started(cell)
-                return
 
         try:
-            for _ in range(workers):
-                submit()
+            submit()
             while running:
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
@@ -134,13 +163,15 @@ class LocalBackend:
                     except BrokenProcessPool:
                         lost.append(cell)
                         continue
+                    queue.finished(cell)
                     finished(cell, result)
+                if not lost:
                     submit()
-                if lost:  # the pool is broken: every running cell is lost with it, the rest not started
+                else:  # the pool is broken: every running cell is lost with it, the rest not started
                     lost += list(running.values())
                     running.clear()
                     stop_workers(pool)
-                    rest = list(queue)
+                    rest = queue.rest()
                     return lost + self._pool(rest, workers, out, started, finished) if rest else lost
         except BaseException:
             stop_workers(pool)
@@ -224,18 +255,19 @@ class RayBackend:
 
         task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(self.fn)
         window = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        queue = iter(cells)
+        queue = CellQueue(cells)
         running: dict[Any, CellDict] = {}
 
         def submit() -> None:
-            for cell in queue:
+            while len(running) < window:
+                cell = queue.next(busy=bool(running))
+                if cell is None:
+                    return
                 running[task.remote(cell, out)] = cell
                 started(cell)
-                return
 
         try:
-            for _ in range(window):
-                submit()
+            submit()
             while running:
                 ready, _ = ray.wait(list(running), num_returns=1)
                 for ref in ready:
@@ -246,8 +278,9 @@ class RayBackend:
                         name = type(err).__name__
                         result = _died(f"{RAY_WORKER_DIED} ({name})" if "Crash" in name or "Died" in name
                                        else one_line(f"{name}: {err}")[:ERROR_CHARS])
+                    queue.finished(cell)
                     finished(cell, result)
-                    submit()
+                submit()
         except BaseException:
             for ref in running:
                 with contextlib.suppress(Exception):
