@@ -7,9 +7,11 @@ training cells' run folders (``OUT/runs/<suite>/<cell>/``, resumed from their la
 
 A row is keyed by its cell's name and attempt: ``cell``, ``attempt``, then ``suite``, ``status`` (``ok`` or
 ``failed``), ``error``, ``params`` (the cell's whole configuration, its budget included), ``seeds``, ``wall_s``,
-the result fields (``kpis`` of a shift, ``shifts`` of a level, ``curves`` and ``evaluations`` of a training run,
-the measurements of a scaling cell), ``revision`` and ``grid``. With ``resume``, a cell whose latest attempt is
-``ok`` is kept; a failed cell runs again as the next attempt (its failed row stays, the report reads the latest).
+the result fields (``kpis`` of a shift, ``shifts`` of a level or of a final checkpoint's test sets, ``curves``
+and ``evaluations`` of a training run, the measurements of a scaling cell), ``revision`` and ``grid``. With
+``resume``, a cell whose latest attempt is ``ok`` is kept; a failed cell runs again as the next attempt (its
+failed row stays, the report reads the latest). A cell that reads another's work (``after``: a final checkpoint's
+evaluation and its training run) starts once that one has finished.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def _row_problem(row: Any, suite: str) -> str | None:
     kind = params.get("kind")
     if kind == "shift":
         return _kpis_problem(row.get("kpis"), "kpis")
-    if kind == "level":
+    if kind in ("level", "final"):
         shifts = row.get("shifts")
         if not isinstance(shifts, list) or not shifts:
             return "shifts: missing or not a list of shifts"
@@ -330,6 +332,8 @@ def _seeds(cell: Cell, b: Budget) -> dict[str, Any]:
         return {"shift": list(b.train_eval_seeds)}
     if params["kind"] == "train":
         return {"train": params["seed"], "shift": list(b.train_eval_seeds)}
+    if params["kind"] == "final":
+        return {"train": params["seed"], "shift": list(params["seeds"])}
     if params["kind"] == "study":
         from pitfleet.experiments.learning import BUDGETS as STUDY_BUDGETS
 

@@ -51,6 +51,9 @@ EST_LEARNED_S_PER_TRUCK_HOUR = 0.02
 EST_TRAIN_STEPS_PER_S = 100.0
 EST_ROLLOUT_S_PER_TRUCK_HOUR = 2.5
 EST_CELL_OVERHEAD_S = 0.5
+EST_FINAL_CELL_S = 1.5
+"""a final-checkpoint evaluation's own start (load the checkpoint, build its environment): its 1-hour, 2-truck
+tiny cells took 1.6-1.9 s each for 4 shifts at a load of 3.4 on the 2 cores"""
 
 _TINY_NETS: dict[str, Any] = {"n_envs": 1, "buffer_mb": 4.0, "batch_size": 2, "window": 8, "burn_in": 2,
                               "updates_per_round": 1, "hidden": 8, "site_head_width": 8, "mixer_embed": 8,
@@ -80,6 +83,8 @@ class Budget:
         train_lengths: env steps at which each run is evaluated (it trains to the last).
         train_hours: shift length of a training episode.
         train_eval_sets, train_eval_seeds: the grid each checkpoint (and each dispatcher, as its level) runs on.
+            Each learner's final checkpoint also runs on the dispatchers suite's ``test_sets`` x ``seeds``
+            (``final_algos``, ``final_sets``), the shifts of the dispatchers' rows (common random numbers).
         overrides: LearnConfig settings of every run.
         scaling_difficulties, scaling_trucks, scaling_steps, scaling_decisions: the scaling suite.
         gmm_cell, gmm_ks, gmm_seeds, gmm_steps: the K study.
@@ -123,6 +128,11 @@ class Budget:
     learning_study: str = "tiny"
     """the budget of :data:`pitfleet.experiments.learning.BUDGETS` the ``learning`` suite runs"""
     overrides_extra: Mapping[str, Any] = field(default_factory=dict)
+    final_algos: tuple[str, ...] = LEARNED_ALGOS
+    """the learners whose final checkpoints the training suite evaluates on the dispatchers suite's test sets and
+    shift seeds (the paper's Fig. 8)"""
+    final_sets: tuple[int, ...] = ()
+    """those test sets (empty: the dispatchers suite's ``test_sets``)"""
 
 
 _ALL = ("simple", "moderate", "difficult")
@@ -136,7 +146,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            gmm_cell=("simple", 2), gmm_ks=(3, 4, 5), gmm_seeds=(0,), gmm_steps=80,
            robust_policies=("greedy", "sptf"), robust_scales=(1.0, 4.0), robust_sets=(1,),
            fleet_policies=("greedy", "sptf"), fleet_sizes=(1, 2, 4), fleet_difficulty="simple",
-           claimed="under 60 s", train_sets=(1,), learning_study="tiny"),
+           claimed="under 60 s", train_sets=(1,), learning_study="tiny", final_algos=("qmix", "qmix_gmm")),
     Budget("smoke", "make demo: 2-hour shifts, 5 trucks, all 12 test sets, 2 seeds; 2 training seeds of 400 steps",
            hours=2.0, difficulties=_ALL, test_sets=tuple(range(1, 13)), seeds=(0, 1), trucks=5, rollout=False,
            train_cells=(("simple", 5),), train_seeds=(0, 1), train_lengths=(150, 400), train_hours=1.0,
@@ -145,7 +155,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            gmm_cell=("simple", 5), gmm_ks=(3, 4, 5), gmm_seeds=(0,), gmm_steps=200,
            robust_policies=("greedy", "sptf", "auction"), robust_scales=(1.0, 4.0), robust_sets=(1,),
            fleet_policies=("greedy", "sptf", "auction"), fleet_sizes=(2, 4, 8, 12, 16), fleet_difficulty="moderate",
-           claimed="under 5 minutes on 2 cores", learning_study="smoke"),
+           claimed="under 5 minutes on 2 cores", learning_study="smoke", final_algos=("qmix", "qmix_gmm")),
     Budget("small", "8-hour shifts, each mine's fleet, 12 test sets x 3 seeds; 2 training seeds to 10,000 steps",
            hours=8.0, difficulties=_ALL, test_sets=tuple(range(1, 13)), seeds=(0, 1, 2), trucks=None,
            rollout=False, train_cells=(("moderate", 10),), train_seeds=(0, 1), train_lengths=(2000, 5000, 10_000),
@@ -190,10 +200,14 @@ class Cell:
     name: str
     params: dict[str, Any]
     est_s: float
+    after: tuple[str, ...] = ()
+    """cells of the same suite this one reads the work of (a final-checkpoint evaluation its training run): a
+    backend starts it once those have finished in the same run (or were kept from before)"""
 
     def to_dict(self) -> dict[str, Any]:
         """The cell as plain data (what goes to a worker)."""
-        return {"suite": self.suite, "name": self.name, "params": self.params, "est_s": self.est_s}
+        return {"suite": self.suite, "name": self.name, "params": self.params, "est_s": self.est_s,
+                "after": list(self.after)}
 
 
 def dispatchers(budget: Budget) -> list[str]:
@@ -275,6 +289,16 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                                       {"kind": "train", "algo": algo, "difficulty": difficulty, "trucks": trucks,
                                        "seed": seed, "lengths": list(b.train_lengths), "settings": {}},
                                       _train_cost(b, trucks, b.train_lengths)))
+        for algo in b.final_algos:  # each learner's final checkpoint on the dispatchers suite's test-set grid
+            for seed in b.train_seeds:
+                run = f"{algo}/{where}/seed{seed}"
+                sets = list(b.final_sets or b.test_sets)
+                cells.append(Cell(suite, f"final/{run}",
+                                  {"kind": "final", "algo": algo, "difficulty": difficulty, "trucks": trucks,
+                                   "seed": seed, "length": b.train_lengths[-1], "run": run, "test_sets": sets,
+                                   "seeds": list(b.seeds), "hours": b.hours},
+                                  EST_FINAL_CELL_S + len(sets) * len(b.seeds) * EST_LEARNED_S_PER_TRUCK_HOUR
+                                  * trucks * b.hours, after=(run,)))
     elif suite == "scaling":
         for difficulty in b.scaling_difficulties:
             for trucks in b.scaling_trucks:
@@ -370,6 +394,8 @@ def execute_cell(cell: Mapping[str, Any], out: str) -> dict[str, Any]:
     torch.set_num_threads(1)
     if kind == "train":
         return _train_cell(cell, params, budget, Path(out))
+    if kind == "final":
+        return _final(cell, params, Path(out))
     if kind == "study":
         from pitfleet.experiments.learning import study_cell
 
@@ -492,7 +518,7 @@ def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, o
     from pitfleet.learn.run_dir import holds_run
 
     difficulty, trucks = params["difficulty"], params["trucks"]
-    run_dir = out / "runs" / cell["suite"] / cell["name"].replace("/", "_")
+    run_dir = run_folder(out, cell["suite"], cell["name"])
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     train_sets: list[int | None] = list(b.train_sets)
     mines, eval_mines = training_mines(difficulty, train_sets, list(b.train_eval_sets), trucks)
@@ -529,6 +555,35 @@ def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, o
         result["phases"] = _phases(run_dir / "checkpoints" / f"at-{params['lengths'][-1]}.pt", difficulty, trucks,
                                    b)
     return result
+
+
+def run_folder(out: Path, suite: str, cell: str) -> Path:
+    """A training cell's run folder in a reproduction's folder."""
+    return out / "runs" / suite / cell.replace("/", "_")
+
+
+def _final(cell: Mapping[str, Any], params: Mapping[str, Any], out: Path) -> dict[str, Any]:
+    """A training run's final checkpoint on the dispatchers suite's test sets and shift seeds."""
+    from pitfleet.experiments.evaluate import EvalTask, _shift_row
+    from pitfleet.experiments.policies import resolve_policy
+    from pitfleet.learn import LearnedPolicy
+
+    length = int(params["length"])
+    checkpoint = run_folder(out, cell["suite"], params["run"]) / "checkpoints" / f"at-{length}.pt"
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"the checkpoint of training cell {params['run']} at {length} steps is missing "
+                                f"({checkpoint.relative_to(out)}): that cell failed or has not run; run pitfleet "
+                                "reproduce --resume on this folder")
+    label = f"{params['algo']}@{length}"
+    policy = resolve_policy(LearnedPolicy.load(checkpoint), name=label)
+    shifts = []
+    for test_set in params["test_sets"]:
+        for seed in params["seeds"]:
+            row = _shift_row(policy, EvalTask(label, params["difficulty"], test_set, seed, params["hours"],
+                                              params["trucks"]))
+            row["task_completion"] = task_completion(row)
+            shifts.append(row)
+    return {"shifts": shifts}
 
 
 def _jsonable(value: Any) -> Any:
@@ -629,4 +684,5 @@ def _scale(params: Mapping[str, Any], b: Budget) -> dict[str, Any]:
 
 
 __all__ = ["BUDGETS", "COMPARISON_SUITES", "LEARNED_ALGOS", "SUITES", "Budget", "Cell", "dispatchers",
-           "execute_cell", "learn_config", "mine_labels", "scaled_events", "suite_cells", "task_completion"]
+           "execute_cell", "learn_config", "mine_labels", "run_folder", "scaled_events", "suite_cells",
+           "task_completion"]
