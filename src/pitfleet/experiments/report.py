@@ -403,6 +403,8 @@ def _training_methods(rows: Rows) -> dict[str, dict[int | str, dict[str, Method]
     for r in rows.ok.get("training", []):
         p = r["params"]
         where = f"{p['difficulty']}-{p['trucks']}"
+        if p["kind"] == "final":  # the test-set grid's evaluation (Fig. 8), not the training grid's
+            continue
         if p["kind"] == "level":
             out.setdefault(where, {}).setdefault("level", {})[p["policy"]] = Method(p["policy"], False,
                                                                                     {0: r["shifts"]})
@@ -787,19 +789,51 @@ def _by_pair(scaling: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[s
     return out
 
 
+def _final_methods(rows: Rows) -> dict[tuple[str, Any], list[Method]]:
+    """(difficulty, trucks) -> the learners' final checkpoints on the test-set grid, each a Method over its
+    training seeds (the training suite's ``final`` cells), in :data:`NAMES` order."""
+    found: dict[tuple[str, Any], dict[str, Method]] = {}
+    for r in rows.ok.get("training", []):
+        p = r["params"]
+        if p["kind"] != "final":
+            continue
+        name = NAMES.get(p["algo"], p["algo"])
+        methods = found.setdefault((str(p["difficulty"]), p["trucks"]), {})
+        methods.setdefault(name, Method(name, True, {})).by_seed[int(p["seed"])] = r["shifts"]
+    order = list(NAMES.values())
+    return {key: sorted(m.values(), key=lambda x: (order.index(x.name) if x.name in order else len(order), x.name))
+            for key, m in found.items()}
+
+
+TEST_SET_HEURISTICS = ("auction", "adaptive_routing")
+"""the dispatchers the paper's Fig. 8 compares with; the test-set table adds the strongest others"""
+TEST_SET_STRONGEST = 3
+"""how many of the strongest dispatchers (by mean tons) the test-set table shows beside those"""
+
+
 def _test_sets(doc: Doc, rows: Rows) -> None:
     shifts = [r for r in _shift_rows(rows, "dispatchers") if r.get("test_set") is not None]
     if not shifts:
         return
+    finals = _final_methods(rows)
     doc.h(2, "Tons delivered per test set (the paper's Fig. 8)")
     for mine, mine_rows in _by(shifts, "mine").items():
-        def draw(ax: Any, mine_rows: list[dict[str, Any]] = mine_rows) -> None:
-            sets = sorted({r["test_set"] for r in mine_rows})
+        fleets = {r["trucks"] for r in mine_rows}
+        learned = finals.get((mine, next(iter(fleets)))) if len(fleets) == 1 else None
+        learned = [m for m in learned or [] if m.shifts()]
+        sets = sorted({r["test_set"] for r in mine_rows})
+
+        def draw(ax: Any, mine_rows: list[dict[str, Any]] = mine_rows, learned: list[Method] = learned,
+                 sets: list[int] = sets) -> None:
             for i, (policy, p_rows) in enumerate(sorted(_by(mine_rows, "policy").items())):
                 per = _by(p_rows, "test_set")
                 stats = [ci(_kpi(per.get(t, []), "tons_delivered")) for t in sets]
                 ax.errorbar(sets, [s[0] for s in stats], yerr=[np.nan_to_num(s[1]) for s in stats], marker="o",
                             ms=3, capsize=2, label=policy, color=f"C{i % 10}")
+            for j, method in enumerate(learned):
+                stats = [_on_set(method, t) for t in sets]
+                ax.errorbar(sets, [s[0] for s in stats], yerr=[np.nan_to_num(s[1]) for s in stats], marker="s",
+                            ms=4, capsize=2, lw=2, ls=":", label=method.name, color=f"C{(j + 6) % 10}")
             bound = [ci(_kpi(_by(mine_rows, "test_set")[t], "upper_bound_tons"))[0] for t in sets]
             ax.plot(sets, bound, "k--", label="upper bound (LP)")
             ax.set_xlabel("test set")
@@ -808,9 +842,46 @@ def _test_sets(doc: Doc, rows: Rows) -> None:
             _legend(ax, fontsize=6, ncol=3)
 
         seeds = sorted({r["seed"] for r in mine_rows})
-        doc.figure(f"test-sets-{_file_name(mine)}", f"{mine}: tons delivered on each test set, every dispatcher "
-                   f"(mean ± 95% CI over {len(seeds)} shift seeds) and the LP upper bound. The learned methods are "
-                   "evaluated on the training suite's grid (see above), not here.", _plot(draw, (8.0, 3.8)))
+        if not learned:
+            doc.figure(f"test-sets-{_file_name(mine)}", f"{mine}: tons delivered on each test set, every dispatcher "
+                       f"(mean ± 95% CI over {len(seeds)} shift seeds) and the LP upper bound. The learned methods "
+                       "are evaluated on the training suite's grid (see above), not here.", _plot(draw, (8.0, 3.8)))
+            continue
+        train_seeds = max(len(m.by_seed) for m in learned)
+        over = (f"over {train_seeds} training seeds' means" if train_seeds > 1 else
+                f"over {len(seeds)} shift seeds, one training seed")
+        lengths = sorted({int(str(s["policy"]).rpartition("@")[2]) for m in learned for s in m.shifts()
+                          if str(s["policy"]).rpartition("@")[2].isdigit()})
+        at = f" (at {', '.join(f'{n:,}' for n in lengths)} env steps)" if lengths else ""
+        grid = (f"the {len(sets)} test set{'s' if len(sets) != 1 else ''} x {len(seeds)} shift seeds of the "
+                f"dispatchers suite at budget `{rows.budget}`")
+        doc.figure(f"test-sets-{_file_name(mine)}", f"{mine}: tons delivered on each test set of {grid}: every "
+                   f"dispatcher (mean ± 95% CI over the shift seeds), the learned methods' final checkpoints{at} "
+                   f"on the same shifts (dotted; mean ± 95% CI {over}) and the LP upper bound.",
+                   _plot(draw, (8.0, 3.8)))
+        by_policy = _by(mine_rows, "policy")
+        ranked = sorted(by_policy, key=lambda p: (-float(np.mean(_kpi(by_policy[p], "tons_delivered"))), p))
+        shown = [p for p in TEST_SET_HEURISTICS if p in by_policy]
+        shown += [p for p in ranked if p not in shown][:TEST_SET_STRONGEST]
+        heur = {p: Method(p, False, {0: by_policy[p]}) for p in shown}
+        header = ["test set", *(m.name for m in learned), *(f"`{p}`" for p in shown), "upper bound"]
+        table = []
+        for t in [*sets, None]:
+            cells = [str(t) if t is not None else "all"]
+            cells += [pm(*(_on_set(m, t) if t is not None else m.stat("tons_delivered"))) for m in learned]
+            cells += [pm(*(_on_set(heur[p], t) if t is not None else heur[p].stat("tons_delivered"))) for p in shown]
+            bounds = _kpi([r for r in mine_rows if t is None or r["test_set"] == t], "upper_bound_tons")
+            cells.append(f"{float(np.mean(bounds)):,.0f}" if bounds else "-")
+            table.append(cells)
+        doc.table(header, table, f"{mine}: tons per shift on each test set (the figure's numbers; learned methods "
+                  f"{over}; dispatchers over the shift seeds): the learned methods, `auction`, `adaptive_routing` "
+                  f"and the {TEST_SET_STRONGEST} strongest other dispatchers; `all` is over every test set.")
+
+
+def _on_set(method: Method, test_set: int) -> tuple[float, float]:
+    """A method's tons on one test set (mean and 95% half-width, as :meth:`Method.stat`)."""
+    return Method(method.name, method.learned, {seed: [s for s in shifts if s["test_set"] == test_set]
+                                                for seed, shifts in method.by_seed.items()}).stat("tons_delivered")
 
 
 def _curves(doc: Doc, rows: Rows) -> None:
