@@ -52,7 +52,17 @@ def test_grids_expand_as_documented() -> None:
     n_disp = len(dispatchers(b))
     assert "rollout" not in dispatchers(b) and "rollout" in dispatchers(BUDGETS["full"])
     assert len(p.cells["dispatchers"]) == len(b.difficulties) * len(b.test_sets) * len(b.seeds) * n_disp
-    assert len(p.cells["training"]) == len(b.train_cells) * (n_disp + 4 * len(b.train_seeds))
+    assert len(p.cells["training"]) == len(b.train_cells) * (n_disp + (4 + len(b.final_algos)) * len(b.train_seeds))
+    finals = [c for c in p.cells["training"] if c.params["kind"] == "final"]
+    assert {c.params["algo"] for c in finals} == {"qmix", "qmix_gmm"}
+    names = [c.name for c in p.cells["training"]]
+    for c in finals:  # the dispatchers suite's grid, after its own training run
+        assert c.params["test_sets"] == list(b.test_sets) and c.params["seeds"] == list(b.seeds)
+        assert c.after == (c.params["run"],) and names.index(c.params["run"]) < names.index(c.name)
+    assert {c.params["algo"] for c in plan("small", ["training"]).cells["training"]
+            if c.params["kind"] == "final"} == {"qmix", "qmix_gmm", "vdn", "dqn"}
+    assert all(len(c.params["test_sets"]) == 12 for c in plan("small", ["training"]).cells["training"]
+               if c.params["kind"] == "final")
     assert len(p.cells["scaling"]) == len(b.scaling_difficulties) * len(b.scaling_trucks) * 2
     assert len(p.cells["gmm"]) == len(b.gmm_ks) * len(b.gmm_seeds) == 3
     assert len(p.cells["robustness"]) == (len(b.difficulties) * len(b.robust_scales) * len(b.robust_sets)
@@ -686,3 +696,89 @@ def test_a_failing_learning_item_is_recorded_reported_and_run_again_on_resume(
         ("simple-3/qmix_plain/seed0", 1, "ok")]
     md = (out / "report.md").read_text()
     assert "## Failed cells" not in md and "| simple-3 (learning study) |" in md
+
+
+# -- the learned methods on every test set (Fig. 8) ------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_tiny_fig8_shows_the_learned_final_checkpoints_on_the_dispatchers_shifts(tiny: Path) -> None:
+    finals = [r for r in _rows(tiny / "training.jsonl") if r["params"]["kind"] == "final"]
+    assert sorted(r["params"]["algo"] for r in finals) == ["qmix", "qmix_gmm"]
+    dispatch = {(r["kpis"]["mine"], r["kpis"]["test_set"], r["kpis"]["seed"], r["kpis"]["hours"], r["kpis"]["trucks"])
+                for r in _rows(tiny / "dispatchers.jsonl") if r["kpis"]["policy"] == "greedy"}
+    for row in finals:  # common random numbers: the very shifts of the dispatchers' rows
+        shifts = {(s["mine"], s["test_set"], s["seed"], s["hours"], s["trucks"]) for s in row["shifts"]}
+        assert shifts <= dispatch and len(shifts) == len(BUDGETS["tiny"].test_sets) * len(BUDGETS["tiny"].seeds)
+        assert all(s["policy"] == f"{row['params']['algo']}@120" for s in row["shifts"])
+    md = (tiny / "report.md").read_text()
+    section = md.split("## Tons delivered per test set")[1].split("\n## ")[0]
+    assert "the learned methods' final checkpoints (at 120 env steps)" in section
+    header = next(line for line in section.splitlines() if line.startswith("| test set |"))
+    assert header.startswith("| test set | QMIX | GMM-QMIX | `auction` | `adaptive_routing` |")
+    assert header.endswith("| upper bound |")
+    qmix = next(r for r in finals if r["params"]["algo"] == "qmix")["shifts"]
+    auction = [r["kpis"] for r in _rows(tiny / "dispatchers.jsonl")
+               if r["kpis"]["mine"] == "simple" and r["kpis"]["policy"] == "auction"]
+    for test_set in BUDGETS["tiny"].test_sets:  # the table's numbers, recomputed from the rows
+        q = report_mod.ci(s["tons_delivered"] for s in qmix if s["test_set"] == test_set)
+        a = report_mod.ci(s["tons_delivered"] for s in auction if s["test_set"] == test_set)
+        line = next(x for x in section.splitlines() if x.startswith(f"| {test_set} |"))
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[1] == report_mod.pm(*q) and cells[3] == report_mod.pm(*a)
+    # the other mines have no learner trained on them: their figures say so
+    assert "moderate: tons delivered on each test set, every dispatcher" in section
+
+
+@pytest.mark.slow
+def test_resume_runs_the_missing_final_cells_without_retraining(tiny: Path, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(tiny, out)
+    rows_file = out / "training.jsonl"
+    lines = rows_file.read_text().splitlines(keepends=True)
+    rows_file.write_text("".join(x for x in lines if '"kind": "final"' not in x))
+    checkpoint = out / "runs" / "training" / "qmix_simple-2_seed0" / "checkpoints" / "at-120.pt"
+    stamp = checkpoint.stat().st_mtime_ns
+    p = plan("tiny", ["training"])
+    outcome = reproduce(p, out, workers=2, resume=True, progress=False, report=False, log=lambda _line: None)
+    finals = [c.name for c in p.cells["training"] if c.params["kind"] == "final"]
+    assert outcome.failed == [] and outcome.ran == len(finals)
+    assert outcome.kept == len(p.cells["training"]) - len(finals)
+    assert checkpoint.stat().st_mtime_ns == stamp  # read, not trained again
+    after = _rows(rows_file)
+    assert sorted(r["cell"] for r in after if r["params"]["kind"] == "final") == sorted(finals)
+    again = reproduce(p, out, workers=1, resume=True, progress=False, report=False, log=lambda _line: None)
+    assert again.ran == 0 and _rows(rows_file) == after
+
+
+def test_a_final_cell_without_its_checkpoint_records_what_to_do(tmp_path: Path) -> None:
+    cell = next(c for c in suite_cells("training", BUDGETS["tiny"]) if c.params["kind"] == "final")
+    result = run_cell(cell.to_dict(), str(tmp_path))
+    assert result["status"] == "failed"
+    assert "the checkpoint of training cell qmix/simple-2/seed0 at 120 steps is missing" in result["error"]
+    assert "--resume" in result["error"]
+
+
+def _needs_train(cell: dict[str, Any], out: str) -> dict[str, Any]:
+    done = Path(out) / "train.done"
+    if cell["name"] == "train":
+        time.sleep(0.5)
+        done.write_text("x")
+    return {"status": "ok", "error": None, "wall_s": 0.0, "saw": done.is_file()}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_cell_starts_after_the_cells_it_reads(tmp_path: Path, workers: int) -> None:
+    cells = [{"suite": "s", "name": "train", "params": {}, "after": []},
+             {"suite": "s", "name": "final", "params": {}, "after": ["train"]},
+             {"suite": "s", "name": "other", "params": {}, "after": []},
+             {"suite": "s", "name": "kept", "params": {}, "after": ["not-in-this-run"]}]
+    results: dict[str, dict[str, Any]] = {}
+    order: list[str] = []
+    LocalBackend(workers, fn=_needs_train).run(cells, str(tmp_path), lambda c: order.append(c["name"]),
+                                               lambda c, r: results.__setitem__(c["name"], r))
+    assert sorted(results) == ["final", "kept", "other", "train"]
+    assert results["final"]["saw"] is True  # it waited for train, which 'other' did not
+    assert order.index("final") > order.index("train")
