@@ -103,6 +103,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     say = log or print
     with open_run(run_dir, resume=resume, force=force) as run:
         if cfg.prior != "none" and cfg.prior_candidates:
+            _check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
             cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say,
                                        prior_levels)
             if cfg.prior == "suggest" and chosen is not None:
@@ -110,6 +111,14 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
                       progress=progress, mine_spec=mine_spec, stop_after_rounds=stop_after_rounds, teacher=teacher,
                       make_suggester=make_suggester, make_teacher=make_teacher, log=log)
+
+
+def _check_memory_first(cfg: LearnConfig, mine: Mine) -> None:
+    """The training-memory check of ``_Training`` on the networks of ``cfg`` as given (the chosen prior adds
+    at most the suggestion features), before :func:`select_prior` simulates anything."""
+    probe = MineDispatchEnv(mine, cfg.env_config(hours=cfg.hours, episode_limit=cfg.episode_limit or None))
+    check_training_memory(cfg, probe.n_agents, probe.obs_size, probe.state_size, probe.n_actions,
+                          cfg.episode_limit or None, resolve_device(cfg.device))
 
 
 def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
