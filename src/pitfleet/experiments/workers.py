@@ -33,6 +33,8 @@ R = TypeVar("R")
 
 PARENT_POLL_S = 0.2
 """how often a worker checks that its parent is alive (the fallback to the kernel's parent-death signal)"""
+INTERRUPT_POLL_S = 0.5
+"""how often the parent's wait for results wakes to see whether a Ctrl-C's exception was lost"""
 _PR_SET_PDEATHSIG = 1
 
 
@@ -139,22 +141,52 @@ def run_in_processes(fn: Callable[[T], R], items: Sequence[T], workers: int,
     window = window or 4 * workers
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(), initializer=_worker_start,
                                initargs=(os.getpid(), _file_ids(release)))
-    try:
-        queue = iter(items)
-        running: dict[Future[R], T] = {}
-        for item in queue:
-            running[pool.submit(fn, item)] = item
-            if len(running) >= window:
-                break
-        while running:
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                item = running.pop(future)
-                finished(item, future.result())
-                for nxt in queue:  # one more, if any is left
-                    running[pool.submit(fn, nxt)] = nxt
-                    break
-    except BaseException:
-        stop_workers(pool)
-        raise
+    with _interrupt_flag() as interrupted:
+        try:
+            _run_pool(pool, fn, items, window, finished, interrupted)
+        except BaseException:
+            stop_workers(pool)
+            raise
     pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def _interrupt_flag() -> Any:
+    """A flag that SIGINT sets (as well as raising KeyboardInterrupt, as Python's own handler does), so a
+    Ctrl-C whose exception is lost in a library's cleanup still stops the loop at its next wake-up. Only in
+    the main thread, where Python runs signal handlers; elsewhere a flag that is never set."""
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        flag.set()
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run_pool(pool: ProcessPoolExecutor, fn: Callable[[T], R], items: Sequence[T], window: int,
+              finished: Callable[[T, R], None], interrupted: threading.Event) -> None:
+    """``run_in_processes``'s loop: submit in order within ``window``, hand results over as they complete."""
+    queue = iter(items)
+    running: dict[Future[R], T] = {}
+    for item in queue:
+        running[pool.submit(fn, item)] = item
+        if len(running) >= window:
+            break
+    while running:
+        done, _ = wait(running, timeout=INTERRUPT_POLL_S, return_when=FIRST_COMPLETED)
+        if interrupted.is_set():
+            raise KeyboardInterrupt
+        for future in done:
+            item = running.pop(future)
+            finished(item, future.result())
+            for nxt in queue:  # one more, if any is left
+                running[pool.submit(fn, nxt)] = nxt
+                break
