@@ -25,7 +25,7 @@ from pitfleet.learn.networks import FeedForwardAgent
 from pitfleet.mine import preset
 
 from .test_learn import policy_acts_as_its_network
-from .test_prior import acts_as_sptf_over_a_shift, untrained_policy
+from .test_prior import acts_as_dispatcher_over_a_shift, untrained_policy
 
 SMALL = LearnConfig(agent="mlp", hidden=16, site_head_width=8, mixer_embed=8, hypernet_embed=16, seed=5,
                     prior="none", prior_margin=0.0)
@@ -156,7 +156,7 @@ def test_the_untrained_mlp_prior_policy_is_sptf(algo, window):
     mine = preset("moderate", 7)
     policy = untrained_policy(replace(PRIOR, algo=algo), mine, window)
     assert isinstance(policy.agent, FeedForwardAgent)
-    acts_as_sptf_over_a_shift(policy, mine, window)
+    acts_as_dispatcher_over_a_shift(policy, mine, window)
 
 
 @pytest.mark.parametrize("algo", ["qmix", "qmix_gmm"])

@@ -45,19 +45,21 @@ def test_the_untrained_prior_policy_is_sptf_over_a_whole_shift(algo, window):
     ahead, in a decision window, take NOOP, as ``DispatcherPolicy`` gives them); with no window the shift's
     KPIs are those of ``simulate`` under ``sptf``."""
     mine = preset("moderate", 7)
-    acts_as_sptf_over_a_shift(untrained_policy(replace(PRIOR, algo=algo), mine, window), mine, window)
+    acts_as_dispatcher_over_a_shift(untrained_policy(replace(PRIOR, algo=algo), mine, window), mine, window)
 
 
-def acts_as_sptf_over_a_shift(policy: LearnedPolicy, mine, window: float) -> None:
-    """Check ``policy`` against ``sptf`` over a 1-hour shift (seed 3), truck by truck and step by step."""
-    env = policy.make_env(mine, hours=1.0)
-    sptf = DispatcherPolicy(make_dispatcher("sptf"))
+def acts_as_dispatcher_over_a_shift(policy: LearnedPolicy, mine, window: float, name: str = "sptf",
+                              min_decisions: int = 100) -> None:
+    """Check ``policy`` against the dispatcher ``name`` over a 1-hour shift (seed 3), truck by truck and step
+    by step (a policy that reads ``name``'s suggestions gets its own suggester)."""
+    env = policy.make_env(mine, hours=1.0, suggester=make_dispatcher(name) if policy.suggest else None)
+    reference = DispatcherPolicy(make_dispatcher(name))
     env.reset(3)
-    sptf.reset(env)
+    reference.reset(env)
     policy.reset(env.n_agents)
     decisions = 0
     while True:
-        theirs = sptf.actions(env)
+        theirs = reference.actions(env)
         ours = policy.act(env.get_obs_array(), env.get_avail_actions())
         asked = env.deciding + env.planning
         np.testing.assert_array_equal(ours[asked], theirs[asked])
@@ -65,10 +67,10 @@ def acts_as_sptf_over_a_shift(policy: LearnedPolicy, mine, window: float) -> Non
         _, terminated, truncated, _ = env.step(ours)
         if terminated or truncated:
             break
-    assert decisions > 100 and env.invalid_actions == 0
+    assert decisions > min_decisions and env.invalid_actions == 0
     if window == 0:
-        reference = simulate(mine, make_dispatcher("sptf"), SimConfig(hours=1.0, seed=3))
-        assert env.kpis().tons_delivered == reference.tons_delivered
+        kpis = simulate(mine, make_dispatcher(name), SimConfig(hours=1.0, seed=3))
+        assert env.kpis().tons_delivered == kpis.tons_delivered
 
 
 def test_prior_costs_are_sptf_scores_and_encode_into_the_observation_range():
@@ -304,10 +306,10 @@ def test_a_wide_gate_keeps_a_trained_correction_on_sptf_over_a_whole_shift():
     with torch.no_grad():
         for p in policy.agent.fc2.parameters():
             p.add_(5.0 * torch.randn_like(p))
-    acts_as_sptf_over_a_shift(policy, mine, 0.0)
+    acts_as_dispatcher_over_a_shift(policy, mine, 0.0)
     policy.cfg = replace(policy.cfg, prior_gate=0.0)
     with pytest.raises(AssertionError):
-        acts_as_sptf_over_a_shift(policy, mine, 0.0)
+        acts_as_dispatcher_over_a_shift(policy, mine, 0.0)
 
 
 @pytest.mark.slow
@@ -368,25 +370,7 @@ def test_the_untrained_suggestion_prior_policy_is_its_dispatcher_over_a_whole_sh
                   "prior_scale_s": settings.prior_scale_s}
     policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
                             "spec": env.spec.to_dict()}, "untrained")
-    env = policy.make_env(mine, hours=1.0, suggester=make_dispatcher(name))
-    reference = DispatcherPolicy(make_dispatcher(name))
-    env.reset(3)
-    reference.reset(env)
-    policy.reset(env.n_agents)
-    decisions = 0
-    while True:
-        theirs = reference.actions(env)
-        ours = policy.act(env.get_obs_array(), env.get_avail_actions())
-        asked = env.deciding + env.planning
-        np.testing.assert_array_equal(ours[asked], theirs[asked])
-        decisions += len(env.deciding)
-        _, terminated, truncated, _ = env.step(ours)
-        if terminated or truncated:
-            break
-    assert decisions > 50 and env.invalid_actions == 0
-    if window == 0:
-        kpis = simulate(mine, make_dispatcher(name), SimConfig(hours=1.0, seed=3))
-        assert env.kpis().tons_delivered == kpis.tons_delivered
+    acts_as_dispatcher_over_a_shift(policy, mine, window, name=name, min_decisions=50)
 
 
 def test_a_suggestion_prior_needs_a_suggester():

@@ -335,13 +335,18 @@ def _eval_rows(src: _Source, paths: Sequence[Path] | None = None) -> list[dict[s
         if len(values) > 1:
             raise PitfleetError(f"the rows mix {name} {sorted(values, key=str)}; a paired table compares shifts of "
                                 "one setting: give files of one setting")
+    _no_shift_twice(rows)
+    return rows
+
+
+def _no_shift_twice(rows: Sequence[Mapping[str, Any]]) -> None:
+    """Refuse rows that hold one (policy, mine, test set, seed) twice."""
     keys = set()
     for row in rows:
         key = (row["policy"], row["mine"], row["test_set"], row["seed"])
         if key in keys:
             raise PitfleetError(f"the rows hold shift {key} twice; remove one")
         keys.add(key)
-    return rows
 
 
 def _paired(src: _Source) -> list[str]:
@@ -542,12 +547,7 @@ def _shift_rows(src: _Source) -> tuple[list[dict[str, Any]], int]:
                 continue
             _check_eval_row(src, path, number, row["kpis"])
             shifts.append({"revision": row.get("revision"), **row["kpis"]})
-    keys = set()
-    for row in shifts:
-        key = (row["policy"], row["mine"], row["test_set"], row["seed"])
-        if key in keys:
-            raise PitfleetError(f"the rows hold shift {key} twice; remove one")
-        keys.add(key)
+    _no_shift_twice(shifts)
     return shifts, failed
 
 
