@@ -364,7 +364,8 @@ class LearnConfig:
             ("bc_lr", self.bc_lr > 0, "positive"),
             ("prior", self.prior in PRIORS, f"one of {', '.join(PRIORS)}"),
             ("prior", self.prior != "suggest" or bool(self.suggest),
-             '"suggest" anchors to the dispatcher `suggest` names; set suggest (e.g. suggest = "lp_dispatch")'),
+             'sptf or none unless a dispatcher is named in suggest (prior suggest anchors to it: set suggest, '
+             'e.g. suggest = "lp_dispatch")'),
             ("prior_beta", 0 < self.prior_beta <= MAX_PRIOR_WEIGHT, f"positive and at most {MAX_PRIOR_WEIGHT:g}"),
             ("prior_l2", 0 <= self.prior_l2 <= MAX_PRIOR_WEIGHT, f"0 to {MAX_PRIOR_WEIGHT:g}"),
             ("prior_margin", 0 <= self.prior_margin <= MAX_PRIOR_WEIGHT, f"0 (off) to {MAX_PRIOR_WEIGHT:g}"),
