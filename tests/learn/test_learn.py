@@ -440,7 +440,7 @@ def test_policy_fast_acting_path_takes_the_training_paths_actions(algo):
     from pitfleet.env import EnvConfig, MineDispatchEnv
     from pitfleet.learn import Learner
 
-    env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=0.5))
+    env = MineDispatchEnv(preset("moderate", 2), EnvConfig(hours=1.0))
     cfg = LearnConfig(algo=algo, agent_id=True, hidden=16, seed=3, prior="none")
     learner = Learner(cfg, env.spec, torch.device("cpu"))
     if algo == "qmix_gmm":  # a real fit, so the posterior is not the unfitted constant 1/K

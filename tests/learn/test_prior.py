@@ -303,9 +303,10 @@ def test_a_wide_gate_keeps_a_trained_correction_on_sptf_over_a_whole_shift():
     mine = preset("moderate", 7)
     policy = untrained_policy(replace(PRIOR, prior_gate=1000.0), mine, 0.0)
     torch.manual_seed(1)
-    with torch.no_grad():
-        for p in policy.agent.fc2.parameters():
+    with torch.no_grad():  # the site head's output layer carries the action-dependent part of the correction
+        for p in (*policy.agent.fc2.parameters(), policy.agent.site_head.out.weight):
             p.add_(5.0 * torch.randn_like(p))
+    policy.agent.freeze()
     acts_as_dispatcher_over_a_shift(policy, mine, 0.0)
     policy.cfg = replace(policy.cfg, prior_gate=0.0)
     with pytest.raises(AssertionError):

@@ -70,7 +70,9 @@ def test_a_teacher_fraction_labels_some_steps_the_same_way_for_the_same_seed():
 
 def test_the_replay_keeps_the_labels_and_the_margin_pulls_towards_the_teacher():
     mine = preset("simple", 1)
-    cfg = PRIOR
+    # random labels follow no feature of the actions, so only a head with an output per action can fit them:
+    # what is tested here is the margin loss, not what a head can represent
+    cfg = replace(PRIOR, action_head="per_action")
     env = MineDispatchEnv(mine, cfg.env_config(hours=0.3), teacher=make_dispatcher("random"))
     learner = Learner(cfg, env.spec, torch.device("cpu"))
     runner = Runner(cfg, learner.agent, lambda s, t: env, torch.device("cpu"))
@@ -102,7 +104,7 @@ def test_the_replay_keeps_the_labels_and_the_margin_pulls_towards_the_teacher():
     untaught.load_state_dict(learner.state_dict())
     stats = learner.update(whole, env_steps=0)
     assert stats["taught"] == float((teacher >= 0).sum()) and "taught" not in untaught.update(without)
-    for _ in range(60):
+    for _ in range(150):
         learner.update(whole, env_steps=0)
         untaught.update(without, env_steps=0)
     after = _teacher_share(learner, obs, actions, teacher, avail, differs)

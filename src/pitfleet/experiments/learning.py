@@ -114,7 +114,8 @@ class Recipe:
 
 
 _PRIOR = {"prior": "sptf", "prior_beta": 5.0, "prior_margin": 1.0, "eps_start": 0.3, "eps_anneal_steps": 10_000}
-_PAPER = {"prior": "none", "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000}
+_PAPER = {"prior": "none", "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000,
+          "action_head": "per_action"}
 """``pitfleet.learn.config.RECIPES["paper"]``, written out so the study's protocol file names every setting"""
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
     Recipe("qmix", {"algo": "qmix"}, "pitfleet train --algo qmix: the defaults of this revision"),

@@ -19,6 +19,8 @@ if TYPE_CHECKING:
 ALGOS = ("qmix", "vdn", "dqn", "qmix_gmm")
 AGENTS = ("gru", "mlp")
 """``LearnConfig.agent``: the agent network's core, recurrent or feed-forward"""
+ACTION_HEADS = ("shared", "per_action")
+"""``LearnConfig.action_head``: one value per truck beside the site head, or one output per action"""
 PRIORS = ("none", "sptf", "suggest")
 """``LearnConfig.prior``: the heuristic a residual Q is anchored to (``sptf``: the env computes its costs;
 ``suggest``: the choices of the dispatcher ``suggest`` names, which the env appends to the observation)"""
@@ -128,6 +130,14 @@ class LearnConfig:
             features by one MLP shared by all sites (``networks.SiteHead``); off: the linear head alone
             (chosen by measurement: docs/results/learning.md#the-site-head).
         site_head_width: hidden width of that MLP.
+        action_head: ``shared`` (the default) or ``per_action``: what the linear Q head adds beside the site
+            head. ``per_action`` (the paper's network) has one output per action, so it can learn a value for
+            each site's index ("go to the fourth shovel"), which on another mine's layout names another place:
+            a policy trained on test sets 1-6 that sent its trucks to one site's index on test sets 7-12
+            delivered a third of the tons (docs/results/learning.md). ``shared`` has one value per truck, added
+            to every action, so every action-dependent term comes from the site head, which scores each site
+            by its features with the same weights. Without a site head (``site_head = false``, grid mode) the
+            head is ``per_action`` either way.
         mixer_embed: QMIX mixing width.
         mixer_attention: QMIX and GMM-QMIX: multi-head self-attention over the trucks' agent-network outputs
             inside the mixer, pooled into the hypernetworks' input (the paper's attention layer between encoding
@@ -258,6 +268,7 @@ class LearnConfig:
     hidden: int = 64
     site_head: bool = True
     site_head_width: int = 32
+    action_head: str = "shared"
     mixer_embed: int = 32
     mixer_attention: bool = False
     attention_heads: int = 4
@@ -362,6 +373,7 @@ class LearnConfig:
             ("bc_episodes", 0 <= self.bc_episodes <= 10_000, "0 to 10,000"),
             ("bc_epochs", 1 <= self.bc_epochs <= 10_000, "1 to 10,000"),
             ("bc_lr", self.bc_lr > 0, "positive"),
+            ("action_head", self.action_head in ACTION_HEADS, f"one of {', '.join(ACTION_HEADS)}"),
             ("prior", self.prior in PRIORS, f"one of {', '.join(PRIORS)}"),
             ("prior", self.prior != "suggest" or bool(self.suggest),
              'sptf or none unless a dispatcher is named in suggest (prior suggest anchors to it: set suggest, '
@@ -433,12 +445,14 @@ LEGACY_DEFAULTS: dict[str, Any] = {"site_head": False, "mixer_attention": False,
                                    "td_lambda": 0.0, "window": 0, "burn_in": 0, "penalty_per_wait_min": 0.0,
                                    "prior": "none", "prior_beta": 1.0, "prior_margin": 0.0, "agent": "gru",
                                    "eval_seeds": (0, 1), "eval_test_sets": tuple(range(7, 13)),
-                                   "gate_candidates": (), "prior_candidates": ()}
+                                   "gate_candidates": (), "prior_candidates": (),
+                                   "action_head": "per_action"}
 """what a saved config that lacks a field meant: the behaviour before the field existed"""
 
 RECIPES: dict[str, dict[str, Any]] = {
     "pitfleet": {},
-    "paper": {"prior": "none", "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000},
+    "paper": {"prior": "none", "prior_margin": 0.0, "eps_start": 1.0, "eps_anneal_steps": 50_000,
+              "action_head": "per_action"},
 }
 """named starting points of a config: ``pitfleet`` is the defaults (QMIX / GMM-QMIX on a residual ``sptf``
 prior with a margin loss, docs/results/learning.md); ``paper`` the plain networks the paper describes"""

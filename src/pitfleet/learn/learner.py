@@ -138,7 +138,7 @@ def make_agent(cfg: LearnConfig, spec: EnvSpec) -> AgentNetwork:
                              cfg.gmm_k, cfg.gmm_embed, cfg.gmm_encoder, cfg.gmm_covariance)
     network = FeedForwardAgent if cfg.agent == "mlp" else AgentNetwork
     return network(size, cfg.hidden, spec.n_actions, encoder, site_head_for(cfg, spec), spec.obs_size,
-                   prior_for(cfg, spec))
+                   prior_for(cfg, spec), shared_head=cfg.action_head == "shared")
 
 
 def site_rows(avail: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

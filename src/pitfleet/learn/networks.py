@@ -151,19 +151,27 @@ class AgentNetwork(nn.Module):
         prior: a ``ResidualPrior`` whose Q is added to the network's (residual Q): the network's output layers
             (the linear head and the site head's last layer) then start at zero, so the untrained network's Q
             is the prior's. None: the network's Q alone.
+        shared_head: with a site head, the linear head is one value per truck added to every action
+            (``LearnConfig.action_head = "shared"``), so every action-dependent term comes from the site head,
+            whose weights are the same for every site: nothing the network learns is tied to a site's index.
+            False (or no site head): one linear output per action (``"per_action"``), which can learn a site's
+            index on the training mines, wherever that site sits on another.
     """
 
     def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None,
-                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None) -> None:
+                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None,
+                 shared_head: bool = False) -> None:
         super().__init__()
         self.hidden = hidden
+        self.n_actions = n_actions
+        self.shared_head = bool(shared_head and site_head is not None)
         self.encoder = encoder
         self.site_head = site_head
         self.obs_size = obs_size
         self.prior = prior
         self.fc1 = nn.Linear(int(getattr(encoder, "out_size")) if encoder is not None else input_size, hidden)  # noqa: B009
         self.rnn = nn.GRU(hidden, hidden)
-        self.fc2 = nn.Linear(hidden, n_actions)
+        self.fc2 = nn.Linear(hidden, 1 if self.shared_head else n_actions)
         if prior is not None:  # the correction starts at zero: the untrained policy is the heuristic
             nn.init.zeros_(self.fc2.weight)
             nn.init.zeros_(self.fc2.bias)
@@ -200,12 +208,18 @@ class AgentNetwork(nn.Module):
         # checks) at half its per-call cost, which is a fifth of a fleet decision at 10 trucks.
         w_ih, w_hh, b_ih, b_hh = self.rnn.all_weights[0]
         h_new = torch.gru_cell(F.relu(z), h, w_ih, w_hh, b_ih, b_hh)
-        q = self.fc2(h_new)
+        q = self._linear(h_new)
         if self.site_head is not None:
             q[..., 1:] += self.site_head.action_terms(h_new, inputs[..., :self.obs_size])
         if self.prior is not None:
             q += self.prior(inputs[..., :self.obs_size])
         return q, h_new
+
+    def _linear(self, h: torch.Tensor) -> torch.Tensor:
+        """The linear head's (..., actions) terms: one per action, or with ``shared_head`` the truck's one value
+        in every column (a new tensor either way, so the site head may add to it in place)."""
+        q = self.fc2(h)
+        return q.expand(*q.shape[:-1], self.n_actions).contiguous() if self.shared_head else q
 
     def unroll(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """Whole sequences: (time, batch, input) -> Q (time, batch, actions)."""
@@ -234,7 +248,7 @@ class AgentNetwork(nn.Module):
                ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """The output heads over whole sequences of hidden features ``out`` (time, batch, hidden): the linear
         head plus the site head (on ``site_rows`` only, see ``unroll_parts``), the prior, and ``out``."""
-        q = self.fc2(out)
+        q = self._linear(out)
         if self.site_head is not None and site_rows is None:
             q = q + self.site_head(out, inputs[..., :self.obs_size])
         elif self.site_head is not None and site_rows is not None:
@@ -262,8 +276,9 @@ class FeedForwardAgent(AgentNetwork):
     """
 
     def __init__(self, input_size: int, hidden: int, n_actions: int, encoder: nn.Module | None = None,
-                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None) -> None:
-        super().__init__(input_size, hidden, n_actions, encoder, site_head, obs_size, prior)
+                 site_head: SiteHead | None = None, obs_size: int = 0, prior: ResidualPrior | None = None,
+                 shared_head: bool = False) -> None:
+        super().__init__(input_size, hidden, n_actions, encoder, site_head, obs_size, prior, shared_head)
         del self.rnn
         self.fc_mid = nn.Linear(hidden, hidden)
 
@@ -278,7 +293,7 @@ class FeedForwardAgent(AgentNetwork):
         else:
             z = self.fc1(self.encoder(inputs) if self.encoder is not None else inputs)
         features = F.relu(self.fc_mid(F.relu(z)))
-        q = self.fc2(features)
+        q = self._linear(features)
         if self.site_head is not None:
             q[..., 1:] += self.site_head.action_terms(features, inputs[..., :self.obs_size])
         if self.prior is not None:
