@@ -39,3 +39,41 @@ def test_algo_pairs_names_a_row_without_the_fields_it_reads(tmp_path):
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "row 1" in bad.stderr and "lacks mine" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_head_ablation_zeroing_the_moved_head_gives_back_the_priors_tons(tmp_path):
+    """A checkpoint whose per-action linear head was moved off zero: with that head zeroed the policy is its
+    ``sptf`` prior again (decision window 0: the tons of ``sptf`` itself); bad input is one line, exit 2."""
+    import torch
+
+    from pitfleet.env import MineDispatchEnv
+    from pitfleet.experiments.evaluate import evaluate_policy
+    from pitfleet.learn import LearnConfig, Learner
+    from pitfleet.learn.checkpoint import save_checkpoint
+    from pitfleet.mine import preset
+
+    cfg = LearnConfig(prior="sptf", action_head="per_action", hidden=16, site_head_width=8, mixer_embed=8,
+                      hypernet_embed=16, decision_window_s=0.0)
+    settings = cfg.env_config()
+    env = MineDispatchEnv(preset("simple", 7), settings)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    torch.manual_seed(0)
+    with torch.no_grad():
+        learner.agent.fc2.weight.add_(5.0 * torch.randn_like(learner.agent.fc2.weight))
+    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    ckpt = save_checkpoint({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, tmp_path / "moved.pt")
+    rows = tmp_path / "rows.jsonl"
+    done = subprocess.run([sys.executable, str(SCRIPTS / "head_ablation.py"), str(ckpt), "--mine", "simple",
+                           "--test-sets", "7", "--seeds", "0", "--hours", "0.5", "--json", str(rows)],
+                          capture_output=True, text=True, check=True)
+    tons = {r["policy"]: r["tons_delivered"] for r in map(json.loads, rows.read_text().splitlines())}
+    assert set(tons) == {"moved.pt@as-trained", "moved.pt@linear-zero", "moved.pt@site-zero"}, done.stdout
+    sptf = evaluate_policy("sptf", ["simple"], [7], [0], 0.5)[0]["tons_delivered"]
+    assert tons["moved.pt@linear-zero"] == sptf != tons["moved.pt@as-trained"]
+    assert tons["moved.pt@site-zero"] == tons["moved.pt@as-trained"]  # the site head was never moved
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "head_ablation.py"), str(ckpt), "--variants", "half",
+                          "--json", str(rows)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--variants: unknown 'half'" in bad.stderr and "Traceback" not in bad.stderr

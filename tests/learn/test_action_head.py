@@ -84,5 +84,5 @@ def test_old_configs_keep_the_per_action_head_and_a_wrong_name_is_one_line():
     assert LearnConfig().action_head == "shared"
     assert saved_config({"algo": "qmix"}).action_head == "per_action"  # a checkpoint from before the field
     assert saved_config({"algo": "qmix", "action_head": "shared"}).action_head == "shared"
-    with pytest.raises(ConfigError, match="action_head.*one of shared, per_action"):
+    with pytest.raises(ConfigError, match=r"action_head.*one of shared, per_action"):
         config_from_dict({"action_head": "per_site"})
