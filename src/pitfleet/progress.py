@@ -5,6 +5,11 @@ terminal (a log file, CI, a pipe) a bar would print nothing until the end, so it
 instead: one line such as ``evaluate: 120/1080 shifts, 1m05s elapsed, ETA 8m40s`` every ``interval_s``
 seconds (default 10; the environment variable ``PITFLEET_PROGRESS_INTERVAL_S`` sets it) and one at the end.
 Both answer the same calls: ``with``, ``add_task``, ``update``, ``start`` and ``stop``.
+
+By default the ETA extrapolates the count (the units done so far, at their rate). A task whose units differ in
+cost passes its own: a field ``eta`` (to ``add_task`` or ``update``), a function of no arguments that returns the
+seconds left (or None while unknown), read each time the ETA is shown (``pitfleet reproduce`` passes
+:meth:`pitfleet.experiments.eta.CostEta.remaining_s`).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import IO, Any
@@ -28,6 +34,7 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 
 from pitfleet.errors import ConfigError
 
@@ -85,6 +92,7 @@ class _Task:
     started: float
     initial: float
     detail: str = ""
+    eta: Callable[[], float | None] | None = None
 
 
 class PlainProgress:
@@ -110,13 +118,14 @@ class PlainProgress:
         """Count a new task; its description names it in every line.
 
         A field ``elapsed_s`` (seconds) is time the task already ran before, e.g. a resumed training run's
-        carried-over wall clock: the elapsed time counts from it and the ETA uses the whole run's rate.
+        carried-over wall clock: the elapsed time counts from it and the ETA uses the whole run's rate. A field
+        ``eta`` (a function giving the seconds left, or None) replaces the ETA of the count (module docstring).
         """
         before = float(fields.get("elapsed_s") or 0.0)
         with self._lock:
             task_id = TaskID(len(self._tasks))
             self._tasks[task_id] = _Task(description, total, completed, time.monotonic() - before,
-                                         0 if before > 0 else completed)
+                                         0 if before > 0 else completed, eta=fields.get("eta"))
         return task_id
 
     def update(self, task_id: TaskID, *, total: float | None = None, completed: float | None = None,
@@ -133,6 +142,8 @@ class PlainProgress:
                 task.completed += advance
             if description is not None:
                 task.detail = "" if description == task.name else description
+            if "eta" in fields:
+                task.eta = fields["eta"]
 
     def start(self) -> None:
         """Start printing a line every ``interval_s`` seconds (a daemon thread)."""
@@ -170,8 +181,11 @@ class PlainProgress:
             text = f"{task.name}: {count} {self.label}, {duration(elapsed)} elapsed"
             if task.total is not None:
                 rate = (done - task.initial) / elapsed if elapsed > 0 else 0.0
+                own = task.eta() if task.eta is not None and done < task.total else None
                 if done >= task.total:
                     text += ", ETA 0s"
+                elif task.eta is not None:
+                    text += f", ETA {duration(own)}" if own is not None else ", ETA -"
                 elif rate > 0:
                     text += f", ETA {duration((task.total - done) / rate)}"
                 else:
@@ -193,6 +207,21 @@ class PlainProgress:
     def _run(self) -> None:
         while not self._stopped.wait(self.interval_s):
             self._emit()
+
+
+class EtaColumn(TimeRemainingColumn):
+    """Rich's time-remaining column, which shows a task's own ``eta`` field when it has one (module docstring)."""
+
+    def render(self, task: Any) -> Text:
+        """The task's ETA as ``H:MM:SS``: its ``eta`` field's seconds, else rich's extrapolation of the count."""
+        eta = task.fields.get("eta")
+        if eta is None or task.finished:
+            return super().render(task)
+        left = eta()
+        if left is None:
+            return Text("-:--:--", style="progress.remaining")
+        s = max(0, round(left))
+        return Text(f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}", style="progress.remaining")
 
 
 def _is_terminal(stream: IO[str]) -> bool:
@@ -224,6 +253,6 @@ def progress_bar(label: str, transient: bool = False, *, interval_s: float | Non
     if _is_terminal(target):
         console = Console(stderr=True) if stream is None else Console(file=stream)
         return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
+                        TimeElapsedColumn(), TextColumn("ETA"), EtaColumn(), console=console,
                         transient=transient)
     return PlainProgress(label, target, progress_interval(interval_s))

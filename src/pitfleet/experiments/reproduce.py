@@ -454,7 +454,8 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
         backend: ``local`` or ``ray``.
         ray_address: a Ray cluster to join (``backend`` ``ray``).
         resume: keep the rows the folder holds and run only the cells they lack or that failed.
-        progress: show cells done, running and failed, and the ETA, on stderr.
+        progress: show cells done, running and failed, and the ETA (weighed by each cell's estimated cost, at the
+            rate the finished cells measured: :class:`~pitfleet.experiments.eta.CostEta`), on stderr.
         report: write ``report.md`` and ``report.html`` at the end.
         log: receives one-line notes (default: stderr).
 
@@ -468,6 +469,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
 
     from pitfleet._io import ExclusiveLock, git_revision
     from pitfleet.experiments.backends import make_backend
+    from pitfleet.experiments.eta import CostEta
     from pitfleet.experiments.rows import RowFile
     from pitfleet.progress import MAX_INTERVAL_S, PlainProgress, progress_bar
 
@@ -506,15 +508,18 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
             say(f"{kept:,} of {p.total():,} cells kept from before in {root}")
         release = [path for f in files.values() for path in f.held_files()] + [root / LOCK_NAME, *study_lock]
         runner = make_backend(backend, workers, ray_address, release)
+        # the ETA weighs each cell by its estimated cost, at the rate this run measures (pitfleet.experiments.eta)
+        eta = CostEta((((c["suite"], c["name"]), float(c["est_s"])) for c in todo), workers)
         bar = progress_bar("cells") if progress else PlainProgress("cells", io.StringIO(), MAX_INTERVAL_S)
         with bar as shown:
-            job = shown.add_task("reproduce", total=p.total(), completed=kept)
+            job = shown.add_task("reproduce", total=p.total(), completed=kept, eta=eta.remaining_s)
 
             def show() -> None:
                 shown.update(job, completed=state["done"],
                              description=f"{state['running']} running, {state['failed']} failed")
 
             def started(cell: dict[str, Any]) -> None:
+                eta.start((cell["suite"], cell["name"]))
                 state["running"] += 1
                 show()
 
@@ -525,6 +530,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
                        "error": result.get("error"), "params": c.params, "seeds": _seeds(c, p.budget),
                        **{k: v for k, v in result.items() if k not in ("status", "error")}}
                 files[c.suite].write(strict_json(row))
+                eta.finish(key, ok=result["status"] == "ok")
                 state["done"] += 1
                 state["running"] = max(0, state["running"] - 1)
                 if result["status"] != "ok":
