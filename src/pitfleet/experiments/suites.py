@@ -42,18 +42,47 @@ LEARNED_ALGOS = ("qmix", "qmix_gmm", "vdn", "dqn")
 """the learners of the training suite (the paper's QMIX, GMM-QMIX, VDN and DQN)"""
 SCALING_ALGOS = ("qmix", "qmix_gmm")
 
-# Rough costs for --list (seconds of one core, measured on the loaded 2-core development machine): a heuristic
-# shift about 0.01 s per truck-hour (with mine set-up), a trained policy's shift about 0.02 s per truck-hour,
-# training about 100 env steps/s at 10 trucks with the default networks and 150/s with the tiny ones, a cell's
-# own start-up about 0.5 s. rollout (25 s for a 2-hour shift at 5 trucks here) is left out below `full`.
-EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.01
-EST_LEARNED_S_PER_TRUCK_HOUR = 0.02
-EST_TRAIN_STEPS_PER_S = 100.0
+# Costs for --list and the ETA of pitfleet reproduce (seconds of one worker): fitted to the per-cell ``wall_s`` of
+# the committed small run, docs/results/data/reproduce-small/ (revision 6230243, 2 workers on the loaded 2-core
+# development machine); tests/experiments/test_reproduce_costs.py holds each suite's estimate to that run. Its rows
+# record each cell's wall seconds, and a training row its curve of wall seconds per step, which separate training
+# from the evaluation shifts; they do not separate a training run's start-up from its later work, nor a shift's
+# set-up from its simulation, so those splits come from a tiny run and are rougher. Cells of kinds that run has
+# no rows of (final checkpoints, rollout) keep older, unchecked constants.
+EST_SHIFT_OVERHEAD_S = 0.01
+"""a dispatcher shift's own set-up (the mine, the LP bound); the small run's shifts fit about 0 on top of their
+truck-hours"""
+EST_FLEET_SET_S = 0.05
+"""a shift whose cell sets the fleet size (the fleet suite, the small budgets): the resized mine's set-up (the
+small run's fleet shifts took about that much longer than dispatcher shifts of as many truck-hours)"""
+EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.0019
+"""a heuristic dispatcher's shift, per truck per shift-hour (least squares over the small run's dispatchers, fleet
+and fault-free robustness shifts)"""
+EST_FAULT_COST_PER_SCALE = 0.5
+"""a robustness shift with faults ``scale`` times as frequent costs ``1 + 0.5 * (scale - 1)`` fault-free shifts"""
+EST_LEARNED_S_PER_TRUCK_HOUR = 0.015
+"""a trained policy's shift, per truck per shift-hour (the training rows' wall seconds less their training)"""
+EST_TRAIN_STEPS_PER_S = 135.0
+"""env steps per second of a training run (the small run's training curves: about 10,700 steps in 73-95 s)"""
+EST_GMM_STUDY_STEPS_PER_S = 80.0
+"""env steps per second of the K study's GMM-QMIX runs (the small run's gmm curves: 65-93 steps/s, slower than the
+training suite's GMM-QMIX at the same settings; not explained, only measured)"""
+EST_TRAIN_START_S = 15.0
+"""a training cell's own start and finish (environments, the prior's and the gate's choice, checkpoints): the tiny
+run's training cells, whose few steps cost little, took 16-20 s"""
+EST_SCALE_START_S = 5.0
+"""a scaling cell's start (the tiny budget's scaling cells of 40 steps took 4.4-5.5 s)"""
+EST_SCALE_MS_PER_STEP = 25.0
+EST_SCALE_MS_PER_STEP_PER_TRUCK = 2.4
+"""a scaling cell's training step: ``25 + 2.4 * trucks`` ms (its rows at 5-100 trucks: 38-54 s at 5 trucks, 279-283
+s at 100 for 1,000 steps)"""
 EST_ROLLOUT_S_PER_TRUCK_HOUR = 2.5
+"""the rollout dispatcher (25 s for a 2-hour shift at 5 trucks; not in the small run)"""
 EST_CELL_OVERHEAD_S = 0.5
-EST_FINAL_CELL_S = 1.5
+"""a learning-study cell's own start on top of the study's estimate"""
+EST_FINAL_CELL_S = 4.5
 """a final-checkpoint evaluation's own start (load the checkpoint, build its environment): its 1-hour, 2-truck
-tiny cells took 1.6-1.9 s each for 4 shifts at a load of 3.4 on the 2 cores"""
+tiny cells took 4.8-5.8 s each for 4 shifts (2 workers on the loaded 2 cores)"""
 
 _TINY_NETS: dict[str, Any] = {"n_envs": 1, "buffer_mb": 4.0, "batch_size": 2, "window": 8, "burn_in": 2,
                               "updates_per_round": 1, "hidden": 8, "site_head_width": 8, "mixer_embed": 8,
@@ -217,9 +246,11 @@ def dispatchers(budget: Budget) -> list[str]:
     return [n for n in dispatcher_names() if budget.rollout or n != "rollout"]
 
 
-def _shift_cost(policy: str, trucks: int, hours: float) -> float:
+def _shift_cost(policy: str, trucks: int, hours: float, fault_scale: float = 1.0, resized: bool = False) -> float:
+    """A dispatcher shift: its set-up (more when the cell sets the fleet size), its truck-hours (more with faults)."""
     per = EST_ROLLOUT_S_PER_TRUCK_HOUR if policy == "rollout" else EST_HEURISTIC_S_PER_TRUCK_HOUR
-    return EST_CELL_OVERHEAD_S / 10 + per * trucks * hours
+    faults = 1.0 + EST_FAULT_COST_PER_SCALE * max(0.0, fault_scale - 1.0)
+    return EST_SHIFT_OVERHEAD_S + (EST_FLEET_SET_S if resized else 0.0) + per * trucks * hours * faults
 
 
 def _fleet(spec: str, trucks: int | None) -> int:
@@ -274,12 +305,13 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                         cells.append(Cell(suite, f"{policy}/{label.get(spec, spec)}/{test_set}/{seed}",
                                           {"kind": "shift", "policy": policy, "mine": spec, "test_set": test_set,
                                            "seed": seed, "hours": b.hours, "trucks": b.trucks},
-                                          _shift_cost(policy, trucks, b.hours)))
+                                          _shift_cost(policy, trucks, b.hours, resized=b.trucks is not None)))
     elif suite == "training":
         for difficulty, trucks in b.train_cells:
             where = f"{difficulty}-{trucks}"
             for policy in dispatchers(b):  # each dispatcher's level on the checkpoints' grid
-                cost = sum(_shift_cost(policy, trucks, b.hours) for _ in b.train_eval_sets for _ in b.train_eval_seeds)
+                cost = sum(_shift_cost(policy, trucks, b.hours, resized=True)
+                           for _ in b.train_eval_sets for _ in b.train_eval_seeds)
                 cells.append(Cell(suite, f"level/{policy}/{where}", {"kind": "level", "policy": policy,
                                                                        "difficulty": difficulty, "trucks": trucks},
                                   cost))
@@ -306,7 +338,9 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                     cells.append(Cell(suite, f"{algo}/{difficulty}/{trucks}",
                                       {"kind": "scale", "algo": algo, "difficulty": difficulty, "trucks": trucks,
                                        "steps": b.scaling_steps, "decisions": b.scaling_decisions},
-                                      EST_CELL_OVERHEAD_S + b.scaling_steps / EST_TRAIN_STEPS_PER_S * trucks / 10
+                                      EST_SCALE_START_S + b.scaling_steps * (EST_SCALE_MS_PER_STEP
+                                                                             + EST_SCALE_MS_PER_STEP_PER_TRUCK
+                                                                             * trucks) / 1000
                                       + b.scaling_decisions * 0.001 * max(1.0, trucks / 10)))
     elif suite == "gmm":
         difficulty, trucks = b.gmm_cell
@@ -315,7 +349,8 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                 cells.append(Cell(suite, f"k{k}/{difficulty}-{trucks}/seed{seed}",
                                   {"kind": "train", "algo": "qmix_gmm", "difficulty": difficulty, "trucks": trucks,
                                    "seed": seed, "lengths": [b.gmm_steps], "settings": {"gmm_k": k},
-                                   "phases": True}, _train_cost(b, trucks, (b.gmm_steps,))))
+                                   "phases": True},
+                                  _train_cost(b, trucks, (b.gmm_steps,), EST_GMM_STUDY_STEPS_PER_S, phases=True)))
     elif suite == "robustness":
         for spec in mines or b.difficulties:
             sets = list(b.robust_sets) if not mines else [None]
@@ -328,7 +363,8 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                                               {"kind": "shift", "policy": policy, "mine": spec,
                                                "test_set": test_set, "seed": seed, "hours": b.hours,
                                                "trucks": b.trucks, "fault_scale": scale},
-                                              _shift_cost(policy, trucks, b.hours)))
+                                              _shift_cost(policy, trucks, b.hours, scale,
+                                                          resized=b.trucks is not None)))
     elif suite == "learning":
         cells = _study_cells(b)
     else:  # fleet
@@ -340,7 +376,7 @@ def suite_cells(suite: str, budget: Budget, mines: Sequence[str] | None = None) 
                         cells.append(Cell(suite, f"{policy}/{label.get(spec, spec)}/{trucks}/{seed}",
                                           {"kind": "shift", "policy": policy, "mine": spec, "test_set": test_set,
                                            "seed": seed, "hours": b.hours, "trucks": trucks},
-                                          _shift_cost(policy, trucks, b.hours)))
+                                          _shift_cost(policy, trucks, b.hours, resized=True)))
     for cell in cells:
         cell.params["budget"] = b.name
     return cells
@@ -363,9 +399,12 @@ def _study_cells(b: Budget) -> list[Cell]:
     return cells
 
 
-def _train_cost(b: Budget, trucks: int, lengths: Sequence[int]) -> float:
-    shifts = len(b.train_eval_sets) * len(b.train_eval_seeds) * len(lengths)
-    return (EST_CELL_OVERHEAD_S + max(lengths) / EST_TRAIN_STEPS_PER_S
+def _train_cost(b: Budget, trucks: int, lengths: Sequence[int], steps_per_s: float = EST_TRAIN_STEPS_PER_S,
+                phases: bool = False) -> float:
+    """A training cell: its start, its steps, its checkpoints' evaluation shifts (and the K study's two phase
+    shifts)."""
+    shifts = len(b.train_eval_sets) * len(b.train_eval_seeds) * len(lengths) + (2 if phases else 0)
+    return (EST_TRAIN_START_S + max(lengths) / steps_per_s
             + shifts * EST_LEARNED_S_PER_TRUCK_HOUR * trucks * b.hours)
 
 
