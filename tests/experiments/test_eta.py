@@ -110,3 +110,36 @@ def test_the_rich_column_shows_a_tasks_own_eta():
     assert EtaColumn().render(progress.tasks[task_id]).plain == "1:02:05"
     progress.update(task_id, eta=lambda: None)
     assert EtaColumn().render(progress.tasks[task_id]).plain == "-:--:--"
+
+
+def test_reproduce_shows_the_cost_weighted_eta(tmp_path, monkeypatch):
+    import pitfleet.experiments.backends as backends
+    import pitfleet.progress as progress
+    from pitfleet.experiments.reproduce import plan, reproduce
+
+    p = plan("tiny", ["scaling", "fleet"])
+    seen: list[tuple[str, float]] = []
+    given: dict[str, object] = {}
+
+    class Recording(PlainProgress):
+        def add_task(self, description, start=True, total=100.0, completed=0, visible=True, **fields):
+            given["eta"] = fields.get("eta")
+            return super().add_task(description, start, total, completed, visible, **fields)
+
+    class Fake:
+        def run(self, cells, out, started, finished):
+            for cell in cells:
+                started(cell)
+                seen.append((cell["suite"], given["eta"]()))
+                finished(cell, {"status": "failed", "error": "not run", "wall_s": 0.0})
+
+    monkeypatch.setattr(progress, "progress_bar", lambda label: Recording(label, io.StringIO(), 60))
+    monkeypatch.setattr(backends, "make_backend", lambda *args: Fake())
+    reproduce(p, tmp_path / "out", workers=1, report=False, log=lambda _line: None)
+    costs = [c.est_s for suite in p.suites for c in p.cells[suite]]
+    assert [s for s, _ in seen] == [c.suite for suite in p.suites for c in p.cells[suite]]
+    for i, (_, eta) in enumerate(seen):  # each cell's ETA as it starts: the estimates of it and the cells after it
+        assert eta == pytest.approx(sum(costs[i:]), rel=0.01, abs=0.05)
+    first_fleet = next(i for i, (s, _) in enumerate(seen) if s == "fleet")
+    # when the scaling cells are done most of the time is gone, though most of the cells are left
+    assert seen[first_fleet][1] < 0.2 * seen[0][1] and first_fleet < len(seen) / 2
