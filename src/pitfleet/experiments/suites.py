@@ -34,10 +34,10 @@ from pitfleet.errors import ConfigError
 SUITES = ("dispatchers", "training", "scaling", "gmm", "robustness", "fleet", "learning")
 """every suite, in the order they run and the report shows them"""
 COMPARISON_SUITES = ("dispatchers", "robustness", "fleet")
+"""the suites ``--mine FILE`` runs on the user's mines instead of the presets"""
 STUDY_FOLDER = "learning"
 """the learning suite's study folder inside a reproduction's folder (``OUT/learning/``: what
 ``scripts/learning_study.py report`` reads too)"""
-"""the suites ``--mine FILE`` runs on the user's mines instead of the presets"""
 LEARNED_ALGOS = ("qmix", "qmix_gmm", "vdn", "dqn")
 """the learners of the training suite (the paper's QMIX, GMM-QMIX, VDN and DQN)"""
 SCALING_ALGOS = ("qmix", "qmix_gmm")
