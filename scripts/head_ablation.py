@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import IO
 
 import torch
 
@@ -30,7 +31,11 @@ VARIANTS = ("as-trained", "linear-zero", "site-zero")
 
 
 def ablated(checkpoint: Path, variant: str) -> LearnedPolicy:
-    """The checkpoint's policy with ``variant``'s head set to zero (``as-trained``: untouched)."""
+    """The checkpoint's policy with ``variant``'s head set to zero (``as-trained``: untouched).
+
+    Raises:
+        PitfleetError: the checkpoint cannot be loaded, or ``site-zero`` of a checkpoint without a site head.
+    """
     policy = LearnedPolicy.load(checkpoint)
     agent = policy.agent
     with torch.no_grad():
@@ -39,10 +44,27 @@ def ablated(checkpoint: Path, variant: str) -> LearnedPolicy:
             agent.fc2.bias.zero_()
         elif variant == "site-zero":
             if agent.site_head is None:
-                raise PitfleetError(f"head_ablation: {checkpoint} has no site head; leave out site-zero")
+                raise PitfleetError(f"--variants: {checkpoint} has no site head; leave out site-zero")
             agent.site_head.out.weight.zero_()
     agent.freeze()
     return policy
+
+
+def open_rows(path: Path) -> IO[str]:
+    """``--json`` opened for appending before any shift runs, so a path that cannot be written costs nothing.
+
+    Raises:
+        PitfleetError: the path is a folder, its folder does not exist, or it cannot be written.
+    """
+    if path.is_dir():
+        raise PitfleetError(f"--json: {path} is a folder; give the path of a .jsonl file")
+    if not path.parent.is_dir():
+        raise PitfleetError(f"--json: the folder of {path} does not exist; create it or give another path")
+    try:
+        return path.open("a", encoding="utf-8")
+    except OSError as err:
+        raise PitfleetError(f"--json: {path} cannot be written ({err.strerror or err}); "
+                            "give a writable file path") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         variants = [v for v in args.variants.split(",") if v]
+        if not variants:
+            raise PitfleetError(f"--variants: give at least one of {', '.join(VARIANTS)}")
         unknown = [v for v in variants if v not in VARIANTS]
         if unknown:
             raise PitfleetError(f"--variants: unknown {unknown[0]!r}; use some of {', '.join(VARIANTS)}")
@@ -68,14 +92,17 @@ def main(argv: list[str] | None = None) -> int:
         sets = parse_range(args.test_sets, name="--test-sets", low=1, high=N_TEST_SETS)
         seeds = parse_range(args.seeds, name="--seeds", low=0, high=10**9)
         name = args.name or args.checkpoint.name
+        for variant in variants:  # every variant loads (site-zero needs a site head) before any shift runs
+            ablated(args.checkpoint, variant)
         revision = git_revision()
-        for variant in variants:
-            rows = evaluate_policy(ablated(args.checkpoint, variant), [args.mine], sets, seeds, args.hours,
-                                   args.trucks, name=f"{name}@{variant}")
-            with args.json.open("a", encoding="utf-8") as out:
+        with open_rows(args.json) as out:
+            for variant in variants:
+                rows = evaluate_policy(ablated(args.checkpoint, variant), [args.mine], sets, seeds, args.hours,
+                                       args.trucks, name=f"{name}@{variant}")
                 out.writelines(json.dumps({**row, "revision": revision}) + "\n" for row in rows)
-            tons = sum(r["tons_delivered"] for r in rows) / len(rows)
-            print(f"{variant}: {len(rows)} shifts, mean {tons:,.0f} t", flush=True)
+                out.flush()
+                tons = sum(r["tons_delivered"] for r in rows) / len(rows)
+                print(f"{variant}: {len(rows)} shifts, mean {tons:,.0f} t", flush=True)
     except (PitfleetError, OSError, ValueError) as err:
         print(f"head_ablation: {err}", file=sys.stderr)
         return 2

@@ -77,3 +77,47 @@ def test_head_ablation_zeroing_the_moved_head_gives_back_the_priors_tons(tmp_pat
     bad = subprocess.run([sys.executable, str(SCRIPTS / "head_ablation.py"), str(ckpt), "--variants", "half",
                           "--json", str(rows)], capture_output=True, text=True)
     assert bad.returncode == 2 and "--variants: unknown 'half'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def _plain_checkpoint(tmp_path: Path, **settings) -> Path:
+    """An untrained checkpoint of ``settings`` on simple-7 (what ``head_ablation.py`` loads)."""
+    import torch
+
+    from pitfleet.env import MineDispatchEnv
+    from pitfleet.learn import LearnConfig, Learner
+    from pitfleet.learn.checkpoint import save_checkpoint
+    from pitfleet.mine import preset
+
+    cfg = LearnConfig(prior="sptf", hidden=16, site_head_width=8, mixer_embed=8, hypernet_embed=16, **settings)
+    env_settings = cfg.env_config()
+    env = MineDispatchEnv(preset("simple", 7), env_settings)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": env_settings.decision_window_s, "hours": 1.0,
+                  "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action, "suggest": "",
+                  "prior_features": env_settings.prior_features, "prior_scale_s": env_settings.prior_scale_s}
+    return save_checkpoint({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, tmp_path / "plain.pt")
+
+
+def _ablation(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPTS / "head_ablation.py"), *args, "--mine", "simple",
+                           "--test-sets", "7", "--seeds", "0", "--hours", "0.1"], capture_output=True, text=True)
+
+
+def test_head_ablation_refuses_bad_input_before_it_evaluates_anything(tmp_path):
+    """Each mistake is one line naming the flag, exit 2, and no row written: nothing is evaluated first."""
+    no_site = _plain_checkpoint(tmp_path, site_head=False)
+    rows = tmp_path / "rows.jsonl"
+    for args, says in (((str(no_site), "--variants", "", "--json", str(rows)), "--variants: give at least one"),
+                       ((str(no_site), "--variants", ",", "--json", str(rows)), "--variants: give at least one"),
+                       ((str(no_site), "--json", str(rows)), "--variants: "),  # site-zero, after as-trained
+                       ((str(no_site), "--variants", "as-trained", "--json", str(tmp_path)), "--json: "),
+                       ((str(no_site), "--variants", "as-trained", "--json", str(tmp_path / "none" / "r.jsonl")),
+                        "--json: ")):
+        bad = _ablation(*args)
+        assert bad.returncode == 2, (args, bad.stdout, bad.stderr)
+        assert bad.stderr.startswith(f"head_ablation: {says}") and bad.stderr.count("\n") == 1, (args, bad.stderr)
+        assert "Traceback" not in bad.stderr and bad.stdout == "", (args, bad.stdout)
+        assert not rows.exists() or rows.read_text() == "", args
+    assert "site head" in _ablation(str(no_site), "--json", str(rows)).stderr
+    assert not (tmp_path / "none").exists()
