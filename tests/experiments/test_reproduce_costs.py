@@ -45,3 +45,20 @@ def test_the_small_total_matches_the_committed_run():
     est = sum(c.est_s for s in SUITES for c in p.cells[s] if c.name in _measured(s))
     assert wall / 1.2 <= est <= wall * 1.2, (est, wall)
 
+
+
+def test_the_listed_wall_time_is_never_less_than_the_longest_cell():
+    """``--list`` (and the run's banner) spread the cost over the workers, but one cell runs on one worker: at
+    64 workers the full budget's wall time is its longest training cell's, not the total over 64."""
+    import re
+
+    from pitfleet.experiments.reproduce import describe
+
+    p = plan("full", ["training"])
+    longest = max(c.est_s for c in p.cells["training"])
+    assert p.est_s() / 64 < longest  # what makes this case bite
+    assert p.wall_s(64) == longest and p.wall_s(1) == p.est_s()
+    listed = describe(["full"], ["training"], workers=64).splitlines()
+    total = next(line for line in listed if line.startswith("  total"))
+    minutes = float(re.search(r"~([\d.]+) min of wall time at 64 workers", total).group(1))
+    assert minutes == pytest.approx(longest / 60, abs=0.05)

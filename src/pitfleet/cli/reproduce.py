@@ -86,7 +86,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     check_out(p, args.out, args.resume)  # every error before the banner
     plural = "s" if workers != 1 else ""
     print(f"reproduce: budget {p.budget.name}, {p.total():,} cells of {', '.join(p.suites)} into "
-          f"{printable(args.out)} (~{p.est_s() / 60 / workers:.1f} min at {workers} worker{plural}, rough)", flush=True)
+          f"{printable(args.out)} (~{p.wall_s(workers) / 60:.1f} min at {workers} worker{plural}, rough)", flush=True)
     outcome = reproduce(p, args.out, workers=workers, backend=args.backend, ray_address=args.ray_address,
                         resume=args.resume)
     for line in outcome.failed:

@@ -250,6 +250,13 @@ class Plan:
         names = [suite] if suite else list(self.suites)
         return sum(c.est_s for name in names for c in self.cells[name])
 
+    def wall_s(self, workers: int) -> float:
+        """Rough wall time in seconds at ``workers`` processes: the cost spread over them, and never less than
+        the longest cell (one cell runs on one worker), as the run's ETA counts it
+        (:class:`~pitfleet.experiments.eta.CostEta`)."""
+        longest = max((c.est_s for name in self.suites for c in self.cells[name]), default=0.0)
+        return max(self.est_s() / max(1, workers), longest)
+
 
 def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequence[str] | None = None) -> Plan:
     """Check the settings and expand every suite's grid (nothing runs).
@@ -380,8 +387,9 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
             lines.append(f"  {suite:<12} {len(p.cells[suite]):>7,} cells  ~{p.est_s(suite) / 60:8.1f} core-min")
             if suite == "learning":
                 lines.append(f"  {'':<12} {_study_line(p.budget.learning_study)}")
-        lines.append(f"  {'total':<12} {p.total():>7,} cells  ~{total / 60:8.1f} core-min, ~{total / 60 / workers:.1f} "
-                     f"min of wall time at {workers} worker{plural} (rough: see EST_* in pitfleet.experiments.suites)")
+        lines.append(f"  {'total':<12} {p.total():>7,} cells  ~{total / 60:8.1f} core-min, "
+                     f"~{p.wall_s(workers) / 60:.1f} min of wall time at {workers} worker{plural} "
+                     "(rough: see EST_* in pitfleet.experiments.suites)")
     return "\n".join(lines)
 
 
