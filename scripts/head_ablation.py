@@ -8,6 +8,8 @@ For each variant (``as-trained``; ``linear-zero``: the linear head's weights and
 common random numbers, and one row per shift is appended to ``--json`` (the rows of ``pitfleet evaluate``, with
 ``policy`` = ``<name>@<variant>``). With a residual prior, a head set to zero no longer moves any choice away
 from the prior's, so the variant that restores the prior's tons names the head that made the losing choices.
+With ``action_head = "shared"`` the linear head is one value added to every action alike: ``linear-zero`` then
+changes no choice, and every departure is the site head's.
 """
 
 from __future__ import annotations
