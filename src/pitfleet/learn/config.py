@@ -175,11 +175,14 @@ class LearnConfig:
             truck's hauling are worth in reward (0.01 per ton at about 700 t per truck-hour is 1.2; queueing
             costs 0.5 more), so the prior's gaps are on the scale of the TD targets.
         prior_l2: weight of the mean squared correction (over the legal actions of the trained steps) added
-            to the loss: keeps the correction small where the TD error gives it no reason to grow.
+            to the loss: keeps the correction small where the TD error gives it no reason to grow. 10 by
+            default: at the old 0.01 (and with the margin annealed away) the corrections grew past the prior
+            after about 125,000 env steps on difficult at 16 trucks and lost 10% (docs/results/learning.md).
         prior_margin: DQfD's large-margin loss towards the heuristic's action (Hester et al. 2018): Q of
             any other legal action is pushed at least this far below (0: off); its weight falls linearly
             from 1 to 0 over ``prior_margin_steps`` env steps.
-        prior_margin_steps: env steps over which the margin loss is annealed away.
+        prior_margin_steps: env steps over which the margin loss is annealed away (the default, ``MAX_STEPS``,
+            keeps it for any run, as DQfD does).
         prior_teacher: the margin loss's expert (empty: the prior's own choice): the name of a dispatcher
             (e.g. ``rollout``, a lookahead over ``sptf``) that labels the deciding trucks' steps during
             training only, so the network learns where it departs from the prior; acting never calls it. The
@@ -284,9 +287,9 @@ class LearnConfig:
     suggest: str = ""
     prior: str = "sptf"
     prior_beta: float = 5.0
-    prior_l2: float = 0.01
+    prior_l2: float = 10.0
     prior_margin: float = 1.0
-    prior_margin_steps: int = 50_000
+    prior_margin_steps: int = MAX_STEPS
     prior_teacher: str = ""
     prior_teacher_fraction: float = 1.0
     prior_gate: float = 0.0
