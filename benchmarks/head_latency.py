@@ -1,5 +1,6 @@
-"""Fleet-decision latency of three agent networks measured interleaved (so a noisy machine's drift hits all
-alike): QMIX with the plain linear head, QMIX with the site head (the default) and GMM-QMIX (its mixture
+"""Fleet-decision latency of four agent networks measured interleaved (so a noisy machine's drift hits all
+alike): QMIX with the plain linear head, QMIX with the site head beside a per-action linear head, QMIX as it
+is by default (site head, ``action_head = "shared"``) and GMM-QMIX (its mixture
 fitted on the env's observations, as in inference_latency.py); 10 trucks on moderate-1, one thread,
 ``--rounds`` rounds of ``--decisions`` decisions each. One JSON object per network.
 
@@ -16,11 +17,14 @@ import torch
 
 from _common import emit, git_revision
 from inference_latency import fit_on_env
-from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
 from pitfleet.mine import preset
 
-NETWORKS = (("qmix-linear-head", "qmix", False), ("qmix", "qmix", True), ("qmix_gmm", "qmix_gmm", True))
+NETWORKS = (("qmix-linear-head", "qmix", False, "per_action"), ("qmix-per-action", "qmix", True, "per_action"),
+            ("qmix", "qmix", True, "shared"), ("qmix_gmm", "qmix_gmm", True, "shared"))
+"""(name, algo, site head, action head): the linear head alone, the site head beside one output per action
+(the default before ``action_head = "shared"``), and the defaults of QMIX and GMM-QMIX"""
 
 
 def main() -> None:
@@ -30,10 +34,10 @@ def main() -> None:
     parser.add_argument("--trucks", type=int, default=10)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(args.trucks), EnvConfig(hours=1.0))
+    env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(args.trucks), LearnConfig().env_config(hours=1.0))
     policies = {}
-    for name, algo, site_head in NETWORKS:
-        cfg = LearnConfig(algo=algo, site_head=site_head)
+    for name, algo, site_head, action_head in NETWORKS:
+        cfg = LearnConfig(algo=algo, site_head=site_head, action_head=action_head)
         learner = Learner(cfg, env.spec, torch.device("cpu"))
         if algo == "qmix_gmm":
             fit_on_env(learner, env, cfg)
