@@ -86,3 +86,20 @@ def test_old_configs_keep_the_per_action_head_and_a_wrong_name_is_one_line():
     assert saved_config({"algo": "qmix", "action_head": "shared"}).action_head == "shared"
     with pytest.raises(ConfigError, match=r"action_head.*one of shared, per_action"):
         config_from_dict({"action_head": "per_site"})
+
+
+@pytest.mark.parametrize(("site_head", "expected"), [
+    (True, "network: gru, site head on, action head shared"),
+    (False, "network: gru, site head off, action head per_action (action_head = shared needs the site head, "
+            "which this action space has not: site_head = false"),
+])
+def test_a_run_says_which_action_head_it_trains(tmp_path, site_head, expected):
+    from pitfleet.learn import train
+
+    cfg = LearnConfig(steps=20, hours=0.3, n_envs=1, batch_size=4, updates_per_round=1, hidden=16, mixer_embed=8,
+                      hypernet_embed=16, eval_every=10**6, eval_seeds=(0,), eval_hours=0.3, buffer_mb=8,
+                      prior="none", prior_margin=0.0, site_head=site_head, site_head_width=8)
+    lines: list[str] = []
+    train(cfg, {1: preset("simple", 1)}, tmp_path / "r", train_sets=[1], eval_mines={7: preset("simple", 7)}, progress=False,
+          log=lines.append)
+    assert any(line.startswith(expected) for line in lines), lines

@@ -346,6 +346,14 @@ class _Training:
         self.say(f"replay: {buffer.capacity} episodes of up to {self.limit} steps, {buffer.megabytes:.0f} MB "
                  f"(buffer_mb = {self.cfg.buffer_mb:g}); {self.n_agents} trucks, {probe.n_actions} actions, "
                  f"obs {probe.obs_size}, state {probe.state_size}; device {self.device}")
+        agent = self.learner.agent
+        head = "shared" if agent.shared_head else "per_action"
+        why = ""
+        if self.cfg.action_head == "shared" and not agent.shared_head:
+            why = (" (action_head = shared needs the site head, which this action space has not: site_head = "
+                   f"{str(self.cfg.site_head).lower()}, or actions that are not site x route)")
+        self.say(f"network: {self.cfg.agent}, site head {'on' if agent.site_head is not None else 'off'}, "
+                 f"action head {head}{why}")
 
     # --- the loop -----------------------------------------------------------------------------------------
     def loop(self, progress: bool, stop_after_rounds: int | None) -> TrainResult:
