@@ -100,6 +100,6 @@ def test_a_run_says_which_action_head_it_trains(tmp_path, site_head, expected):
                       hypernet_embed=16, eval_every=10**6, eval_seeds=(0,), eval_hours=0.3, buffer_mb=8,
                       prior="none", prior_margin=0.0, site_head=site_head, site_head_width=8)
     lines: list[str] = []
-    train(cfg, {1: preset("simple", 1)}, tmp_path / "r", train_sets=[1], eval_mines={7: preset("simple", 7)}, progress=False,
-          log=lines.append)
+    train(cfg, {1: preset("simple", 1)}, tmp_path / "r", train_sets=[1], eval_mines={7: preset("simple", 7)},
+          progress=False, log=lines.append)
     assert any(line.startswith(expected) for line in lines), lines
