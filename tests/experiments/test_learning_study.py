@@ -319,3 +319,22 @@ def test_every_budget_and_recipe_plans() -> None:
     for budget in BUDGETS:
         plan = plan_study(budget, recipes=list(RECIPES))
         assert {r.recipe for r in plan.runs} == set(RECIPES)
+
+
+def test_the_dry_runs_wall_time_is_the_schedule_of_its_items() -> None:
+    from pitfleet.experiments.learning import makespan
+
+    assert makespan([60.0, 10.0, 10.0], 2) == 60.0  # never less than the longest item
+    assert makespan([10.0] * 4, 2) == 20.0  # nor than the total over the workers
+    assert makespan([10.0, 10.0, 30.0], 2) == 40.0  # the third item waits for a free worker
+    assert makespan([5.0, 7.0], 64) == 7.0
+    assert makespan([], 2) == 0.0
+
+
+def test_the_dry_run_at_many_workers_is_no_shorter_than_one_run(capsys: pytest.CaptureFixture[str]) -> None:
+    main = _script_main()
+    assert main(["run", "unused", "--budget", "full", "--cells", "difficult-16", "--seeds", "0", "--recipes",
+                 "qmix", "--workers", "16", "--list"]) == 0
+    out = capsys.readouterr().out
+    hours = float(out.rsplit("h of wall time", 1)[0].rsplit("~", 1)[1])
+    assert hours >= 0.25  # a 15-minute training alone

@@ -1075,9 +1075,21 @@ def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
     for item in items:
         lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min")
     total = sum(i["est_s"] for i in items)
-    lines.append(f"total ~{total / 3600:.2f} core-hours, ~{total / 3600 / max(1, workers):.2f} h of wall time at "
+    wall = makespan([i["est_s"] for i in items], workers)
+    lines.append(f"total ~{total / 3600:.2f} core-hours, ~{wall / 3600:.2f} h of wall time at "
                  f"--workers {workers} (rough: see EST_* in pitfleet.experiments.learning)")
     return "\n".join(lines)
+
+
+def makespan(costs: Sequence[float], workers: int) -> float:
+    """Wall time of items run in this order on ``workers`` processes, each item starting on the first one free
+    (as :func:`run_study` hands them out): never less than the longest item, nor than the total over the
+    workers."""
+    free = [0.0] * max(1, workers)
+    for cost in costs:
+        i = free.index(min(free))
+        free[i] += cost
+    return max(free)
 
 
 __all__ = [
@@ -1099,6 +1111,7 @@ __all__ = [
     "cell_table",
     "check_study",
     "describe_plan",
+    "makespan",
     "item_name",
     "load_recipes",
     "plan_study",
