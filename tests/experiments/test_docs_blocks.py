@@ -113,7 +113,8 @@ def test_the_date_comes_from_the_rows_when_they_carry_one(tmp_path) -> None:
 
 @pytest.mark.parametrize(("start", "rows_text", "message"), [
     ("<!-- generated: tabel source=data/rows.jsonl -->", None,
-     "page.md line 5: unknown block kind 'tabel'; use one of dispatchers, paired, report, runs, service, study"),
+     "page.md line 5: unknown block kind 'tabel'; use one of ablation, dispatchers, paired, report, runs, service, "
+     "study"),
     ("<!-- generated: paired source=data/missing.jsonl baseline=a date=2026-12-01 -->", None,
      "page.md line 5 (paired block): source data/missing.jsonl does not exist; commit the rows or fix the path"),
     ("<!-- generated: paired source=../outside.jsonl baseline=a date=2026-12-01 -->", None,

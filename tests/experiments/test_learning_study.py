@@ -338,3 +338,34 @@ def test_the_dry_run_at_many_workers_is_no_shorter_than_one_run(capsys: pytest.C
     out = capsys.readouterr().out
     hours = float(out.rsplit("h of wall time", 1)[0].rsplit("~", 1)[1])
     assert hours >= 0.25  # a 15-minute training alone
+
+
+def test_the_ablation_block_reads_each_study_as_its_report_does(tiny_study: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from pitfleet.experiments.docs import update_docs
+
+    docs = tmp_path / "results"
+    (docs / "data").mkdir(parents=True)
+    for name in ("a", "b"):
+        shutil.copytree(tiny_study, docs / "data" / name)
+    marker = ('<!-- generated: ablation source=data/a,data/b labels="the recipe,the same again" cell=simple-3 '
+              'date=2026-12-21 -->\n<!-- end generated -->\n')
+    (docs / "page.md").write_text(marker, encoding="utf-8")
+    update_docs(docs)
+    text = (docs / "page.md").read_text(encoding="utf-8")
+    (cell,) = study_report(tiny_study).cells
+    rows = {r.checkpoint: r for r in cell.learners}
+    for label, folder in (("the recipe", "a"), ("the same again", "b")):
+        line = next(x for x in text.splitlines() if x.startswith(f"| {label} |"))
+        assert f"[{folder}](data/{folder}/)" in line and "qmix_plain, seeds 0, 1" in line
+        assert f"{rows['best'].diff_pct:+.2f}" in line and f"{rows['last'].diff_pct:+.2f}" in line
+        assert f"vs `{cell.best_heuristic}`" in line
+    marker = marker.replace('labels="the recipe,the same again"', 'labels="one"')
+    (docs / "page.md").write_text(marker, encoding="utf-8")
+    with pytest.raises(PitfleetError, match="labels names 1 variants for 2 study folders"):
+        update_docs(docs)
+    (docs / "page.md").write_text(marker.replace('labels="one"', 'labels="x,y"').replace("simple-3", "moderate-10"),
+                                  encoding="utf-8")
+    with pytest.raises(PitfleetError, match="has no finished cell moderate-10; it has simple-3"):
+        update_docs(docs)

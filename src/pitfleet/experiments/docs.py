@@ -12,6 +12,10 @@ Each marker is a line of its own; the start marker names the block's kind and it
 ``key="value with spaces"``). The kinds:
 
 - ``study``: the tables of ``scripts/learning_study.py report`` for a study folder (``source=data/DIR``).
+- ``ablation``: one row per recipe of several study folders (``source=data/A,data/B``, each labelled by
+  ``labels="what A changes,what B changes"``) in one cell (``cell=difficult-16``): its seeds and the
+  difference of ``best.pt`` and ``last.pt`` to the cell's best heuristic (t-interval over training seeds, in
+  percent), as the ``study`` block computes it.
 - ``paired``: tons per policy and the paired difference to ``baseline`` on common random numbers, from
   ``pitfleet evaluate --json`` rows (``source`` may name several files, comma-separated; ``policies`` keeps the
   policies that match one of its comma-separated ``fnmatch`` patterns, in the pattern order).
@@ -298,6 +302,43 @@ def _study(src: _Source) -> list[str]:
     report = study_report(src.paths[0])
     revisions = [r for cell in report.cells for r in cell.revisions]
     return [src.header(revisions), "", *report.to_markdown().rstrip("\n").splitlines()]
+
+
+def _ablation(src: _Source) -> list[str]:
+    from pitfleet.experiments.learning import study_report
+
+    labels = [x.strip() for x in src.attr("labels").split(",")]
+    if len(labels) != len(src.paths) or not all(labels):
+        raise PitfleetError(f"labels names {len(labels)} variants for {len(src.paths)} study folders; give one "
+                            "label per folder of source, comma-separated, in the same order")
+    wanted = src.attr("cell")
+    revisions: list[str] = []
+    out = ["", "| variant | study | recipe, seeds | `best.pt` vs the best heuristic "
+           "| `last.pt` vs the best heuristic |", "|---|---|---|---:|---:|"]
+    for label, path in zip(labels, src.paths, strict=True):
+        if not path.is_dir():
+            raise PitfleetError(f"{src.name(path)} is not a study folder (written by learning_study.py run)")
+        cells = {c.cell: c for c in study_report(path).cells}
+        if wanted not in cells:
+            raise PitfleetError(f"{src.name(path)} has no finished cell {wanted}; it has "
+                                f"{', '.join(cells) or 'none'}")
+        cell = cells[wanted]
+        revisions += cell.revisions
+        by_recipe: dict[str, dict[str, Any]] = {}
+        for row in cell.learners:
+            by_recipe.setdefault(row.recipe, {})[row.checkpoint] = row
+        for recipe, rows in by_recipe.items():
+            seeds = next(iter(rows.values())).seeds
+            span = ", ".join(str(x) for x in seeds)
+            diffs = [_pct(rows[k]) if k in rows else "-" for k in ("best", "last")]
+            out.append(f"| {label} | [{path.name}]({src.link(path)}/) | {recipe}, seed{'s' if len(seeds) > 1 else ''} "
+                       f"{span} | {diffs[0]} vs `{cell.best_heuristic}` | {diffs[1]} |")
+    return [src.header(revisions), *out]
+
+
+def _pct(row: Any) -> str:
+    half = f" ± {row.diff_ci_pct:.2f}" if math.isfinite(row.diff_ci_pct) else ""
+    return f"{row.diff_pct:+.2f}{half}%"
 
 
 # -- paired ----------------------------------------------------------------------------------------------------
@@ -789,6 +830,7 @@ def _report(src: _Source) -> list[str]:
 
 KINDS: dict[str, _Kind] = {
     "study": _Kind(_study, frozenset()),
+    "ablation": _Kind(_ablation, frozenset({"labels", "cell"})),
     "paired": _Kind(_paired, frozenset({"baseline", "policies"})),
     "runs": _Kind(_runs, frozenset({"levels"})),
     "service": _Kind(_service, frozenset()),
