@@ -415,3 +415,66 @@ def test_prior_selection_needs_known_dispatchers(tmp_path):
     with pytest.raises(ConfigError, match="prior_candidates: 'no_such_rule' is not a dispatcher"):
         train(cfg, mines, tmp_path / "r", progress=False, log=lambda _: None, train_sets=[1],
               make_dispatcher=make_dispatcher)
+
+
+class _HoldsSome:
+    """``auction``, except that an empty truck deciding in an odd minute of the shift is held (a wait)."""
+
+    name = "holds_some"
+
+    def __init__(self) -> None:
+        self.inner = make_dispatcher("auction")
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.inner.reset(rng)
+
+    def decide(self, view, trucks):
+        from pitfleet.sim.state import WAIT
+
+        out = self.inner.decide(view, trucks)
+        odd = int(view.time_s // 60) % 2 == 1
+        return {i: WAIT if odd and not view.truck(i).loaded else d for i, d in out.items()}
+
+
+def test_a_suggestion_prior_holds_a_truck_its_dispatcher_holds():
+    """With ``wait_action`` off a deciding truck may not hold, except where the suggesting dispatcher holds
+    it: then NOOP is legal, and the untrained suggestion-prior policy holds it too, in the env and as a
+    dispatcher in ``simulate`` (the same tons as the dispatcher itself)."""
+    from pitfleet.learn.dispatcher import LearnedDispatcher
+
+    mine = preset("simple", 7)
+    cfg = replace(PRIOR, prior="suggest", suggest="auction", prior_beta=1.0)
+    assert not cfg.wait_action
+    settings = cfg.env_config(decision_window_s=0.0)
+    env = MineDispatchEnv(mine, settings, suggest=_HoldsSome())
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": False, "suggest": "auction", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, "untrained")
+    env = policy.make_env(mine, hours=1.0, suggester=_HoldsSome())
+    reference = DispatcherPolicy(_HoldsSome())
+    env.reset(3)
+    reference.reset(env)
+    policy.reset(env.n_agents)
+    holds = others = 0
+    while True:
+        theirs = reference.actions(env)
+        masks = env.get_avail_actions()
+        ours = policy.act(env.get_obs_array(), masks)
+        asked = env.deciding
+        np.testing.assert_array_equal(ours[asked], theirs[asked])
+        for i in asked:
+            if masks[i, 1:].any():
+                holds += int(theirs[i] == 0)
+                others += int(theirs[i] != 0)
+                assert masks[i, 0] == (theirs[i] == 0)  # NOOP is legal only where the dispatcher holds
+        _, terminated, truncated, _ = env.step(ours)
+        if terminated or truncated:
+            break
+    assert holds > 10 and others > 10 and env.invalid_actions == 0
+    expected = simulate(mine, _HoldsSome(), SimConfig(hours=1.0, seed=3)).tons_delivered
+    assert env.kpis().tons_delivered == expected
+    dispatcher = LearnedDispatcher(policy, mine, _HoldsSome())
+    assert simulate(mine, dispatcher, dispatcher.sim_config(1.0, 3)).tons_delivered == expected

@@ -26,8 +26,9 @@ class EnvConfig:
         wait_s: how long a deciding truck that chose NOOP holds before it decides again.
         wait_action: whether a deciding truck may choose NOOP (hold ``wait_s``) when it has somewhere to go
             (dispatch mode). Planning trucks keep NOOP ("ask me when free") either way, and a truck with no
-            legal site keeps it so a mask is never all zeros. Learners train with it off by default: no
-            dispatcher here ever holds a free truck, and the held minutes only cost tons.
+            legal site keeps it so a mask is never all zeros. Learners train with it off by default: the held
+            minutes only cost tons. With a suggesting dispatcher (``MineDispatchEnv(suggest=...)``) a truck it
+            holds may hold (NOOP is legal for it at that step), so a policy that follows it does what it does.
         decision_window_s: trucks whose load or dump ends within this many seconds of a decision step decide
             in that step too; their choice is carried out when they are free (if still legal). 0 turns it off.
         episode_limit: a cap on env steps (truncation). ``"auto"`` (the default): the realistic bound of this

@@ -448,24 +448,34 @@ class MineDispatchEnv:
         if self.teacher is not None:
             self._teach()
 
-    def _choices(self, dispatcher: Dispatcher, out: np.ndarray) -> None:
+    def _choices(self, dispatcher: Dispatcher, out: np.ndarray) -> list[int]:
         """A dispatcher's choice for every deciding truck into ``out`` (left as it is for the others, and for
-        a choice the mask forbids)."""
+        a choice the mask forbids); returns the trucks it told to wait."""
+        waits = []
         for i, decision in dispatcher.decide(self.view, self._deciding).items():
             try:
                 a = self.encode(i, decision)
             except ValueError:  # a site the action space does not name (a fuel bay)
                 continue
+            if a == NOOP:
+                waits.append(i)
             if 0 <= a < self.n_actions and self._masks[i, a]:
                 out[i] = a
+        return waits
 
     def _suggest_actions(self) -> None:
         """The guiding dispatcher's choice for every deciding truck (NOOP for the others, and for a choice
-        the mask forbids)."""
+        the mask forbids).
+
+        A truck the dispatcher holds (a wait) may hold: NOOP is made legal for it even with ``wait_action``
+        off, so a policy that follows its suggestions (the suggestion prior) does what the dispatcher does.
+        ``auction`` holds an empty truck when no loader it may go to takes a finite bid.
+        """
         self._suggested[:] = NOOP
         if not self._deciding or self.suggest is None:
             return
-        self._choices(self.suggest, self._suggested)
+        for i in self._choices(self.suggest, self._suggested):
+            self._masks[i, NOOP] = 1
 
     def _teach(self) -> None:
         """The teacher's labels for this step's deciding trucks (-1: none), on ``teacher_fraction`` of the

@@ -114,6 +114,8 @@ class LearnedDispatcher:
                     a = self.env.encode(i, decision)
                 except ValueError:  # a site the action space does not name (a fuel bay)
                     continue
+                if a == NOOP:  # the suggester holds the truck: so may the policy, as in the env
+                    masks[i, NOOP] = 1
                 if 0 <= a < self.env.n_actions and masks[i, a]:
                     suggested[i] = a
             hint[np.arange(len(masks)), suggested] = 1.0
