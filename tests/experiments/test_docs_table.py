@@ -116,3 +116,31 @@ def test_rows_without_a_date_need_the_markers_date(tmp_path, capsys) -> None:
                                   f"{END}\n", encoding="utf-8")
     update_docs(docs)
     assert "revision not recorded; 2026-12-19._" in (docs / "page.md").read_text(encoding="utf-8")
+
+
+def test_a_list_field_shows_its_items_and_missing_fills_a_lacking_field(tmp_path) -> None:
+    rows = [{"run": "a", "load": [7.4, 6.94, 4.51], "args": ["--max-inflight", "16"], "lag_ms": 12.5},
+            {"run": "b", "load": [], "args": []}]
+    docs = _folder(tmp_path, '<!-- generated: table source=data/bench.jsonl fields=run,load,args,lag_ms '
+                             'format="load=.1f" missing="not measured" date=2026-12-21 -->', rows)
+    update_docs(docs)
+    assert _body(docs)[2:] == [
+        "| run | load | args | lag_ms |", "|---|---|---|---:|",
+        "| a | 7.4 6.9 4.5 | --max-inflight 16 | 12.50 |",
+        "| b | - | - | not measured |"]
+
+
+@pytest.mark.parametrize(("fields", "extra", "message"), [
+    ("run,lag_ms", "", "row 2 of data/bench.jsonl has no field lag_ms"),
+    ("run,nested", 'missing="-"', "field nested of row 1 of data/bench.jsonl: its value [[1, 2]] is a list of lists"),
+    ("run", 'missing=""', "missing= is 0 characters; give 1 to 40"),
+    ("run", f'missing="{"x" * 41}"', "missing= is 41 characters; give 1 to 40"),
+])
+def test_a_lacking_field_without_missing_and_a_nested_list_are_one_line(tmp_path, capsys, fields, extra,
+                                                                        message) -> None:
+    rows = [{"run": "a", "lag_ms": 1.0, "nested": [[1, 2]]}, {"run": "b"}]
+    docs = _folder(tmp_path, f"<!-- generated: table source=data/bench.jsonl fields={fields} {extra} "
+                             "date=2026-12-21 -->", rows)
+    assert main(["report", "--docs", str(docs)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err, err

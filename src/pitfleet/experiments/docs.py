@@ -39,7 +39,9 @@ Each marker is a line of its own; the start marker names the block's kind and it
   (keep the rows whose fields all equal these values: a string as written, a number by value, a bool as
   true/false; a row lacking the key is left out), ``format="field=SPEC,..."`` (a Python number format per field,
   e.g. ``wall_s=.1f`` or ``trucks=,d``). Without a format an integer is written with thousands separators and a
-  float with :data:`FLOAT_FORMAT` (two decimals); null is ``-``. A kept row lacking a shown field is an error, and
+  float with :data:`FLOAT_FORMAT` (two decimals); null is ``-``; a list of such values is its items, each written
+  so, separated by spaces (an empty list is ``-``). A kept row lacking a shown field is an error unless
+  ``missing="TEXT"`` says what such a cell shows (at most :data:`MAX_MISSING_CHARS` characters, e.g. ``-``), and
   so are more than :data:`MAX_TABLE_ROWS` kept rows.
 
 Every block states the revisions found in its rows and a date: the rows' ``date`` fields, or else the marker's
@@ -683,6 +685,8 @@ MAX_TABLE_ROWS = 500
 """rows one table block may show (narrow them with ``where``)"""
 FLOAT_FORMAT = ",.2f"
 """a float's default format in a table block (an integer's is ``,d``)"""
+MAX_MISSING_CHARS = 40
+"""the longest ``missing=`` text of a table block"""
 _FIELD = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
 _PAIR_SPLIT = re.compile(r",(?=\s*[A-Za-z_][A-Za-z0-9_.-]*\s*=)")
 
@@ -734,6 +738,10 @@ def _formats(value: float, spec: str) -> bool:
 def _cell(value: Any, spec: str | None) -> str:
     if value is None:
         return "-"
+    if isinstance(value, list):
+        if any(isinstance(item, (list, dict)) for item in value):
+            raise PitfleetError(f"its value {value!r} is a list of lists or objects; show a field of scalars")
+        return " ".join(_cell(item, spec) for item in value) or "-"
     if spec is not None:
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise PitfleetError(f"its value {value!r} is not a number, so format= does not apply")
@@ -770,6 +778,9 @@ def _table(src: _Source) -> list[str]:
             raise PitfleetError(f"format: {spec!r} of {field} is not a number format; write e.g. {field}=.2f or "
                                 f"{field}=,d")
     where = _pairs(src, "where")
+    missing = src.block.attrs.get("missing")
+    if missing is not None and not 0 < len(missing) <= MAX_MISSING_CHARS:
+        raise PitfleetError(f"missing= is {len(missing)} characters; give 1 to {MAX_MISSING_CHARS}, e.g. missing=-")
     kept: list[tuple[Path, int, dict[str, Any]]] = []
     for path in src.paths:
         if path.is_dir():
@@ -786,6 +797,9 @@ def _table(src: _Source) -> list[str]:
     for path, number, row in kept:
         cells = []
         for field in fields:
+            if field not in row and missing is not None:
+                cells.append(_cell(missing, None))
+                continue
             if field not in row:
                 raise PitfleetError(f"row {number} of {src.name(path)} has no field {field}; drop it from fields or "
                                     "narrow the rows with where=")
@@ -796,7 +810,7 @@ def _table(src: _Source) -> list[str]:
                                     f"{str(err) or 'its format does not fit its value'}; fix the row or "
                                     "format=") from None
         body.append("| " + " | ".join(cells) + " |")
-    numeric = [all(row[f] is None or (isinstance(row[f], (int, float)) and not isinstance(row[f], bool))
+    numeric = [all(row.get(f) is None or (isinstance(row[f], (int, float)) and not isinstance(row[f], bool))
                    for _, _, row in kept) for f in fields]
     rows = [row for _, _, row in kept]
     return [src.header([r.get("revision") for r in rows], [r.get("date") for r in rows]), "",
@@ -836,7 +850,7 @@ KINDS: dict[str, _Kind] = {
     "service": _Kind(_service, frozenset()),
     "dispatchers": _Kind(_dispatchers, frozenset({"mine", "table", "baselines"})),
     "report": _Kind(_report, frozenset({"section", "claims"})),
-    "table": _Kind(_table, frozenset({"fields", "labels", "where", "format"})),
+    "table": _Kind(_table, frozenset({"fields", "labels", "where", "format", "missing"})),
 }
 
 
