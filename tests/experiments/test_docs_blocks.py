@@ -182,7 +182,7 @@ def test_the_committed_results_pages_match_their_rows(capsys) -> None:
     rc, out, err = _run(capsys, "--docs", str(RESULTS), "--check")
     assert rc == 0, err
     blocks = int(out.split()[1])
-    assert blocks >= 53  # the learning study, screens, no-decline, keep-margin, safe-start, OpenMines, service
+    assert blocks >= 55  # the learning study, screens, no-decline, keep-margin, safe-start, OpenMines, service
 
 
 def test_the_committed_pages_regenerate_identically(tmp_path) -> None:
