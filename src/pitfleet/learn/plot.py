@@ -49,7 +49,7 @@ def plot_runs(runs: list[Path], output: Path) -> Path:
         metrics = read_metrics(run)
         for ax, key, title in zip(axes, ("return", "loss", "eval_tons"),
                                   ("episode return (training, epsilon-greedy)", "TD loss",
-                                   "evaluation tons (greedy, test sets 7-12)"), strict=True):
+                                   "evaluation tons (greedy, on the run's evaluation grid)"), strict=True):
             points = metrics.get(key, [])
             if points:
                 ax.plot([p[0] for p in points], [p[1] for p in points], label=figure_text(run.name),
