@@ -369,3 +369,13 @@ def test_the_ablation_block_reads_each_study_as_its_report_does(tiny_study: Path
                                   encoding="utf-8")
     with pytest.raises(PitfleetError, match="has no finished cell moderate-10; it has simple-3"):
         update_docs(docs)
+
+
+@pytest.mark.parametrize("workers", ["0", "-3", "65", "1000000000"])
+def test_the_dry_run_refuses_the_workers_the_run_refuses(workers: str, capsys: pytest.CaptureFixture[str]) -> None:
+    main = _script_main()
+    assert main(["run", "unused", "--budget", "tiny", "--list", "--workers", workers]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.splitlines()
+    assert "--workers: must be 1 to 64" in line and workers in line

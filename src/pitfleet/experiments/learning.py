@@ -418,8 +418,7 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
 
     say = log or _say
     root = Path(out)
-    if not 1 <= workers <= MAX_WORKERS:
-        raise ConfigError(f"--workers: must be 1 to {MAX_WORKERS}, got {workers}")
+    _check_workers(workers)
     if root.exists() and not root.is_dir():
         raise PitfleetError(f"DIR: {root} is a file; give a folder for the study")
     if not root.parent.is_dir():
@@ -1064,8 +1063,18 @@ def _span(values: Sequence[int]) -> str:
     return ",".join(str(v) for v in values)
 
 
+def _check_workers(workers: int) -> None:
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers: must be 1 to {MAX_WORKERS}, got {workers}")
+
+
 def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
-    """The dry run's text: every item and its rough cost, and the total wall time at ``workers`` processes."""
+    """The dry run's text: every item and its rough cost, and the total wall time at ``workers`` processes.
+
+    Raises:
+        ConfigError: ``workers`` is not 1 to :data:`MAX_WORKERS` (as :func:`run_study` refuses it).
+    """
+    _check_workers(workers)
     b = plan.budget
     budget = " and ".join(x for x in (f"{plan.minutes:g} min" if plan.minutes else "",
                                       f"{plan.steps:,} steps" if plan.steps else "") if x)
@@ -1084,8 +1093,13 @@ def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
 def makespan(costs: Sequence[float], workers: int) -> float:
     """Wall time of items run in this order on ``workers`` processes, each item starting on the first one free
     (as :func:`run_study` hands them out): never less than the longest item, nor than the total over the
-    workers."""
-    free = [0.0] * max(1, workers)
+    workers.
+
+    Raises:
+        ConfigError: ``workers`` is not 1 to :data:`MAX_WORKERS`.
+    """
+    _check_workers(workers)
+    free = [0.0] * workers
     for cost in costs:
         i = free.index(min(free))
         free[i] += cost
