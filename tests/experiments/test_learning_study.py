@@ -379,3 +379,46 @@ def test_the_dry_run_refuses_the_workers_the_run_refuses(workers: str, capsys: p
     assert captured.out == ""
     (line,) = captured.err.splitlines()
     assert "--workers: must be 1 to 64" in line and workers in line
+
+
+def _ablation_page(tiny_study: Path, tmp_path: Path, labels: str, sources: str = "data/a,data/b") -> Path:
+    import shutil
+
+    docs = tmp_path / "results"
+    (docs / "data").mkdir(parents=True)
+    for name in ("a", "b"):
+        shutil.copytree(tiny_study, docs / "data" / name)
+    (docs / "data" / "rows").mkdir()
+    (docs / "page.md").write_text(f'<!-- generated: ablation source={sources} labels="{labels}" cell=simple-3 '
+                                  'date=2026-12-21 -->\n<!-- end generated -->\n', encoding="utf-8")
+    return docs
+
+
+def test_an_ablation_label_with_a_bar_stays_in_its_column(tiny_study: Path, tmp_path: Path) -> None:
+    from pitfleet.experiments.docs import update_docs
+
+    docs = _ablation_page(tiny_study, tmp_path, "with|bar,plain")
+    update_docs(docs)
+    rows = [x for x in (docs / "page.md").read_text(encoding="utf-8").splitlines() if x.startswith("| with")]
+    assert len(rows) == 1 and rows[0].startswith("| with\\|bar | [a]")
+    assert rows[0].replace("\\|", "").count("|") == 6  # five columns
+
+
+@pytest.mark.parametrize("labels", [",", " ,x", "x, "])
+def test_an_empty_ablation_label_is_named_as_empty(labels: str, tiny_study: Path, tmp_path: Path) -> None:
+    from pitfleet.experiments.docs import update_docs
+
+    docs = _ablation_page(tiny_study, tmp_path, labels)
+    with pytest.raises(PitfleetError, match=r"labels=.* has an empty item; give one label per folder"):
+        update_docs(docs)
+
+
+def test_an_ablation_folder_that_is_not_a_study_is_named_inside_the_results(tiny_study: Path,
+                                                                              tmp_path: Path) -> None:
+    from pitfleet.experiments.docs import update_docs
+
+    docs = _ablation_page(tiny_study, tmp_path, "x,y", sources="data/a,data/rows")
+    with pytest.raises(PitfleetError) as err:
+        update_docs(docs)
+    assert "data/rows is not a study folder (it has no study.json)" in str(err.value)
+    assert str(tmp_path) not in str(err.value)

@@ -307,10 +307,13 @@ def _study(src: _Source) -> list[str]:
 
 
 def _ablation(src: _Source) -> list[str]:
-    from pitfleet.experiments.learning import study_report
+    from pitfleet.experiments.learning import STUDY_FILE, study_report
 
     labels = [x.strip() for x in src.attr("labels").split(",")]
-    if len(labels) != len(src.paths) or not all(labels):
+    if not all(labels):
+        raise PitfleetError(f"labels={src.attr('labels')!r} has an empty item; give one label per folder of source, "
+                            "comma-separated, in the same order")
+    if len(labels) != len(src.paths):
         raise PitfleetError(f"labels names {len(labels)} variants for {len(src.paths)} study folders; give one "
                             "label per folder of source, comma-separated, in the same order")
     wanted = src.attr("cell")
@@ -320,6 +323,9 @@ def _ablation(src: _Source) -> list[str]:
     for label, path in zip(labels, src.paths, strict=True):
         if not path.is_dir():
             raise PitfleetError(f"{src.name(path)} is not a study folder (written by learning_study.py run)")
+        if not (path / STUDY_FILE).is_file():
+            raise PitfleetError(f"{src.name(path)} is not a study folder (it has no {STUDY_FILE}); give folders "
+                                "written by learning_study.py run")
         cells = {c.cell: c for c in study_report(path).cells}
         if wanted not in cells:
             raise PitfleetError(f"{src.name(path)} has no finished cell {wanted}; it has "
@@ -333,7 +339,8 @@ def _ablation(src: _Source) -> list[str]:
             seeds = next(iter(rows.values())).seeds
             span = ", ".join(str(x) for x in seeds)
             diffs = [_pct(rows[k]) if k in rows else "-" for k in ("best", "last")]
-            out.append(f"| {label} | [{path.name}]({src.link(path)}/) | {recipe}, seed{'s' if len(seeds) > 1 else ''} "
+            shown = label.replace("|", "\\|")  # a bar of the label would end its cell
+            out.append(f"| {shown} | [{path.name}]({src.link(path)}/) | {recipe}, seed{'s' if len(seeds) > 1 else ''} "
                        f"{span} | {diffs[0]} vs `{cell.best_heuristic}` | {diffs[1]} |")
     return [src.header(revisions), *out]
 
