@@ -478,3 +478,39 @@ def test_a_suggestion_prior_holds_a_truck_its_dispatcher_holds():
     assert env.kpis().tons_delivered == expected
     dispatcher = LearnedDispatcher(policy, mine, _HoldsSome())
     assert simulate(mine, dispatcher, dispatcher.sim_config(1.0, 3)).tons_delivered == expected
+
+
+class _RouteBeyond:
+    """Sends every deciding truck to the first site it may go to, by route ``route`` of that site."""
+
+    name = "route_beyond"
+
+    def __init__(self, route: int) -> None:
+        self.route = route
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def decide(self, view, trucks):
+        from pitfleet.sim.state import Decision
+
+        engine = view.observed_engine()
+        return {i: Decision(engine.legal_sites(engine.trucks[i])[0], self.route) for i in trucks}
+
+
+@pytest.mark.parametrize("route", [-1, 3, 7])
+def test_a_suggested_route_the_action_space_has_not_is_no_other_sites_action(route):
+    """A decision's route outside 0..k_routes-1 names no action: it is neither suggested nor taught (it was
+    read as a route of the next or the previous site), and ``encode`` says so."""
+    mine = preset("simple", 7)
+    settings = replace(PRIOR, prior="suggest", suggest="auction").env_config(decision_window_s=0.0)
+    assert settings.k_routes == 3
+    env = MineDispatchEnv(mine, settings, suggest=_RouteBeyond(route), teacher=_RouteBeyond(route))
+    env.reset(0)
+    asked = env.deciding
+    assert asked
+    assert (env._suggested[asked] == 0).all() and (env.teacher_actions()[asked] == -1).all()
+    from pitfleet.sim.state import Decision
+
+    with pytest.raises(ValueError, match="route"):
+        env.encode(asked[0], Decision(env.sites[0], route))

@@ -362,7 +362,12 @@ class MineDispatchEnv:
         return Decision(self.sites[(action - 1) // k], (action - 1) % k)
 
     def encode(self, agent_id: int, decision: Decision) -> int:
-        """The action index of a simulator decision (NOOP for a wait)."""
+        """The action index of a simulator decision (NOOP for a wait).
+
+        Raises:
+            ValueError: a site the action space does not name (a fuel bay), a route outside ``0..k_routes-1``
+                (it would read as a route of another site, or as NOOP), a cell not next to the truck.
+        """
         if self.config.mode == "grid":
             if decision.cell is None:
                 return NOOP
@@ -371,7 +376,10 @@ class MineDispatchEnv:
             return 1 + DIRECTIONS.index(step)
         if decision.site is None:
             return NOOP
-        return 1 + self.sites.index(decision.site) * self.config.k_routes + decision.route
+        k = self.config.k_routes
+        if not 0 <= decision.route < k:
+            raise ValueError(f"route {decision.route} of {decision.site}: the action space has routes 0 to {k - 1}")
+        return 1 + self.sites.index(decision.site) * k + decision.route
 
     def _mask_for(self, truck: Truck) -> np.ndarray:
         engine = self._engine()
@@ -455,7 +463,7 @@ class MineDispatchEnv:
         for i, decision in dispatcher.decide(self.view, self._deciding).items():
             try:
                 a = self.encode(i, decision)
-            except ValueError:  # a site the action space does not name (a fuel bay)
+            except ValueError:  # a site (a fuel bay) or a route the action space does not name
                 continue
             if a == NOOP:
                 waits.append(i)

@@ -112,7 +112,7 @@ class LearnedDispatcher:
             for i, decision in self.suggester.decide(view, deciding).items():
                 try:
                     a = self.env.encode(i, decision)
-                except ValueError:  # a site the action space does not name (a fuel bay)
+                except ValueError:  # a site (a fuel bay) or a route the action space does not name
                     continue
                 if a == NOOP:  # the suggester holds the truck: so may the policy, as in the env
                     masks[i, NOOP] = 1
