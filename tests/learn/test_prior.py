@@ -514,3 +514,39 @@ def test_a_suggested_route_the_action_space_has_not_is_no_other_sites_action(rou
 
     with pytest.raises(ValueError, match="route"):
         env.encode(asked[0], Decision(env.sites[0], route))
+
+
+class _PerRequest:
+    """A dispatcher asked for one truck per call, as ``pitfleet serve`` asks it (one request per truck)."""
+
+    def __init__(self, dispatcher) -> None:
+        self.dispatcher, self.name = dispatcher, getattr(dispatcher, "name", "per_request")
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.dispatcher.reset(rng)
+
+    def decide(self, view, trucks):
+        return {i: self.dispatcher.decide(view, [i])[i] for i in trucks}
+
+
+def test_a_served_suggestion_prior_answers_each_request_as_its_dispatcher_does():
+    """Served truck by truck (``per_truck_requests``, as ``pitfleet serve`` does), the untrained suggestion
+    prior follows what its dispatcher answers that request: ``auction`` asked for one truck, not the auction
+    among the trucks asked earlier at the same moment (their answers are given already)."""
+    from pitfleet.learn.dispatcher import LearnedDispatcher
+
+    mine = preset("simple", 7)
+    cfg = replace(PRIOR, prior="suggest", suggest="auction", prior_beta=1.0)
+    settings = cfg.env_config(decision_window_s=0.0)
+    env = MineDispatchEnv(mine, settings, suggest=make_dispatcher("auction"))
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": False, "suggest": "auction", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, "untrained")
+    adapter = LearnedDispatcher(policy, mine, make_dispatcher("auction"), per_truck_requests=True)
+    served = simulate(mine, _PerRequest(adapter), adapter.sim_config(1.0, 3))
+    expected = simulate(mine, _PerRequest(make_dispatcher("auction")), SimConfig(hours=1.0, seed=3))
+    assert served.tons_delivered == expected.tons_delivered
+    assert served.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}

@@ -18,7 +18,11 @@ Approximations, where the caller decides differently from the env:
   other trucks, decides again from the states before that moment with all its asked trucks deciding together:
   the env's one step, provided the fleet state did not change between those requests (an FMS reporting first,
   then asking for each free truck). Earlier answers of the moment are not taken back, and they would be the
-  same: a truck's action depends on its own observation and state only.
+  same: a truck's action depends on its own observation and state only. A suggester is asked what the service
+  asks a dispatcher: each request's trucks alone (the suggestions of the moment's earlier trucks are the ones
+  they got), so a policy that follows its suggestions answers each request as that dispatcher would (a joint
+  rule such as ``auction`` asked for the moment's trucks together would assign this truck as if the earlier
+  ones still bid).
 """
 
 from __future__ import annotations
@@ -77,8 +81,9 @@ class LearnedDispatcher:
         self._engine: Engine | None = None
         self._fresh = True
         self.per_truck_requests = per_truck_requests
-        self._moment: tuple[float, list[int], Any] | None = None
-        """(shift time, trucks asked at it, the policy's memory before it), per_truck_requests only"""
+        self._moment: tuple[float, list[int], Any, dict[int, Decision]] | None = None
+        """(shift time, trucks asked at it, the policy's memory before it, the suggester's answers at it),
+        per_truck_requests only"""
 
     def sim_config(self, hours: float, seed: int) -> SimConfig:
         """The shift settings of the policy's env (routes per site, wait, spawn): a ``simulate`` run with them
@@ -96,9 +101,16 @@ class LearnedDispatcher:
         if self.suggester is not None:
             self.suggester.reset(copy.deepcopy(rng))
 
-    def inputs(self, view: SimView, trucks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    def inputs(self, view: SimView, trucks: Sequence[int],
+               suggestions: dict[int, Decision] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The observations (trucks, obs_size) and masks (trucks, n_actions) of every truck of the view's engine,
-        ``trucks`` deciding, as the env builds them."""
+        ``trucks`` deciding, as the env builds them.
+
+        Args:
+            view: the fleet state.
+            trucks: the deciding trucks.
+            suggestions: the suggester's decisions to read (default: it is asked for ``trucks``).
+        """
         engine = engine_of(view)
         if engine is not self._engine or self._observer is None:
             self._engine = engine
@@ -109,7 +121,9 @@ class LearnedDispatcher:
         if self.suggester is not None:
             hint = np.full(masks.shape, -1.0, dtype=np.float32)
             suggested = np.full(len(masks), NOOP, dtype=np.int64)
-            for i, decision in self.suggester.decide(view, deciding).items():
+            if suggestions is None:
+                suggestions = self.suggester.decide(view, deciding)
+            for i, decision in suggestions.items():
                 try:
                     a = self.env.encode(i, decision)
                 except ValueError:  # a site (a fuel bay) or a route the action space does not name
@@ -138,15 +152,18 @@ class LearnedDispatcher:
             self._moment = None
         asked = list(trucks)
         deciding = asked
+        suggestions = None
         if self.per_truck_requests:
             now, policy = view.time_s, self.policy
             moment = self._moment
+            suggestions = self.suggester.decide(view, asked) if self.suggester is not None else {}
             if (moment is not None and moment[0] == now and engine_of(view) is self._engine
                     and not set(asked) & set(moment[1])):
                 policy.restore(moment[2])  # the moment's step again, all its trucks deciding
                 deciding = moment[1] + asked
-            self._moment = (now, deciding, policy.memory())
-        obs, masks = self.inputs(view, deciding)
+                suggestions = {**moment[3], **suggestions}  # the earlier trucks keep what they were told
+            self._moment = (now, deciding, policy.memory(), suggestions)
+        obs, masks = self.inputs(view, deciding, suggestions if self.suggester is not None else None)
         actions = self.policy.act(obs, masks)
         return {i: self.env.decode(i, int(actions[i])) for i in asked}
 
