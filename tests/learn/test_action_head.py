@@ -90,8 +90,8 @@ def test_old_configs_keep_the_per_action_head_and_a_wrong_name_is_one_line():
 
 @pytest.mark.parametrize(("site_head", "expected"), [
     (True, "network: gru, site head on, action head shared"),
-    (False, "network: gru, site head off, action head per_action (action_head = shared needs the site head, "
-            "which this action space has not: site_head = false"),
+    (False, "network: gru, site head off, action head per_action (action_head = shared needs the site head: "
+            "site_head = false turns it off)"),
 ])
 def test_a_run_says_which_action_head_it_trains(tmp_path, site_head, expected):
     from pitfleet.learn import train

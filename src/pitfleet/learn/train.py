@@ -350,8 +350,10 @@ class _Training:
         head = "shared" if agent.shared_head else "per_action"
         why = ""
         if self.cfg.action_head == "shared" and not agent.shared_head:
-            why = (" (action_head = shared needs the site head, which this action space has not: site_head = "
-                   f"{str(self.cfg.site_head).lower()}, or actions that are not site x route)")
+            why = " (action_head = shared needs the site head: site_head = false turns it off)"
+            if self.cfg.site_head:
+                why = (" (action_head = shared needs the site head, which this env cannot have: its actions are not "
+                       "site x route, or its observation has no site features)")
         self.say(f"network: {self.cfg.agent}, site head {'on' if agent.site_head is not None else 'off'}, "
                  f"action head {head}{why}")
 
