@@ -357,20 +357,26 @@ def test_gate_candidates_are_checked_and_read_from_toml(tmp_path):
         load_config(path)
 
 
+def untrained_suggestion_policy(mine, name: str, suggester, window: float = 0.0) -> LearnedPolicy:
+    """The untrained ``prior = "suggest"`` policy of ``name``'s suggestions, for an env with this decision
+    window (``suggester``: the dispatcher object whose suggestions the env building it reads)."""
+    cfg = replace(PRIOR, prior="suggest", suggest=name, prior_beta=1.0)
+    settings = cfg.env_config(decision_window_s=window)
+    env = MineDispatchEnv(mine, settings, suggest=suggester)
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": window, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": cfg.wait_action, "suggest": name, "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    return LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                          "spec": env.spec.to_dict()}, "untrained")
+
+
 @pytest.mark.parametrize(("name", "window"), [("lp_dispatch", 0.0), ("auction", 0.0), ("lp_dispatch", 30.0)])
 def test_the_untrained_suggestion_prior_policy_is_its_dispatcher_over_a_whole_shift(name, window):
     """``prior = "suggest"``: each deciding truck's greedy action is the suggesting dispatcher's own choice,
     trucks deciding ahead wait; with no window the shift's KPIs are ``simulate``'s under that dispatcher."""
     mine = preset("simple", 7)
-    cfg = replace(PRIOR, prior="suggest", suggest=name, prior_beta=1.0)
-    settings = cfg.env_config(decision_window_s=window)
-    env = MineDispatchEnv(mine, settings, suggest=make_dispatcher(name))
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": window, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": cfg.wait_action, "suggest": name, "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}, "untrained")
+    policy = untrained_suggestion_policy(mine, name, make_dispatcher(name), window)
     acts_as_dispatcher_over_a_shift(policy, mine, window, name=name, min_decisions=50)
 
 
@@ -443,16 +449,8 @@ def test_a_suggestion_prior_holds_a_truck_its_dispatcher_holds():
     from pitfleet.learn.dispatcher import LearnedDispatcher
 
     mine = preset("simple", 7)
-    cfg = replace(PRIOR, prior="suggest", suggest="auction", prior_beta=1.0)
-    assert not cfg.wait_action
-    settings = cfg.env_config(decision_window_s=0.0)
-    env = MineDispatchEnv(mine, settings, suggest=_HoldsSome())
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": False, "suggest": "auction", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}, "untrained")
+    policy = untrained_suggestion_policy(mine, "auction", _HoldsSome())
+    assert not policy.cfg.wait_action
     env = policy.make_env(mine, hours=1.0, suggester=_HoldsSome())
     reference = DispatcherPolicy(_HoldsSome())
     env.reset(3)
@@ -536,15 +534,7 @@ def test_a_served_suggestion_prior_answers_each_request_as_its_dispatcher_does()
     from pitfleet.learn.dispatcher import LearnedDispatcher
 
     mine = preset("simple", 7)
-    cfg = replace(PRIOR, prior="suggest", suggest="auction", prior_beta=1.0)
-    settings = cfg.env_config(decision_window_s=0.0)
-    env = MineDispatchEnv(mine, settings, suggest=make_dispatcher("auction"))
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": False, "suggest": "auction", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    policy = LearnedPolicy({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}, "untrained")
+    policy = untrained_suggestion_policy(mine, "auction", make_dispatcher("auction"))
     adapter = LearnedDispatcher(policy, mine, make_dispatcher("auction"), per_truck_requests=True)
     served = simulate(mine, _PerRequest(adapter), adapter.sim_config(1.0, 3))
     expected = simulate(mine, _PerRequest(make_dispatcher("auction")), SimConfig(hours=1.0, seed=3))
