@@ -459,15 +459,21 @@ class MineDispatchEnv:
     def _choices(self, dispatcher: Dispatcher, out: np.ndarray) -> list[int]:
         """A dispatcher's choice for every deciding truck into ``out`` (left as it is for the others, and for
         a choice the mask forbids); returns the trucks it told to wait."""
+        return self.encode_choices(dispatcher.decide(self.view, self._deciding), self._masks, out)
+
+    def encode_choices(self, decisions: dict[int, Decision], masks: np.ndarray, out: np.ndarray) -> list[int]:
+        """Simulator decisions as actions into ``out`` (a truck's entry is left as it is for a decision the
+        action space does not name, a fuel bay or a route past ``k_routes``, and for one ``masks`` forbid);
+        returns the trucks told to wait (NOOP), legal or not."""
         waits = []
-        for i, decision in dispatcher.decide(self.view, self._deciding).items():
+        for i, decision in decisions.items():
             try:
                 a = self.encode(i, decision)
             except ValueError:  # a site (a fuel bay) or a route the action space does not name
                 continue
             if a == NOOP:
                 waits.append(i)
-            if 0 <= a < self.n_actions and self._masks[i, a]:
+            if 0 <= a < self.n_actions and masks[i, a]:
                 out[i] = a
         return waits
 

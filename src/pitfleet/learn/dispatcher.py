@@ -123,15 +123,8 @@ class LearnedDispatcher:
             suggested = np.full(len(masks), NOOP, dtype=np.int64)
             if suggestions is None:
                 suggestions = self.suggester.decide(view, deciding)
-            for i, decision in suggestions.items():
-                try:
-                    a = self.env.encode(i, decision)
-                except ValueError:  # a site (a fuel bay) or a route the action space does not name
-                    continue
-                if a == NOOP:  # the suggester holds the truck: so may the policy, as in the env
-                    masks[i, NOOP] = 1
-                if 0 <= a < self.env.n_actions and masks[i, a]:
-                    suggested[i] = a
+            for i in self.env.encode_choices(suggestions, masks, suggested):
+                masks[i, NOOP] = 1  # the suggester holds the truck: so may the policy, as in the env
             hint[np.arange(len(masks)), suggested] = 1.0
             obs = np.concatenate([obs, hint[:, 1:]], axis=1)
         return obs, masks
