@@ -42,7 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--recipe-file", default=None, help="TOML file of extra recipes, one [name] table each")
     run.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     run.add_argument("--resume", action="store_true", help="continue the study in DIR")
-    run.add_argument("--dry-run", "--list", action="store_true", help="print the plan and its cost, run nothing")
+    run.add_argument("--dry-run", "--list", action="store_true",
+                     help="print the plan and its cost (with --resume: what is left in DIR), run nothing")
     rep = commands.add_parser("report", help="tables of a study folder")
     rep.add_argument("dir", metavar="DIR")
     rep.add_argument("--markdown", default=None, help="write the markdown here too")
@@ -70,9 +71,10 @@ def _run(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     if not args.dry_run and folder.exists() and not folder.is_dir():
         raise PitfleetError(f"DIR: {folder} is a file; give a folder for the study")
-    print(describe_plan(plan, args.workers))
-    if args.dry_run:
+    if args.dry_run:  # with --resume: what a resumed run in DIR still has to do
+        print(describe_plan(plan, args.workers, root=args.dir if args.resume else None))
         return 0
+    print(describe_plan(plan, args.workers))
     results = run_study(plan, args.dir, workers=args.workers, resume=args.resume)
     print(f"{args.dir}: {len(results)} items done; report: python scripts/learning_study.py report {args.dir}")
     return 0

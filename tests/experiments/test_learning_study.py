@@ -227,6 +227,29 @@ def test_resume_skips_finished_items(tiny_study: Path) -> None:
                   log=lambda line: None)
 
 
+def test_the_dry_run_with_resume_counts_only_what_is_left(tiny_study: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from pitfleet.experiments.learning import describe_plan, items_left
+
+    plan = plan_study("tiny", seeds=[0, 1])
+    assert set(items_left(plan, tiny_study).values()) == {0.0}
+    listed = describe_plan(plan, 1, root=tiny_study)
+    assert listed.count("  done") == 3 and "total left ~0.00 core-hours" in listed, listed
+    out = tmp_path / "s"
+    shutil.copytree(tiny_study, out)
+    rows = out / "simple-3" / "qmix_plain-seed1.jsonl"
+    rows.write_text(rows.read_text().splitlines(keepends=True)[0])  # its evaluation cut short
+    left = items_left(plan, out)
+    assert left["simple-3 heuristics"] == left["simple-3 qmix_plain-seed0"] == 0.0
+    assert 0 < left["simple-3 qmix_plain-seed1"] < plan.estimate()[2]["est_s"]  # the evaluation only
+    assert describe_plan(plan, 1, root=out).count("  done") == 2
+    with pytest.raises(PitfleetError, match=r"--resume: .* another heuristics"):
+        items_left(plan_study("tiny", seeds=[0, 1], heuristics=["sptf"]), out)
+    with pytest.raises(PitfleetError, match=r"^DIR: .* holds no study"):
+        items_left(plan, tmp_path / "none")
+
+
 def test_resume_finishes_an_interrupted_evaluation(tmp_path: Path) -> None:
     out = tmp_path / "s"
     plan = plan_study("tiny")

@@ -640,6 +640,34 @@ def test_resume_keeps_finished_learning_cells_and_reruns_only_a_missing_one(tiny
         reproduce(plan("tiny", ["learning"]), out, workers=1, progress=False, log=lambda _line: None)
 
 
+def test_list_with_resume_counts_only_the_cells_left(tiny: Path, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    from pitfleet.cli.main import main
+
+    out = tmp_path / "o"
+    shutil.copytree(tiny, out)
+    p = plan("tiny")
+    args = ["reproduce", "--budget", "tiny", "--list", "--resume", "--out", str(out)]
+    assert main(args) == 0
+    listed = capsys.readouterr().out
+    assert re.search(rf"total\s+0 of\s+{p.total():,} cells left", listed), listed
+    rows = (out / "fleet.jsonl").read_text().splitlines(keepends=True)
+    (out / "fleet.jsonl").write_text("".join(rows[:-2]))  # two cells lost (killed before they were written)
+    assert main(args) == 0
+    listed = capsys.readouterr().out
+    assert re.search(rf"fleet\s+2 of\s+{len(p.cells['fleet']):,} cells left", listed), listed
+    assert re.search(rf"total\s+2 of\s+{p.total():,} cells left", listed), listed
+    assert (out / "fleet.jsonl").read_text() == "".join(rows[:-2])  # listing writes nothing
+    # rows of another budget are refused as a resumed run refuses them, in one line
+    assert main(["reproduce", "--budget", "smoke", "--list", "--resume", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--budget tiny" in err[0], err
+    assert main(["reproduce", "--list", "--resume", "--out", str(tmp_path / "none")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
 def test_a_learning_folder_of_another_study_is_refused_before_the_banner(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from pitfleet.cli.main import main

@@ -43,7 +43,7 @@ def add_commands(commands: Any) -> None:
     rp.add_argument("--resume", action="store_true", help="keep the cells --out already holds and run the rest "
                       "(failed cells run again)")
     rp.add_argument("--list", action="store_true", help="name the suites and what each costs at each budget; "
-                    "run nothing")
+                    "with --resume, what a resumed run of --budget into --out still has to do; run nothing")
     rp.set_defaults(handler=cmd_reproduce)
 
     rep = commands.add_parser("report", help="rebuild report.md and report.html of a reproduction from its rows, "
@@ -71,12 +71,15 @@ def _suites(text: str | None) -> list[str] | None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from pitfleet.errors import PitfleetError
     from pitfleet.experiments.evaluate import default_workers
-    from pitfleet.experiments.reproduce import check_out, describe, plan, reproduce
+    from pitfleet.experiments.reproduce import check_out, describe, describe_left, plan, reproduce
 
     suites = _suites(args.suites)
     workers = args.workers or min(default_workers(), MAX_WORKERS)
     if args.list:
-        print(describe(suites=suites, workers=workers))
+        if args.resume:  # what a resumed run of this --budget into --out still has to do
+            print(describe_left(plan(args.budget, suites, args.mine), args.out, workers=workers))
+        else:
+            print(describe(suites=suites, workers=workers))
         return 0
     if args.ray_address and args.backend != "ray":
         raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")

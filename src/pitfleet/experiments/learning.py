@@ -1068,24 +1068,81 @@ def _check_workers(workers: int) -> None:
         raise ConfigError(f"--workers: must be 1 to {MAX_WORKERS}, got {workers}")
 
 
-def describe_plan(plan: StudyPlan, workers: int = 2) -> str:
-    """The dry run's text: every item and its rough cost, and the total wall time at ``workers`` processes.
+def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
+    """What a resumed study in ``root`` still costs, item by item (seconds of one core; 0 for a finished item).
+
+    A cell's heuristics are finished when both grids' rows are all there; a run when it reached its length
+    (``metrics.csv``) and its report rows are all there. A run stopped part-way costs its estimate less the wall
+    time it trained. Nothing is locked or written.
+
+    Raises:
+        PitfleetError: ``root`` is not a study of this protocol (as ``--resume`` refuses it), or a rows file is
+            damaged.
+    """
+    from pitfleet.console import printable
+    from pitfleet.experiments.gmm_sweep import run_finished
+    from pitfleet.learn.plot import read_metrics
+
+    folder = Path(root)
+    if not (folder / STUDY_FILE).is_file():
+        raise PitfleetError(f"DIR: {printable(str(folder))} holds no study (no {STUDY_FILE}); drop --resume to "
+                            "see the whole plan")
+    check_study(plan, folder, True)
+    b = plan.budget
+    select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
+    left: dict[str, float] = {}
+    for item in plan.estimate():
+        left[item["item"]] = float(item["est_s"])
+    for cell in plan.cells:
+        held = [len({(r.get("policy"), r.get("test_set"), r.get("seed")) for r in _read_rows(path)})
+                if path.is_file() else 0
+                for path in (folder / cell.name / f"heuristics-{g}.jsonl" for g in ("select", "report"))]
+        if held[0] >= len(plan.heuristics) * select and held[1] >= len(plan.heuristics) * report:
+            left[f"{cell.name} heuristics"] = 0.0
+    for run in plan.runs:
+        name, run_dir = f"{run.cell.name} {run.folder}", folder / run.cell.name / run.folder
+        rows = folder / run.cell.name / f"{run.folder}.jsonl"
+        if run_finished(run_dir, plan.config(run)):
+            if rows.is_file() and len(_read_rows(rows)) >= 2 * report:
+                left[name] = 0.0
+            else:  # only the report grid's evaluation is left
+                left[name] = 2 * report * EST_LEARNED_S_PER_TRUCK_HOUR * run.cell.trucks * b.hours
+        elif (run_dir / "metrics.csv").is_file():
+            try:
+                walls = [w for _, w in read_metrics(run_dir).get("wall_s", [])]
+            except PitfleetError:
+                walls = []
+            if walls:
+                left[name] = max(0.0, left[name] - walls[-1])
+    return left
+
+
+def describe_plan(plan: StudyPlan, workers: int = 2, root: str | Path | None = None) -> str:
+    """The dry run's text: every item and its rough cost, and the total wall time at ``workers`` processes;
+    with ``root`` (``--list --resume``), what a resumed study there still costs (:func:`items_left`).
 
     Raises:
         ConfigError: ``workers`` is not 1 to :data:`MAX_WORKERS` (as :func:`run_study` refuses it).
+        PitfleetError: ``root`` is not a study of this protocol.
     """
     _check_workers(workers)
+    left = items_left(plan, root) if root is not None else None
     b = plan.budget
     budget = " and ".join(x for x in (f"{plan.minutes:g} min" if plan.minutes else "",
                                       f"{plan.steps:,} steps" if plan.steps else "") if x)
     lines = [f"budget {b.name}: {len(plan.cells)} cells, {len(plan.runs)} runs of {budget} each; "
              f"heuristics {', '.join(plan.heuristics)}"]
     items = plan.estimate()
+    if left is not None:
+        for item in items:
+            item["est_s"] = left[item["item"]]
     for item in items:
-        lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min")
+        done = "  done" if left is not None and item["est_s"] == 0 else ""
+        lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min{done}")
     total = sum(i["est_s"] for i in items)
     wall = makespan([i["est_s"] for i in items], workers)
-    lines.append(f"total ~{total / 3600:.2f} core-hours, ~{wall / 3600:.2f} h of wall time at "
+    what = "left " if left is not None else ""
+    lines.append(f"total {what}~{total / 3600:.2f} core-hours, ~{wall / 3600:.2f} h of wall time at "
                  f"--workers {workers} (rough: see EST_* in pitfleet.experiments.learning)")
     return "\n".join(lines)
 

@@ -393,6 +393,47 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
     return "\n".join(lines)
 
 
+def describe_left(p: Plan, out: str | Path, workers: int = 2) -> str:
+    """``--list --resume``: what a resumed run of ``p`` into ``out`` still has to do, suite by suite.
+
+    A cell counts as done when ``out``'s rows hold an ``ok`` row of it (as :func:`reproduce` keeps it); the
+    learning suite's cells count by its rows too (a study run stopped half-way is counted whole). Nothing is
+    locked or written.
+
+    Raises:
+        PitfleetError: ``out`` is not a folder of a reproduction, its rows are of other settings (another
+            ``--budget`` or ``--mine``), or one of its rows files is damaged.
+    """
+    from pitfleet.console import printable
+    from pitfleet.experiments.rows import read_jsonl
+
+    root = Path(out)
+    if not root.is_dir():
+        raise PitfleetError(f"--out: {printable(str(root))} is not a folder; --list --resume needs the folder of a "
+                            "reproduction")
+    if not any((root / f"{s}.jsonl").is_file() for s in p.suites):
+        raise PitfleetError(f"--out: {printable(str(root))} holds no rows of these suites; drop --resume to see "
+                            "the whole plan")
+    check_out(p, root, True)  # rows of another budget or mine are refused as a resumed run refuses them
+    plural = "s" if workers != 1 else ""
+    lines = [f"budget {p.budget.name} in {printable(str(root))}: what --resume still runs"]
+    left: list[float] = []
+    for suite in p.suites:
+        path = root / f"{suite}.jsonl"
+        done = set()
+        if path.is_file():
+            done = {str(r.get("cell")) for r in read_jsonl(path, "--out", label=f"{suite}.jsonl")
+                    if isinstance(r, dict) and r.get("status") == "ok"}
+        todo = [c for c in p.cells[suite] if c.name not in done]
+        left += [c.est_s for c in todo]
+        lines.append(f"  {suite:<12} {len(todo):>7,} of {len(p.cells[suite]):>7,} cells left  "
+                     f"~{sum(c.est_s for c in todo) / 60:8.1f} core-min")
+    wall = max(sum(left) / max(1, workers), max(left, default=0.0))
+    lines.append(f"  {'total':<12} {len(left):>7,} of {p.total():>7,} cells left  ~{sum(left) / 60:8.1f} core-min, "
+                 f"~{wall / 60:.1f} min of wall time at {workers} worker{plural} (rough)")
+    return "\n".join(lines)
+
+
 def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     """Check ``--out`` before any work, and create it (the CLI calls this before its banner; :func:`reproduce`
     too, and again under the lock).
