@@ -445,3 +445,16 @@ def test_an_ablation_folder_that_is_not_a_study_is_named_inside_the_results(tiny
         update_docs(docs)
     assert "data/rows is not a study folder (it has no study.json)" in str(err.value)
     assert str(tmp_path) not in str(err.value)
+
+
+def test_a_study_block_folder_that_is_not_a_study_is_named_inside_the_results(tmp_path: Path) -> None:
+    from pitfleet.experiments.docs import update_docs
+
+    docs = tmp_path / "results"
+    (docs / "data" / "rows").mkdir(parents=True)
+    (docs / "page.md").write_text("# p\n\n<!-- generated: study source=data/rows date=2026-12-24 -->\n"
+                                  "<!-- end generated -->\n", encoding="utf-8")
+    with pytest.raises(PitfleetError) as err:
+        update_docs(docs)
+    assert "data/rows is not a study folder (it has no study.json)" in str(err.value)
+    assert str(tmp_path) not in str(err.value) and "DIR" not in str(err.value)

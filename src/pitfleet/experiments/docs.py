@@ -297,10 +297,13 @@ def generate(block: Block, root: Path) -> list[str]:
 
 
 def _study(src: _Source) -> list[str]:
-    from pitfleet.experiments.learning import study_report
+    from pitfleet.experiments.learning import STUDY_FILE, study_report
 
     if len(src.paths) != 1 or not src.paths[0].is_dir():
         raise PitfleetError("source must be one study folder (written by learning_study.py run)")
+    if not (src.paths[0] / STUDY_FILE).is_file():  # named inside the results, as the ablation block does
+        raise PitfleetError(f"{src.name(src.paths[0])} is not a study folder (it has no {STUDY_FILE}); give a "
+                            "folder written by learning_study.py run")
     report = study_report(src.paths[0])
     revisions = [r for cell in report.cells for r in cell.revisions]
     return [src.header(revisions), "", *report.to_markdown().rstrip("\n").splitlines()]
