@@ -2,12 +2,15 @@
 
 Every case runs the real code path (``load_mine`` of a generated file, or a ``pitfleet`` command) in a fresh
 process, so its wall time and peak resident memory are its own. A case is two processes: one writes its input
-files (not measured), the other imports pitfleet, runs the case once and reports. Row fields:
+files (not measured; the few-MB inputs of the refusal cases are written by this process instead), the other
+imports pitfleet, runs the case once and reports. Row fields:
 
 - ``seconds``: wall time of the case's call in its process (interpreter start and imports excluded); for a
   timeout, the time the process was given. ``process_s``: wall time of the whole measured process.
 - ``max_rss_mb``: peak resident memory of the measured process (``os.wait4`` rusage, this child alone):
-  interpreter, imports and the case.
+  interpreter, imports and the case. A child starts from a copy of this process, whose peak (about 75 MB, the
+  same imports) is therefore a floor of every figure; this process builds no large input so as to stay under
+  the children's own peak.
 - ``outcome``: ``ok``, ``refused`` (a one-line error, kept in ``error``; ``seconds`` is the time to refuse) or
   ``timeout``; ``expected`` is the outcome the case is built to have.
 - ``revision``, ``date`` (UTC), ``load_average`` (1-minute load when the case ended: the times are upper figures
@@ -208,6 +211,7 @@ class Case:
         prepare: writes the case's input files into its folder (a separate process, not measured).
         argv: the ``pitfleet`` command measured, ``{mine}`` and ``{dir}`` standing for the input file and the
             case's folder; empty to measure ``load_mine`` of the input file instead.
+        light: ``prepare`` writes a few MB without building a mine, so it runs in the parent (one process less).
     """
 
     name: str
@@ -217,6 +221,7 @@ class Case:
     expected: str
     prepare: Callable[[Path], None]
     argv: tuple[str, ...] = field(default=())
+    light: bool = False
 
 
 def _sim(*words: object) -> tuple[str, ...]:
@@ -231,15 +236,15 @@ _OVER_ROADS = LATTICE_ROADS + 1
 CASES: dict[str, Case] = {case.name: case for case in (
     # refusing oversized maps: load_mine of the file
     Case("refuse-file-bytes", "refusals", f"{6 * MAX_FILE_BYTES:,}-byte file (6 x the file limit)", "1 s", "refused",
-         _sparse_file(6 * MAX_FILE_BYTES)),
+         _sparse_file(6 * MAX_FILE_BYTES), light=True),
     Case("refuse-raw-text", "refusals",
          f"{math.isqrt(8 * MAX_GRID_CELLS):,} x {math.isqrt(8 * MAX_GRID_CELLS):,} map (8 x the cell limit)", "2 s",
-         "refused", _blocked_map(math.isqrt(8 * MAX_GRID_CELLS), math.isqrt(8 * MAX_GRID_CELLS))),
+         "refused", _blocked_map(math.isqrt(8 * MAX_GRID_CELLS), math.isqrt(8 * MAX_GRID_CELLS)), light=True),
     Case("refuse-cells", "refusals", f"{MAX_GRID_CELLS // 500 + 1:,} x 500 map (just over the cell limit)", "1 s",
-         "refused", _blocked_map(MAX_GRID_CELLS // 500 + 1, 500)),
+         "refused", _blocked_map(MAX_GRID_CELLS // 500 + 1, 500), light=True),
     Case("refuse-rows", "refusals",
          f"{MAX_GRID_SIDE + 1:,} x {MAX_GRID_CELLS // (MAX_GRID_SIDE + 1)} map (one row over the row limit)", "1 s",
-         "refused", _blocked_map(MAX_GRID_SIDE + 1, MAX_GRID_CELLS // (MAX_GRID_SIDE + 1))),
+         "refused", _blocked_map(MAX_GRID_SIDE + 1, MAX_GRID_CELLS // (MAX_GRID_SIDE + 1)), light=True),
     Case("refuse-nodes", "refusals",
          f"{2 * _OVER_ROADS + 1} x {2 * _OVER_ROADS + 1} lattice ({_OVER_ROADS}^2 junctions), mine validate",
          "2 s", "refused", _lattice(_OVER_ROADS), ("mine", "validate", "{mine}")),
@@ -373,7 +378,11 @@ def run_case(case: Case, timeout_s: float, revision: str) -> dict[str, Any]:
     me = [sys.executable, str(Path(__file__).resolve()), "--child", case.name]
     with tempfile.TemporaryDirectory(prefix=f"limits-{case.name}-") as tmp:
         folder = Path(tmp)
-        prepared = run_child([*me, "--phase", "prepare", "--dir", tmp], timeout_s, folder / "prepare.log")
+        if case.light:
+            case.prepare(folder)
+            prepared = Finished(0, 0.0, 0.0)
+        else:
+            prepared = run_child([*me, "--phase", "prepare", "--dir", tmp], timeout_s, folder / "prepare.log")
         if prepared.status != 0:
             tail = (folder / "prepare.log").read_text(encoding="utf-8", errors="replace").strip().splitlines()
             how = "timed out" if prepared.status is None else f"exit status {prepared.status}"

@@ -1,0 +1,53 @@
+"""benchmarks/limits.py: a refused case is measured in its own processes and recorded as refused, with its error."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+from pitfleet._io import git_revision
+from pitfleet.mine.limits import MAX_FILE_BYTES
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "limits.py"
+FIELDS = {"bench", "case", "what", "seconds", "max_rss_mb", "outcome", "revision", "date", "load_average"}
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, env=env, timeout=60,
+                          check=False)
+
+
+def test_an_oversized_file_is_recorded_as_refused_and_appended(tmp_path):
+    rows = tmp_path / "rows.jsonl"
+    rows.write_text('{"bench": "earlier"}\n', encoding="utf-8")
+    done = _run("--cases", "refuse-file-bytes", "--json", str(rows))
+    assert done.returncode == 0, done.stderr
+    printed = [json.loads(line) for line in done.stdout.splitlines()]
+    assert len(printed) == 1
+    row = printed[0]
+    assert set(row) >= FIELDS
+    assert (row["bench"], row["case"], row["outcome"], row["expected"]) == ("limits", "refuse-file-bytes",
+                                                                            "refused", "refused")
+    assert f"is {6 * MAX_FILE_BYTES:,} bytes, more than the limit of {MAX_FILE_BYTES:,}" in row["error"]
+    assert row["error"].startswith("mine.toml: ")  # the case's temporary folder is not in the row
+    assert "\n" not in row["error"]
+    assert 0 < row["seconds"] < row["process_s"] < row["timeout_s"]
+    assert row["max_rss_mb"] > 10  # an interpreter with pitfleet imported, not the parent's rusage of nothing
+    assert row["revision"] == git_revision(ROOT)
+    assert row["date"][:10] == datetime.now(UTC).date().isoformat()
+    kept = [json.loads(line) for line in rows.read_text(encoding="utf-8").splitlines()]
+    assert kept == [{"bench": "earlier"}, row]
+
+
+def test_an_unknown_case_is_one_line_and_status_2():
+    done = _run("--cases", "refuse-file-bytes,no-such-case")
+    assert done.returncode == 2
+    assert done.stdout == ""
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()]
+    assert "--cases: unknown case 'no-such-case'; use names from --list" in done.stderr
