@@ -7,10 +7,11 @@ imports pitfleet, runs the case once and reports. Row fields:
 
 - ``seconds``: wall time of the case's call in its process (interpreter start and imports excluded); for a
   timeout, the time the process was given. ``process_s``: wall time of the whole measured process.
-- ``max_rss_mb``: peak resident memory of the measured process (``os.wait4`` rusage, this child alone):
-  interpreter, imports and the case. A child starts from a copy of this process, whose peak (about 75 MB, the
-  same imports) is therefore a floor of every figure; this process builds no large input so as to stay under
-  the children's own peak.
+- ``max_rss_mb``: peak resident memory of the measured process: interpreter, imports and the case. It is the
+  process's own ``VmHWM`` (``/proc/self/status``, the high-water mark of the memory it got at exec), read when
+  the case ends; where there is no ``/proc``, the child's ``os.wait4`` rusage, which on Linux also counts the
+  resident memory of this process at the fork (the rusage of a forked child starts from its parent's); null
+  for a timeout.
 - ``outcome``: ``ok``, ``refused`` (a one-line error, kept in ``error``; ``seconds`` is the time to refuse) or
   ``timeout``; ``expected`` is the outcome the case is built to have.
 - ``revision``, ``date`` (UTC), ``load_average`` (1-minute load when the case ended: the times are upper figures
@@ -59,7 +60,9 @@ from pitfleet.mine.limits import (
 )
 
 BENCH = "limits"
-DEFAULT_TIMEOUT_S = 900
+DEFAULT_TIMEOUT_S = 900.0
+PREPARE_TIMEOUT_S = 600
+"""the least time a case's input files are given (the timeout is the measured process's)"""
 MINE = "mine.toml"
 """the input file every case's prepare step writes into the case's folder"""
 LATTICE_ROADS = math.isqrt(MAX_ROAD_NODES)
@@ -328,6 +331,16 @@ def measure(case: Case, folder: Path) -> dict[str, Any]:
     return {"seconds": time.perf_counter() - start, "outcome": "ok", "error": None}
 
 
+def peak_rss_mb() -> float | None:
+    """This process's peak resident memory since it started its program (``VmHWM``), MB; None without /proc."""
+    try:
+        status = Path("/proc/self/status").read_text(encoding="ascii")
+    except OSError:
+        return None
+    found = re.search(r"^VmHWM:\s*(\d+)\s*kB", status, flags=re.M)
+    return int(found.group(1)) / 1024 if found else None
+
+
 def child(name: str, phase: str, folder: Path) -> None:
     """The ``--child`` entry: prepare the case's inputs, or measure it and write ``result.json``."""
     case = CASES[name]
@@ -335,6 +348,7 @@ def child(name: str, phase: str, folder: Path) -> None:
         case.prepare(folder)
         return
     result = measure(case, folder)
+    result["max_rss_mb"] = peak_rss_mb()
     if result["error"]:  # the rows are committed: no path of this machine in them
         result["error"] = result["error"].replace(str(folder / MINE), MINE).replace(str(folder), ".")
     (folder / "result.json").write_text(json.dumps(result), encoding="utf-8")
@@ -353,7 +367,7 @@ class Finished:
 
 
 def run_child(argv: Sequence[str], timeout_s: float, log: Path) -> Finished:
-    """Run ``argv`` in its own process group; wait with ``os.wait4`` so the rusage is this child's alone."""
+    """Run ``argv`` in its own process group, killed at ``timeout_s``; its status, wall time and wait4 rusage."""
     with log.open("wb") as out:
         start = time.perf_counter()
         process = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
@@ -382,23 +396,27 @@ def run_case(case: Case, timeout_s: float, revision: str) -> dict[str, Any]:
             case.prepare(folder)
             prepared = Finished(0, 0.0, 0.0)
         else:
-            prepared = run_child([*me, "--phase", "prepare", "--dir", tmp], timeout_s, folder / "prepare.log")
+            prepared = run_child([*me, "--phase", "prepare", "--dir", tmp], max(timeout_s, PREPARE_TIMEOUT_S),
+                                 folder / "prepare.log")
         if prepared.status != 0:
             tail = (folder / "prepare.log").read_text(encoding="utf-8", errors="replace").strip().splitlines()
             how = "timed out" if prepared.status is None else f"exit status {prepared.status}"
             raise SystemExit(f"limits: preparing case {case.name} failed ({how}): {tail[-1] if tail else 'no output'}")
         done = run_child([*me, "--phase", "measure", "--dir", tmp], timeout_s, folder / "measure.log")
         if done.status is None:
-            result: dict[str, Any] = {"seconds": timeout_s, "outcome": "timeout", "error": None}
+            result: dict[str, Any] = {"seconds": timeout_s, "outcome": "timeout", "error": None, "max_rss_mb": None}
         elif done.status != 0 or not (folder / "result.json").is_file():
             tail = (folder / "measure.log").read_text(encoding="utf-8", errors="replace").strip().splitlines()
             raise SystemExit(f"limits: case {case.name} failed with exit status {done.status}: "
                              f"{tail[-1] if tail else 'no output'}")
         else:
             result = json.loads((folder / "result.json").read_text(encoding="utf-8"))
+            if result["max_rss_mb"] is None:
+                result["max_rss_mb"] = done.max_rss_mb
+    rss = None if result["max_rss_mb"] is None else round(result["max_rss_mb"], 1)
     return {"bench": BENCH, "case": case.name, "section": case.section, "what": case.what,
             "seconds": round(result["seconds"], 4), "process_s": round(done.wall_s, 2),
-            "max_rss_mb": round(done.max_rss_mb, 1), "outcome": result["outcome"], "expected": case.expected,
+            "max_rss_mb": rss, "outcome": result["outcome"], "expected": case.expected,
             "error": result["error"], "timeout_s": timeout_s, "revision": revision,
             "date": datetime.now(UTC).isoformat(timespec="seconds"), "load_average": round(os.getloadavg()[0], 2)}
 
@@ -445,8 +463,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         row = run_case(case, args.timeout, revision)
         emit(row)
         if row["outcome"] != case.expected:
-            print(f"limits: case {case.name} was {row['outcome']}, expected {case.expected}: {row['error']}",
-                  file=sys.stderr)
+            why = f": {row['error']}" if row["error"] else ""
+            print(f"limits: case {case.name} was {row['outcome']}, expected {case.expected}{why}", file=sys.stderr)
         if out is not None:
             append_rows(out, [row])
 
