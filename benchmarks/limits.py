@@ -279,7 +279,8 @@ CASES: dict[str, Case] = {case.name: case for case in (
          f"{_LATTICE}, {MAX_TRUCK_TYPES} types alike, {MAX_TRUCKS:,} trucks, mine validate", "5 s", "ok",
          _lattice(LATTICE_ROADS, MAX_TRUCK_TYPES, MAX_TRUCKS), ("mine", "validate", "{mine}")),
     Case("lattice-distinct-max", "routing",
-         f"{_LATTICE}, the most distinct types the route-table bound allows, {MAX_TRUCKS:,} trucks", "30 s, 0.4 GB",
+         f"{_LATTICE}, {distinct_types_allowed(LATTICE_ROADS)} distinct types (the most the route-table bound "
+         f"allows), {MAX_TRUCKS:,} trucks", "30 s, 0.4 GB",
          "ok", _lattice_at_table_bound(LATTICE_ROADS, MAX_TRUCKS), _sim("--mine", "{mine}", "--hours",
                                                                         LATTICE_HOURS)),
     Case("lattice-distinct-over", "routing",
