@@ -367,13 +367,23 @@ def summary(out: dict, seconds: float) -> dict:
             "service_p50_ms": pct(out["internal_ms"], 50), "service_p99_ms": pct(out["internal_ms"], 99)}
 
 
+def server_stack() -> dict:
+    """What uvicorn runs the service on (it picks httptools and uvloop when they are installed, as in the
+    ``serve`` extra; the service runs on this interpreter)."""
+    import importlib.util
+
+    return {"server_http": "httptools" if importlib.util.find_spec("httptools") else "h11",
+            "server_loop": "uvloop" if importlib.util.find_spec("uvloop") else "asyncio"}
+
+
 def cpu_s(pid: int) -> float:
     times = psutil.Process(pid).cpu_times()
     return float(times.user + times.system)
 
 
 async def run(args: argparse.Namespace, url: str, cells: list[list[int]], types: list[str], pid: int) -> None:
-    base = {"revision": git_revision(ROOT), "trucks": args.trucks, "clients": args.clients, "db_sync": args.db_sync}
+    base = {"revision": git_revision(ROOT), "trucks": args.trucks, "clients": args.clients, "db_sync": args.db_sync,
+            **server_stack()}
     loadavg = {"load_average": [round(x, 2) for x in os.getloadavg()]}
     load = Load(url, args.trucks, cells, args.seed)
     limits = httpx.Limits(max_connections=args.max_tasks, max_keepalive_connections=args.max_tasks)
