@@ -458,3 +458,16 @@ def test_a_study_block_folder_that_is_not_a_study_is_named_inside_the_results(tm
         update_docs(docs)
     assert "data/rows is not a study folder (it has no study.json)" in str(err.value)
     assert str(tmp_path) not in str(err.value) and "DIR" not in str(err.value)
+
+
+def test_a_study_json_that_is_not_an_object_is_one_line(tmp_path: Path) -> None:
+    from pitfleet.experiments.learning import items_left
+
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "study.json").write_text("[1]\n", encoding="utf-8")
+    plan = plan_study("tiny")
+    for call in (lambda: items_left(plan, out), lambda: study_report(out)):
+        with pytest.raises(PitfleetError, match=r"study\.json is not a study's protocol \(not a JSON object\)"):
+            call()
+

@@ -479,6 +479,9 @@ def check_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR") 
             old = json.loads(manifest.read_text(encoding="utf-8"))
         except (OSError, ValueError) as err:
             raise PitfleetError(f"{who}: {manifest} cannot be read ({err}); give another folder") from None
+        if not isinstance(old, dict):
+            raise PitfleetError(f"{who}: {manifest} is not a study's protocol (not a JSON object); give another "
+                                "folder")
         differ = sorted(k for k in protocol if old.get(k) != protocol[k])
         if differ:
             flag = "--resume" if who == "DIR" else who
@@ -784,6 +787,8 @@ def study_report(out: str | Path) -> StudyReport:
         protocol = json.loads(manifest.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
         raise PitfleetError(f"DIR: {manifest} cannot be read ({err}); rerun the study") from None
+    if not isinstance(protocol, dict):
+        raise PitfleetError(f"DIR: {manifest} is not a study's protocol (not a JSON object); rerun the study")
     cells = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir() and _CELL.fullmatch(p.name)):
         runs: dict[str, list[dict[str, Any]]] = {}
