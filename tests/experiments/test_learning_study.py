@@ -471,3 +471,23 @@ def test_a_study_json_that_is_not_an_object_is_one_line(tmp_path: Path) -> None:
         with pytest.raises(PitfleetError, match=r"study\.json is not a study's protocol \(not a JSON object\)"):
             call()
 
+
+def test_the_dry_run_with_resume_counts_a_run_without_checkpoint_whole(tmp_path: Path) -> None:
+    from pitfleet.experiments.learning import items_left
+    from pitfleet.learn.run_dir import METRICS
+
+    plan = plan_study("tiny")
+    out = tmp_path / "s"
+    run = plan.runs[0]
+    run_dir = out / run.cell.name / run.folder
+    run_dir.mkdir(parents=True)
+    (out / "study.json").write_text(json.dumps(plan.protocol()), encoding="utf-8")
+    row = {name: "" for name in METRICS} | {"step": "10", "wall_s": "0.3"}
+    (run_dir / "metrics.csv").write_text(",".join(METRICS) + "\n" + ",".join(row[n] for n in METRICS) + "\n",
+                                         encoding="utf-8")
+    name = f"{run.cell.name} {run.folder}"
+    whole = {i["item"]: i["est_s"] for i in plan.estimate()}[name]
+    assert items_left(plan, out)[name] == whole  # stopped before its first checkpoint: it starts again
+    (run_dir / "checkpoints").mkdir()
+    (run_dir / "checkpoints" / "last.pt").write_bytes(b"")
+    assert items_left(plan, out)[name] == pytest.approx(whole - 0.3)  # resumed: its training time is done

@@ -1078,7 +1078,7 @@ def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
 
     A cell's heuristics are finished when both grids' rows are all there; a run when it reached its length
     (``metrics.csv``) and its report rows are all there. A run stopped part-way costs its estimate less the wall
-    time it trained. Nothing is locked or written.
+    time it trained (none when it has no checkpoint yet: it starts again). Nothing is locked or written.
 
     Raises:
         PitfleetError: ``root`` is not a study of this protocol (as ``--resume`` refuses it), or a rows file is
@@ -1112,7 +1112,8 @@ def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
                 left[name] = 0.0
             else:  # only the report grid's evaluation is left
                 left[name] = 2 * report * EST_LEARNED_S_PER_TRUCK_HOUR * run.cell.trucks * b.hours
-        elif (run_dir / "metrics.csv").is_file():
+        elif (run_dir / "checkpoints" / "last.pt").is_file() and (run_dir / "metrics.csv").is_file():
+            # resumed from its last checkpoint; a run stopped before its first one starts again from nothing
             try:
                 walls = [w for _, w in read_metrics(run_dir).get("wall_s", [])]
             except PitfleetError:
