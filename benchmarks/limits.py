@@ -459,6 +459,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = Path(args.json) if args.json else None
     if out is not None and not out.parent.is_dir():
         _fail(f"--json: folder {out.parent} does not exist; create it or give another file")
+    if out is not None and out.exists() and not out.is_file():
+        _fail(f"--json: {out} is not a file; give a JSON-lines file to append the rows to")
     revision = git_revision(ROOT)
     for case in chosen:
         row = run_case(case, args.timeout, revision)

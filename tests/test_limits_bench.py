@@ -51,3 +51,11 @@ def test_an_unknown_case_is_one_line_and_status_2():
     assert done.stdout == ""
     assert done.stderr.strip().splitlines() == [done.stderr.strip()]
     assert "--cases: unknown case 'no-such-case'; use names from --list" in done.stderr
+
+
+def test_a_json_path_that_is_a_folder_is_refused_before_any_case(tmp_path):
+    done = _run("--cases", "refuse-file-bytes", "--json", str(tmp_path))
+    assert done.returncode == 2
+    assert done.stdout == ""  # no case ran
+    assert done.stderr.strip().splitlines() == [f"limits: --json: {tmp_path} is not a file; give a JSON-lines file "
+                                                "to append the rows to"]
