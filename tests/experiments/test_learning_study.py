@@ -491,3 +491,24 @@ def test_the_dry_run_with_resume_counts_a_run_without_checkpoint_whole(tmp_path:
     (run_dir / "checkpoints").mkdir()
     (run_dir / "checkpoints" / "last.pt").write_bytes(b"")
     assert items_left(plan, out)[name] == pytest.approx(whole - 0.3)  # resumed: its training time is done
+
+
+def test_a_damaged_study_in_a_docs_block_is_named_inside_the_results(tmp_path: Path) -> None:
+    from pitfleet.experiments.docs import update_docs
+
+    docs = tmp_path / "results"
+    study = docs / "data" / "rows"
+    (study / "simple-3").mkdir(parents=True)
+    (docs / "page.md").write_text("# p\n\n<!-- generated: study source=data/rows date=2026-12-24 -->\n"
+                                  "<!-- end generated -->\n", encoding="utf-8")
+    (study / "study.json").write_text('{"bu', encoding="utf-8")
+    with pytest.raises(PitfleetError) as err:
+        update_docs(docs)
+    assert "data/rows/study.json cannot be read" in str(err.value)
+    assert str(tmp_path) not in str(err.value) and "DIR" not in str(err.value)
+    (study / "study.json").write_text(json.dumps(plan_study("tiny").protocol()), encoding="utf-8")
+    (study / "simple-3" / "heuristics-report.jsonl").write_text("{bad\n", encoding="utf-8")
+    with pytest.raises(PitfleetError) as err:
+        update_docs(docs)
+    assert "line 1 of data/rows/simple-3/heuristics-report.jsonl is not JSON" in str(err.value)
+    assert str(tmp_path) not in str(err.value) and "report:" not in str(err.value)

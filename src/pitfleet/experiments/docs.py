@@ -65,9 +65,12 @@ import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pitfleet.errors import PitfleetError
+
+if TYPE_CHECKING:
+    from pitfleet.experiments.learning import StudyReport
 
 DEFAULT_DOCS = "docs/results"
 MAX_PAGE_BYTES = 2_000_000
@@ -296,21 +299,33 @@ def generate(block: Block, root: Path) -> list[str]:
 # -- study -----------------------------------------------------------------------------------------------------
 
 
+def _study_report(src: _Source, path: Path) -> StudyReport:
+    """:func:`~pitfleet.experiments.learning.study_report` of a source folder, its errors naming the folder inside
+    the results (not the absolute path, nor the ``DIR`` of the study script)."""
+    from pitfleet.experiments.learning import study_report
+
+    try:
+        return study_report(path)
+    except PitfleetError as err:
+        text = str(err).replace(str(path), src.name(path)).removeprefix("DIR: ").removeprefix("report: ")
+        raise PitfleetError(text) from None
+
+
 def _study(src: _Source) -> list[str]:
-    from pitfleet.experiments.learning import STUDY_FILE, study_report
+    from pitfleet.experiments.learning import STUDY_FILE
 
     if len(src.paths) != 1 or not src.paths[0].is_dir():
         raise PitfleetError("source must be one study folder (written by learning_study.py run)")
     if not (src.paths[0] / STUDY_FILE).is_file():  # named inside the results, as the ablation block does
         raise PitfleetError(f"{src.name(src.paths[0])} is not a study folder (it has no {STUDY_FILE}); give a "
                             "folder written by learning_study.py run")
-    report = study_report(src.paths[0])
+    report = _study_report(src, src.paths[0])
     revisions = [r for cell in report.cells for r in cell.revisions]
     return [src.header(revisions), "", *report.to_markdown().rstrip("\n").splitlines()]
 
 
 def _ablation(src: _Source) -> list[str]:
-    from pitfleet.experiments.learning import STUDY_FILE, study_report
+    from pitfleet.experiments.learning import STUDY_FILE
 
     labels = [x.strip() for x in src.attr("labels").split(",")]
     if not all(labels):
@@ -329,7 +344,7 @@ def _ablation(src: _Source) -> list[str]:
         if not (path / STUDY_FILE).is_file():
             raise PitfleetError(f"{src.name(path)} is not a study folder (it has no {STUDY_FILE}); give folders "
                                 "written by learning_study.py run")
-        cells = {c.cell: c for c in study_report(path).cells}
+        cells = {c.cell: c for c in _study_report(src, path).cells}
         if wanted not in cells:
             raise PitfleetError(f"{src.name(path)} has no finished cell {wanted}; it has "
                                 f"{', '.join(cells) or 'none'}")
