@@ -810,3 +810,18 @@ def test_a_cell_starts_after_the_cells_it_reads(tmp_path: Path, workers: int) ->
     assert sorted(results) == ["final", "kept", "other", "train"]
     assert results["final"]["saw"] is True  # it waited for train, which 'other' did not
     assert order.index("final") > order.index("train")
+
+
+def test_list_with_resume_counts_a_cell_by_its_latest_attempt(tmp_path: Path) -> None:
+    from pitfleet.experiments.reproduce import describe_left
+
+    out = tmp_path / "o"
+    p = plan("tiny", ["fleet"])
+    reproduce(p, out, workers=1, progress=False, report=False, log=lambda _line: None)
+    path = out / "fleet.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    later = {**rows[0], "attempt": 1, "status": "failed", "error": "boom"}  # its ok row stays, but is not latest
+    path.write_text(path.read_text() + json.dumps(later) + "\n")
+    assert re.search(rf"fleet\s+1 of\s+{len(p.cells['fleet'])} cells left", describe_left(p, out, workers=1))
+    outcome = reproduce(p, out, workers=1, progress=False, report=False, resume=True, log=lambda _line: None)
+    assert outcome.ran == 1  # what the listing said

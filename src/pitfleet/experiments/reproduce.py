@@ -396,7 +396,7 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
 def describe_left(p: Plan, out: str | Path, workers: int = 2) -> str:
     """``--list --resume``: what a resumed run of ``p`` into ``out`` still has to do, suite by suite.
 
-    A cell counts as done when ``out``'s rows hold an ``ok`` row of it (as :func:`reproduce` keeps it); the
+    A cell counts as done when its latest attempt in ``out``'s rows is ``ok`` (as :func:`reproduce` keeps it); the
     learning suite's cells count by its rows too (a study run stopped half-way is counted whole). Nothing is
     locked or written.
 
@@ -420,10 +420,11 @@ def describe_left(p: Plan, out: str | Path, workers: int = 2) -> str:
     left: list[float] = []
     for suite in p.suites:
         path = root / f"{suite}.jsonl"
-        done = set()
-        if path.is_file():
-            done = {str(r.get("cell")) for r in read_jsonl(path, "--out", label=f"{suite}.jsonl")
-                    if isinstance(r, dict) and r.get("status") == "ok"}
+        latest: dict[str, dict[str, Any]] = {}  # each cell's latest attempt, which reproduce keeps when ok
+        for r in read_jsonl(path, "--out", label=f"{suite}.jsonl"):  # rows check_out has checked
+            if str(r["cell"]) not in latest or r["attempt"] > latest[str(r["cell"])]["attempt"]:
+                latest[str(r["cell"])] = r
+        done = {name for name, r in latest.items() if r.get("status") == "ok"}
         todo = [c for c in p.cells[suite] if c.name not in done]
         left += [c.est_s for c in todo]
         lines.append(f"  {suite:<12} {len(todo):>7,} of {len(p.cells[suite]):>7,} cells left  "
