@@ -248,6 +248,8 @@ def test_the_dry_run_with_resume_counts_only_what_is_left(tiny_study: Path, tmp_
         items_left(plan_study("tiny", seeds=[0, 1], heuristics=["sptf"]), out)
     with pytest.raises(PitfleetError, match=r"^DIR: .* holds no study"):
         items_left(plan, tmp_path / "none")
+    with pytest.raises(PitfleetError, match=r"^DIR: .*study\.json is a file; give the folder of a study$"):
+        items_left(plan, out / "study.json")
 
 
 def test_resume_finishes_an_interrupted_evaluation(tmp_path: Path) -> None:

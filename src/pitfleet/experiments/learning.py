@@ -1089,6 +1089,8 @@ def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
     from pitfleet.learn.plot import read_metrics
 
     folder = Path(root)
+    if folder.exists() and not folder.is_dir():
+        raise PitfleetError(f"DIR: {printable(str(folder))} is a file; give the folder of a study")
     if not (folder / STUDY_FILE).is_file():
         raise PitfleetError(f"DIR: {printable(str(folder))} holds no study (no {STUDY_FILE}); drop --resume to "
                             "see the whole plan")
