@@ -13,7 +13,8 @@ imports pitfleet, runs the case once and reports. Row fields:
   resident memory of this process at the fork (the rusage of a forked child starts from its parent's); null
   for a timeout.
 - ``outcome``: ``ok``, ``refused`` (a one-line error, kept in ``error``; ``seconds`` is the time to refuse) or
-  ``timeout``; ``expected`` is the outcome the case is built to have.
+  ``timeout``, or ``crashed`` (the process failed otherwise: its exit status and last log line in ``error``; the
+  run goes on and exits 1 at the end); ``expected`` is the outcome the case is built to have.
 - ``revision``, ``date`` (UTC), ``load_average`` (1-minute load when the case ended: the times are upper figures
   on a shared machine).
 
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import importlib.util
 import io
 import json
@@ -307,6 +309,10 @@ CASES: dict[str, Case] = {case.name: case for case in (
 
 # -- the measured process ----------------------------------------------------------------------------------------
 
+PRELOAD = ("pitfleet.cli.main", "pitfleet.cli.simulate", "pitfleet.cli.mine", "pitfleet.dispatch", "pitfleet.mine",
+           "pitfleet.mine.grid", "pitfleet.sim", "pitfleet.sim.render", "pitfleet.sim.replay", "rich.table")
+"""modules the measured commands import lazily, imported before the clock starts (``s`` excludes imports)"""
+
 
 def measure(case: Case, folder: Path) -> dict[str, Any]:
     """Run ``case`` once in this process: its seconds, outcome and one-line error (if refused)."""
@@ -315,6 +321,9 @@ def measure(case: Case, folder: Path) -> dict[str, Any]:
     from pitfleet.mine import load_mine
 
     words = [w.format(mine=folder / MINE, dir=folder) for w in case.argv]
+    drawing = any("render" in w for w in case.argv)  # matplotlib only where the case draws (it adds to the RSS)
+    for module in (*PRELOAD, *(("matplotlib.pyplot",) if drawing else ())):  # imports stay outside the clock
+        importlib.import_module(module)
     err = io.StringIO()
     start = time.perf_counter()
     if words:
@@ -324,7 +333,10 @@ def measure(case: Case, folder: Path) -> dict[str, Any]:
         lines = [line for line in err.getvalue().splitlines() if line.strip()]
         if status == 0:
             return {"seconds": seconds, "outcome": "ok", "error": None}
-        return {"seconds": seconds, "outcome": "refused", "error": lines[-1] if lines else f"exit status {status}"}
+        last = lines[-1] if lines else f"exit status {status}"
+        if status == 2:  # the CLI's exit status for input it refuses
+            return {"seconds": seconds, "outcome": "refused", "error": last}
+        return {"seconds": seconds, "outcome": "crashed", "error": f"exit status {status}: {last}"}
     try:
         load_mine(folder / MINE)
     except MineError as error:
@@ -406,10 +418,11 @@ def run_case(case: Case, timeout_s: float, revision: str) -> dict[str, Any]:
         done = run_child([*me, "--phase", "measure", "--dir", tmp], timeout_s, folder / "measure.log")
         if done.status is None:
             result: dict[str, Any] = {"seconds": timeout_s, "outcome": "timeout", "error": None, "max_rss_mb": None}
-        elif done.status != 0 or not (folder / "result.json").is_file():
+        elif done.status != 0 or not (folder / "result.json").is_file():  # a crash: recorded, the run goes on
             tail = (folder / "measure.log").read_text(encoding="utf-8", errors="replace").strip().splitlines()
-            raise SystemExit(f"limits: case {case.name} failed with exit status {done.status}: "
-                             f"{tail[-1] if tail else 'no output'}")
+            last = tail[-1] if tail else "no output"
+            result = {"seconds": done.wall_s, "outcome": "crashed", "max_rss_mb": done.max_rss_mb,
+                      "error": f"exit status {done.status}: {last}".replace(tmp, ".")}
         else:
             result = json.loads((folder / "result.json").read_text(encoding="utf-8"))
             if result["max_rss_mb"] is None:
@@ -462,14 +475,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     if out is not None and out.exists() and not out.is_file():
         _fail(f"--json: {out} is not a file; give a JSON-lines file to append the rows to")
     revision = git_revision(ROOT)
+    crashed = []
     for case in chosen:
         row = run_case(case, args.timeout, revision)
         emit(row)
         if row["outcome"] != case.expected:
             why = f": {row['error']}" if row["error"] else ""
             print(f"limits: case {case.name} was {row['outcome']}, expected {case.expected}{why}", file=sys.stderr)
+        if row["outcome"] == "crashed":
+            crashed.append(case.name)
         if out is not None:
             append_rows(out, [row])
+    if crashed:  # every other case ran and has its row
+        print(f"limits: {len(crashed)} case(s) crashed: {', '.join(crashed)} (their rows say how)", file=sys.stderr)
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -59,3 +59,25 @@ def test_a_json_path_that_is_a_folder_is_refused_before_any_case(tmp_path):
     assert done.stdout == ""  # no case ran
     assert done.stderr.strip().splitlines() == [f"limits: --json: {tmp_path} is not a file; give a JSON-lines file "
                                                 "to append the rows to"]
+
+
+def test_a_crashing_case_is_recorded_and_the_run_goes_on(tmp_path):
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(  # the measured process of refuse-cells fails with a traceback
+        "import sys\n"
+        "if '--child' in sys.argv and 'refuse-cells' in sys.argv and 'measure' in sys.argv:\n"
+        "    import pitfleet.mine\n"
+        "    def broken(*args, **kwargs):\n"
+        "        raise RuntimeError('injected failure')\n"
+        "    pitfleet.mine.load_mine = broken\n", encoding="utf-8")
+    rows = tmp_path / "rows.jsonl"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(hook), str(ROOT / "src")])}
+    done = subprocess.run([sys.executable, str(SCRIPT), "--cases", "refuse-file-bytes,refuse-cells,refuse-rows",
+                           "--json", str(rows)], capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert done.returncode == 1, done.stderr
+    kept = [json.loads(line) for line in rows.read_text(encoding="utf-8").splitlines()]
+    assert [(r["case"], r["outcome"]) for r in kept] == [("refuse-file-bytes", "refused"),
+                                                         ("refuse-cells", "crashed"), ("refuse-rows", "refused")]
+    assert "RuntimeError: injected failure" in kept[1]["error"] and str(tmp_path) not in kept[1]["error"]
+    assert "1 case(s) crashed: refuse-cells" in done.stderr
