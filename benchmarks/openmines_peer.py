@@ -18,9 +18,10 @@ this script seeds both, and the dispatcher's own generator where it has one, wit
 before each run, so a run can be repeated.
 
 Rows (JSON lines, appended to ``--json`` one write and flush per line, and printed to stdout): one per run
-(``row=run``: config, repairs, dispatcher, run, seed, tons, sim_s, wall_s, cpu_s, error, versions, date; a dispatcher
-that raises gives a row with ``error`` and ``tons`` null, and the other runs and dispatchers go on), then one
-per (config, repairs, dispatcher) (``row=summary``: runs that finished, failed, mean, sd). The script is
+(``row=run``: config, repairs, dispatcher, run, seed, tons, sim_s, wall_s, cpu_s, error, the script's git
+revision, versions, date; a dispatcher that raises gives a row with ``error`` and ``tons`` null, and the other
+runs and dispatchers go on), then one per (config, repairs, dispatcher) (``row=summary``: runs that finished,
+failed, mean, sd). The script is
 self-contained: it cannot import pitfleet (``benchmarks/_common.py``), so it writes its rows itself.
 """
 
@@ -34,6 +35,7 @@ import logging
 import platform
 import random
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -227,6 +229,16 @@ def run_once(config: dict[str, Any], name: str, seed: int, log_path: Path) -> tu
     return float(tons), round(float(mine.env.now) * 60.0, 1), None
 
 
+def script_revision() -> str | None:
+    """The short git revision of the checkout holding this script (None outside a git checkout)."""
+    try:
+        done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() or None if done.returncode == 0 else None
+
+
 def _version(package: str) -> str | None:
     try:
         return metadata.version(package)
@@ -240,7 +252,7 @@ def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     errors = [r["error"] for r in rows if r["error"] is not None]
     first = rows[0]
     keep = ("bench", "config", "mine", "repairs", "dispatcher", "openmines_class", "pitfleet",
-            "openmines", "numpy", "simpy", "python", "date")
+            "revision", "openmines", "numpy", "simpy", "python", "date")
     return {**{k: first[k] for k in keep}, "row": "summary", "runs": len(tons), "failed": len(errors),
             "mean": round(statistics.fmean(tons), 1) if tons else None,
             "sd": round(statistics.stdev(tons), 1) if len(tons) > 1 else None,
@@ -258,8 +270,8 @@ def main(argv: Sequence[str] | None = None, clock: Callable[[], float] = time.pe
         fail("openmines is not importable by this Python; run the script with the Python of a venv holding "
              "openmines==0.2.0 (see its docstring)")
     logging.disable(logging.CRITICAL)  # OpenMines logs every event to console and file; off, as the page says
-    versions = {"openmines": _version("openmines"), "numpy": _version("numpy"), "simpy": _version("simpy"),
-                "python": platform.python_version()}
+    versions = {"revision": script_revision(), "openmines": _version("openmines"), "numpy": _version("numpy"),
+                "simpy": _version("simpy"), "python": platform.python_version()}
     date = datetime.date.today().isoformat()
     repairs = ["on", "off"] if args.repairs == "both" else [args.repairs]
     out: IO[str] | None = None
