@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import json
 import os
 import signal
@@ -433,6 +434,8 @@ async def run(args: argparse.Namespace, url: str, cells: list[list[int]], types:
               "max_tasks": args.max_tasks, "serve_args": args.serve_arg,
               "offered": out["offered"], "client_dropped": out["dropped"], "admitted": len(admitted), "shed": len(shed),
               "other_errors": sum(1 for s in out["status"] if s not in (200, 429, 503)),
+              "other_statuses": {str(code): n for code, n in sorted(collections.Counter(
+                  s for s in out["status"] if s not in (200, 429, 503)).items())},  # how they ended (-1: no answer)
               "shed_p50_ms": pct(shed, 50), "shed_p99_ms": pct(shed, 99),
               "admitted_p50_ms": pct(admitted, 50), "admitted_p99_ms": pct(admitted, 99),
               "client_lag_p50_ms": pct(out["lag_ms"], 50), "client_lag_p99_ms": pct(out["lag_ms"], 99),
