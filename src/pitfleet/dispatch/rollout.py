@@ -51,7 +51,7 @@ class Rollout:
     """Choose each truck's site by simulating every candidate ahead under ``sptf`` (see the module docstring).
 
     The defaults (10 minutes, 2 forks, the 2 best sites by ``sptf``) are the measured setting that decides
-    within the real-time budget (p99 <= 50 ms) at 10 trucks (docs/results/rollout.md).
+    within the real-time budget (p99 <= 50 ms) at 6, 10 and 16 trucks on a quiet machine (docs/results/rollout.md).
 
     Args:
         horizon_min: how far each fork is simulated, simulated minutes (default 10).
