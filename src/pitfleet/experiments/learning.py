@@ -55,15 +55,18 @@ NOT_WORSE_PCT = -1.0
 PROTOCOL_KEYS = ("seed", "steps", "max_minutes", "eval_test_sets", "eval_seeds", "eval_hours", "threads", "device")
 """LearnConfig settings the study sets itself; a recipe may not set them"""
 DEFAULT_EXCLUDED = ("rollout",)
-"""dispatchers left out of the default heuristics: ``rollout`` takes seconds per decision-heavy shift and counts
-as a heuristic only within the real-time budget (p99 <= 50 ms per decision, docs/results/rollout.md); name it
-in ``heuristics`` to include it"""
+"""dispatchers left out of the default heuristics of every budget but ``full``: ``rollout`` takes seconds per
+shift (far more than the other heuristics) and counts as a heuristic where it decides within the real-time
+budget (p99 <= 50 ms per decision), which it does at 6, 10 and 16 trucks on a quiet machine
+(docs/results/rollout.md); the ``full`` budget, the bar's, includes it; name it in ``heuristics`` elsewhere"""
 
 # Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
 # 10 trucks in about 0.5 s, a heuristic in about 0.2 s (0.55 s at 16 trucks on the loaded 2-core machine);
 # training makes about 100 env steps/s at 10 trucks.
 EST_LEARNED_S_PER_TRUCK_HOUR = 0.01
 EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.003
+EST_ROLLOUT_S_PER_TRUCK_HOUR = 0.15
+"""``rollout`` (10:2:2) at 10-16 trucks on 8-hour shifts, quiet machine: about 12-18 s a shift"""
 EST_TRAIN_STEPS_PER_S = 100.0
 
 _CELL = re.compile(r"([a-z]+)-([0-9]+)", re.ASCII)
@@ -147,6 +150,8 @@ class Budget:
         report_sets, report_seeds: the report grid.
         hours: shift length of both grids.
         overrides: LearnConfig settings under every recipe (the tiny budget's small networks).
+        excluded: dispatchers left out of the default heuristics (:data:`DEFAULT_EXCLUDED` but at ``full``,
+            where ``rollout`` is one: it decides within the real-time budget at the study's fleet sizes).
     """
 
     name: str
@@ -165,6 +170,7 @@ class Budget:
     report_seeds: tuple[int, ...] = tuple(range(10))
     hours: float = 8.0
     overrides: Mapping[str, Any] = field(default_factory=dict)
+    excluded: tuple[str, ...] = ("rollout",)
 
 
 _TINY_NETS = {"hours": 0.5, "n_envs": 1, "buffer_mb": 4.0, "batch_size": 2, "window": 8, "burn_in": 2,
@@ -185,7 +191,7 @@ BUDGETS: dict[str, Budget] = {b.name: b for b in (
            select_seeds=(10, 11), report_seeds=(0, 1)),
     Budget("full", minutes=15.0, steps=0, cells=("simple-6", "moderate-10", "difficult-16"),
            recipes=("qmix", "gmm_qmix"), seeds=3, claim_cell="difficult-16", claim_recipes=("qmix", "gmm_qmix"),
-           claim_seeds=5),
+           claim_seeds=5, excluded=()),
 )}
 """``tiny`` (the test's: one cell of 3 trucks, 60 steps, half-hour training episodes and 1-hour evaluation
 shifts, 1 test set, 1 seed, a few seconds), ``smoke`` (``make demo``'s: simple at 5 trucks, the default QMIX and
@@ -242,7 +248,9 @@ class StudyPlan:
         select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
         items = []
         for cell in self.cells:
-            heur = len(self.heuristics) * (select + report) * EST_HEURISTIC_S_PER_TRUCK_HOUR * cell.trucks * b.hours
+            per = sum(EST_ROLLOUT_S_PER_TRUCK_HOUR if n == "rollout" else EST_HEURISTIC_S_PER_TRUCK_HOUR
+                      for n in self.heuristics)
+            heur = per * (select + report) * cell.trucks * b.hours
             items.append({"item": f"{cell.name} heuristics", "shifts": len(self.heuristics) * (select + report),
                           "est_s": heur})
         for run in self.runs:
@@ -322,7 +330,7 @@ def plan_study(budget: str = "screen", *, cells: Sequence[str] | None = None, re
         seeds: training seeds of every (cell, recipe) instead of the budget's counts.
         minutes: wall minutes per run (replaces the budget's budget; with ``steps`` too, whichever comes first).
         steps: env steps per run.
-        heuristics: the dispatchers evaluated (default: every dispatcher but :data:`DEFAULT_EXCLUDED`);
+        heuristics: the dispatchers evaluated (default: every dispatcher but the budget's ``excluded``);
             ``random`` is always added (time-to-quality needs it).
         extra_recipes: recipes beside :data:`RECIPES` (e.g. of :func:`load_recipes`).
 
@@ -361,7 +369,7 @@ def plan_study(budget: str = "screen", *, cells: Sequence[str] | None = None, re
     run_minutes = minutes if minutes is not None else (0.0 if steps is not None else b.minutes)
     run_steps = steps if steps is not None else (0 if minutes is not None else b.steps)
     names = list(heuristics) if heuristics is not None else [n for n in dispatcher_names()
-                                                             if n not in DEFAULT_EXCLUDED]
+                                                             if n not in b.excluded]
     for name in names:
         make_dispatcher(name, "--heuristics")  # an unknown name fails here
     if "random" not in names:
