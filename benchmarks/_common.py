@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
+import datetime as dt
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -12,7 +15,8 @@ from pitfleet._io import atomic_write_bytes, git_revision
 
 ROOT = Path(__file__).resolve().parents[1]
 
-__all__ = ["ROOT", "append_rows", "emit", "git_revision", "median_time"]
+__all__ = ["ROOT", "SINK", "RowSink", "add_json_option", "append_rows", "emit", "git_revision", "median_time",
+           "use_json"]
 
 
 def median_time(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
@@ -25,9 +29,60 @@ def median_time(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
     return statistics.median(times), result
 
 
+class RowSink:
+    """Where :func:`emit` appends its rows besides stdout: a JSON-lines file, or nowhere.
+
+    One instance, :data:`SINK`, set by :func:`add_json_option`'s parse step; not random state, only a path.
+    """
+
+    def __init__(self) -> None:
+        self.path: Path | None = None
+
+
+SINK = RowSink()
+
+
+def add_json_option(parser: argparse.ArgumentParser) -> None:
+    """Give a script's parser ``--json FILE``: every row :func:`emit` prints is also appended to FILE.
+
+    Call it before ``parser.parse_args()``; then call :func:`use_json` with the parsed value.
+
+    Args:
+        parser: the script's argument parser.
+    """
+    parser.add_argument("--json", metavar="FILE", default=None,
+                        help="also append every row to FILE (JSON lines, written atomically)")
+
+
+def use_json(parser: argparse.ArgumentParser, value: str | None) -> None:
+    """Set the rows file of ``--json`` (none: stdout only); a bad path is a usage error (exit status 2).
+
+    Args:
+        parser: the script's parser (for its error line).
+        value: the parsed ``--json`` value.
+    """
+    if value is None:
+        SINK.path = None
+        return
+    path = Path(value)
+    if path.is_dir() or value.endswith(("/", os.sep)):
+        parser.error(f"--json: {value} is a folder; give a rows file, e.g. --json rows.jsonl")
+    if not path.parent.is_dir():
+        parser.error(f"--json: the folder of {value} does not exist; create it or give another file")
+    SINK.path = path
+
+
 def emit(row: dict) -> None:
-    """Print one JSON row."""
+    """Print one JSON row, with its ``date`` (UTC) and the 1-minute ``load_avg_1m`` added where it lacks them.
+
+    With ``--json FILE`` (see :func:`use_json`) the row is also appended to FILE.
+    """
+    row = dict(row)
+    row.setdefault("date", dt.datetime.now(dt.UTC).date().isoformat())
+    row.setdefault("load_avg_1m", round(os.getloadavg()[0], 2))
     print(json.dumps(row), flush=True)
+    if SINK.path is not None:
+        append_rows(SINK.path, [row])
 
 
 def append_rows(path: str | Path, rows: list[dict]) -> None:

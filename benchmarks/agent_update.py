@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.runner import Runner
@@ -84,7 +84,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8, help="episodes in the replay (default 8)")
     parser.add_argument("--cells", default="difficult:16,simple:10", help="difficulty:trucks, comma separated")
     parser.add_argument("--prior", default="none", choices=("none", "sptf"), help="LearnConfig.prior")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     torch.set_num_threads(1)
     revision = git_revision()
     for item in args.cells.split(","):

@@ -26,7 +26,7 @@ import time
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from inference_latency import fit_on_env
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import EpisodeBuffer, LearnConfig, LearnedPolicy, Learner
@@ -119,7 +119,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--decisions", type=int, default=1000)
     parser.add_argument("--updates", type=int, default=20)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     torch.set_num_threads(1)
     cases = [Case(name, settings, args.trucks) for name, settings in RECIPES]
     for case in cases:  # warm-up: routes, caches, first calls
@@ -134,11 +136,13 @@ def main() -> None:
                 case.updates(args.updates)
     revision = git_revision()
     for case in cases:
+        nested = {"decision_ms": percentiles(case.total), "features_ms": percentiles(case.features),
+                  "network_ms": percentiles(case.network), "cpu_decision_ms": percentiles(case.cpu_total),
+                  "cpu_features_ms": percentiles(case.cpu_features), "cpu_network_ms": percentiles(case.cpu_network)}
+        # the same figures flat (e.g. cpu_network_p95_ms), for a docs table block, which reads top-level fields
+        flat = {f"{name[:-3]}_{stat}_ms": value for name, stats in nested.items() for stat, value in stats.items()}
         emit({"bench": "decision_latency", "revision": revision, "recipe": case.name, "trucks": args.trucks,
-              "decisions": len(case.total), "decision_ms": percentiles(case.total),
-              "features_ms": percentiles(case.features), "network_ms": percentiles(case.network),
-              "cpu_decision_ms": percentiles(case.cpu_total), "cpu_features_ms": percentiles(case.cpu_features),
-              "cpu_network_ms": percentiles(case.cpu_network),
+              "decisions": len(case.total), **nested, **flat,
               "updates_per_s": round(float(np.median(case.update_rates)), 2) if case.update_rates else None,
               "updates_per_cpu_s": round(float(np.median(case.update_cpu_rates)), 2) if case.update_cpu_rates
               else None,

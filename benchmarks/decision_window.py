@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.mine import preset
 from pitfleet.mine.routing import Router
@@ -21,7 +21,9 @@ from pitfleet.mine.routing import Router
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     mine = preset("moderate", 1).with_fleet_size(10)
     router = Router(mine)
     for window in (0.0, 30.0, 120.0):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import emit, git_revision, median_time
+from _common import add_json_option, emit, git_revision, median_time, use_json
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import DispatcherPolicy, EnvConfig, MineDispatchEnv
 from pitfleet.mine import preset
@@ -49,7 +49,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--hours", type=float, default=8.0)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     revision = git_revision()
     for trucks in (10, 50):
         mine = preset("moderate", 1).with_fleet_size(trucks)

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from inference_latency import fit_on_env
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
@@ -32,7 +32,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--decisions", type=int, default=2000)
     parser.add_argument("--trucks", type=int, default=10)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     torch.set_num_threads(1)
     env = MineDispatchEnv(preset("moderate", 1).with_fleet_size(args.trucks), LearnConfig().env_config(hours=1.0))
     policies = {}

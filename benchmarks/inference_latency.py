@@ -22,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.learn import LearnConfig, LearnedPolicy, Learner
 from pitfleet.mine import preset
@@ -54,7 +54,9 @@ def main() -> None:
     parser.add_argument("--decisions", type=int, default=10_000)
     parser.add_argument("--prior", default="none", choices=["none", "sptf"])
     parser.add_argument("--trucks", default="5,10,20,50,100")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     torch.set_num_threads(1)
     revision = git_revision()
     for algo in args.algo.split(","):

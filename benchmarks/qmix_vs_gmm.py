@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import ROOT, emit, git_revision
+from _common import ROOT, add_json_option, emit, git_revision, use_json
 
 
 def cell(algo: str, difficulty: str, trucks: int, steps: int, decisions: int) -> dict:
@@ -86,7 +86,9 @@ def main() -> None:
                              "not run again (an interrupted benchmark continues), and the table and plot cover "
                              "every row of this benchmark in it")
     parser.add_argument("--cell", default=None, help=argparse.SUPPRESS)  # algo,difficulty,trucks: child mode
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     if args.cell:
         algo, difficulty, trucks = args.cell.split(",")
         print(json.dumps(cell(algo, difficulty, int(trucks), args.steps, args.decisions)))

@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import ROOT, emit, git_revision
+from _common import ROOT, add_json_option, emit, git_revision, use_json
 
 
 def child(trucks: int, hours: float, frames: int, out: Path) -> None:
@@ -92,7 +92,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=480)
     parser.add_argument("--replot-frames", type=int, default=10, help="frames of the re-plot comparison (0: skip)")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     if args.child:
         child(int(args.trucks), args.hours, args.frames, Path(args.child))
         return

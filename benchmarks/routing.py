@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import emit, git_revision, median_time
+from _common import add_json_option, emit, git_revision, median_time, use_json
 from pitfleet.mine import Router, preset
 
 
@@ -29,7 +29,9 @@ def route_tables(mine, backend: str):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     revision = git_revision()
     for difficulty in ("simple", "moderate", "difficult"):
         mine = preset(difficulty, 1)
@@ -43,6 +45,9 @@ def main() -> None:
                   "ms_per_pair": round(1000 * walls[backend] / pairs, 3)})
         assert results["scipy"] == results["python"], "backends disagree"
         emit({"bench": "routing_ratio", "revision": revision, "mine": mine.name,
+              "pairs": pairs,
+              "scipy_ms_per_pair": round(1000 * walls["scipy"] / pairs, 3),
+              "python_ms_per_pair": round(1000 * walls["python"] / pairs, 3),
               "scipy_over_python": round(walls["scipy"] / walls["python"], 2), "same_routes": True})
 
 

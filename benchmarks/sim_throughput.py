@@ -13,7 +13,7 @@ import argparse
 import subprocess
 import sys
 
-from _common import ROOT, emit, git_revision, median_time
+from _common import ROOT, add_json_option, emit, git_revision, median_time, use_json
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.mine import preset
 from pitfleet.sim import SimConfig, simulate
@@ -25,7 +25,9 @@ def main() -> None:
     parser.add_argument("--policies", default="greedy,random")
     parser.add_argument("--hours", type=float, default=8.0)
     parser.add_argument("--modes", default="dispatch", help="dispatch, grid or both (comma separated)")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     revision = git_revision()
     cases = [(m, p) for m in args.modes.split(",") for p in args.policies.split(",")]
     for mode, policy in cases:

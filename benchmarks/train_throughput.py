@@ -20,7 +20,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.env import EnvConfig, EnvSpec, MineDispatchEnv
 from pitfleet.learn import Episode, EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.runner import Runner
@@ -138,10 +138,19 @@ def update_case(repeat: int, revision: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--trucks", default="5,10,20", help="fleet sizes of the rollout rounds, comma separated")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
+    try:
+        fleets = [int(t) for t in args.trucks.split(",")]
+    except ValueError:
+        parser.error(f"--trucks: {args.trucks!r} is not a comma-separated list of whole numbers; e.g. --trucks 5,10")
+    if not fleets or min(fleets) < 1:
+        parser.error(f"--trucks: {args.trucks!r}: give fleet sizes of at least 1, e.g. --trucks 5,10")
     revision = git_revision()
     update_case(args.repeat, revision)
-    for trucks in (5, 10, 20):
+    for trucks in fleets:
         rollout_case(trucks, revision)
 
 

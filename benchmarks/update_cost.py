@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.checkpoint import save_checkpoint
@@ -46,7 +46,9 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--fill", type=float, default=1.0, help="share of the replay to fill (0 to 1)")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     torch.set_num_threads(1)
     cfg = LearnConfig()
     mine = preset("simple", 1).with_fleet_size(args.trucks)
