@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from _common import add_json_option, emit, git_revision, use_json
-from pitfleet.env import EnvConfig, EnvSpec, MineDispatchEnv
+from pitfleet.env import EnvSpec, MineDispatchEnv
 from pitfleet.learn import Episode, EpisodeBuffer, LearnConfig, Learner
 from pitfleet.learn.runner import Runner
 from pitfleet.mine import preset
@@ -58,10 +58,9 @@ def rollout_case(trucks: int, revision: str) -> None:
     timer = Timed()
 
     def make(slot, test_set):
-        return timer.wrap(MineDispatchEnv(mine, EnvConfig(hours=cfg.hours, decision_window_s=cfg.decision_window_s),
-                                          router))
+        return timer.wrap(MineDispatchEnv(mine, cfg.env_config(), router))
 
-    probe = MineDispatchEnv(mine, EnvConfig(hours=cfg.hours), router)
+    probe = MineDispatchEnv(mine, cfg.env_config(), router)  # the default config's env, prior features included
     learner = Learner(cfg, probe.spec, torch.device("cpu"))
     runner = Runner(cfg, learner.agent, make, torch.device("cpu"))
     rng = np.random.default_rng(0)
@@ -90,8 +89,9 @@ def rollout_case(trucks: int, revision: str) -> None:
 def update_case(repeat: int, revision: str) -> None:
     torch.set_num_threads(1)
     # the reference's update: one-step targets, the plain linear head (the defaults add TD(lambda) and the
-    # site head; their cost is reported beside, as "defaults_ms")
-    cfg = LearnConfig(td_lambda=0.0, site_head=False)
+    # site head; their cost is reported beside, as "defaults_ms"). The random batch has no prior features, so
+    # both run without the residual prior (the default is "sptf"; the row says so, "prior": "none")
+    cfg = LearnConfig(td_lambda=0.0, site_head=False, prior="none")
     n, obs, state, actions, steps, episodes = 5, 131, 100, 22, 100, 32
     rng = np.random.default_rng(0)
     buffer = EpisodeBuffer(256, steps, n, obs, state, actions, rng)
@@ -114,7 +114,7 @@ def update_case(repeat: int, revision: str) -> None:
     named = replace(sizes, sites=tuple(sites), obs_features=tuple(names), k_routes=3)
     for _ in range(repeat):
         torch.manual_seed(0)
-        learner = Learner(LearnConfig(), named, torch.device("cpu"))
+        learner = Learner(LearnConfig(prior="none"), named, torch.device("cpu"))
         t = time.perf_counter()
         learner.update(batch)
         defaults.append(time.perf_counter() - t)
@@ -132,7 +132,7 @@ def update_case(repeat: int, revision: str) -> None:
     emit({"bench": "update_time", "revision": revision, "batch": f"{episodes} episodes x {steps} steps x {n} trucks",
           "hidden": cfg.hidden, "mixer_embed": cfg.mixer_embed, "ours_ms": round(mine_ms, 1),
           "reference_ms": round(ref_ms, 1), "speedup": round(ref_ms / mine_ms, 2),
-          "defaults_ms": round(1000 * float(np.median(defaults)), 1)})
+          "defaults_ms": round(1000 * float(np.median(defaults)), 1), "prior": "none"})
 
 
 def main() -> None:
