@@ -1,0 +1,72 @@
+"""benchmarks/_common.py's rows (date, load average, ``--json FILE``) and benchmarks/run_all.py's arguments."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+
+
+@pytest.fixture()
+def common():
+    sys.path.insert(0, str(BENCH))
+    try:
+        import _common
+    finally:
+        sys.path.remove(str(BENCH))
+    yield _common
+    _common.SINK.path = None
+
+
+def test_emit_adds_date_and_load_and_appends_to_the_json_file(common, tmp_path, capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    common.add_json_option(parser)
+    out = tmp_path / "rows.jsonl"
+    out.write_text('{"bench": "old"}\n', encoding="utf-8")
+    common.use_json(parser, parser.parse_args(["--json", str(out)]).json)
+    common.emit({"bench": "x", "wall_s": 1.5})
+    common.emit({"bench": "y", "load_avg_1m": 9.0, "date": "2026-01-01"})
+    printed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    written = [json.loads(line) for line in out.read_text(encoding="utf-8").splitlines()]
+    assert written[0] == {"bench": "old"}
+    assert written[1:] == printed
+    assert printed[0]["wall_s"] == 1.5 and isinstance(printed[0]["load_avg_1m"], float)
+    assert len(printed[0]["date"]) == 10
+    assert printed[1]["load_avg_1m"] == 9.0 and printed[1]["date"] == "2026-01-01"  # a row's own values kept
+
+
+def test_emit_without_json_writes_no_file(common, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    common.emit({"bench": "x"})
+    assert json.loads(capsys.readouterr().out)["bench"] == "x"
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["benchmarks/routing.py", "--json", "docs"], "--json: docs is a folder"),
+    (["benchmarks/routing.py", "--json", "no/such/dir/rows.jsonl"], "does not exist"),
+    (["benchmarks/run_all.py", "--only", "routing,nope"], "--only: 'nope' is not a benchmark of the page"),
+    (["benchmarks/run_all.py", "--date", "../up"], "--date: '../up' is not a file-name date"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, says):
+    done = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert says in done.stderr and "Traceback" not in done.stderr
+
+
+def test_run_all_lists_the_pages_commands():
+    done = subprocess.run([sys.executable, "benchmarks/run_all.py", "--list", "--only", "routing,update_cost"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0
+    lines = done.stdout.splitlines()
+    assert lines[0].split()[0] == "routing" and lines[0].endswith("python benchmarks/routing.py")
+    assert lines[1].endswith("python benchmarks/update_cost.py --updates 20")
+    assert lines[2].startswith("total") and len(lines) == 3
+    page = (ROOT / "docs" / "results" / "benchmarks.md").read_text(encoding="utf-8")
+    assert "python benchmarks/update_cost.py --updates 20" in page
