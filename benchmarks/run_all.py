@@ -8,15 +8,17 @@ Usage:
     python benchmarks/run_all.py --dev --date dev     # the smallest settings of each (rows for developing the page)
 
 Each benchmark runs as its own process with ``--json FILE``, so every row it prints is appended to FILE as it is
-made (a benchmark that fails keeps the rows before it; rerun it alone with ``--only``). Before each, a
-``bench=run_all`` row records the command and the machine's 1-minute load average; every benchmark row carries
-its own load average as well. Run on an otherwise idle machine: the figures are wall times.
+made (a benchmark that fails keeps the rows before it; rerun it alone with ``--only NAME --append``). A
+benchmark the file already has rows of is refused without ``--append``, so a table does not show two runs.
+Before each, a ``bench=run_all`` row records the command and the machine's 1-minute load average; every
+benchmark row carries its own load average as well. Run on an otherwise idle machine: the figures are wall times.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import os
 import re
 import shlex
@@ -24,6 +26,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from _common import ROOT, append_rows, git_revision
 
@@ -79,6 +82,26 @@ def shown(bench: Bench, dev: bool) -> str:
     return shlex.join(["python", f"benchmarks/{bench.script}", *(bench.dev_args if dev else bench.args)])
 
 
+def where(path: Path) -> str:
+    """A path as the messages write it: relative to the repository where it is inside it."""
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def already_run(path: Path) -> set[str]:
+    """The benchmarks a rows file already holds a ``run_all`` row of (none if it does not exist)."""
+    if not path.exists():
+        return set()
+    names = set()
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and row.get("bench") == "run_all":
+            names.add(str(row.get("name")))
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the chosen benchmarks; the exit status is 1 if one failed, 2 for bad arguments."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -88,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="print the commands and their rough cost, run nothing")
     parser.add_argument("--dev", action="store_true",
                         help="the smallest settings of each benchmark (rows to develop the page, not figures)")
+    parser.add_argument("--append", action="store_true",
+                        help="run a benchmark the rows file already has rows of (its new rows are added after them)")
     args = parser.parse_args(argv)
     if not _DATE.fullmatch(args.date):
         parser.error(f"--date: {args.date!r} is not a file-name date; give e.g. --date 2026-12-24 or --date dev")
@@ -106,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
               (" (the page's settings; --dev takes a few minutes in all)" if args.dev else ""))
         return 0
     out = DATA / f"benchmarks-{args.date}.jsonl"
+    ran = already_run(out)
+    again = [b.name for b in chosen if b.name in ran]
+    if again and not args.append:
+        parser.error(f"--date: {where(out)} already has rows of {','.join(again)}; a table would show "
+                     "both runs: give another --date, leave them out with --only, or pass --append")
     revision = git_revision()
     failed = []
     for bench in chosen:
@@ -121,10 +151,11 @@ def main(argv: list[str] | None = None) -> int:
         if done.returncode != 0:
             failed.append(bench.name)
             print(f"[run_all] {bench.name} failed (exit status {done.returncode}) after {took:.0f} s; rerun it with "
-                  f"--only {bench.name}", file=sys.stderr, flush=True)
+                  f"--only {bench.name} --append (its rows before the failure stay in the file)",
+                  file=sys.stderr, flush=True)
         else:
             print(f"[run_all] {bench.name} done in {took:.0f} s", file=sys.stderr, flush=True)
-    print(f"[run_all] rows in {out.relative_to(ROOT)}", file=sys.stderr)
+    print(f"[run_all] rows in {where(out)}", file=sys.stderr)
     if failed:
         print(f"[run_all] failed: {','.join(failed)}", file=sys.stderr)
         return 1

@@ -70,3 +70,23 @@ def test_run_all_lists_the_pages_commands():
     assert lines[2].startswith("total") and len(lines) == 3
     page = (ROOT / "docs" / "results" / "benchmarks.md").read_text(encoding="utf-8")
     assert "python benchmarks/update_cost.py --updates 20" in page
+
+
+def test_run_all_refuses_a_benchmark_the_rows_file_already_has(tmp_path, monkeypatch, capsys):
+    sys.path.insert(0, str(BENCH))
+    try:
+        import run_all
+    finally:
+        sys.path.remove(str(BENCH))
+    rows = tmp_path / "rows.jsonl"
+    assert run_all.already_run(rows) == set()
+    rows.write_text('{"bench": "run_all", "name": "routing"}\nnot json\n{"bench": "routing", "name": "x"}\n',
+                    encoding="utf-8")
+    assert run_all.already_run(rows) == {"routing"}
+    monkeypatch.setattr(run_all, "DATA", tmp_path)
+    (tmp_path / "benchmarks-d1.jsonl").write_bytes(rows.read_bytes())
+    with pytest.raises(SystemExit) as stop:
+        run_all.main(["--date", "d1", "--only", "routing"])
+    assert stop.value.code == 2
+    assert "already has rows of routing" in capsys.readouterr().err
+    assert (tmp_path / "benchmarks-d1.jsonl").read_bytes() == rows.read_bytes()
