@@ -32,6 +32,7 @@ import copy
 import datetime
 import json
 import logging
+import os
 import platform
 import random
 import statistics
@@ -221,10 +222,15 @@ def run_once(config: dict[str, Any], name: str, seed: int, log_path: Path) -> tu
     np.random.seed(seed)  # noqa: NPY002 - OpenMines draws from the global generators; seeding them is how to repeat
     random.seed(seed)
     mine = build_mine(config, make_dispatcher(name, seed), log_path)
-    try:
-        mine.start(total_time=config["sim_time"])
-    except Exception as err:  # a dispatcher's bug is a row, not the end of the script
-        return None, round(float(mine.env.now) * 60.0, 1), f"{type(err).__name__}: {err}"
+    here = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="openmines-run-") as scratch:
+        os.chdir(scratch)  # OpenMines writes a results/*.json of every run into the working folder: not the user's
+        try:
+            mine.start(total_time=config["sim_time"])
+        except Exception as err:  # a dispatcher's bug is a row, not the end of the script
+            return None, round(float(mine.env.now) * 60.0, 1), f"{type(err).__name__}: {err}"
+        finally:
+            os.chdir(here)
     tons = sum(d.dumper_tons for site in mine.dump_sites for d in site.dumper_list)
     return float(tons), round(float(mine.env.now) * 60.0, 1), None
 
