@@ -170,7 +170,7 @@ class Budget:
     report_seeds: tuple[int, ...] = tuple(range(10))
     hours: float = 8.0
     overrides: Mapping[str, Any] = field(default_factory=dict)
-    excluded: tuple[str, ...] = ("rollout",)
+    excluded: tuple[str, ...] = DEFAULT_EXCLUDED
 
 
 _TINY_NETS = {"hours": 0.5, "n_envs": 1, "buffer_mb": 4.0, "batch_size": 2, "window": 8, "burn_in": 2,
