@@ -72,10 +72,13 @@ def use_json(parser: argparse.ArgumentParser, value: str | None) -> None:
     SINK.path = path
 
 
-def emit(row: dict) -> None:
+def emit(row: dict) -> dict:
     """Print one JSON row, with its ``date`` (UTC) and the 1-minute ``load_avg_1m`` added where it lacks them.
 
     With ``--json FILE`` (see :func:`use_json`) the row is also appended to FILE.
+
+    Returns:
+        The row as printed (a script that writes its own rows file appends this one, so both say the same).
     """
     row = dict(row)
     row.setdefault("date", dt.datetime.now(dt.UTC).date().isoformat())
@@ -83,6 +86,7 @@ def emit(row: dict) -> None:
     print(json.dumps(row), flush=True)
     if SINK.path is not None:
         append_rows(SINK.path, [row])
+    return row
 
 
 def append_rows(path: str | Path, rows: list[dict]) -> None:

@@ -477,8 +477,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     revision = git_revision(ROOT)
     crashed = []
     for case in chosen:
-        row = run_case(case, args.timeout, revision)
-        emit(row)
+        row = emit(run_case(case, args.timeout, revision))  # the row as printed is the row appended
         if row["outcome"] != case.expected:
             why = f": {row['error']}" if row["error"] else ""
             print(f"limits: case {case.name} was {row['outcome']}, expected {case.expected}{why}", file=sys.stderr)

@@ -130,7 +130,7 @@ def test_the_date_comes_from_the_rows_when_they_carry_one(tmp_path) -> None:
      "carry no date; add date=YYYY-MM-DD"),
     ("<!-- generated: paired source=data/rows.jsonl baseline=a date=yesterday -->", None, "is not a date"),
     (START, json.dumps({**_row("a", 0, 100), "hours": [8]}) + "\n", "its rows are not what a paired block reads"),
-    ("<!-- generated: study source=data date=2026-12-01 -->", None, "holds no study"),
+    ("<!-- generated: study source=data date=2026-12-01 -->", None, "is not a study folder (it has no study.json)"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, start, rows_text, message) -> None:
     docs = _folder(tmp_path, start=start)
