@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -518,3 +519,23 @@ def test_a_damaged_study_in_a_docs_block_is_named_inside_the_results(tmp_path: P
         update_docs(docs)
     assert "line 1 of data/rows/simple-3/heuristics-report.jsonl is not JSON" in str(err.value)
     assert str(tmp_path) not in str(err.value) and "report:" not in str(err.value)
+
+
+def test_resuming_a_study_of_older_default_heuristics_names_the_flag_that_continues_it(tmp_path: Path) -> None:
+    from pitfleet.experiments.learning import check_study
+
+    plan = plan_study("full")
+    assert "rollout" in plan.heuristics
+    protocol = plan.protocol()
+    old = [n for n in protocol["heuristics"] if n != "rollout"]  # a full study started before rollout joined
+    (tmp_path / "study.json").write_text(json.dumps({**protocol, "heuristics": old}), encoding="utf-8")
+    with pytest.raises(PitfleetError, match=r"another heuristics") as err:
+        check_study(plan, tmp_path, True)
+    named = re.search(r"pass --heuristics (\S+), or give another folder$", str(err.value))
+    assert named is not None, str(err.value)
+    given = named.group(1).split(",")
+    assert given == old
+    assert check_study(plan_study("full", heuristics=given), tmp_path, True)  # the flag it names continues it
+    (tmp_path / "study.json").write_text(json.dumps({**protocol, "budget": "small"}), encoding="utf-8")
+    with pytest.raises(PitfleetError, match=r"another budget .*pass --budget small, or give another folder$"):
+        check_study(plan, tmp_path, True)

@@ -493,9 +493,17 @@ def check_study(plan: StudyPlan, root: Path, resume: bool, *, who: str = "DIR") 
         differ = sorted(k for k in protocol if old.get(k) != protocol[k])
         if differ:
             flag = "--resume" if who == "DIR" else who
+            was = old.get(differ[0])
+            if differ[0] == "heuristics" and isinstance(was, list) and all(isinstance(n, str) for n in was):
+                # the exact value, random where it was: a study started before its budget's default changed
+                # (full took in rollout) goes on with it
+                fix = f"to continue it, pass --heuristics {','.join(was)}"
+            elif differ[0] == "budget" and isinstance(was, str):
+                fix = f"to continue it, pass --budget {was}"
+            else:
+                fix = "resume with the same --budget and --heuristics"
             raise PitfleetError(f"{flag}: {root} was started with another {differ[0]} "
-                                f"({old.get(differ[0])!r}, now {protocol[differ[0]]!r}); resume with the same "
-                                "--budget and --heuristics, or give another folder")
+                                f"({was!r}, now {protocol[differ[0]]!r}); {fix}, or give another folder")
     return resumed
 
 
