@@ -37,8 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--recipes", default=None, help="comma-separated recipes (see RECIPES)")
     run.add_argument("--seeds", default=None, help="training seeds of every cell and recipe, e.g. 0-2")
     run.add_argument("--heuristics", default=None,
-                     help="comma-separated dispatchers (default: all but rollout; random is always added, "
-                     "time-to-quality needs it)")
+                     help="comma-separated dispatchers (default: all at --budget full, all but rollout at "
+                     "the others; random is always added, time-to-quality needs it)")
     run.add_argument("--recipe-file", default=None, help="TOML file of extra recipes, one [name] table each")
     run.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     run.add_argument("--resume", action="store_true", help="continue the study in DIR")
