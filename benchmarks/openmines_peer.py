@@ -17,17 +17,18 @@ the shift). OpenMines draws from numpy's and Python's global generators (its ``M
 this script seeds both, and the dispatcher's own generator where it has one, with ``--seed`` + the run index
 before each run, so a run can be repeated.
 
-Rows (JSON lines, appended to ``--json`` one write and flush per line, and printed to stdout): one per run
-(``row=run``: config, repairs, dispatcher, run, seed, tons, sim_s, wall_s, cpu_s, error, the script's git
-revision, versions, date; a dispatcher that raises gives a row with ``error`` and ``tons`` null, and the other
-runs and dispatchers go on), then one per (config, repairs, dispatcher) (``row=summary``: runs that finished,
-failed, mean, sd). The script is
-self-contained: it cannot import pitfleet (``benchmarks/_common.py``), so it writes its rows itself.
+Rows (JSON lines, appended to ``--json`` one write and flush per line, and printed to stdout; OpenMines' own
+output goes to stderr): one per run (``row=run``: config, repairs, dispatcher, run, seed, tons, sim_s, wall_s,
+cpu_s, error, the script's git revision, versions, date; a dispatcher that raises gives a row with ``error`` and
+``tons`` null, and the other runs and dispatchers go on), then one per (config, repairs, dispatcher)
+(``row=summary``: runs that finished, failed, mean, sd). The script is self-contained: it cannot import pitfleet
+(``benchmarks/_common.py``), so it writes its rows itself.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import datetime
 import json
@@ -226,7 +227,8 @@ def run_once(config: dict[str, Any], name: str, seed: int, log_path: Path) -> tu
     with tempfile.TemporaryDirectory(prefix="openmines-run-") as scratch:
         os.chdir(scratch)  # OpenMines writes a results/*.json of every run into the working folder: not the user's
         try:
-            mine.start(total_time=config["sim_time"])
+            with contextlib.redirect_stdout(sys.stderr):  # and prints a summary of it: stdout holds the rows only
+                mine.start(total_time=config["sim_time"])
         except Exception as err:  # a dispatcher's bug is a row, not the end of the script
             return None, round(float(mine.env.now) * 60.0, 1), f"{type(err).__name__}: {err}"
         finally:

@@ -90,3 +90,33 @@ def test_run_all_refuses_a_benchmark_the_rows_file_already_has(tmp_path, monkeyp
     assert stop.value.code == 2
     assert "already has rows of routing" in capsys.readouterr().err
     assert (tmp_path / "benchmarks-d1.jsonl").read_bytes() == rows.read_bytes()
+
+
+def test_openmines_peer_runs_keep_openmines_output_off_stdout_and_out_of_the_folder(tmp_path, monkeypatch, capsys):
+    """OpenMines prints a summary and writes results/*.json into the working folder on every run: neither may
+    reach the rows on stdout or the user's folder (a fake mine stands in; openmines is not installed here)."""
+    import importlib.util
+    import types
+
+    spec = importlib.util.spec_from_file_location("openmines_peer", BENCH / "openmines_peer.py")
+    peer = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(peer)
+
+    class FakeMine:
+        def __init__(self) -> None:
+            self.env = types.SimpleNamespace(now=120.0)
+            self.dump_sites = [types.SimpleNamespace(dumper_list=[types.SimpleNamespace(dumper_tons=42.0)])]
+
+        def start(self, total_time: float) -> None:
+            print("NorthOpenPitMine summary: 42.0 tons")
+            Path("results").mkdir()
+            Path("results/run.json").write_text("{}")
+
+    monkeypatch.setattr(peer, "make_dispatcher", lambda name, seed: None)
+    monkeypatch.setattr(peer, "build_mine", lambda config, dispatcher, log_path: FakeMine())
+    monkeypatch.chdir(tmp_path)
+    tons, sim_s, error = peer.run_once({"sim_time": 120.0}, "Naive", 0, tmp_path / "logs")
+    assert (tons, sim_s, error) == (42.0, 7200.0, None)
+    assert list(tmp_path.iterdir()) == [] and Path.cwd() == tmp_path
+    out = capsys.readouterr()
+    assert "summary" not in out.out and "summary: 42.0 tons" in out.err
