@@ -105,3 +105,28 @@ def test_kill_9_mid_load_then_restart_loses_no_acknowledged_event_or_decision(tm
                 process.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 process.kill()
+
+
+def test_sigterm_is_a_clean_stop_with_status_0(tmp_path):
+    db, log, port = tmp_path / "service.sqlite", tmp_path / "service.log", free_port()
+    process = start(db, port, log)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
+            assert client.put("/v1/fleet", json=fleet_body(preset("simple", 1)),
+                              headers=auth(DISPATCH)).status_code == 200
+            before = client.get("/v1/fleet", headers=auth(READ)).json()
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=30) == 0, log.read_text()[-2000:]  # not death by the signal (-15, 143)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    text = log.read_text()
+    assert "stopped (SIGTERM)" in text and "Traceback" not in text, text[-2000:]
+    assert not (tmp_path / "service.sqlite-wal").exists() or (tmp_path / "service.sqlite-wal").stat().st_size == 0
+    process = start(db, port, log)  # and the database opens again with the fleet it had
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
+            assert client.get("/v1/fleet", headers=auth(READ)).json() == before
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=30)

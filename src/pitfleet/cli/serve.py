@@ -10,6 +10,7 @@ import argparse
 import errno
 import ipaddress
 import os
+import signal
 from typing import Any
 
 from pitfleet.cli.args import MINE_HELP, TEST_SET_HELP, hours, output_path, positive_float, positive_int, seed, test_set
@@ -129,8 +130,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"pitfleet serve: {printable(mine.name)}, policy {policy.name}, database {printable(db)}, "
               f"http://{printable(shown)}:{bound_port}", flush=True)
         server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False))
-        server.run(sockets=[sock])
+        # uvicorn shuts down gracefully on SIGTERM and then raises the signal again with the handler it found;
+        # with this one a stop asked by a supervisor (systemd, Docker) is a clean exit, status 0, not death by
+        # the signal (143)
+        previous = signal.signal(signal.SIGTERM, _stop_requested)
+        try:
+            server.run(sockets=[sock])
+        except _StopRequested:
+            print("pitfleet serve: stopped (SIGTERM); every acknowledged request is in the database", flush=True)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+class _StopRequested(Exception):
+    """SIGTERM, raised again by uvicorn after its graceful shutdown."""
+
+
+def _stop_requested(_signum: int, _frame: Any) -> None:
+    raise _StopRequested
 
 
 def _bind(host: str, port: int) -> Any:
