@@ -66,7 +66,7 @@ BENCHES: tuple[Bench, ...] = (
           5),
     Bench("qmix_vs_gmm", "qmix_vs_gmm.py",
           ("--steps", "1000", "--trucks", "5,10,20,50", "--difficulties", "simple,moderate,difficult"),
-          ("--steps", "100", "--trucks", "5", "--difficulties", "simple"), 23),
+          ("--steps", "100", "--trucks", "5", "--difficulties", "simple"), 7),
 )
 NAMES = tuple(b.name for b in BENCHES)
 _DATE = re.compile(r"[A-Za-z0-9][A-Za-z0-9-]{0,39}")
