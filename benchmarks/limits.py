@@ -429,7 +429,7 @@ def run_case(case: Case, timeout_s: float, revision: str) -> dict[str, Any]:
                 result["max_rss_mb"] = done.max_rss_mb
     rss = None if result["max_rss_mb"] is None else round(result["max_rss_mb"], 1)
     return {"bench": BENCH, "case": case.name, "section": case.section, "what": case.what,
-            "seconds": round(result["seconds"], 4), "process_s": round(done.wall_s, 2),
+            "seconds": round(result["seconds"], 6), "process_s": round(done.wall_s, 2),
             "max_rss_mb": rss, "outcome": result["outcome"], "expected": case.expected,
             "error": result["error"], "timeout_s": timeout_s, "revision": revision,
             "date": datetime.now(UTC).isoformat(timespec="seconds"), "load_average": round(os.getloadavg()[0], 2)}
