@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -254,8 +254,7 @@ class Plan:
         """Rough wall time in seconds at ``workers`` processes: the cost spread over them, and never less than
         the longest cell (one cell runs on one worker), as the run's ETA counts it
         (:class:`~pitfleet.experiments.eta.CostEta`)."""
-        longest = max((c.est_s for name in self.suites for c in self.cells[name]), default=0.0)
-        return max(self.est_s() / max(1, workers), longest)
+        return _wall_s([c.est_s for name in self.suites for c in self.cells[name]], workers)
 
 
 def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequence[str] | None = None) -> Plan:
@@ -393,6 +392,22 @@ def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None 
     return "\n".join(lines)
 
 
+def _wall_s(costs: Sequence[float], workers: int) -> float:
+    """Rough wall time of cells of these costs at ``workers`` processes: the cost spread over them, and never
+    less than the longest cell."""
+    return max(sum(costs) / max(1, workers), max(costs, default=0.0))
+
+
+def latest_attempts(rows: Iterable[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+    """Each cell's row of its latest attempt (the one a resumed run keeps when its ``status`` is ``ok``)."""
+    latest: dict[str, Mapping[str, Any]] = {}
+    for row in rows:
+        name = str(row["cell"])
+        if name not in latest or int(row["attempt"]) > int(latest[name]["attempt"]):
+            latest[name] = row
+    return latest
+
+
 def describe_left(p: Plan, out: str | Path, workers: int = 2) -> str:
     """``--list --resume``: what a resumed run of ``p`` into ``out`` still has to do, suite by suite.
 
@@ -420,16 +435,13 @@ def describe_left(p: Plan, out: str | Path, workers: int = 2) -> str:
     left: list[float] = []
     for suite in p.suites:
         path = root / f"{suite}.jsonl"
-        latest: dict[str, dict[str, Any]] = {}  # each cell's latest attempt, which reproduce keeps when ok
-        for r in read_jsonl(path, "--out", label=f"{suite}.jsonl"):  # rows check_out has checked
-            if str(r["cell"]) not in latest or r["attempt"] > latest[str(r["cell"])]["attempt"]:
-                latest[str(r["cell"])] = r
-        done = {name for name, r in latest.items() if r.get("status") == "ok"}
+        latest = latest_attempts(read_jsonl(path, "--out", label=f"{suite}.jsonl"))  # rows check_out has checked
+        done = {name for name, r in latest.items() if r.get("status") == "ok"}  # what reproduce keeps
         todo = [c for c in p.cells[suite] if c.name not in done]
         left += [c.est_s for c in todo]
         lines.append(f"  {suite:<12} {len(todo):>7,} of {len(p.cells[suite]):>7,} cells left  "
                      f"~{sum(c.est_s for c in todo) / 60:8.1f} core-min")
-    wall = max(sum(left) / max(1, workers), max(left, default=0.0))
+    wall = _wall_s(left, workers)
     lines.append(f"  {'total':<12} {len(left):>7,} of {p.total():>7,} cells left  ~{sum(left) / 60:8.1f} core-min, "
                  f"~{wall / 60:.1f} min of wall time at {workers} worker{plural} (rough)")
     return "\n".join(lines)
@@ -540,10 +552,7 @@ def reproduce(p: Plan, out: str | Path, *, workers: int = 1, backend: str = "loc
         attempts: dict[tuple[str, str], int] = {}
         kept = 0
         for suite, cells in p.cells.items():
-            latest: dict[str, dict[str, Any]] = {}
-            for (name, attempt), row in files[suite].rows.items():
-                if name not in latest or attempt > latest[name]["attempt"]:
-                    latest[name] = row
+            latest = latest_attempts(files[suite].rows.values())
             for cell in cells:
                 last = latest.get(cell.name)
                 if last is not None and last.get("status") == "ok":
