@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, MutableMapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,6 +13,9 @@ from pitfleet.learn.buffer import Episode
 from pitfleet.learn.config import LearnConfig
 from pitfleet.learn.learner import build_inputs, gate_to_prior, select_actions
 from pitfleet.learn.networks import AgentNetwork
+from pitfleet.sim.dispatcher import Dispatcher
+from pitfleet.sim.state import Decision
+from pitfleet.sim.view import SimView
 
 
 @dataclass
@@ -24,6 +27,64 @@ class EpisodeResult:
     tons: float
     steps: int
     invalid: int
+
+
+MAX_TRACED_SHIFTS = 240
+"""most shifts :meth:`Runner.evaluate` keeps traces of (an 8-hour shift's is about 0.1-0.3 MB); a larger grid is
+played the ordinary way"""
+MAX_TRACED_HOURS = 24.0
+"""longest shift :meth:`Runner.evaluate` keeps a trace of; longer ones are played the ordinary way"""
+
+
+@dataclass
+class ShiftTrace:
+    """What one greedy evaluation shift did: the (steps, n) actions the agents took and, in call order, what
+    the env's suggesting dispatcher answered (``(trucks asked, decisions)`` per call).
+
+    A policy that takes the same actions on the same seeded shift sees the same states, so the dispatcher
+    would answer the same again: the trace stands in for it (:meth:`Runner.evaluate`) until the first action
+    that differs."""
+
+    actions: np.ndarray
+    calls: list[tuple[tuple[int, ...], dict[int, Decision]]]
+
+
+class _Diverged(Exception):
+    """A replayed shift left its trace (an action or a dispatcher call the trace does not hold)."""
+
+
+class _Recorder:
+    """Stands in for an env's suggesting dispatcher: passes every call on and keeps its answers."""
+
+    def __init__(self, inner: Dispatcher) -> None:
+        self.inner, self.name = inner, inner.name
+        self.calls: list[tuple[tuple[int, ...], dict[int, Decision]]] = []
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.inner.reset(rng)
+        self.calls = []
+
+    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
+        out = self.inner.decide(view, trucks)
+        self.calls.append((tuple(trucks), dict(out)))
+        return out
+
+
+class _Replayer:
+    """Stands in for an env's suggesting dispatcher with a trace's answers, in order (nothing is asked of the
+    dispatcher itself); a call for other trucks than the trace's, or past its end, raises ``_Diverged``."""
+
+    def __init__(self, calls: list[tuple[tuple[int, ...], dict[int, Decision]]]) -> None:
+        self.calls, self.next, self.name = calls, 0, "replay"
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.next = 0
+
+    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
+        if self.next >= len(self.calls) or self.calls[self.next][0] != tuple(trucks):
+            raise _Diverged
+        self.next += 1
+        return dict(self.calls[self.next - 1][1])
 
 
 class EpisodeLog:
@@ -92,6 +153,10 @@ class Runner:
         self.cfg, self.agent, self.make_env, self.device = cfg, agent, make_env, device
         self._envs: dict[tuple[int, int | None], MineDispatchEnv] = {}
         self.env_steps = 0
+        self.replayed = 0
+        """shifts :meth:`evaluate` played from a trace to the end"""
+        self.simulated = 0
+        """shifts :meth:`evaluate` played with the envs' own dispatchers"""
 
     def env(self, slot: int, test_set: int | None) -> MineDispatchEnv:
         """The cached env of a slot and test set."""
@@ -100,18 +165,90 @@ class Runner:
             self._envs[key] = self.make_env(slot, test_set)
         return self._envs[key]
 
-    @torch.no_grad()
     def run(self, seeds: Sequence[int], test_sets: Sequence[int | None], epsilon: float,
             rng: np.random.Generator, record: bool = True) -> list[EpisodeResult]:
         """One episode per (seed, test set), all stepped together; actions epsilon-greedy within masks."""
+        results = self._run(seeds, test_sets, epsilon, rng, record, None)
+        return [r for r in results if r is not None]
+
+    def evaluate(self, seeds: Sequence[int], test_sets: Sequence[int | None],
+                 traces: MutableMapping[tuple[int, int | None], ShiftTrace]) -> list[EpisodeResult]:
+        """Greedy episodes (epsilon 0, nothing recorded for replay), as ``run`` plays them, made cheap where the
+        envs ask a suggesting dispatcher (``LearnConfig.suggest``: ``rollout`` costs seconds a shift).
+
+        A shift with a trace in ``traces`` (key ``(seed, test set)``, from an earlier call) is played again with
+        the trace's answers in place of the dispatcher's: the policy acts on each step, and while its actions
+        are the trace's the states are the trace's too, so the episode is the one the dispatcher would give.
+        At the first action that differs the shift is played anew with the dispatcher, and its trace replaced.
+        Shifts without a trace are played with the dispatcher and their traces kept. Without a suggesting
+        dispatcher, and for more than :data:`MAX_TRACED_SHIFTS` shifts or shifts longer than
+        :data:`MAX_TRACED_HOURS`, this is ``run``.
+
+        Returns:
+            One result per (seed, test set), in order; :attr:`replayed` and :attr:`simulated` count the shifts
+            each way.
+        """
+        rng = np.random.default_rng(0)  # epsilon 0 draws nothing
         envs = [self.env(i, t) for i, t in enumerate(test_sets)]
-        for env, seed in zip(envs, seeds, strict=True):
-            env.reset(int(seed))
+        if (not any(env.suggest is not None for env in envs) or len(seeds) > MAX_TRACED_SHIFTS
+                or any(env.config.hours > MAX_TRACED_HOURS for env in envs)):
+            self.simulated += len(seeds)
+            return self.run(seeds, test_sets, 0.0, rng, record=False)
+        traced = sum((int(seed), t) in traces for seed, t in zip(seeds, test_sets, strict=True))
+        results = self._run(seeds, test_sets, 0.0, rng, False, traces)
+        again = [i for i, r in enumerate(results) if r is None]
+        self.replayed += traced - len(again)
+        self.simulated += len(seeds) - traced + len(again)
+        if again:
+            for i in again:
+                traces.pop((int(seeds[i]), test_sets[i]), None)
+            redone = self._run([seeds[i] for i in again], [test_sets[i] for i in again], 0.0, rng, False, traces)
+            for i, r in zip(again, redone, strict=True):
+                results[i] = r
+        return [r for r in results if r is not None]
+
+    @torch.no_grad()
+    def _run(self, seeds: Sequence[int], test_sets: Sequence[int | None], epsilon: float,
+             rng: np.random.Generator, record: bool,
+             traces: MutableMapping[tuple[int, int | None], ShiftTrace] | None) -> list[EpisodeResult | None]:
+        """``run``, and with ``traces`` ``evaluate``'s pass: None for a shift that left its trace."""
+        envs = [self.env(i, t) for i, t in enumerate(test_sets)]
+        keys = [(int(seed), t) for seed, t in zip(seeds, test_sets, strict=True)]
+        suggesters = [env.suggest for env in envs]
+        replaying: dict[int, ShiftTrace] = {}
+        recorders: dict[int, _Recorder] = {}
+        taken: dict[int, list[np.ndarray]] = {}
+        if traces is not None:
+            for i, env in enumerate(envs):
+                if env.suggest is None:
+                    continue
+                if keys[i] in traces:
+                    replaying[i] = traces[keys[i]]
+                    env.suggest = _Replayer(replaying[i].calls)
+                else:
+                    recorders[i] = _Recorder(env.suggest)
+                    env.suggest, taken[i] = recorders[i], []
+        try:
+            return self._play(envs, seeds, epsilon, rng, record, replaying, taken, recorders, keys, traces)
+        finally:
+            for env, suggester in zip(envs, suggesters, strict=True):
+                env.suggest = suggester
+
+    def _play(self, envs: list[MineDispatchEnv], seeds: Sequence[int], epsilon: float, rng: np.random.Generator,
+              record: bool, replaying: dict[int, ShiftTrace], taken: dict[int, list[np.ndarray]],
+              recorders: dict[int, _Recorder], keys: list[tuple[int, int | None]],
+              traces: MutableMapping[tuple[int, int | None], ShiftTrace] | None) -> list[EpisodeResult | None]:
+        left = [False] * len(envs)
+        for i, (env, seed) in enumerate(zip(envs, seeds, strict=True)):
+            try:
+                env.reset(int(seed))
+            except _Diverged:
+                left[i] = True
         k = len(envs)
         n, n_actions = envs[0].n_agents, envs[0].n_actions
         h = self.agent.initial_state(k * n, self.device)
         last = torch.full((k, n), -1, dtype=torch.long)
-        active = [True] * k
+        active = [not gone for gone in left]
         logs = [EpisodeLog() for _ in range(k)]
         totals = np.zeros(k)
         steps = np.zeros(k, dtype=np.int64)
@@ -131,10 +268,21 @@ class Runner:
             for i, env in enumerate(envs):
                 if not active[i]:
                     continue
+                if i in replaying:
+                    trace = replaying[i].actions
+                    if steps[i] >= len(trace) or not np.array_equal(trace[steps[i]], actions[i]):
+                        active[i], left[i] = False, True
+                        continue
+                elif i in taken:
+                    taken[i].append(actions[i].astype(np.int16))
                 if record:  # copies: obs and avail are overwritten in place with the next step's
                     logs[i].before(obs[i].copy(), env.get_state(), avail[i].copy(), actions[i],
                                    env.teacher_actions() if env.teacher is not None else None)
-                reward, terminated, truncated, info = env.step(actions[i])
+                try:
+                    reward, terminated, truncated, info = env.step(actions[i])
+                except _Diverged:
+                    active[i], left[i] = False, True
+                    continue
                 totals[i] += reward
                 steps[i] += 1
                 invalid[i] += info["invalid_actions"]
@@ -144,6 +292,10 @@ class Runner:
                 if done:
                     active[i] = False
                     tons[i] = env.kpis().tons_delivered
+                    if i in recorders and traces is not None:
+                        traces[keys[i]] = ShiftTrace(np.stack(taken[i]) if taken[i] else
+                                                     np.zeros((0, env.n_agents), dtype=np.int16),
+                                                     recorders[i].calls)
                     if record:
                         logs[i].finish(env)
                 else:
@@ -151,8 +303,11 @@ class Runner:
                     avail[i] = env.get_avail_actions()
             last = torch.as_tensor(actions, dtype=torch.long)
         self.env_steps += int(steps.sum())
-        results = []
+        results: list[EpisodeResult | None] = []
         for i in range(k):
+            if left[i]:
+                results.append(None)
+                continue
             episode = logs[i].episode() if record else Episode(*(np.zeros(0),) * 7)
             results.append(EpisodeResult(episode, float(totals[i]), float(tons[i]), int(steps[i]), int(invalid[i])))
         return results

@@ -24,7 +24,7 @@ from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
 from pitfleet.learn.memory import check_training_memory
 from pitfleet.learn.run_dir import METRICS, RUN_FILES, RunFolder, kept_metrics, metrics_header, open_run
-from pitfleet.learn.runner import EpisodeResult, Runner
+from pitfleet.learn.runner import EpisodeResult, Runner, ShiftTrace
 from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
@@ -259,6 +259,8 @@ class _Training:
         self.eval_runner = Runner(cfg, self.learner.agent,
                                   lambda s, t: self.env_for(t, cfg.eval_hours, None, self.eval_mines), self.device)
         self.eval_keys = list(eval_mines)
+        self.eval_traces: dict[tuple[int, int | None], ShiftTrace] = {}
+        """the last evaluation of each shift, which the next one replays while its actions are the same"""
         self.steps = self.episodes = self.rounds = 0
         self.best_eval, self.last_eval = -np.inf, float("nan")
         self.next_eval = cfg.eval_every
@@ -395,6 +397,10 @@ class _Training:
                     break
             if timed_out or self.steps >= cfg.steps:
                 self.select_gate()
+            ev = self.eval_runner
+            if ev.replayed:
+                self.say(f"evaluations: {ev.replayed:,} of {ev.replayed + ev.simulated:,} shifts replayed from the "
+                         f"previous evaluation's trace ({cfg.suggest}'s answers reused where the actions matched)")
         finally:
             if bar:
                 bar.stop()
@@ -489,7 +495,7 @@ class _Training:
         """Mean tons of one greedy evaluation on the evaluation grid (nothing saved or scheduled)."""
         seeds = [s for _ in self.eval_keys for s in self.cfg.eval_seeds]
         keys = [k for k in self.eval_keys for _ in self.cfg.eval_seeds]
-        evals = self.eval_runner.run(seeds, keys, 0.0, np.random.default_rng(0), record=False)
+        evals = self.eval_runner.evaluate(seeds, keys, self.eval_traces)
         return float(np.mean([r.tons for r in evals]))
 
     def checkpoint(self, path: Path, with_buffer: bool) -> None:
