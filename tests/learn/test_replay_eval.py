@@ -9,7 +9,8 @@ import torch
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import LearnConfig, Learner
-from pitfleet.learn.runner import EpisodeResult, Runner, ShiftTrace
+from pitfleet.learn.runner import EpisodeResult, Runner
+from pitfleet.learn.traces import ShiftTrace, TraceStore, trace_name
 from pitfleet.mine import preset
 
 CFG = LearnConfig(prior="suggest", suggest="auction", prior_beta=1.0, hidden=16, site_head_width=8, mixer_embed=8,
@@ -60,13 +61,15 @@ def plain(cfg: LearnConfig, learner: Learner, seeds: list[int]) -> list[EpisodeR
 def test_a_replayed_evaluation_is_the_simulated_one_and_asks_no_dispatcher():
     seeds = [0, 1, 2]
     runner, dispatchers, learner = runner_for(CFG)
-    traces: dict[tuple[int, int | None], ShiftTrace] = {}
+    traces: dict[str, ShiftTrace] = {}
     first = runner.evaluate(seeds, [None] * 3, traces)
     assert (runner.simulated, runner.replayed) == (3, 0)
-    assert sorted(traces) == [(0, None), (1, None), (2, None)]
+    env = runner.env(0, None)
+    assert sorted(traces) == sorted(trace_name(env, s) for s in seeds)
     assert same(first, plain(CFG, learner, seeds))
     asked = sum(d.calls for d in dispatchers)
-    assert asked > 0 and all(traces[(s, None)].actions.shape[0] == r.steps for s, r in zip(seeds, first, strict=True))
+    assert asked > 0 and all(traces[trace_name(env, s)].actions.shape[0] == r.steps
+                             for s, r in zip(seeds, first, strict=True))
     second = runner.evaluate(seeds, [None] * 3, traces)
     assert (runner.simulated, runner.replayed) == (3, 3)
     assert sum(d.calls for d in dispatchers) == asked  # nothing asked of the dispatchers
@@ -76,7 +79,7 @@ def test_a_replayed_evaluation_is_the_simulated_one_and_asks_no_dispatcher():
 def test_a_policy_that_leaves_the_trace_is_played_anew_and_its_trace_kept():
     seeds = [0, 1]
     runner, dispatchers, learner = runner_for(CFG)
-    traces: dict[tuple[int, int | None], ShiftTrace] = {}
+    traces: dict[str, ShiftTrace] = {}
     before = runner.evaluate(seeds, [None, None], traces)
     generator = torch.Generator().manual_seed(0)
     with torch.no_grad():  # a correction far larger than the prior's gaps: the actions leave the prior's
@@ -97,7 +100,7 @@ def test_a_gate_that_keeps_the_prior_replays_the_prior_and_one_that_moves_is_sim
     prior, so a trace of the prior replays; gate 0 with a moved correction leaves it."""
     seeds = [0]
     runner, _, learner = runner_for(CFG)
-    traces: dict[tuple[int, int | None], ShiftTrace] = {}
+    traces: dict[str, ShiftTrace] = {}
     prior = runner.evaluate(seeds, [None], traces)
     generator = torch.Generator().manual_seed(1)
     with torch.no_grad():
@@ -117,7 +120,7 @@ def test_without_a_suggesting_dispatcher_evaluate_is_run():
     learner = Learner(cfg, probe.spec, torch.device("cpu"))
     runner = Runner(cfg, learner.agent, lambda s, t: MineDispatchEnv(mine, cfg.env_config(hours=HOURS)),
                     torch.device("cpu"))
-    traces: dict[tuple[int, int | None], ShiftTrace] = {}
+    traces: dict[str, ShiftTrace] = {}
     out = runner.evaluate([0, 1], [None, None], traces)
     assert traces == {} and (runner.simulated, runner.replayed) == (2, 0)
     assert same(out, runner.run([0, 1], [None, None], 0.0, np.random.default_rng(0), record=False))
@@ -153,7 +156,105 @@ def test_traces_are_bounded(monkeypatch):
 
     monkeypatch.setattr(runner_module, "MAX_TRACED_SHIFTS", 1)
     runner, _, learner = runner_for(CFG)
-    traces: dict[tuple[int, int | None], ShiftTrace] = {}
+    traces: dict[str, ShiftTrace] = {}
     out = runner.evaluate([0, 1], [None, None], traces)
     assert traces == {} and (runner.simulated, runner.replayed) == (2, 0)
     assert same(out, plain(CFG, learner, [0, 1]))
+
+
+def test_a_trace_store_folder_is_shared_by_runs_and_checkpoint_evaluations(tmp_path):
+    """Traces written through a folder by one runner replay in another runner and in ``LearnedPolicy``'s
+    ``run_episode`` (what a study's report evaluation uses), with the same KPIs as a shift played anew."""
+    from pitfleet.learn import LearnedPolicy
+
+    seeds = [0, 1]
+    runner, _, learner = runner_for(CFG)
+    runner.evaluate(seeds, [None, None], TraceStore(tmp_path / "traces"))
+    assert len(list((tmp_path / "traces").glob("*.json"))) == 2
+    other, others, _ = runner_for(CFG, learner)
+    store = TraceStore(tmp_path / "traces")
+    built = [other.env(i, None) for i in range(2)]  # an env asks its dispatcher once as it is built
+    asked = sum(d.calls for d in others)
+    other.evaluate(seeds, [None, None], store)
+    assert other.replayed == 2 and sum(d.calls for d in others) == asked and len(built) == 2
+    settings = CFG.env_config(hours=HOURS)
+    env_config = {"decision_window_s": settings.decision_window_s, "hours": HOURS,
+                  "sensing_radius_cells": CFG.sensing_radius_cells, "wait_action": CFG.wait_action,
+                  "suggest": "auction", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    probe = runner.env(0, None)
+    policy = LearnedPolicy({"config": CFG.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": probe.spec.to_dict()}, "untrained")
+    mine = preset("simple", 7)
+    counting = Counting()
+    env = policy.make_env(mine, HOURS, counting)
+    asked = counting.calls
+    store = TraceStore(tmp_path / "traces")
+    played = [policy.run_episode(env, s, store) for s in seeds]  # its env settings differ (reward, limit):
+    assert (policy.replayed, policy.simulated) == (0, 2)  # its own traces
+    asked = counting.calls
+    replayed = [policy.run_episode(env, s, TraceStore(tmp_path / "traces")) for s in seeds]
+    fresh = [policy.run_episode(policy.make_env(mine, HOURS, make_dispatcher("auction")), s) for s in seeds]
+    assert (policy.replayed, policy.simulated, counting.calls) == (2, 4, asked)
+    assert [r.to_dict() for r in replayed] == [r.to_dict() for r in fresh] == [r.to_dict() for r in played]
+
+
+def test_a_trace_of_another_mine_or_dispatcher_setting_is_not_used(tmp_path):
+    """A trace is named by the mine, the env settings and the dispatcher's settings: changing any of them
+    names another trace."""
+    from pitfleet.dispatch import Rollout
+
+    mine = preset("simple", 7)
+    env = MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=make_dispatcher("auction"))
+    names = {trace_name(env, 0)}
+    names.add(trace_name(env, 1))
+    names.add(trace_name(MineDispatchEnv(preset("simple", 8), CFG.env_config(hours=HOURS),
+                                         suggest=make_dispatcher("auction")), 0))
+    names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS + 0.5),
+                                         suggest=make_dispatcher("auction")), 0))
+    names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout()), 0))
+    names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout(horizon_min=5.0)), 0))
+    assert len(names) == 6
+
+
+def test_a_corrupt_or_foreign_trace_file_reads_as_missing_and_the_shift_is_played(tmp_path):
+    seeds = [0]
+    runner, _, learner = runner_for(CFG)
+    store = TraceStore(tmp_path / "traces")
+    first = runner.evaluate(seeds, [None], store)
+    (path,) = (tmp_path / "traces").glob("*.json")
+    good = path.read_text()
+    for bad in ("{not json", '{"format": "pickle"}', good.replace('"name":"', '"name":"x'), "[1, 2]",
+                good.replace('"actions":[[', '"actions":[["__import__"],[')):
+        path.write_text(bad)
+        again, _, _ = runner_for(CFG, learner)
+        assert same(again.evaluate(seeds, [None], TraceStore(tmp_path / "traces")), first)
+        assert (again.replayed, again.simulated) == (0, 1)
+        assert ShiftTrace.from_json(path.read_text(), path.stem) is not None  # rewritten by the played shift
+
+
+def test_a_checkpoint_that_leaves_a_trace_is_played_anew_in_run_episode(tmp_path):
+    from pitfleet.learn import LearnedPolicy
+
+    runner, _, learner = runner_for(CFG)
+    probe = runner.env(0, None)
+    settings = CFG.env_config(hours=HOURS)
+    env_config = {"decision_window_s": settings.decision_window_s, "hours": HOURS,
+                  "sensing_radius_cells": CFG.sensing_radius_cells, "wait_action": CFG.wait_action,
+                  "suggest": "auction", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    data = {"config": CFG.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+            "spec": probe.spec.to_dict()}
+    mine, store = preset("simple", 7), TraceStore(tmp_path / "traces")
+    prior = LearnedPolicy(data, "untrained")
+    first = prior.run_episode(prior.make_env(mine, HOURS, make_dispatcher("auction")), 0, store)
+    generator = torch.Generator().manual_seed(0)
+    agent = {k: v + 3.0 * torch.randn(v.shape, generator=generator) if v.is_floating_point() else v
+             for k, v in data["learner"]["agent"].items()}
+    moved = LearnedPolicy({**data, "learner": {**data["learner"], "agent": agent}}, "moved")
+    got = moved.run_episode(moved.make_env(mine, HOURS, make_dispatcher("auction")), 0, store)
+    fresh = moved.run_episode(moved.make_env(mine, HOURS, make_dispatcher("auction")), 0)
+    assert (moved.replayed, moved.simulated) == (0, 2)
+    assert got.to_dict() == fresh.to_dict() and got.tons_delivered != first.tons_delivered
+    again = moved.run_episode(moved.make_env(mine, HOURS, make_dispatcher("auction")), 0, store)
+    assert moved.replayed == 1 and again.to_dict() == fresh.to_dict()

@@ -75,10 +75,11 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     return _shift_row(policy, task)
 
 
-def _shift_row(policy: ResolvedPolicy, task: EvalTask) -> dict[str, Any]:
-    """Run the shift of ``task`` with a resolved policy; the result row, named ``task.policy``."""
+def _shift_row(policy: ResolvedPolicy, task: EvalTask, traces: Any = None) -> dict[str, Any]:
+    """Run the shift of ``task`` with a resolved policy; the result row, named ``task.policy`` (``traces``: see
+    :meth:`ResolvedPolicy.run`)."""
     mine, router, bound = _mine_and_bound(task.mine, task.test_set, task.trucks, task.hours)
-    result = policy.run(mine, task.hours, task.seed, router)
+    result = policy.run(mine, task.hours, task.seed, router, traces)
     row: dict[str, Any] = {"policy": task.policy, "mine": task.mine, "mine_name": mine.name,
                            "test_set": task.test_set, "seed": task.seed, "hours": task.hours,
                            "trucks": result.trucks}

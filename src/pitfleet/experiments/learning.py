@@ -54,6 +54,9 @@ NOT_WORSE_PCT = -1.0
 """the bar: the CI of the difference to the cell's best heuristic lies above this percentage of its tons"""
 PROTOCOL_KEYS = ("seed", "steps", "max_minutes", "eval_test_sets", "eval_seeds", "eval_hours", "threads", "device")
 """LearnConfig settings the study sets itself; a recipe may not set them"""
+TRACES = "traces"
+"""each cell's folder of shift traces (``pitfleet.learn.traces``): the runs' evaluations and the report grid's
+evaluation of their checkpoints share them, so a suggesting dispatcher's answers are asked once per shift"""
 DEFAULT_EXCLUDED = ("rollout",)
 """dispatchers left out of the default heuristics of every budget but ``full``: ``rollout`` takes seconds per
 shift (far more than the other heuristics) and counts as a heuristic where it decides within the real-time
@@ -623,6 +626,7 @@ def _train_and_evaluate(root: Path, plan: StudyPlan, run: StudyRun, resumed: boo
         train(cfg, mines, run_dir, train_sets=list(b.train_sets), eval_mines=select_mines, resume=again,
               force=resumed and not again and holds_run(run_dir), progress=False, mine_spec=run.cell.difficulty,
               make_dispatcher=make_dispatcher, prior_levels=_select_levels(root, plan, run),
+              trace_dir=root / run.cell.name / TRACES,
               log=(lambda line: log(f"{tag}: {line}")) if log is not None else (lambda _line: None))
         status = "resumed" if again else "ran"
     _evaluate_run(root, plan, run, replace_rows=status != "kept")
@@ -648,8 +652,10 @@ def _evaluate_run(root: Path, plan: StudyPlan, run: StudyRun, replace_rows: bool
     from pitfleet.experiments.policies import resolve_policy
     from pitfleet.experiments.rows import RowFile, file_digest
     from pitfleet.learn import LearnedPolicy
+    from pitfleet.learn.traces import TraceStore
 
     b = plan.budget
+    traces = TraceStore(root / run.cell.name / TRACES)
     run_dir = root / run.cell.name / run.folder
     checkpoints = {kind: run_dir / "checkpoints" / f"{kind}.pt" for kind in ("best", "last")}
     grid = {"hours": b.hours, "trucks": run.cell.trucks, "mine": run.cell.difficulty,
@@ -669,7 +675,7 @@ def _evaluate_run(root: Path, plan: StudyPlan, run: StudyRun, replace_rows: bool
                                    run.cell.trucks):
                 order.append(task_key(task))
                 if task_key(task) not in rows:
-                    rows.write({**_shift_row(policy, task), "checkpoint": kind, **gate})
+                    rows.write({**_shift_row(policy, task, traces), "checkpoint": kind, **gate})
         rows.finish(order)
 
 

@@ -12,6 +12,7 @@ the env with the learners' settings (``EnvConfig.preset("learner")``) or the ``e
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -21,6 +22,7 @@ if TYPE_CHECKING:
     from pitfleet.dispatch import Dispatcher
     from pitfleet.env import EnvConfig
     from pitfleet.learn import LearnedPolicy
+    from pitfleet.learn.traces import ShiftTrace
     from pitfleet.mine.model import Mine
     from pitfleet.mine.routing import Router
     from pitfleet.sim import ShiftResult
@@ -71,11 +73,14 @@ class ResolvedPolicy:
             raise TypeError(f"{self.name} is a dispatcher; it runs through the simulator, not an env")
         return self.learned.make_env(mine, hours, self.suggester())
 
-    def run(self, mine: Mine, hours: float, seed: int, router: Router | None = None) -> ShiftResult:
-        """One shift of ``hours`` on ``mine`` with ``seed`` (common random numbers across policies)."""
+    def run(self, mine: Mine, hours: float, seed: int, router: Router | None = None,
+            traces: MutableMapping[str, ShiftTrace] | None = None) -> ShiftResult:
+        """One shift of ``hours`` on ``mine`` with ``seed`` (common random numbers across policies); a
+        checkpoint that reads a dispatcher's suggestions replays them from ``traces`` where it can
+        (:meth:`pitfleet.learn.LearnedPolicy.run_episode`)."""
         if self.learned is not None:
             # A trained policy runs through the env, on the same seed (same world) as the dispatchers.
-            return self.learned.run_episode(self.make_env(mine, hours), seed)
+            return self.learned.run_episode(self.make_env(mine, hours), seed, traces)
         if self.obj is not None and not is_dispatcher(self.obj):
             return self._run_env_policy(mine, hours, seed, router)
         from pitfleet.sim import SimConfig, simulate

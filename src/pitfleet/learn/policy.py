@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -13,6 +14,10 @@ from pitfleet.errors import PitfleetError, one_line
 from pitfleet.learn.checkpoint import CheckpointError, checkpoint_spec, load_checkpoint
 from pitfleet.learn.config import saved_config
 from pitfleet.learn.learner import gate_to_prior, make_agent
+from pitfleet.learn.traces import MAX_TRACED_HOURS, Diverged, Recorder, Replayer, ShiftTrace, trace_name
+
+if TYPE_CHECKING:
+    from pitfleet.sim import ShiftResult
 
 
 class LearnedPolicy:
@@ -25,6 +30,10 @@ class LearnedPolicy:
 
     def __init__(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         self.source = source
+        self.replayed = 0
+        """shifts ``run_episode`` replayed from a trace to the end"""
+        self.simulated = 0
+        """shifts ``run_episode`` played with the env's own dispatcher (or without one)"""
         self.cfg = saved_config(checkpoint["config"], source=source)
         self.spec = checkpoint_spec(checkpoint, source)
         """the env the policy was trained on"""
@@ -153,11 +162,60 @@ class LearnedPolicy:
         self._last = actions
         return actions
 
-    def run_episode(self, env: MineDispatchEnv, seed: int):
-        """One greedy shift through the env; returns its KPIs."""
+    def run_episode(self, env: MineDispatchEnv, seed: int,
+                    traces: MutableMapping[str, ShiftTrace] | None = None) -> ShiftResult:
+        """One greedy shift through the env; returns its KPIs.
+
+        With ``traces`` (a :class:`~pitfleet.learn.traces.TraceStore`) and an env that asks a suggesting
+        dispatcher, a shift with a trace is replayed with the trace's answers in place of the dispatcher's
+        while the policy's actions are the trace's (the same shift, at the simulator's cost alone), and played
+        anew at the first action that differs; a shift played anew leaves its trace there. :attr:`replayed`
+        and :attr:`simulated` count the shifts each way.
+        """
+        if traces is None or env.suggest is None or env.config.hours > MAX_TRACED_HOURS:
+            self.simulated += 1
+            return self._play(env, seed, None, None)
+        name = trace_name(env, seed)
+        trace = traces.get(name)
+        if trace is not None:
+            suggester = env.suggest
+            env.suggest = Replayer(trace.calls)
+            try:
+                result = self._play(env, seed, trace.actions, None)
+            except Diverged:
+                result = None
+            finally:
+                env.suggest = suggester
+            if result is not None:
+                self.replayed += 1
+                return result
+            traces.pop(name, None)
+        self.simulated += 1
+        recorder = Recorder(env.suggest)
+        env.suggest = recorder
+        taken: list[np.ndarray] = []
+        try:
+            result = self._play(env, seed, None, taken)
+        finally:
+            env.suggest = recorder.inner
+        traces[name] = ShiftTrace(np.stack(taken) if taken else np.zeros((0, env.n_agents), dtype=np.int16),
+                                  recorder.calls)
+        return result
+
+    def _play(self, env: MineDispatchEnv, seed: int, trace: np.ndarray | None,
+              taken: list[np.ndarray] | None) -> ShiftResult:
+        """The shift's steps; with ``trace``, :class:`Diverged` at the first action that is not the trace's;
+        with ``taken``, each step's actions appended to it."""
         env.reset(seed)
         self.reset(env.n_agents)
+        step = 0
         while True:
-            _, terminated, truncated, _ = env.step(self.act(env.get_obs_array(), env.get_avail_actions()))
+            actions = self.act(env.get_obs_array(), env.get_avail_actions())
+            if trace is not None and (step >= len(trace) or not np.array_equal(trace[step], actions)):
+                raise Diverged
+            if taken is not None:
+                taken.append(actions.astype(np.int16))
+            step += 1
+            _, terminated, truncated, _ = env.step(actions)
             if terminated or truncated:
                 return env.kpis(self.name)

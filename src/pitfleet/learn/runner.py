@@ -13,9 +13,15 @@ from pitfleet.learn.buffer import Episode
 from pitfleet.learn.config import LearnConfig
 from pitfleet.learn.learner import build_inputs, gate_to_prior, select_actions
 from pitfleet.learn.networks import AgentNetwork
-from pitfleet.sim.dispatcher import Dispatcher
-from pitfleet.sim.state import Decision
-from pitfleet.sim.view import SimView
+from pitfleet.learn.traces import (
+    MAX_TRACED_HOURS,
+    MAX_TRACED_SHIFTS,
+    Diverged,
+    Recorder,
+    Replayer,
+    ShiftTrace,
+    trace_name,
+)
 
 
 @dataclass
@@ -27,64 +33,6 @@ class EpisodeResult:
     tons: float
     steps: int
     invalid: int
-
-
-MAX_TRACED_SHIFTS = 240
-"""most shifts :meth:`Runner.evaluate` keeps traces of (an 8-hour shift's is about 0.1-0.3 MB); a larger grid is
-played the ordinary way"""
-MAX_TRACED_HOURS = 24.0
-"""longest shift :meth:`Runner.evaluate` keeps a trace of; longer ones are played the ordinary way"""
-
-
-@dataclass
-class ShiftTrace:
-    """What one greedy evaluation shift did: the (steps, n) actions the agents took and, in call order, what
-    the env's suggesting dispatcher answered (``(trucks asked, decisions)`` per call).
-
-    A policy that takes the same actions on the same seeded shift sees the same states, so the dispatcher
-    would answer the same again: the trace stands in for it (:meth:`Runner.evaluate`) until the first action
-    that differs."""
-
-    actions: np.ndarray
-    calls: list[tuple[tuple[int, ...], dict[int, Decision]]]
-
-
-class _Diverged(Exception):
-    """A replayed shift left its trace (an action or a dispatcher call the trace does not hold)."""
-
-
-class _Recorder:
-    """Stands in for an env's suggesting dispatcher: passes every call on and keeps its answers."""
-
-    def __init__(self, inner: Dispatcher) -> None:
-        self.inner, self.name = inner, inner.name
-        self.calls: list[tuple[tuple[int, ...], dict[int, Decision]]] = []
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.inner.reset(rng)
-        self.calls = []
-
-    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
-        out = self.inner.decide(view, trucks)
-        self.calls.append((tuple(trucks), dict(out)))
-        return out
-
-
-class _Replayer:
-    """Stands in for an env's suggesting dispatcher with a trace's answers, in order (nothing is asked of the
-    dispatcher itself); a call for other trucks than the trace's, or past its end, raises ``_Diverged``."""
-
-    def __init__(self, calls: list[tuple[tuple[int, ...], dict[int, Decision]]]) -> None:
-        self.calls, self.next, self.name = calls, 0, "replay"
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.next = 0
-
-    def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
-        if self.next >= len(self.calls) or self.calls[self.next][0] != tuple(trucks):
-            raise _Diverged
-        self.next += 1
-        return dict(self.calls[self.next - 1][1])
 
 
 class EpisodeLog:
@@ -172,11 +120,12 @@ class Runner:
         return [r for r in results if r is not None]
 
     def evaluate(self, seeds: Sequence[int], test_sets: Sequence[int | None],
-                 traces: MutableMapping[tuple[int, int | None], ShiftTrace]) -> list[EpisodeResult]:
+                 traces: MutableMapping[str, ShiftTrace]) -> list[EpisodeResult]:
         """Greedy episodes (epsilon 0, nothing recorded for replay), as ``run`` plays them, made cheap where the
         envs ask a suggesting dispatcher (``LearnConfig.suggest``: ``rollout`` costs seconds a shift).
 
-        A shift with a trace in ``traces`` (key ``(seed, test set)``, from an earlier call) is played again with
+        A shift with a trace in ``traces`` (named by :func:`~pitfleet.learn.traces.trace_name`: from an earlier
+        call, or another run's through a :class:`~pitfleet.learn.traces.TraceStore` folder) is played again with
         the trace's answers in place of the dispatcher's: the policy acts on each step, and while its actions
         are the trace's the states are the trace's too, so the episode is the one the dispatcher would give.
         At the first action that differs the shift is played anew with the dispatcher, and its trace replaced.
@@ -194,14 +143,15 @@ class Runner:
                 or any(env.config.hours > MAX_TRACED_HOURS for env in envs)):
             self.simulated += len(seeds)
             return self.run(seeds, test_sets, 0.0, rng, record=False)
-        traced = sum((int(seed), t) in traces for seed, t in zip(seeds, test_sets, strict=True))
+        names = _trace_names(envs, seeds)
+        traced = sum(bool(name) and name in traces for name in names)
         results = self._run(seeds, test_sets, 0.0, rng, False, traces)
         again = [i for i, r in enumerate(results) if r is None]
         self.replayed += traced - len(again)
         self.simulated += len(seeds) - traced + len(again)
         if again:
             for i in again:
-                traces.pop((int(seeds[i]), test_sets[i]), None)
+                traces.pop(names[i], None)
             redone = self._run([seeds[i] for i in again], [test_sets[i] for i in again], 0.0, rng, False, traces)
             for i, r in zip(again, redone, strict=True):
                 results[i] = r
@@ -210,13 +160,13 @@ class Runner:
     @torch.no_grad()
     def _run(self, seeds: Sequence[int], test_sets: Sequence[int | None], epsilon: float,
              rng: np.random.Generator, record: bool,
-             traces: MutableMapping[tuple[int, int | None], ShiftTrace] | None) -> list[EpisodeResult | None]:
+             traces: MutableMapping[str, ShiftTrace] | None) -> list[EpisodeResult | None]:
         """``run``, and with ``traces`` ``evaluate``'s pass: None for a shift that left its trace."""
         envs = [self.env(i, t) for i, t in enumerate(test_sets)]
-        keys = [(int(seed), t) for seed, t in zip(seeds, test_sets, strict=True)]
+        keys = _trace_names(envs, seeds)
         suggesters = [env.suggest for env in envs]
         replaying: dict[int, ShiftTrace] = {}
-        recorders: dict[int, _Recorder] = {}
+        recorders: dict[int, Recorder] = {}
         taken: dict[int, list[np.ndarray]] = {}
         if traces is not None:
             for i, env in enumerate(envs):
@@ -224,9 +174,9 @@ class Runner:
                     continue
                 if keys[i] in traces:
                     replaying[i] = traces[keys[i]]
-                    env.suggest = _Replayer(replaying[i].calls)
+                    env.suggest = Replayer(replaying[i].calls)
                 else:
-                    recorders[i] = _Recorder(env.suggest)
+                    recorders[i] = Recorder(env.suggest)
                     env.suggest, taken[i] = recorders[i], []
         try:
             return self._play(envs, seeds, epsilon, rng, record, replaying, taken, recorders, keys, traces)
@@ -236,13 +186,13 @@ class Runner:
 
     def _play(self, envs: list[MineDispatchEnv], seeds: Sequence[int], epsilon: float, rng: np.random.Generator,
               record: bool, replaying: dict[int, ShiftTrace], taken: dict[int, list[np.ndarray]],
-              recorders: dict[int, _Recorder], keys: list[tuple[int, int | None]],
-              traces: MutableMapping[tuple[int, int | None], ShiftTrace] | None) -> list[EpisodeResult | None]:
+              recorders: dict[int, Recorder], keys: list[str],
+              traces: MutableMapping[str, ShiftTrace] | None) -> list[EpisodeResult | None]:
         left = [False] * len(envs)
         for i, (env, seed) in enumerate(zip(envs, seeds, strict=True)):
             try:
                 env.reset(int(seed))
-            except _Diverged:
+            except Diverged:
                 left[i] = True
         k = len(envs)
         n, n_actions = envs[0].n_agents, envs[0].n_actions
@@ -280,7 +230,7 @@ class Runner:
                                    env.teacher_actions() if env.teacher is not None else None)
                 try:
                     reward, terminated, truncated, info = env.step(actions[i])
-                except _Diverged:
+                except Diverged:
                     active[i], left[i] = False, True
                     continue
                 totals[i] += reward
@@ -311,3 +261,8 @@ class Runner:
             episode = logs[i].episode() if record else Episode(*(np.zeros(0),) * 7)
             results.append(EpisodeResult(episode, float(totals[i]), float(tons[i]), int(steps[i]), int(invalid[i])))
         return results
+
+
+def _trace_names(envs: Sequence[MineDispatchEnv], seeds: Sequence[int]) -> list[str]:
+    """Each shift's trace name ("" for an env without a suggesting dispatcher)."""
+    return [trace_name(env, seed) if env.suggest is not None else "" for env, seed in zip(envs, seeds, strict=True)]

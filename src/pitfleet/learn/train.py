@@ -24,7 +24,8 @@ from pitfleet.learn.config import LearnConfig, dumps_config, saved_config
 from pitfleet.learn.learner import Learner
 from pitfleet.learn.memory import check_training_memory
 from pitfleet.learn.run_dir import METRICS, RUN_FILES, RunFolder, kept_metrics, metrics_header, open_run
-from pitfleet.learn.runner import EpisodeResult, Runner, ShiftTrace
+from pitfleet.learn.runner import EpisodeResult, Runner
+from pitfleet.learn.traces import TraceStore
 from pitfleet.mine.files import atomic_write_text
 from pitfleet.mine.model import Mine
 from pitfleet.mine.routing import Router
@@ -69,6 +70,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
           make_teacher: Callable[[], Dispatcher] | None = None,
           make_dispatcher: Callable[[str], Dispatcher] | None = None,
           prior_levels: Mapping[str, float] | None = None,
+          trace_dir: str | Path | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
     """Train a learner on ``mines`` (test set -> mine, all of one shape), evaluating on ``eval_mines``.
 
@@ -92,6 +94,9 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
             among them before training, :func:`select_prior`); None keeps ``cfg.prior``.
         prior_levels: the candidates' mean tons on the evaluation grid when the caller has them already
             (a study's heuristic rows of the same grid); the selection then runs no shift.
+        trace_dir: a folder of shift traces (:class:`~pitfleet.learn.traces.TraceStore`) the evaluations read
+            and add to, so runs of one mine and prior share them (a study passes one per cell); None keeps
+            them in memory for this run only. Used with a suggesting dispatcher only.
         log: where to print one-line messages (default: print).
 
     Returns:
@@ -110,7 +115,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                 make_suggester = functools.partial(chosen, cfg.suggest)
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
                       progress=progress, mine_spec=mine_spec, stop_after_rounds=stop_after_rounds, teacher=teacher,
-                      make_suggester=make_suggester, make_teacher=make_teacher, log=log)
+                      make_suggester=make_suggester, make_teacher=make_teacher, trace_dir=trace_dir, log=log)
 
 
 def _check_memory_first(cfg: LearnConfig, mine: Mine) -> None:
@@ -174,12 +179,13 @@ def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, t
            eval_mines: dict[int | None, Mine] | None, resume: bool, progress: bool, mine_spec: str,
            stop_after_rounds: int | None, teacher: Dispatcher | None,
            make_suggester: Callable[[], Dispatcher] | None,
-           make_teacher: Callable[[], Dispatcher] | None,
+           make_teacher: Callable[[], Dispatcher] | None, trace_dir: str | Path | None,
            log: Callable[[str], None] | None) -> TrainResult:
     """``train`` in a run folder already opened (and locked): setup, then a fresh start or a resume, then
     rounds of rollout, updates, evaluation and checkpoints, and metrics, until ``cfg.steps`` or the clock."""
     training = _Training(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, mine_spec=mine_spec,
-                         make_suggester=make_suggester, make_teacher=make_teacher, say=log or print)
+                         make_suggester=make_suggester, make_teacher=make_teacher, trace_dir=trace_dir,
+                         say=log or print)
     if resume:
         training.resume()
     else:
@@ -198,7 +204,7 @@ class _Training:
     def __init__(self, cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *,
                  train_sets: Sequence[int | None], eval_mines: dict[int | None, Mine] | None, mine_spec: str,
                  make_suggester: Callable[[], Dispatcher] | None, make_teacher: Callable[[], Dispatcher] | None,
-                 say: Callable[[str], None]) -> None:
+                 trace_dir: str | Path | None, say: Callable[[str], None]) -> None:
         """Setup: envs, spec, memory check, learner, buffer, runners."""
         self.cfg, self.mines, self.run_folder, self.train_sets = cfg, mines, run, train_sets
         self.mine_spec, self.make_suggester, self.say = mine_spec, make_suggester, say
@@ -259,7 +265,7 @@ class _Training:
         self.eval_runner = Runner(cfg, self.learner.agent,
                                   lambda s, t: self.env_for(t, cfg.eval_hours, None, self.eval_mines), self.device)
         self.eval_keys = list(eval_mines)
-        self.eval_traces: dict[tuple[int, int | None], ShiftTrace] = {}
+        self.eval_traces = TraceStore(trace_dir)
         """the last evaluation of each shift, which the next one replays while its actions are the same"""
         self.steps = self.episodes = self.rounds = 0
         self.best_eval, self.last_eval = -np.inf, float("nan")
