@@ -53,6 +53,8 @@ def test_emit_without_json_writes_no_file(common, tmp_path, capsys, monkeypatch)
     (["benchmarks/routing.py", "--json", "no/such/dir/rows.jsonl"], "does not exist"),
     (["benchmarks/run_all.py", "--only", "routing,nope"], "--only: 'nope' is not a benchmark of the page"),
     (["benchmarks/run_all.py", "--date", "../up"], "--date: '../up' is not a file-name date"),
+    (["benchmarks/serve_checkpoint_gap.py", "--agents", "gru,lstm"], "--agents: 'lstm' is not an agent network"),
+    (["benchmarks/serve_checkpoint_gap.py", "--noise-seeds", "8-1"], "--noise-seeds: cannot read '8-1'"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, says):
     done = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -120,3 +122,26 @@ def test_openmines_peer_runs_keep_openmines_output_off_stdout_and_out_of_the_fol
     assert list(tmp_path.iterdir()) == [] and Path.cwd() == tmp_path
     out = capsys.readouterr()
     assert "summary" not in out.out and "summary: 42.0 tons" in out.err
+
+
+def test_serve_checkpoint_gap_summary_counts_seeds_within_the_tolerance_and_keeps_the_worst_sign():
+    import importlib.util
+
+    pytest.importorskip("fastapi", reason="the script serves in process: pip install 'pitfleet[serve]'")
+    spec = importlib.util.spec_from_file_location("serve_checkpoint_gap", BENCH / "serve_checkpoint_gap.py")
+    gap = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(BENCH))
+    try:
+        spec.loader.exec_module(gap)
+    finally:
+        sys.path.remove(str(BENCH))
+    rows = [{"diff_pct": d, "kpis_equal": d == 0.0, "differs_from_sptf": s}
+            for d, s in [(0.0, True), (-7.2, True), (10.0, False), (10.5, True), (None, True)]]
+    got = gap.summary("gru", rows, 0.10)
+    assert got["seeds"] == 5 and got["within"] == 3 and got["equal"] == 1 and got["differs_from_sptf"] == 4
+    assert got["worst_diff_pct"] == 10.5 and got["tolerance_pct"] == 10.0
+    rows[3]["diff_pct"] = -12.0
+    assert gap.summary("gru", rows, 0.10)["worst_diff_pct"] == -12.0
+    assert gap.seeds_of("1-3,7") == [1, 2, 3, 7]
+    with pytest.raises(ValueError):
+        gap.seeds_of("3-1")
