@@ -130,8 +130,9 @@ def test_a_shift_through_the_service_on_an_untrained_checkpoint_is_the_sptf_shif
 GRU_SERVICE_TOLERANCE = 0.10
 """how far a GRU checkpoint's shift through the service may differ from the evaluated one (docs/guide/serve.md):
 a GRU state advances on every truck's observation at every decision, and the service observes a truck between its
-reports only as last reported (a travelling truck does not move in its mirror); measured -3% and -7% of tons in 2
-of 8 initialisations, 0 in the others. The same requests in process are exact
+reports only as last reported (a travelling truck does not move in its mirror); with this recipe most noise seeds
+give the evaluated shift exactly and some do not (benchmarks/serve_checkpoint_gap.py, docs/results/service.md;
+the earlier unseeded initialisations differed by more, both ways). The same requests in process are exact
 (test_one_request_per_truck_replays_the_moments_step), and so is an mlp agent."""
 
 
