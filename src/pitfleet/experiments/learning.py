@@ -12,7 +12,9 @@ cell, on both grids: the selection grid gives the levels of time-to-quality).
 A study folder holds ``study.json`` (the protocol), one folder per cell with its runs (``<recipe>-seed<S>/``,
 resumable run folders of ``pitfleet train``), each run's evaluation rows (``<recipe>-seed<S>.jsonl``) and the
 heuristics' rows (``heuristics-select.jsonl``, ``heuristics-report.jsonl``), all written row by row through
-:class:`~pitfleet.experiments.rows.RowFile` (resumable, locked). :func:`run_study` with ``resume`` keeps
+:class:`~pitfleet.experiments.rows.RowFile` (resumable, locked), and ``traces/``, the shift traces of a
+suggesting dispatcher's answers that its runs' evaluations share (:mod:`pitfleet.learn.traces`; a cache: removing
+it costs time, not results). :func:`run_study` with ``resume`` keeps
 finished runs and rows, continues unfinished runs from their last checkpoint and runs what is missing;
 :func:`study_report` turns the folder into the tables of ``docs/results/learning.md``.
 
