@@ -41,7 +41,8 @@ MAX_MINES = 32
 STATUSES = ("ok", "failed")
 """the ``status`` of a row"""
 SHIFT_KPIS = ("tons_delivered", "wait_min_per_cycle", "cycles", "upper_bound_tons")
-"""the KPIs of a shift the report needs: a finite number in every ok row"""
+"""the KPIs of a shift the report needs: a finite number in every ok row (``wait_min_per_cycle`` null in a shift of
+no cycle)"""
 SHIFT_OPTIONAL = ("task_completion", "truck_utilisation", "shovel_utilisation", "match_factor_observed",
                   "litres_per_ton", "co2_kg_per_ton")
 """KPIs of a shift that may be null (no value)"""
@@ -153,6 +154,8 @@ def _kpis_problem(kpis: Any, where: str) -> str | None:
     if not isinstance(kpis, dict):
         return f"{where}: missing or not a JSON object"
     for name in SHIFT_KPIS:
+        if name == "wait_min_per_cycle" and kpis.get(name) is None and kpis.get("cycles") == 0:
+            continue  # a shift of no cycle (slow trucks, long repairs) has no waiting per cycle
         if not _number(kpis.get(name)):
             return f"{where}.{name}: {kpis.get(name)!r}, not a finite number"
     for name in SHIFT_OPTIONAL:

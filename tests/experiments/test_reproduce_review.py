@@ -1,0 +1,44 @@
+"""pitfleet reproduce and pitfleet report against hostile input: the defects a new user's review found (shifts of no
+cycle, rows of another suite and budget in --out, KPIs no shift can have)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pitfleet.errors import PitfleetError
+from pitfleet.experiments import report as report_mod
+from pitfleet.experiments import suites
+from pitfleet.experiments.reproduce import plan, reproduce
+
+
+def _quiet(_line: str) -> None:
+    return None
+
+
+def _fake_shift(kpis: dict[str, Any]) -> Any:
+    def fake(params: dict[str, Any]) -> dict[str, Any]:
+        return {"kpis": {"policy": params["policy"], "mine": params["mine"], "test_set": params["test_set"],
+                         "seed": params["seed"], "hours": params["hours"], "trucks": params["trucks"], **kpis}}
+    return fake
+
+
+def test_a_shift_of_no_cycle_is_reported_not_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a valid mine whose trucks finish no cycle in the shift (slow trucks, long repairs): no waiting per cycle
+    monkeypatch.setattr(suites, "_shift", _fake_shift({"tons_delivered": 0.0, "cycles": 0, "wait_min_per_cycle": None,
+                                                       "upper_bound_tons": 400.0, "task_completion": 0.0}))
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=_quiet)
+    report_mod.write_report(out)  # the run's own rows are readable: --resume would only write the same row again
+    assert "## Fleet-size sweep" in (out / "report.md").read_text()
+
+
+def test_a_null_wait_is_refused_when_the_shift_has_cycles(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(suites, "_shift", _fake_shift({"tons_delivered": 10.0, "cycles": 3, "wait_min_per_cycle": None,
+                                                       "upper_bound_tons": 400.0}))
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=_quiet)
+    with pytest.raises(PitfleetError, match=r"^DIR: line 1 of .*fleet.jsonl: kpis.wait_min_per_cycle: None"):
+        report_mod.write_report(out)
