@@ -42,3 +42,23 @@ def test_a_null_wait_is_refused_when_the_shift_has_cycles(tmp_path: Path, monkey
     reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=_quiet)
     with pytest.raises(PitfleetError, match=r"^DIR: line 1 of .*fleet.jsonl: kpis.wait_min_per_cycle: None"):
         report_mod.write_report(out)
+
+
+def test_rows_of_another_suite_in_out_are_refused_before_any_cell(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(suites, "_shift", _fake_shift({"tons_delivered": 10.0, "cycles": 3, "wait_min_per_cycle": 1.0,
+                                                       "upper_bound_tons": 400.0}))
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=_quiet)
+    with pytest.raises(PitfleetError, match=r"^--out: .* holds rows of a reproduction \(fleet.jsonl\); pass --resume"):
+        reproduce(plan("smoke", ["dispatchers"]), out, workers=1, progress=False, report=False, log=_quiet)
+    assert not (out / "dispatchers.jsonl").exists()
+    # --resume with other suites at another budget: the folder would mix budgets, which the report refuses
+    with pytest.raises(PitfleetError, match=r"^--out: .*fleet.jsonl holds rows of budget 'tiny', not 'smoke'; "
+                                            r"pass --budget tiny"):
+        reproduce(plan("smoke", ["dispatchers"]), out, workers=1, resume=True, progress=False, report=False,
+                  log=_quiet)
+    assert not (out / "dispatchers.jsonl").exists()
+    # the same budget may add suites to a folder with --resume (the report reads them together)
+    reproduce(plan("tiny", ["robustness"]), out, workers=1, resume=True, progress=False, report=False, log=_quiet)
+    report_mod.write_report(out)

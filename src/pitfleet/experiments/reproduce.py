@@ -455,8 +455,9 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     too, and again under the lock).
 
     Raises:
-        PitfleetError: ``out`` is a file or its parent is missing; it holds rows and ``resume`` is not given; a
-            row it holds is damaged or of other settings (:func:`check_rows`).
+        PitfleetError: ``out`` is a file or its parent is missing; it holds rows (of any suite) and ``resume`` is
+            not given; a row it holds is damaged or of other settings (:func:`check_rows`), or a suite this run
+            leaves out holds rows of another budget (the report would mix them).
     """
     from pitfleet.experiments.rows import grid_record
 
@@ -466,11 +467,19 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     if not root.parent.is_dir():
         raise PitfleetError(f"--out: folder {root.parent} does not exist; create it first")
     held = [s for s in p.suites if (root / f"{s}.jsonl").exists()]
-    if held and not resume:
-        raise PitfleetError(f"--out: {root} holds rows of a reproduction ({held[0]}.jsonl); pass --resume to "
-                            "continue it, or give another --out")
+    others = [s for s in SUITES if s not in p.suites and (root / f"{s}.jsonl").exists()]
+    if (held or others) and not resume:
+        raise PitfleetError(f"--out: {root} holds rows of a reproduction ({(held or others)[0]}.jsonl); pass "
+                            "--resume to continue it, or give another --out")
     for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
         check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
+    for suite in others:  # suites this run leaves out: the report reads their rows with this run's, of one budget
+        budgets = sorted({str(r["params"]["budget"]) for r in check_rows(root / f"{suite}.jsonl", suite,
+                                                                         who="--out", resuming=True)})
+        if budgets and budgets != [p.budget.name]:
+            raise PitfleetError(f"--out: {root / suite}.jsonl holds rows of budget {budgets[0]!r}, not "
+                                f"{p.budget.name!r}; pass --budget {budgets[0]} to continue that reproduction, "
+                                "or give another --out")
     if "learning" in p.suites:
         from pitfleet.experiments import learning
         from pitfleet.experiments.suites import STUDY_FOLDER
