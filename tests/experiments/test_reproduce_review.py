@@ -3,6 +3,7 @@ cycle, rows of another suite and budget in --out, KPIs no shift can have)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -62,3 +63,19 @@ def test_rows_of_another_suite_in_out_are_refused_before_any_cell(tmp_path: Path
     # the same budget may add suites to a folder with --resume (the report reads them together)
     reproduce(plan("tiny", ["robustness"]), out, workers=1, resume=True, progress=False, report=False, log=_quiet)
     report_mod.write_report(out)
+@pytest.mark.parametrize(("kpi", "value"), [("tons_delivered", -5000.0), ("tons_delivered", 1e308),
+                                            ("cycles", -1), ("upper_bound_tons", -1.0),
+                                            ("wait_min_per_cycle", -0.5), ("truck_utilisation", -0.2),
+                                            ("litres_per_ton", 1e300)])
+def test_a_kpi_no_shift_can_have_is_one_line(kpi: str, value: float, tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    kpis: dict[str, Any] = {"tons_delivered": 10.0, "cycles": 3, "wait_min_per_cycle": 1.0, "upper_bound_tons": 400.0,
+                            "truck_utilisation": 0.5, "litres_per_ton": 0.1}
+    kpis[kpi] = value
+    monkeypatch.setattr(suites, "_shift", _fake_shift(kpis))
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, report=False, log=_quiet)
+    with pytest.raises(PitfleetError, match=rf"^DIR: line 1 of .*fleet.jsonl: kpis.{kpi}: .*out of range") as caught:
+        report_mod.write_report(out)
+    assert "\n" not in str(caught.value)
+    assert json.loads((out / "fleet.jsonl").read_text().splitlines()[0])["kpis"][kpi] == value

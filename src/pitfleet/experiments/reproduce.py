@@ -46,6 +46,9 @@ no cycle)"""
 SHIFT_OPTIONAL = ("task_completion", "truck_utilisation", "shovel_utilisation", "match_factor_observed",
                   "litres_per_ton", "co2_kg_per_ton")
 """KPIs of a shift that may be null (no value)"""
+KPI_MAX = 1e12
+"""the largest value of a shift KPI the rows may hold (every one is 0 or more): a larger one is a damaged row, and
+would overflow the report's means"""
 SCALE_KPIS = ("train_ms_per_step", "infer_mean_ms", "infer_p95_ms", "peak_rss_mb")
 """the measurements of a scaling cell the report needs"""
 
@@ -162,6 +165,10 @@ def _kpis_problem(kpis: Any, where: str) -> str | None:
         value = kpis.get(name)
         if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
             return f"{where}.{name}: {value!r}, not a number or null"
+    for name in (*SHIFT_KPIS, *SHIFT_OPTIONAL):
+        value = kpis.get(name)
+        if value is not None and not (_number(value) and 0 <= value <= KPI_MAX):
+            return f"{where}.{name}: {value!r} is out of range (0 to {KPI_MAX:.0e}, no shift has it)"
     return None
 
 
