@@ -79,3 +79,16 @@ def test_a_kpi_no_shift_can_have_is_one_line(kpi: str, value: float, tmp_path: P
         report_mod.write_report(out)
     assert "\n" not in str(caught.value)
     assert json.loads((out / "fleet.jsonl").read_text().splitlines()[0])["kpis"][kpi] == value
+
+
+@pytest.mark.parametrize("blocked", ["figures", "report.md", "report.html"])
+def test_a_report_path_taken_is_refused_before_any_cell(blocked: str, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    if blocked == "figures":
+        (out / blocked).write_text("not a folder\n")
+    else:
+        (out / blocked).mkdir()
+    with pytest.raises(PitfleetError, match=rf"^--out: .*{blocked} is a (file|folder), where the report's"):
+        reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
+    assert not (out / "fleet.jsonl").exists()  # refused before the run, not after it

@@ -336,17 +336,28 @@ def section_markdown(root: Path, section: str = "summary", claims: bool = False,
     return (text.split("\n") if text else []), rows.revisions, names
 
 
+def check_report_paths(root: Path, who: str = "DIR") -> None:
+    """Refuse a folder where a file of the report goes, or a file where its figures folder goes (``reproduce``
+    checks this before its first cell, so a run does not end refused).
+
+    Raises:
+        PitfleetError: one line naming the path, ``who`` (the flag) first.
+    """
+    folder = root / FIGURES
+    if folder.exists() and not folder.is_dir():
+        raise PitfleetError(f"{who}: {folder} is a file, where the report's figures folder goes; move it away")
+    for name in (REPORT_MD, REPORT_HTML):
+        if (root / name).is_dir():
+            raise PitfleetError(f"{who}: {root / name} is a folder, where the report's file goes; move it away")
+
+
 def write_report(root: str | Path) -> Path:
     """Write ``report.md``, ``report.html`` and ``figures/`` into a reproduction folder; the HTML's path."""
     from pitfleet._io import atomic_write_bytes, atomic_write_text
 
     root = Path(root)
+    check_report_paths(root)
     folder = root / FIGURES
-    if folder.exists() and not folder.is_dir():
-        raise PitfleetError(f"DIR: {folder} is a file, where the report's figures folder goes; move it away")
-    for name in (REPORT_MD, REPORT_HTML):
-        if (root / name).is_dir():
-            raise PitfleetError(f"DIR: {root / name} is a folder, where the report's file goes; move it away")
     doc = build(root)
     folder.mkdir(exist_ok=True)
     for kind, value in doc.blocks:
@@ -1055,5 +1066,5 @@ SECTIONS.update({"summary": _summary, "training": _training, "learning": _learni
                  "robustness": _robustness, "fleet": _fleet, "fuel": _fuel})
 
 
-__all__ = ["REPORT_HTML", "REPORT_MD", "SECTIONS", "build", "load", "pm", "read_rows", "section_markdown",
-           "write_report"]
+__all__ = ["REPORT_HTML", "REPORT_MD", "SECTIONS", "build", "check_report_paths", "load", "pm", "read_rows",
+           "section_markdown", "write_report"]

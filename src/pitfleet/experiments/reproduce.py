@@ -464,7 +464,8 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     Raises:
         PitfleetError: ``out`` is a file or its parent is missing; it holds rows (of any suite) and ``resume`` is
             not given; a row it holds is damaged or of other settings (:func:`check_rows`), or a suite this run
-            leaves out holds rows of another budget (the report would mix them).
+            leaves out holds rows of another budget (the report would mix them); a folder stands where a file of
+            the report goes, or a file where its figures go.
     """
     from pitfleet.experiments.rows import grid_record
 
@@ -473,6 +474,9 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
         raise PitfleetError(f"--out: {root} is a file; give a folder for the reproduction")
     if not root.parent.is_dir():
         raise PitfleetError(f"--out: folder {root.parent} does not exist; create it first")
+    from pitfleet.experiments.report import check_report_paths
+
+    check_report_paths(root, "--out")  # where the report goes, before the run rather than after it
     held = [s for s in p.suites if (root / f"{s}.jsonl").exists()]
     others = [s for s in SUITES if s not in p.suites and (root / f"{s}.jsonl").exists()]
     if (held or others) and not resume:
