@@ -189,3 +189,10 @@ def test_version_alone(capsys):
             main(argv)
         assert info.value.code == 2
         assert "--version: takes no other arguments" in capsys.readouterr().err
+
+
+def test_reproduce_mine_given_twice_keeps_every_file():
+    from pitfleet.cli.main import build_parser
+
+    args = build_parser().parse_args(["reproduce", "--mine", "a.toml", "--mine", "b.toml", "c.toml"])
+    assert args.mine == ["a.toml", "b.toml", "c.toml"]  # the second --mine adds, it does not replace the first

@@ -28,9 +28,9 @@ def add_commands(commands: Any) -> None:
                     help="how big every grid is: tiny (under 60 s on an idle machine, the tests'), smoke (< 5 min, "
                     "make demo), small (< 1 h), full (the publication setting; see --list); default smoke")
     rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITE_NAMES)}")
-    rp.add_argument("--mine", nargs="+", default=None, metavar="MINE",
+    rp.add_argument("--mine", nargs="+", action="extend", default=None, metavar="MINE",
                     help="mine files the comparison suites (dispatchers, robustness, fleet) run on instead of the "
-                    "presets")
+                    "presets (--mine A B, or --mine A --mine B)")
     rp.add_argument("--out", default=DEFAULT_OUT, help="the folder of rows, run folders and the report "
                     "(default runs/reproduce)")
     rp.add_argument("--workers", type=positive_int("--workers", maximum=MAX_WORKERS), default=None,
