@@ -4,6 +4,7 @@ cycle, rows of another suite and budget in --out, KPIs no shift can have)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -92,3 +93,19 @@ def test_a_report_path_taken_is_refused_before_any_cell(blocked: str, tmp_path: 
     with pytest.raises(PitfleetError, match=rf"^--out: .*{blocked} is a (file|folder), where the report's"):
         reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
     assert not (out / "fleet.jsonl").exists()  # refused before the run, not after it
+
+
+def test_list_with_a_mine_file_counts_that_mines_cells(tmp_path: Path) -> None:
+    from pitfleet.errors import ConfigError
+    from pitfleet.experiments.reproduce import describe
+    from pitfleet.mine import preset
+    from pitfleet.mine.files import save_mine
+
+    own = tmp_path / "own.toml"
+    save_mine(preset("simple", 1), own)
+    text = describe(["tiny"], ["dispatchers"], mines=[str(own)])
+    cells = len(plan("tiny", ["dispatchers"], [str(own)]).cells["dispatchers"])
+    assert cells != len(plan("tiny", ["dispatchers"]).cells["dispatchers"])  # one file, not the three presets
+    assert re.search(rf"dispatchers\s+{cells:,} cells", text), text
+    with pytest.raises(ConfigError, match=r"^--mine .*nosuch.toml"):
+        describe(["tiny"], ["dispatchers"], mines=[str(tmp_path / "nosuch.toml")])

@@ -79,7 +79,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if args.resume:  # what a resumed run of this --budget into --out still has to do
             print(describe_left(plan(args.budget, suites, args.mine), args.out, workers=workers))
         else:
-            print(describe(suites=suites, workers=workers))
+            print(describe(suites=suites, workers=workers, mines=args.mine))
         return 0
     if args.ray_address and args.backend != "ray":
         raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")

@@ -384,12 +384,14 @@ def _study_line(budget: str) -> str:
             f"{', '.join(c.name for c in study.cells)}; runs {recipes})")
 
 
-def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2) -> str:
-    """``--list``: every suite's cells and rough cost at each budget."""
+def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2,
+             mines: Sequence[str] | None = None) -> str:
+    """``--list``: every suite's cells and rough cost at each budget (on ``mines`` where the comparison suites run on
+    mine files, as :func:`plan` builds them)."""
     lines = []
     plural = "s" if workers != 1 else ""
     for name in budgets or BUDGETS:
-        p = plan(name, suites)
+        p = plan(name, suites, mines)
         total = p.est_s()
         lines.append(f"budget {name} ({p.budget.about}); meant to take {p.budget.claimed}:")
         for suite in p.suites:
