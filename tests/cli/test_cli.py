@@ -476,3 +476,15 @@ def test_output_folder_without_write_permission(workdir, capsys):
         locked.chmod(0o755)
     assert code == 2
     assert_one_line_error(err, "-o: folder locked is not writable")
+
+
+def test_a_reader_that_stops_early_is_no_path_error():
+    # pitfleet reproduce --list | head -1: the reader goes away before the listing is written
+    proc = subprocess.Popen([sys.executable, "-m", "pitfleet", "reproduce", "--list"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=120)
+    assert "error" not in err and "Traceback" not in err and "Exception" not in err, err
+    assert proc.returncode == 141

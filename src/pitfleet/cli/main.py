@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -10,6 +11,9 @@ from pitfleet.cli import checkpoint, evaluate, gmm, mine, reproduce, serve, simu
 from pitfleet.cli.args import EXIT_USAGE, Parser, as_flags
 from pitfleet.console import printable
 from pitfleet.errors import PitfleetError, one_line
+
+EXIT_BROKEN_PIPE = 141
+"""the exit status when stdout's reader stops early (128 + SIGPIPE, as a shell reports a command killed by it)"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,10 +53,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                      "alone")
     args = parser.parse_args(words)
     try:
-        return int(args.handler(args))
+        status = int(args.handler(args))
+        sys.stdout.flush()  # a reader gone away shows here, not in the interpreter's exit
+        return status
     except PitfleetError as err:
         print(error_line(err), file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # the reader of stdout went away (pitfleet ... | head): not a path of the user's
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit's flush goes nowhere, quietly
+        return EXIT_BROKEN_PIPE
     except OSError as err:  # a path the user gave cannot be read or written
         where = f": {printable(err.filename)}" if err.filename else ""
         print(f"pitfleet: error: {printable(err.strerror or err)}{where}; check the path and its folder",
