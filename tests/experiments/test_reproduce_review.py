@@ -109,3 +109,26 @@ def test_list_with_a_mine_file_counts_that_mines_cells(tmp_path: Path) -> None:
     assert re.search(rf"dispatchers\s+{cells:,} cells", text), text
     with pytest.raises(ConfigError, match=r"^--mine .*nosuch.toml"):
         describe(["tiny"], ["dispatchers"], mines=[str(tmp_path / "nosuch.toml")])
+
+
+@pytest.mark.parametrize("name", ["a|b.toml", "[x](javascript:location=name).toml", "<img src=x>.toml", "a`b.toml",
+                                  "line\nbreak.toml"])
+def test_a_mine_file_name_the_report_cannot_show_is_refused(name: str, tmp_path: Path) -> None:
+    from pitfleet.errors import ConfigError
+    from pitfleet.mine import preset
+    from pitfleet.mine.files import save_mine
+
+    path = tmp_path / name
+    save_mine(preset("simple", 1), path)
+    with pytest.raises(ConfigError, match=r"^--mine .*: its name holds .*; rename the file") as caught:
+        plan("tiny", ["fleet"], [str(path)])
+    assert "\n" not in str(caught.value)
+    fine = tmp_path / "my mine_2 (v3).toml"  # spaces, underscores and parentheses are fine
+    save_mine(preset("simple", 1), fine)
+    assert plan("tiny", ["fleet"], [str(fine)]).cells["fleet"]
+
+
+def test_the_html_report_links_only_into_its_folder() -> None:
+    assert report_mod._inline("[replay.gif](replay.gif)") == '<a href="replay.gif">replay.gif</a>'
+    assert "href" not in report_mod._inline("[x](javascript:location=name)")
+    assert "href" not in report_mod._inline("[x](https://example.com/a)")

@@ -46,6 +46,9 @@ no cycle)"""
 SHIFT_OPTIONAL = ("task_completion", "truck_utilisation", "shovel_utilisation", "match_factor_observed",
                   "litres_per_ton", "co2_kg_per_ton")
 """KPIs of a shift that may be null (no value)"""
+MARKUP = "|`*[]<>\\"
+"""characters a mine file's label (its name in cells and the report) may not hold: Markdown's tables, code, emphasis
+and links, and HTML"""
 KPI_MAX = 1e12
 """the largest value of a shift KPI the rows may hold (every one is 0 or more): a larger one is a damaged row, and
 would overflow the report's means"""
@@ -296,11 +299,16 @@ def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequ
         raise ConfigError(f"--mine: {len(mine_list)} mines given, at most {MAX_MINES}; split the reproduction")
     if len(set(mine_list)) != len(mine_list):
         raise ConfigError("--mine: a mine is listed twice; list each once")
+    from pitfleet.console import printable
     from pitfleet.experiments.suites import mine_labels
     from pitfleet.mine import DIFFICULTIES, resolve_mine
 
     labels = mine_labels(mine_list)
     for spec, label in labels.items():
+        odd = sorted({c for c in label if c in MARKUP or not c.isprintable()})
+        if odd:
+            raise ConfigError(f"--mine {printable(spec)}: its name holds {printable(''.join(odd))!r}, which the "
+                              "report's tables and links cannot show; rename the file (or its folder)")
         clash = next((o for o, other in labels.items() if o != spec and other == label), None)
         if clash is not None:
             raise ConfigError(f"--mine: {spec} and {clash} have the same label {label!r} in the report; "
