@@ -488,3 +488,13 @@ def test_a_reader_that_stops_early_is_no_path_error():
     proc.wait(timeout=120)
     assert "error" not in err and "Traceback" not in err and "Exception" not in err, err
     assert proc.returncode == 141
+
+
+def test_reproduce_on_ray_without_ray_is_refused_before_the_banner(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError, as where it is not installed
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["reproduce", "--budget", "tiny", "--suites", "fleet", "--backend", "ray", "--out",
+                                  str(out)], capsys)
+    assert code == 2 and stdout == ""
+    assert_one_line_error(err, "--backend", "pip install 'pitfleet[ray]'")
+    assert not out.exists()  # nothing made for a run that cannot start

@@ -84,6 +84,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.ray_address and args.backend != "ray":
         raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")
     p = plan(args.budget, suites, args.mine)
+    if args.backend == "ray":
+        from pitfleet.experiments.backends import import_ray
+
+        import_ray()  # not installed: one line before the banner, and no --out folder made
     if args.out == DEFAULT_OUT:
         Path(DEFAULT_OUT).parent.mkdir(exist_ok=True)  # runs/ of a fresh checkout
     check_out(p, args.out, args.resume)  # every error before the banner

@@ -184,11 +184,11 @@ RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": 
 """set before Ray starts: no usage statistics; no cluster over the machine's network interfaces"""
 
 
-def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
-    """Connect to Ray: join ``address``, or start a local instance on 127.0.0.1; whether this call started it.
+def import_ray() -> Any:
+    """Ray, imported with :data:`RAY_ENV` set first (``reproduce --backend ray`` calls this before its banner).
 
     Raises:
-        PitfleetError: Ray is not installed, or the cluster cannot be reached.
+        PitfleetError: Ray is not installed.
     """
     for name, value in RAY_ENV.items():
         os.environ.setdefault(name, value)
@@ -197,6 +197,16 @@ def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
     except ImportError:
         raise PitfleetError("--backend: ray is not installed; pip install 'pitfleet[ray]', or use --backend "
                             "local") from None
+    return ray
+
+
+def start_ray(num_cpus: int | None = None, address: str | None = None) -> bool:
+    """Connect to Ray: join ``address``, or start a local instance on 127.0.0.1; whether this call started it.
+
+    Raises:
+        PitfleetError: Ray is not installed, or the cluster cannot be reached.
+    """
+    ray = import_ray()
     if ray.is_initialized():
         return False
     # the workers must import this checkout's pitfleet, as this process does
