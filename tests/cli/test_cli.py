@@ -498,3 +498,12 @@ def test_reproduce_on_ray_without_ray_is_refused_before_the_banner(tmp_path, cap
     assert code == 2 and stdout == ""
     assert_one_line_error(err, "--backend", "pip install 'pitfleet[ray]'")
     assert not out.exists()  # nothing made for a run that cannot start
+
+
+def test_reproduce_with_a_bad_progress_interval_is_refused_before_the_banner(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PITFLEET_PROGRESS_INTERVAL_S", "abc")
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["reproduce", "--budget", "tiny", "--suites", "fleet", "--out", str(out)], capsys)
+    assert code == 2 and stdout == ""
+    assert_one_line_error(err, "PITFLEET_PROGRESS_INTERVAL_S", "'abc'")
+    assert not out.exists()  # no folder of lock files left behind

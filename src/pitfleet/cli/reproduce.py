@@ -84,6 +84,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.ray_address and args.backend != "ray":
         raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")
     p = plan(args.budget, suites, args.mine)
+    from pitfleet.progress import progress_interval
+
+    progress_interval()  # a bad PITFLEET_PROGRESS_INTERVAL_S is one line before the banner, not after it
     if args.backend == "ray":
         from pitfleet.experiments.backends import import_ray
 
