@@ -132,3 +132,20 @@ def test_the_html_report_links_only_into_its_folder() -> None:
     assert report_mod._inline("[replay.gif](replay.gif)") == '<a href="replay.gif">replay.gif</a>'
     assert "href" not in report_mod._inline("[x](javascript:location=name)")
     assert "href" not in report_mod._inline("[x](https://example.com/a)")
+
+
+def test_a_folder_that_cannot_be_written_is_refused_before_any_cell(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    out = tmp_path / "out"
+    out.mkdir()
+    real = os.access
+    # a read-only mount, or a folder of someone else's (tests may run as root, who passes any chmod)
+    monkeypatch.setattr(os, "access", lambda path, mode, *a, **k: False if Path(path) == out and mode & os.W_OK
+                        else real(path, mode, *a, **k))
+    with pytest.raises(PitfleetError, match=r"^--out: .*out is not writable; give a folder you can write to"):
+        reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
+    assert list(out.iterdir()) == []  # not even a lock file
+    with pytest.raises(PitfleetError, match=r"^DIR: .*out is not writable; give a folder you can write to"):
+        report_mod.write_report(out)

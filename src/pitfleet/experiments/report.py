@@ -338,12 +338,16 @@ def section_markdown(root: Path, section: str = "summary", claims: bool = False,
 
 
 def check_report_paths(root: Path, who: str = "DIR") -> None:
-    """Refuse a folder where a file of the report goes, or a file where its figures folder goes (``reproduce``
-    checks this before its first cell, so a run does not end refused).
+    """Refuse a folder that cannot be written, a folder where a file of the report goes, or a file where its figures
+    folder goes (``reproduce`` checks this before its first cell, so a run does not end refused).
 
     Raises:
         PitfleetError: one line naming the path, ``who`` (the flag) first.
     """
+    import os
+
+    if root.is_dir() and not os.access(root, os.W_OK | os.X_OK):  # a read-only mount, or someone else's folder
+        raise PitfleetError(f"{who}: {root} is not writable; give a folder you can write to")
     folder = root / FIGURES
     if folder.exists() and not folder.is_dir():
         raise PitfleetError(f"{who}: {folder} is a file, where the report's figures folder goes; move it away")
