@@ -149,3 +149,20 @@ def test_a_folder_that_cannot_be_written_is_refused_before_any_cell(tmp_path: Pa
     assert list(out.iterdir()) == []  # not even a lock file
     with pytest.raises(PitfleetError, match=r"^DIR: .*out is not writable; give a folder you can write to"):
         report_mod.write_report(out)
+
+
+def test_resume_after_editing_the_mine_file_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pitfleet.mine import preset
+    from pitfleet.mine.files import save_mine
+
+    monkeypatch.setattr(suites, "_shift", _fake_shift({"tons_delivered": 10.0, "cycles": 3, "wait_min_per_cycle": 1.0,
+                                                       "upper_bound_tons": 400.0}))
+    own = tmp_path / "own.toml"
+    save_mine(preset("simple", 1), own)
+    out = tmp_path / "out"
+    reproduce(plan("tiny", ["fleet"], [str(own)]), out, workers=1, progress=False, report=False, log=_quiet)
+    save_mine(preset("simple", 2), own)  # the same path, other contents
+    with pytest.raises(PitfleetError, match=r"^--out: line 1 of .*fleet.jsonl holds rows of another grid \(grid: "
+                                            r"mines other than this run's\); .*a --mine file edited since"):
+        reproduce(plan("tiny", ["fleet"], [str(own)]), out, workers=1, resume=True, progress=False, report=False,
+                  log=_quiet)

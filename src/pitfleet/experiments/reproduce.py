@@ -229,9 +229,12 @@ def check_rows(path: Path, suite: str, grid: Mapping[str, Any] | None = None, *,
             what = (f"budget {theirs!r}, not {ours!r} ({where})" if theirs != ours else
                     f"{', '.join(differ)} other than {where}")
             if grid is not None:
+                edited = (" (a --mine file edited since those rows were made is another mine: restore its contents)"
+                          if "mines" in differ else "")
                 advice = (f"pass --budget {theirs} to continue that reproduction, or give another --out"
                           if theirs != ours and theirs in BUDGETS else
-                          "continue it with the --suites and --mine it was started with, or give another --out")
+                          f"continue it with the --suites and --mine it was started with{edited}, or give another "
+                          "--out")
             else:
                 advice = "rows of two reproductions are mixed; keep one reproduction's rows in a folder"
             raise PitfleetError(f"{who}: line {number} of {shown} holds rows of another grid (grid: {what}); "
