@@ -166,3 +166,21 @@ def test_resume_after_editing_the_mine_file_says_so(tmp_path: Path, monkeypatch:
                                             r"mines other than this run's\); .*a --mine file edited since"):
         reproduce(plan("tiny", ["fleet"], [str(own)]), out, workers=1, resume=True, progress=False, report=False,
                   log=_quiet)
+
+
+@pytest.mark.parametrize("name", ["report.md", "report.html"])
+def test_someone_elses_report_file_in_out_is_not_overwritten(name: str, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(suites, "_shift", _fake_shift({"tons_delivered": 10.0, "cycles": 3, "wait_min_per_cycle": 1.0,
+                                                       "upper_bound_tons": 400.0}))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / name).write_text("my own notes\n")
+    with pytest.raises(PitfleetError, match=rf"^--out: .*{name} is not a report of pitfleet reproduce; move it away"):
+        reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
+    assert (out / name).read_text() == "my own notes\n" and not (out / "fleet.jsonl").exists()
+    # a report of pitfleet's own is rewritten, by a run and by pitfleet report
+    (out / name).unlink()
+    reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
+    report_mod.write_report(out)
+    assert (out / name).read_text() != "my own notes\n"

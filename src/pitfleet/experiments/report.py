@@ -64,6 +64,10 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
 # -- blocks ----------------------------------------------------------------------------------------------------
 
 
+TITLE = "pitfleet reproduce: report"
+"""the report's heading and HTML title (how a report.md or report.html already there is known as one)"""
+
+
 @dataclass
 class Figure:
     name: str
@@ -270,7 +274,7 @@ def build(root: Path) -> Doc:
     """The report of a reproduction folder, as blocks."""
     rows = load(root)
     doc = Doc()
-    doc.h(1, "pitfleet reproduce: report")
+    doc.h(1, TITLE)
     doc.p(f"Budget `{rows.budget}`; rows of revision {', '.join(f'`{r}`' for r in rows.revisions)}. Rebuilt from "
           "the rows alone by `pitfleet report DIR`. Every number is `mean ± half-width` of its 95% confidence "
           "interval (over shift seeds and test sets; for learned methods over training seeds where there are "
@@ -338,8 +342,9 @@ def section_markdown(root: Path, section: str = "summary", claims: bool = False,
 
 
 def check_report_paths(root: Path, who: str = "DIR") -> None:
-    """Refuse a folder that cannot be written, a folder where a file of the report goes, or a file where its figures
-    folder goes (``reproduce`` checks this before its first cell, so a run does not end refused).
+    """Refuse a folder that cannot be written, a folder or a file not of this report's where a file of the report
+    goes, or a file where its figures folder goes (``reproduce`` checks this before its first cell, so a run does
+    not end refused).
 
     Raises:
         PitfleetError: one line naming the path, ``who`` (the flag) first.
@@ -351,9 +356,16 @@ def check_report_paths(root: Path, who: str = "DIR") -> None:
     folder = root / FIGURES
     if folder.exists() and not folder.is_dir():
         raise PitfleetError(f"{who}: {folder} is a file, where the report's figures folder goes; move it away")
-    for name in (REPORT_MD, REPORT_HTML):
-        if (root / name).is_dir():
-            raise PitfleetError(f"{who}: {root / name} is a folder, where the report's file goes; move it away")
+    for name, mark in ((REPORT_MD, f"# {TITLE}"), (REPORT_HTML, f"<title>{TITLE}</title>")):
+        path = root / name
+        if path.is_dir():
+            raise PitfleetError(f"{who}: {path} is a folder, where the report's file goes; move it away")
+        if path.is_file():
+            with path.open("rb") as handle:
+                head = handle.read(1024)
+            if mark.encode() not in head:  # someone else's file: not overwritten
+                raise PitfleetError(f"{who}: {path} is not a report of pitfleet reproduce; move it away, or give "
+                                    "another folder")
 
 
 def write_report(root: str | Path) -> Path:
@@ -369,7 +381,7 @@ def write_report(root: str | Path) -> Path:
         if kind == "fig":
             atomic_write_bytes(folder / f"{value.name}.png", value.png)
     atomic_write_text(root / REPORT_MD, doc.markdown())
-    atomic_write_text(root / REPORT_HTML, doc.html("pitfleet reproduce: report"))
+    atomic_write_text(root / REPORT_HTML, doc.html(TITLE))
     return root / REPORT_HTML
 
 
