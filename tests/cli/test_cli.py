@@ -476,3 +476,34 @@ def test_output_folder_without_write_permission(workdir, capsys):
         locked.chmod(0o755)
     assert code == 2
     assert_one_line_error(err, "-o: folder locked is not writable")
+
+
+def test_a_reader_that_stops_early_is_no_path_error():
+    # pitfleet reproduce --list | head -1: the reader goes away before the listing is written
+    proc = subprocess.Popen([sys.executable, "-m", "pitfleet", "reproduce", "--list"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=120)
+    assert "error" not in err and "Traceback" not in err and "Exception" not in err, err
+    assert proc.returncode == 141
+
+
+def test_reproduce_on_ray_without_ray_is_refused_before_the_banner(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError, as where it is not installed
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["reproduce", "--budget", "tiny", "--suites", "fleet", "--backend", "ray", "--out",
+                                  str(out)], capsys)
+    assert code == 2 and stdout == ""
+    assert_one_line_error(err, "--backend", "pip install 'pitfleet[ray]'")
+    assert not out.exists()  # nothing made for a run that cannot start
+
+
+def test_reproduce_with_a_bad_progress_interval_is_refused_before_the_banner(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PITFLEET_PROGRESS_INTERVAL_S", "abc")
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["reproduce", "--budget", "tiny", "--suites", "fleet", "--out", str(out)], capsys)
+    assert code == 2 and stdout == ""
+    assert_one_line_error(err, "PITFLEET_PROGRESS_INTERVAL_S", "'abc'")
+    assert not out.exists()  # no folder of lock files left behind

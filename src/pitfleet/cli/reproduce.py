@@ -28,9 +28,9 @@ def add_commands(commands: Any) -> None:
                     help="how big every grid is: tiny (under 60 s on an idle machine, the tests'), smoke (< 5 min, "
                     "make demo), small (< 1 h), full (the publication setting; see --list); default smoke")
     rp.add_argument("--suites", default=None, help=f"comma-separated suites (default all): {', '.join(SUITE_NAMES)}")
-    rp.add_argument("--mine", nargs="+", default=None, metavar="MINE",
+    rp.add_argument("--mine", nargs="+", action="extend", default=None, metavar="MINE",
                     help="mine files the comparison suites (dispatchers, robustness, fleet) run on instead of the "
-                    "presets")
+                    "presets (--mine A B, or --mine A --mine B)")
     rp.add_argument("--out", default=DEFAULT_OUT, help="the folder of rows, run folders and the report "
                     "(default runs/reproduce)")
     rp.add_argument("--workers", type=positive_int("--workers", maximum=MAX_WORKERS), default=None,
@@ -79,11 +79,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if args.resume:  # what a resumed run of this --budget into --out still has to do
             print(describe_left(plan(args.budget, suites, args.mine), args.out, workers=workers))
         else:
-            print(describe(suites=suites, workers=workers))
+            print(describe(suites=suites, workers=workers, mines=args.mine))
         return 0
     if args.ray_address and args.backend != "ray":
         raise PitfleetError("--ray-address: needs --backend ray; add it, or drop --ray-address")
     p = plan(args.budget, suites, args.mine)
+    from pitfleet.progress import progress_interval
+
+    progress_interval()  # a bad PITFLEET_PROGRESS_INTERVAL_S is one line before the banner, not after it
+    if args.backend == "ray":
+        from pitfleet.experiments.backends import import_ray
+
+        import_ray()  # not installed: one line before the banner, and no --out folder made
     if args.out == DEFAULT_OUT:
         Path(DEFAULT_OUT).parent.mkdir(exist_ok=True)  # runs/ of a fresh checkout
     check_out(p, args.out, args.resume)  # every error before the banner

@@ -41,10 +41,17 @@ MAX_MINES = 32
 STATUSES = ("ok", "failed")
 """the ``status`` of a row"""
 SHIFT_KPIS = ("tons_delivered", "wait_min_per_cycle", "cycles", "upper_bound_tons")
-"""the KPIs of a shift the report needs: a finite number in every ok row"""
+"""the KPIs of a shift the report needs: a finite number in every ok row (``wait_min_per_cycle`` null in a shift of
+no cycle)"""
 SHIFT_OPTIONAL = ("task_completion", "truck_utilisation", "shovel_utilisation", "match_factor_observed",
                   "litres_per_ton", "co2_kg_per_ton")
 """KPIs of a shift that may be null (no value)"""
+MARKUP = "|`*[]<>\\"
+"""characters a mine file's label (its name in cells and the report) may not hold: Markdown's tables, code, emphasis
+and links, and HTML"""
+KPI_MAX = 1e12
+"""the largest value of a shift KPI the rows may hold (every one is 0 or more): a larger one is a damaged row, and
+would overflow the report's means"""
 SCALE_KPIS = ("train_ms_per_step", "infer_mean_ms", "infer_p95_ms", "peak_rss_mb")
 """the measurements of a scaling cell the report needs"""
 
@@ -153,12 +160,18 @@ def _kpis_problem(kpis: Any, where: str) -> str | None:
     if not isinstance(kpis, dict):
         return f"{where}: missing or not a JSON object"
     for name in SHIFT_KPIS:
+        if name == "wait_min_per_cycle" and kpis.get(name) is None and kpis.get("cycles") == 0:
+            continue  # a shift of no cycle (slow trucks, long repairs) has no waiting per cycle
         if not _number(kpis.get(name)):
             return f"{where}.{name}: {kpis.get(name)!r}, not a finite number"
     for name in SHIFT_OPTIONAL:
         value = kpis.get(name)
         if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
             return f"{where}.{name}: {value!r}, not a number or null"
+    for name in (*SHIFT_KPIS, *SHIFT_OPTIONAL):
+        value = kpis.get(name)
+        if value is not None and not (_number(value) and 0 <= value <= KPI_MAX):
+            return f"{where}.{name}: {value!r} is out of range (0 to {KPI_MAX:.0e}, no shift has it)"
     return None
 
 
@@ -216,9 +229,12 @@ def check_rows(path: Path, suite: str, grid: Mapping[str, Any] | None = None, *,
             what = (f"budget {theirs!r}, not {ours!r} ({where})" if theirs != ours else
                     f"{', '.join(differ)} other than {where}")
             if grid is not None:
+                edited = (" (a --mine file edited since those rows were made is another mine: restore its contents)"
+                          if "mines" in differ else "")
                 advice = (f"pass --budget {theirs} to continue that reproduction, or give another --out"
                           if theirs != ours and theirs in BUDGETS else
-                          "continue it with the --suites and --mine it was started with, or give another --out")
+                          f"continue it with the --suites and --mine it was started with{edited}, or give another "
+                          "--out")
             else:
                 advice = "rows of two reproductions are mixed; keep one reproduction's rows in a folder"
             raise PitfleetError(f"{who}: line {number} of {shown} holds rows of another grid (grid: {what}); "
@@ -286,11 +302,16 @@ def plan(budget: str = "smoke", suites: Sequence[str] | None = None, mines: Sequ
         raise ConfigError(f"--mine: {len(mine_list)} mines given, at most {MAX_MINES}; split the reproduction")
     if len(set(mine_list)) != len(mine_list):
         raise ConfigError("--mine: a mine is listed twice; list each once")
+    from pitfleet.console import printable
     from pitfleet.experiments.suites import mine_labels
     from pitfleet.mine import DIFFICULTIES, resolve_mine
 
     labels = mine_labels(mine_list)
     for spec, label in labels.items():
+        odd = sorted({c for c in label if c in MARKUP or not c.isprintable()})
+        if odd:
+            raise ConfigError(f"--mine {printable(spec)}: its name holds {printable(''.join(odd))!r}, which the "
+                              "report's tables and links cannot show; rename the file (or its folder)")
         clash = next((o for o, other in labels.items() if o != spec and other == label), None)
         if clash is not None:
             raise ConfigError(f"--mine: {spec} and {clash} have the same label {label!r} in the report; "
@@ -374,12 +395,14 @@ def _study_line(budget: str) -> str:
             f"{', '.join(c.name for c in study.cells)}; runs {recipes})")
 
 
-def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2) -> str:
-    """``--list``: every suite's cells and rough cost at each budget."""
+def describe(budgets: Sequence[str] | None = None, suites: Sequence[str] | None = None, workers: int = 2,
+             mines: Sequence[str] | None = None) -> str:
+    """``--list``: every suite's cells and rough cost at each budget (on ``mines`` where the comparison suites run on
+    mine files, as :func:`plan` builds them)."""
     lines = []
     plural = "s" if workers != 1 else ""
     for name in budgets or BUDGETS:
-        p = plan(name, suites)
+        p = plan(name, suites, mines)
         total = p.est_s()
         lines.append(f"budget {name} ({p.budget.about}); meant to take {p.budget.claimed}:")
         for suite in p.suites:
@@ -452,8 +475,10 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
     too, and again under the lock).
 
     Raises:
-        PitfleetError: ``out`` is a file or its parent is missing; it holds rows and ``resume`` is not given; a
-            row it holds is damaged or of other settings (:func:`check_rows`).
+        PitfleetError: ``out`` is a file or its parent is missing; it holds rows (of any suite) and ``resume`` is
+            not given; a row it holds is damaged or of other settings (:func:`check_rows`), or a suite this run
+            leaves out holds rows of another budget (the report would mix them); a folder stands where a file of
+            the report goes, or a file where its figures go.
     """
     from pitfleet.experiments.rows import grid_record
 
@@ -462,12 +487,23 @@ def check_out(p: Plan, out: str | Path, resume: bool) -> Path:
         raise PitfleetError(f"--out: {root} is a file; give a folder for the reproduction")
     if not root.parent.is_dir():
         raise PitfleetError(f"--out: folder {root.parent} does not exist; create it first")
+    from pitfleet.experiments.report import check_report_paths
+
+    check_report_paths(root, "--out")  # where the report goes, before the run rather than after it
     held = [s for s in p.suites if (root / f"{s}.jsonl").exists()]
-    if held and not resume:
-        raise PitfleetError(f"--out: {root} holds rows of a reproduction ({held[0]}.jsonl); pass --resume to "
-                            "continue it, or give another --out")
+    others = [s for s in SUITES if s not in p.suites and (root / f"{s}.jsonl").exists()]
+    if (held or others) and not resume:
+        raise PitfleetError(f"--out: {root} holds rows of a reproduction ({(held or others)[0]}.jsonl); pass "
+                            "--resume to continue it, or give another --out")
     for suite in held:  # the one row validator (report's too): a bad row is one line naming file, line, field
         check_rows(root / f"{suite}.jsonl", suite, grid_record(suite_grid(p, suite)), who="--out", resuming=True)
+    for suite in others:  # suites this run leaves out: the report reads their rows with this run's, of one budget
+        budgets = sorted({str(r["params"]["budget"]) for r in check_rows(root / f"{suite}.jsonl", suite,
+                                                                         who="--out", resuming=True)})
+        if budgets and budgets != [p.budget.name]:
+            raise PitfleetError(f"--out: {root / suite}.jsonl holds rows of budget {budgets[0]!r}, not "
+                                f"{p.budget.name!r}; pass --budget {budgets[0]} to continue that reproduction, "
+                                "or give another --out")
     if "learning" in p.suites:
         from pitfleet.experiments import learning
         from pitfleet.experiments.suites import STUDY_FOLDER
