@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from pitfleet.errors import PitfleetError
@@ -184,3 +185,38 @@ def test_someone_elses_report_file_in_out_is_not_overwritten(name: str, tmp_path
     reproduce(plan("tiny", ["fleet"]), out, workers=1, progress=False, log=_quiet)
     report_mod.write_report(out)
     assert (out / name).read_text() != "my own notes\n"
+
+
+def test_a_learned_difference_of_seeds_that_act_alike_keeps_the_shifts_spread():
+    """Two training seeds with the same shifts give a seed interval of 0; the paired difference's interval is
+    then the pooled one over the shifts, so a claim cannot rest on ± 0 (the committed small report said
+    "holds: +137 ± 0" for a difference whose shifts spread ±228)."""
+    from pitfleet.experiments.report import Method
+    from pitfleet.experiments.stats import mean_ci
+
+    base = [{"test_set": 7, "seed": s, "tons_delivered": 1000.0} for s in range(6)]
+    deltas = [300.0, -200.0, 150.0, -100.0, 250.0, -50.0]
+    shifts = [{**b, "tons_delivered": b["tons_delivered"] + d} for b, d in zip(base, deltas, strict=True)]
+    learned = Method("QMIX", True, {0: shifts, 1: [dict(s) for s in shifts]})
+    heuristic = Method("auction", False, {0: base})
+    mean, half = learned.diff(heuristic)
+    pooled_mean, pooled_half = mean_ci(deltas * 2)
+    assert mean == pytest.approx(pooled_mean) and half == pytest.approx(pooled_half) and half > 0
+    apart = Method("QMIX", True, {0: shifts, 1: [{**s, "tons_delivered": s["tons_delivered"] + 500} for s in shifts]})
+    seeds_mean, seeds_half = mean_ci([float(np.mean(deltas)), float(np.mean(deltas)) + 500])
+    pooled_apart = mean_ci(deltas + [d + 500 for d in deltas])[1]
+    assert apart.diff(heuristic) == pytest.approx((seeds_mean, max(seeds_half, pooled_apart)))
+
+
+def test_a_study_verdict_that_the_pooled_interval_does_not_share_says_so():
+    from types import SimpleNamespace
+
+    from pitfleet.experiments.report import _pooled_note
+
+    # seeds agree exactly (+0 ± 0: not worse, does not beat); shifts spread to -2% at the lower end
+    row = SimpleNamespace(not_worse=True, beats=False, pooled=-100.0, pooled_ci=300.0, pairs=60)
+    note = _pooled_note(row, 20_000.0)
+    assert "pooled interval over 60 shifts" in note and "*not worse* does not hold" in note
+    same = SimpleNamespace(not_worse=True, beats=False, pooled=0.0, pooled_ci=50.0, pairs=60)
+    assert _pooled_note(same, 20_000.0) == ""
+    assert _pooled_note(SimpleNamespace(not_worse=None, beats=None, pooled=0.0, pooled_ci=1.0, pairs=6), 1.0) == ""

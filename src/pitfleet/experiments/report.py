@@ -8,7 +8,8 @@ same rows is byte-identical.
 
 Every number is a mean with the half-width of its 95% t confidence interval, ``value ± half-width``, over
 shift seeds (and test sets) and, for the learned methods, over training seeds where there are several
-(each training seed's mean first, then the interval over seeds); ``± n/a`` marks a single value.
+(each training seed's mean first, then the interval over seeds; a learned method's paired difference takes the
+wider of that interval and the pooled one over its shifts); ``± n/a`` marks a single value.
 """
 
 from __future__ import annotations
@@ -278,8 +279,9 @@ def build(root: Path) -> Doc:
     doc.p(f"Budget `{rows.budget}`; rows of revision {', '.join(f'`{r}`' for r in rows.revisions)}. Rebuilt from "
           "the rows alone by `pitfleet report DIR`. Every number is `mean ± half-width` of its 95% confidence "
           "interval (over shift seeds and test sets; for learned methods over training seeds where there are "
-          "several); `± n/a` is a single value. **Task completion** is the share of the LP upper bound's tons a "
-          "shift delivered (tons delivered / `upper_bound_tons`).")
+          "several, and for a learned method's paired difference the wider of that interval and the pooled one "
+          "over its shifts); `± n/a` is a single value. **Task completion** is the share of the LP upper bound's "
+          "tons a shift delivered (tons delivered / `upper_bound_tons`).")
     _summary(doc, rows)
     _training(doc, rows)
     _learning(doc, rows)
@@ -411,8 +413,10 @@ class Method:
         return ci(_kpi(self.shifts(), kpi))
 
     def diff(self, other: Method, kpi: str = "tons_delivered") -> tuple[float, float]:
-        """Paired difference to another method on the same (test set, seed) shifts (over training seeds' mean
-        differences when this one has several)."""
+        """Paired difference to another method on the same (test set, seed) shifts; for a learned method of
+        several training seeds, the mean of the seeds' mean differences with the wider of two half-widths: the
+        t-interval over seeds and the pooled interval over every seed's shifts (seeds that act alike give a
+        seed interval of 0, which says nothing of the shifts' spread)."""
         base = {(s["test_set"], s["seed"]): s[kpi] for s in other.shifts() if s.get(kpi) is not None}
         per_seed = []
         pooled = []
@@ -422,7 +426,10 @@ class Method:
             pooled += d
             if d:
                 per_seed.append(float(np.mean(d)))
-        return ci(per_seed) if self.learned and len(per_seed) > 1 else ci(pooled)
+        if not (self.learned and len(per_seed) > 1):
+            return ci(pooled)
+        (mean, seed_half), (_, pooled_half) = ci(per_seed), ci(pooled)
+        return mean, max(seed_half, pooled_half)
 
 
 def _training_methods(rows: Rows) -> dict[str, dict[int | str, dict[str, Method]]]:
@@ -529,8 +536,26 @@ def _study_summary(rows: Rows) -> tuple[list[list[str]], list[str], set[str]]:
                 f"{cell.cell} (learning study): `{row.recipe}` (best.pt) minus `{cell.best_heuristic}` = "
                 f"{pm(row.diff, row.diff_ci, '+,.0f')} t per shift ({pm(row.diff_pct, row.diff_ci_pct, '+.2f')} %); "
                 f"*not worse than the best heuristic* (interval above -1 %, issue 13's bar) {_bar(row.not_worse)}"
-                f"; *beats the best heuristic* (interval above 0, the paper's central claim) {_bar(row.beats)}.")
+                f"; *beats the best heuristic* (interval above 0, the paper's central claim) {_bar(row.beats)}"
+                + _pooled_note(row, cell.best_tons) + ".")
     return table, statements, studied
+
+
+def _pooled_note(row: Any, best_tons: float) -> str:
+    """Where the pooled shift-level interval gives another verdict than the interval over training seeds, the
+    pooled interval and its verdicts (a seed interval of 0 says nothing of the shifts' spread)."""
+    if row.not_worse is None or not (best_tons > 0 and math.isfinite(row.pooled_ci)):
+        return ""
+    from pitfleet.experiments.learning import NOT_WORSE_PCT
+
+    low = row.pooled - row.pooled_ci
+    not_worse, beats = bool(low > NOT_WORSE_PCT / 100.0 * best_tons), bool(low > 0)
+    if (not_worse, beats) == (row.not_worse, row.beats):
+        return ""
+    pct = 100.0 / best_tons
+    return (f" by that interval; by the pooled interval over {row.pairs} shifts "
+            f"({pm(row.pooled, row.pooled_ci, '+,.0f')} t, {pm(row.pooled * pct, row.pooled_ci * pct, '+.2f')} %) "
+            f"*not worse* {_bar(not_worse)} and *beats* {_bar(beats)}")
 
 
 def _bar(value: bool | None) -> str:
