@@ -31,7 +31,9 @@ TEMP_SUFFIX = ".tmp"
 
 
 class OutputLockedError(PitfleetError, RuntimeError):
-    """Another live process holds the lock on an output."""
+    """Another live process holds the lock on an output (``holder``: its pid, when the lock file says)."""
+
+    holder: int | None = None
 
 
 def _user_mode() -> int:
@@ -127,8 +129,10 @@ class ExclusiveLock:
             holder = _read_pid(fd)
             os.close(fd)
             who = f"pid {holder}" if holder else "another process"
-            raise OutputLockedError(f"{self.what} is in use by {who}; wait for it to finish or stop it, "
-                                    "then run again") from None
+            error = OutputLockedError(f"{self.what} is in use by {who}; wait for it to finish or stop it, "
+                                      "then run again")
+            error.holder = holder
+            raise error from None
         except BaseException:
             os.close(fd)
             raise

@@ -4,6 +4,7 @@ cycle, rows of another suite and budget in --out, KPIs no shift can have)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -220,3 +221,21 @@ def test_a_study_verdict_that_the_pooled_interval_does_not_share_says_so():
     same = SimpleNamespace(not_worse=True, beats=False, pooled=0.0, pooled_ci=50.0, pairs=60)
     assert _pooled_note(same, 20_000.0) == ""
     assert _pooled_note(SimpleNamespace(not_worse=None, beats=None, pooled=0.0, pooled_ci=1.0, pairs=6), 1.0) == ""
+
+
+def test_report_during_a_run_says_the_rows_are_partial(tmp_path, capsys):
+    """``pitfleet report DIR`` while a reproduce run holds DIR's lock writes the report of the rows so far and
+    says so; with no run holding it, it says nothing of the kind."""
+    from pitfleet._io import ExclusiveLock
+    from pitfleet.cli.main import main
+    from pitfleet.experiments.reproduce import LOCK_NAME
+
+    out = tmp_path / "out"
+    assert main(["reproduce", "--budget", "tiny", "--suites", "dispatchers", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    assert "still writing" not in capsys.readouterr().out
+    with ExclusiveLock(out / LOCK_NAME, "test"):  # a second lock object on the file is refused, as another
+        assert main(["report", str(out)]) == 0  # process's would be
+    printed = capsys.readouterr().out
+    assert f"pitfleet reproduce (pid {os.getpid()}) is still writing this folder" in printed

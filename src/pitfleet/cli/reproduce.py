@@ -125,9 +125,30 @@ def cmd_report(args: argparse.Namespace) -> int:
     root = Path(args.dir)
     if not root.is_dir():
         raise PitfleetError(f"DIR: {root} is not a folder; give the --out folder of pitfleet reproduce")
+    writer = _running_writer(root)
     path = write_report(root)
     print(f"report: {printable(str(path))} (and {printable(str(root / 'report.md'))})")
+    if writer:
+        print(f"report: {writer} is still writing this folder, so the report holds the rows written so far; "
+              "run pitfleet report again when it ends (it rewrites the report itself as it finishes)")
     return 0
+
+
+def _running_writer(root: Path) -> str:
+    """Who holds the folder's reproduce lock ("" when nobody does; the lock file is only read, never made)."""
+    from pitfleet._io import ExclusiveLock, OutputLockedError
+    from pitfleet.experiments.reproduce import LOCK_NAME
+
+    if not (root / LOCK_NAME).is_file():
+        return ""
+    try:
+        with ExclusiveLock(root / LOCK_NAME, "pitfleet reproduce"):
+            return ""
+    except OutputLockedError as err:
+        holder = getattr(err, "holder", None)
+        return f"pitfleet reproduce (pid {holder})" if holder else "a pitfleet reproduce run"
+    except OSError:
+        return ""
 
 
 def _docs(docs: str, check: bool) -> int:
