@@ -258,3 +258,25 @@ def test_a_checkpoint_that_leaves_a_trace_is_played_anew_in_run_episode(tmp_path
     assert got.to_dict() == fresh.to_dict() and got.tons_delivered != first.tons_delivered
     again = moved.run_episode(moved.make_env(mine, HOURS, make_dispatcher("auction")), 0, store)
     assert moved.replayed == 1 and again.to_dict() == fresh.to_dict()
+
+
+def test_a_replayed_rollout_shift_is_the_shift_rollout_gives():
+    """``rollout`` forks the running shift to decide: replaying its answers without forking must leave the
+    shift as it was with them (nothing of the live shift is consumed by the forks)."""
+    from pitfleet.dispatch import Rollout
+
+    cfg = replace(CFG, suggest="rollout")
+    mine = preset("moderate", 7).with_fleet_size(6)
+
+    def make_env(slot: int, test_set: int | None) -> MineDispatchEnv:
+        return MineDispatchEnv(mine, cfg.env_config(hours=HOURS), suggest=Rollout())
+
+    learner = Learner(cfg, make_env(0, None).spec, torch.device("cpu"))
+    runner = Runner(cfg, learner.agent, make_env, torch.device("cpu"))
+    traces: dict[str, ShiftTrace] = {}
+    played = runner.evaluate([1], [None], traces)
+    replayed = runner.evaluate([1], [None], traces)
+    assert runner.replayed == 1 and same(replayed, played)
+    fresh = Runner(cfg, learner.agent, make_env, torch.device("cpu")).run([1], [None], 0.0, np.random.default_rng(0),
+                                                                         record=False)
+    assert same(fresh, played)
