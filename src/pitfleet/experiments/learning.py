@@ -38,6 +38,7 @@ import numpy as np
 
 from pitfleet.errors import ConfigError, PitfleetError
 from pitfleet.experiments.stats import mean_ci
+from pitfleet.experiments.suites import EST_ROLLOUT_S_PER_TRUCK_HOUR
 
 if TYPE_CHECKING:
     from pitfleet.learn.config import LearnConfig
@@ -70,8 +71,6 @@ budget (p99 <= 50 ms per decision), which it does at 6, 10 and 16 trucks on a qu
 # training makes about 100 env steps/s at 10 trucks.
 EST_LEARNED_S_PER_TRUCK_HOUR = 0.01
 EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.003
-EST_ROLLOUT_S_PER_TRUCK_HOUR = 0.15
-"""``rollout`` (10:2:2) at 10-16 trucks on 8-hour shifts, quiet machine: about 12-18 s a shift"""
 EST_TRAIN_STEPS_PER_S = 100.0
 
 _CELL = re.compile(r"([a-z]+)-([0-9]+)", re.ASCII)

@@ -44,20 +44,21 @@ SCALING_ALGOS = ("qmix", "qmix_gmm")
 
 # Costs for --list and the ETA of pitfleet reproduce (seconds of one worker): fitted to the per-cell ``wall_s`` of
 # the committed small run, docs/results/data/reproduce-small/ (revision 6230243, 2 workers on the loaded 2-core
-# development machine); tests/experiments/test_reproduce_costs.py holds each suite's estimate to that run. Its rows
+# development machine; the dispatchers', fleet and scaling constants refitted to its rerun at bee71a5, 2026-12-24,
+# on a quieter machine); tests/experiments/test_reproduce_costs.py holds each suite's estimate to that run. Its rows
 # record each cell's wall seconds, and a training row its curve of wall seconds per step, which separate training
 # from the evaluation shifts; they do not separate a training run's start-up from its later work, nor a shift's
 # set-up from its simulation, so those splits come from a tiny run and are rougher. Cells of kinds that run has
-# no rows of (final checkpoints, rollout) keep older, unchecked constants.
+# no rows of (final checkpoints) keep older, unchecked constants; rollout's is measured separately (below).
 EST_SHIFT_OVERHEAD_S = 0.01
 """a dispatcher shift's own set-up (the mine, the LP bound); the small run's shifts fit about 0 on top of their
 truck-hours"""
-EST_FLEET_SET_S = 0.05
-"""a shift whose cell sets the fleet size (the fleet suite, the small budgets): the resized mine's set-up (the
-small run's fleet shifts took about that much longer than dispatcher shifts of as many truck-hours)"""
-EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.0019
-"""a heuristic dispatcher's shift, per truck per shift-hour (least squares over the small run's dispatchers, fleet
-and fault-free robustness shifts)"""
+EST_FLEET_SET_S = 0.01
+"""a shift whose cell sets the fleet size (the fleet suite, the small budgets): the resized mine's set-up (refitted
+to the committed small run of 2026-12-24, whose 120 fleet shifts took 10.8 s in all)"""
+EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.001
+"""a heuristic dispatcher's shift, per truck per shift-hour (refitted to the committed small run of 2026-12-24:
+its 972 dispatcher shifts took 82 s, half of what the earlier, busier run's 0.0019 gave)"""
 EST_FAULT_COST_PER_SCALE = 0.5
 """a robustness shift with faults ``scale`` times as frequent costs ``1 + 0.5 * (scale - 1)`` fault-free shifts"""
 EST_LEARNED_S_PER_TRUCK_HOUR = 0.015
@@ -72,12 +73,13 @@ EST_TRAIN_START_S = 15.0
 run's training cells, whose few steps cost little, took 16-20 s"""
 EST_SCALE_START_S = 5.0
 """a scaling cell's start (the tiny budget's scaling cells of 40 steps took 4.4-5.5 s)"""
-EST_SCALE_MS_PER_STEP = 25.0
-EST_SCALE_MS_PER_STEP_PER_TRUCK = 2.4
-"""a scaling cell's training step: ``25 + 2.4 * trucks`` ms (its rows at 5-100 trucks: 38-54 s at 5 trucks, 279-283
-s at 100 for 1,000 steps)"""
-EST_ROLLOUT_S_PER_TRUCK_HOUR = 2.5
-"""the rollout dispatcher (25 s for a 2-hour shift at 5 trucks; not in the small run)"""
+EST_SCALE_MS_PER_STEP = 8.0
+EST_SCALE_MS_PER_STEP_PER_TRUCK = 1.1
+"""a scaling cell's training step: ``8 + 1.1 * trucks`` ms (the committed small run of 2026-12-24: 10-14 s at 5
+trucks, 45 s at 50, 108-168 s at 100, for about 1,000-1,500 steps)"""
+EST_ROLLOUT_S_PER_TRUCK_HOUR = 0.16
+"""the rollout dispatcher (10:2:2): 60 shifts of 8 hours at 10 trucks took 6 min 20 s at 2 workers on 2026-12-24
+(`pitfleet evaluate --policy rollout --workers 2`), 12.7 s a shift; the learning study's estimate uses it too"""
 EST_CELL_OVERHEAD_S = 0.5
 """a learning-study cell's own start on top of the study's estimate"""
 EST_FINAL_CELL_S = 4.5
