@@ -59,28 +59,40 @@ class ShiftTrace:
 
     @classmethod
     def from_json(cls, text: str, name: str) -> ShiftTrace | None:
-        """The trace of ``to_json``'s text, or None when the text is not a trace named ``name``."""
+        """The trace of ``to_json``'s text, or None when the text is not a trace named ``name`` (or holds what
+        no shift records: an action or truck outside 0..32767 or not a whole number, an answer for a truck the
+        call did not ask, two answers for one truck)."""
         try:
             data = json.loads(text)
             if not isinstance(data, dict) or data.get("format") != TRACE_FORMAT or data.get("name") != name:
                 return None
-            actions = np.asarray(data["actions"], dtype=np.int64)
-            if actions.ndim != 2 or (actions.size and (actions.min() < 0 or actions.max() > 32767)):
+            rows = data["actions"]
+            if not (isinstance(rows, list) and all(isinstance(row, list) and all(map(_index, row)) for row in rows)):
+                return None
+            actions = np.asarray(rows, dtype=np.int64)
+            if actions.ndim != 2:
                 return None
             calls: Calls = []
             for trucks, decisions in data["calls"]:
+                if not (isinstance(trucks, list) and all(map(_index, trucks)) and isinstance(decisions, list)):
+                    return None
                 parsed = {}
                 for i, site, route, cell in decisions:
-                    if not (isinstance(i, int) and isinstance(route, int) and (site is None or isinstance(site, str))
-                            and (cell is None or (len(cell) == 2 and all(isinstance(c, int) for c in cell)))):
+                    if not (_index(i) and i in trucks and i not in parsed and _index(route)
+                            and (site is None or isinstance(site, str))
+                            and (cell is None or (isinstance(cell, list) and len(cell) == 2
+                                                  and all(type(c) is int and abs(c) <= 32767 for c in cell)))):
                         return None
                     parsed[i] = Decision(site, route, tuple(cell) if cell is not None else None)
-                if not all(isinstance(t, int) for t in trucks):
-                    return None
                 calls.append((tuple(trucks), parsed))
-        except (ValueError, TypeError, KeyError):
+        except (ValueError, TypeError, KeyError, OverflowError, RecursionError):
             return None
         return cls(actions.astype(np.int16), calls)
+
+
+def _index(value: Any) -> bool:
+    """Whether a trace's number is a whole number in 0..32767 (an action, a truck, a route)."""
+    return type(value) is int and 0 <= value <= 32767
 
 
 class Diverged(Exception):
