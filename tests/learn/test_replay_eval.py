@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from pitfleet.dispatch import make_dispatcher
+from pitfleet.dispatch import Auction, make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import LearnConfig, Learner
 from pitfleet.learn.runner import EpisodeResult, Runner
@@ -18,20 +18,20 @@ CFG = LearnConfig(prior="suggest", suggest="auction", prior_beta=1.0, hidden=16,
 HOURS = 0.5
 
 
-class Counting:
-    """``auction``, counting the calls it answers."""
+class Counting(Auction):
+    """``auction``, counting the calls it answers (a private count: a public attribute is a setting, which
+    would name other traces as it grows)."""
 
     def __init__(self) -> None:
-        self.inner = make_dispatcher("auction")
-        self.name = self.inner.name
-        self.calls = 0
+        self._calls = 0
 
-    def reset(self, rng: np.random.Generator) -> None:
-        self.inner.reset(rng)
+    @property
+    def calls(self) -> int:
+        return self._calls
 
     def decide(self, view, trucks):
-        self.calls += 1
-        return self.inner.decide(view, trucks)
+        self._calls += 1
+        return super().decide(view, trucks)
 
 
 def runner_for(cfg: LearnConfig, learner: Learner | None = None) -> tuple[Runner, list[Counting], Learner]:

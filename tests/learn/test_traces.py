@@ -1,11 +1,18 @@
 """Shift traces (``pitfleet.learn.traces``): what a trace file may hold, and what a trace is named by."""
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import torch
 
-from pitfleet.learn.traces import TRACE_FORMAT, ShiftTrace, TraceStore
+from pitfleet.dispatch import AdaptiveRouting, make_dispatcher
+from pitfleet.env import EnvConfig, MineDispatchEnv
+from pitfleet.learn import LearnConfig, Learner
+from pitfleet.learn.runner import Runner
+from pitfleet.learn.traces import TRACE_FORMAT, ShiftTrace, TraceStore, trace_name
+from pitfleet.mine import preset
 from pitfleet.sim.state import Decision
 
 
@@ -41,3 +48,86 @@ def test_a_trace_store_reads_a_broken_file_as_missing(tmp_path):
     for text in (trace_text([[10**30]], []), trace_text([[1]], [[[0], [[7, "A", 0, None]]]])):
         (tmp_path / "n.json").write_text(text)
         assert "n" not in TraceStore(tmp_path) and TraceStore(tmp_path).get("n") is None
+
+
+class Pinned:
+    """``auction``, with every empty truck sent to ``loader`` where it may go: a wrapper of a dispatcher."""
+
+    name = "pinned"
+
+    def __init__(self, loader: str) -> None:
+        self.inner = make_dispatcher("auction")
+        self.loader = loader
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.inner.reset(rng)
+
+    def decide(self, view, trucks):
+        out = self.inner.decide(view, trucks)
+        return {i: Decision(self.loader, 0) if not view.truck(i).loaded and self.loader in view.legal_sites(i)
+                else d for i, d in out.items()}
+
+
+class CalmRouting(AdaptiveRouting):
+    """``adaptive_routing`` with another class-level setting (and its name)."""
+
+    opposing_penalty_s = 0.0
+
+
+@dataclass(frozen=True)
+class Weights:
+    travel: float
+
+
+class Weighted:
+    """A dispatcher whose settings are a nested object and a dict."""
+
+    name = "weighted"
+
+    def __init__(self, travel: float, per_site: dict[str, float]) -> None:
+        self.weights, self.per_site = Weights(travel), per_site
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def decide(self, view, trucks):
+        return {}
+
+
+def name_with(suggest) -> str:
+    return trace_name(MineDispatchEnv(preset("simple", 7), EnvConfig(hours=0.3), suggest=suggest), 0)
+
+
+def test_a_trace_name_tells_dispatchers_of_one_name_or_wrapping_one_dispatcher_apart():
+    names = [name_with(make_dispatcher("auction")), name_with(Pinned("A")), name_with(Pinned("B")),
+             name_with(make_dispatcher("adaptive_routing")), name_with(CalmRouting()),
+             name_with(Weighted(1.0, {"A": 1.0})), name_with(Weighted(2.0, {"A": 1.0})),
+             name_with(Weighted(1.0, {"A": 2.0}))]
+    assert len(set(names)) == len(names)
+    assert name_with(Weighted(1.0, {"A": 1.0})) == name_with(Weighted(1.0, {"A": 1.0}))  # plain data: shared
+    assert name_with(CalmRouting()) == name_with(CalmRouting())
+    # a dispatcher wrapping another object is named for its env alone: replayed there, never in another env
+    env = MineDispatchEnv(preset("simple", 7), EnvConfig(hours=0.3), suggest=Pinned("A"))
+    assert trace_name(env, 0) == trace_name(env, 0) != name_with(Pinned("A"))
+
+
+def test_a_wrapper_does_not_replay_the_traces_of_the_dispatcher_it_wraps(tmp_path):
+    """A trace folder holding ``auction``'s shifts, evaluated with ``Pinned`` (which wraps ``auction``): the
+    shift is ``Pinned``'s, as played anew."""
+    cfg = LearnConfig(prior="suggest", suggest="auction", prior_beta=1.0, hidden=16, site_head_width=8, mixer_embed=8,
+                      seed=3)
+    mine = preset("simple", 7)
+
+    def runner_with(make, learner=None):
+        def make_env(slot: int, test_set: int | None) -> MineDispatchEnv:
+            return MineDispatchEnv(mine, cfg.env_config(hours=0.3), suggest=make())
+        learner = learner or Learner(cfg, make_env(0, None).spec, torch.device("cpu"))
+        return Runner(cfg, learner.agent, make_env, torch.device("cpu")), learner
+
+    runner, learner = runner_with(lambda: make_dispatcher("auction"))
+    auction = runner.evaluate([0], [None], TraceStore(tmp_path))
+    pinned, _ = runner_with(lambda: Pinned("A"), learner)
+    got = pinned.evaluate([0], [None], TraceStore(tmp_path))
+    fresh = pinned.run([0], [None], 0.0, np.random.default_rng(0), record=False)
+    assert fresh[0].tons != auction[0].tons  # the wrapper does dispatch otherwise
+    assert (got[0].tons, got[0].ret, pinned.replayed) == (fresh[0].tons, fresh[0].ret, 0)

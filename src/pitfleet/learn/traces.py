@@ -16,9 +16,14 @@ their checkpoints share them; a file that does not parse as a trace is ignored (
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import functools
 import hashlib
+import inspect
 import json
+import sys
+import uuid
 from collections.abc import Iterator, MutableMapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -150,24 +155,75 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
-def _settings(dispatcher: Any) -> dict[str, Any]:
-    """A dispatcher's plain settings (its public attributes of plain types)."""
-    plain = (int, float, str, bool, type(None), tuple)
-    return {k: repr(v) for k, v in sorted(vars(dispatcher).items()) if not k.startswith("_") and isinstance(v, plain)}
+class _Unnamed(Exception):
+    """A dispatcher setting :func:`trace_name` cannot name."""
+
+
+def _plain(value: Any) -> Any:
+    """A setting as plain data (numbers, strings and containers of them, dataclasses by their fields)."""
+    if value is None or isinstance(value, bool | int | float | str | enum.Enum):
+        return repr(value)
+    if isinstance(value, tuple | list):
+        return [type(value).__name__, [_plain(v) for v in value]]
+    if isinstance(value, set | frozenset):
+        return ["set", sorted(repr(_plain(v)) for v in value)]
+    if isinstance(value, dict):
+        return ["dict", sorted((repr(_plain(k)), repr(_plain(v))) for k, v in value.items())]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return [_class_name(type(value)), [(f.name, _plain(getattr(value, f.name))) for f in dataclasses.fields(value)]]
+    raise _Unnamed(type(value).__name__)
+
+
+def _class_name(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+@functools.lru_cache(maxsize=64)
+def _module_digest(module: str) -> str:
+    """The digest of a module's source file outside the packages :func:`source_digest` covers ("" inside)."""
+    if module.split(".")[:2] in (["pitfleet", p] for p in ("sim", "env", "mine", "dispatch")):
+        return ""
+    try:
+        path = inspect.getsourcefile(sys.modules[module])
+        if path is None:
+            raise _Unnamed(module)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except (KeyError, TypeError, OSError) as err:
+        raise _Unnamed(module) from err
+
+
+def _dispatcher(dispatcher: Any) -> dict[str, Any] | None:
+    """What names a dispatcher: its class and that class's source file, its name, and its settings (the public
+    attributes of it and of its class, as plain data); None when a setting is not plain data (another
+    dispatcher it wraps, a policy, a generator): such a dispatcher's traces are not shared."""
+    cls = type(dispatcher)
+    settings: dict[str, Any] = {}
+    try:
+        for klass in reversed(cls.__mro__[:-1]):
+            settings.update({k: v for k, v in vars(klass).items() if not k.startswith("_")
+                             and not callable(v) and not isinstance(v, property | classmethod | staticmethod)})
+        settings.update({k: v for k, v in vars(dispatcher).items() if not k.startswith("_")})
+        return {"class": _class_name(cls), "code": _module_digest(cls.__module__),
+                "name": str(getattr(dispatcher, "name", cls.__name__)),
+                "settings": {k: _plain(v) for k, v in sorted(settings.items())}}
+    except (_Unnamed, TypeError):
+        return None
 
 
 def trace_name(env: Any, seed: int) -> str:
     """The name of the trace of shift ``seed`` on ``env`` (a ``MineDispatchEnv`` with a suggesting dispatcher):
-    a digest of its mine, its settings, its dispatcher's name and settings and the source code, and the seed."""
+    a digest of its mine, its settings, its dispatcher's class, name and settings and the source code, and the
+    seed. A dispatcher with a setting that is not plain data gets a name of its own for the env's life: its shifts
+    replay in that env's later evaluations, never in another's."""
     from pitfleet.mine.files import dumps_mine
 
     key = getattr(env, "_trace_key", None)
     if key is None:
         suggest = env.suggest
-        inner = getattr(suggest, "inner", suggest)
+        inner = suggest.inner if isinstance(suggest, Recorder) else suggest
+        named = _dispatcher(inner)
         parts = {"mines": [dumps_mine(m) for m in env.mines], "config": asdict(env.config),
-                 "suggest": getattr(inner, "name", type(inner).__name__), "settings": _settings(inner),
-                 "source": source_digest()}
+                 "suggest": named if named is not None else f"unnamed-{uuid.uuid4().hex}", "source": source_digest()}
         key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:24]
         env._trace_key = key
     return f"{key}-{int(seed)}"
