@@ -131,3 +131,18 @@ def test_a_wrapper_does_not_replay_the_traces_of_the_dispatcher_it_wraps(tmp_pat
     fresh = pinned.run([0], [None], 0.0, np.random.default_rng(0), record=False)
     assert fresh[0].tons != auction[0].tons  # the wrapper does dispatch otherwise
     assert (got[0].tons, got[0].ret, pinned.replayed) == (fresh[0].tons, fresh[0].ret, 0)
+
+
+def test_an_env_given_another_dispatcher_or_settings_names_other_traces():
+    """The name is kept with the env for speed, but not past a change of its dispatcher or its settings."""
+    env = MineDispatchEnv(preset("simple", 7), EnvConfig(hours=0.3), suggest=make_dispatcher("auction"))
+    auction = trace_name(env, 0)
+    env.suggest = make_dispatcher("sptf")
+    assert trace_name(env, 0) == name_with(make_dispatcher("sptf")) != auction
+    env.config = EnvConfig(hours=0.6)
+    assert trace_name(env, 0) not in (auction, name_with(make_dispatcher("sptf")))
+    weighted = Weighted(1.0, {"A": 1.0})
+    env.suggest = weighted
+    before = trace_name(env, 0)
+    weighted.per_site["A"] = 2.0  # a setting changed in place
+    assert trace_name(env, 0) != before

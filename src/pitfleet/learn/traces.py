@@ -213,19 +213,20 @@ def _dispatcher(dispatcher: Any) -> dict[str, Any] | None:
 def trace_name(env: Any, seed: int) -> str:
     """The name of the trace of shift ``seed`` on ``env`` (a ``MineDispatchEnv`` with a suggesting dispatcher):
     a digest of its mine, its settings, its dispatcher's class, name and settings and the source code, and the
-    seed. A dispatcher with a setting that is not plain data gets a name of its own for the env's life: its shifts
-    replay in that env's later evaluations, never in another's."""
+    seed. A dispatcher with a setting that is not plain data gets a name of its own while it is the env's: its
+    shifts replay in that env's later evaluations, never in another's."""
     from pitfleet.mine.files import dumps_mine
 
-    key = getattr(env, "_trace_key", None)
-    if key is None:
-        suggest = env.suggest
-        inner = suggest.inner if isinstance(suggest, Recorder) else suggest
-        named = _dispatcher(inner)
-        parts = {"mines": [dumps_mine(m) for m in env.mines], "config": asdict(env.config),
-                 "suggest": named if named is not None else f"unnamed-{uuid.uuid4().hex}", "source": source_digest()}
-        key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:24]
-        env._trace_key = key
+    suggest = env.suggest
+    inner = suggest.inner if isinstance(suggest, Recorder) else suggest
+    cached = getattr(env, "_trace_key", None)  # (dispatcher, mines' digest, unnamed token): the mines' text is slow
+    if cached is None or cached[0] is not inner:
+        mines = hashlib.sha256(json.dumps([dumps_mine(m) for m in env.mines]).encode()).hexdigest()
+        cached = env._trace_key = (inner, mines, f"unnamed-{uuid.uuid4().hex}")
+    named = _dispatcher(inner)  # every time: a setting changed in place names other traces
+    parts = {"mines": cached[1], "config": asdict(env.config), "suggest": named if named is not None else cached[2],
+             "source": source_digest()}
+    key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:24]
     return f"{key}-{int(seed)}"
 
 
