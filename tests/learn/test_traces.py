@@ -11,7 +11,7 @@ from pitfleet.dispatch import AdaptiveRouting, make_dispatcher
 from pitfleet.env import EnvConfig, MineDispatchEnv
 from pitfleet.learn import LearnConfig, Learner
 from pitfleet.learn.runner import Runner
-from pitfleet.learn.traces import TRACE_FORMAT, ShiftTrace, TraceStore, trace_name
+from pitfleet.learn.traces import TRACE_FORMAT, ShiftTrace, TraceStore, source_digest, trace_name
 from pitfleet.mine import preset
 from pitfleet.sim.state import Decision
 
@@ -146,3 +146,15 @@ def test_an_env_given_another_dispatcher_or_settings_names_other_traces():
     before = trace_name(env, 0)
     weighted.per_site["A"] = 2.0  # a setting changed in place
     assert trace_name(env, 0) != before
+
+
+def test_a_trace_of_other_library_versions_is_not_used(monkeypatch):
+    """numpy draws the shift's random numbers and scipy solves ``lp_dispatch``'s LP: a trace made with other
+    versions (a study folder resumed after an upgrade) may hold answers these would not give."""
+    auction = name_with(make_dispatcher("auction"))
+    with monkeypatch.context() as patch:
+        patch.setattr(np, "__version__", "0.0.1")
+        source_digest.cache_clear()
+        other = name_with(make_dispatcher("auction"))
+    source_digest.cache_clear()
+    assert other != auction == name_with(make_dispatcher("auction"))

@@ -20,8 +20,10 @@ import dataclasses
 import enum
 import functools
 import hashlib
+import importlib.metadata
 import inspect
 import json
+import platform
 import sys
 import uuid
 from collections.abc import Iterator, MutableMapping, Sequence
@@ -144,14 +146,20 @@ class Replayer:
 
 @functools.lru_cache(maxsize=1)
 def source_digest() -> str:
-    """A digest of the source code a shift's course depends on (the simulator, the env, the mines and the
-    dispatchers): a trace of older code is never replayed by newer."""
+    """A digest of the code a shift's course depends on (the simulator, the env, the mines and the dispatchers,
+    and the versions of Python, numpy, which draws the shift's random numbers, and scipy, which solves
+    ``lp_dispatch``'s LP): a trace of other code is never replayed."""
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
-    for package in ("sim", "env", "mine", "dispatch"):
-        for path in sorted((root / package).rglob("*.py")):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
+    for path in [root / "_lru.py"] + [p for package in ("sim", "env", "mine", "dispatch")
+                                      for p in sorted((root / package).rglob("*.py"))]:
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    try:
+        scipy = importlib.metadata.version("scipy")
+    except importlib.metadata.PackageNotFoundError:
+        scipy = "none"
+    digest.update(f"python {sys.version} {platform.machine()} numpy {np.__version__} scipy {scipy}".encode())
     return digest.hexdigest()
 
 
