@@ -158,3 +158,18 @@ def test_a_trace_of_other_library_versions_is_not_used(monkeypatch):
         other = name_with(make_dispatcher("auction"))
     source_digest.cache_clear()
     assert other != auction == name_with(make_dispatcher("auction"))
+
+
+def test_lp_dispatch_answers_a_mine_with_that_mines_plan_whatever_it_planned_before():
+    """A replay skips the dispatcher's calls, so its answers must not depend on the shifts it was asked
+    about before: ``lp_dispatch`` kept its flow plans by closures alone, and an env of several mines (a
+    preset's test sets) answered one mine with the plan of another it had planned first."""
+    from pitfleet.dispatch import LPDispatcher
+
+    mines = [preset("moderate", 7).with_fleet_size(5), preset("moderate", 8).with_fleet_size(5)]
+    views = [MineDispatchEnv(m, EnvConfig(hours=0.3)).view for m in mines]
+    used = LPDispatcher()
+    used.plan(views[0])
+    fresh = LPDispatcher().plan(views[1])
+    assert used.plan(views[1]).trips_per_h.tolist() == fresh.trips_per_h.tolist()
+    assert LPDispatcher().plan(views[0]).trips_per_h.tolist() != fresh.trips_per_h.tolist()

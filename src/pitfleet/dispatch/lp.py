@@ -161,7 +161,8 @@ class LPDispatcher:
 
     def __init__(self, k_routes: int = 3) -> None:
         self.k_routes = k_routes
-        self._plans: dict[tuple, FlowPlan] = {}
+        self._plans: dict[tuple, tuple[Mine, FlowPlan]] = {}
+        """flow plans by mine, closures and broken loaders (kept across shifts: one mine state, one plan)"""
         self._next_need: dict[str, float] = {}
         self._sent: dict[tuple[str, str], int] = {}
 
@@ -171,14 +172,15 @@ class LPDispatcher:
         self._sent = {}
 
     def plan(self, view: SimView) -> FlowPlan:
-        """The flow plan for the current closures and broken loaders (solved once per such state), as a
+        """The flow plan for the mine's current closures and broken loaders (solved once per such state), as a
         dispatch system re-optimises when equipment or roads change."""
         down = frozenset(lp.symbol for lp in view.mine.loaders if view.site(lp.symbol).broken)
-        key = (view.closed_cells, down)
-        plan = self._plans.get(key)
-        if plan is None:
-            plan = solve_flow(view.mine, view.router, self.k_routes, view.n_trucks, view.closed_cells, down)
-            self._plans[key] = plan
+        key = (id(view.mine), view.closed_cells, down)
+        kept = self._plans.get(key)
+        if kept is not None and kept[0] is view.mine:  # the mine itself, not another at a reused id
+            return kept[1]
+        plan = solve_flow(view.mine, view.router, self.k_routes, view.n_trucks, view.closed_cells, down)
+        self._plans[key] = (view.mine, plan)
         return plan
 
     def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
