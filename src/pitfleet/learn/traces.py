@@ -16,9 +16,16 @@ their checkpoints share them; a file that does not parse as a trace is ignored (
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import functools
 import hashlib
+import importlib.metadata
+import inspect
 import json
+import platform
+import sys
+import uuid
 from collections.abc import Iterator, MutableMapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -59,28 +66,40 @@ class ShiftTrace:
 
     @classmethod
     def from_json(cls, text: str, name: str) -> ShiftTrace | None:
-        """The trace of ``to_json``'s text, or None when the text is not a trace named ``name``."""
+        """The trace of ``to_json``'s text, or None when the text is not a trace named ``name`` (or holds what
+        no shift records: an action or truck outside 0..32767 or not a whole number, an answer for a truck the
+        call did not ask, two answers for one truck)."""
         try:
             data = json.loads(text)
             if not isinstance(data, dict) or data.get("format") != TRACE_FORMAT or data.get("name") != name:
                 return None
-            actions = np.asarray(data["actions"], dtype=np.int64)
-            if actions.ndim != 2 or (actions.size and (actions.min() < 0 or actions.max() > 32767)):
+            rows = data["actions"]
+            if not (isinstance(rows, list) and all(isinstance(row, list) and all(map(_index, row)) for row in rows)):
+                return None
+            actions = np.asarray(rows, dtype=np.int64)
+            if actions.ndim != 2:
                 return None
             calls: Calls = []
             for trucks, decisions in data["calls"]:
+                if not (isinstance(trucks, list) and all(map(_index, trucks)) and isinstance(decisions, list)):
+                    return None
                 parsed = {}
                 for i, site, route, cell in decisions:
-                    if not (isinstance(i, int) and isinstance(route, int) and (site is None or isinstance(site, str))
-                            and (cell is None or (len(cell) == 2 and all(isinstance(c, int) for c in cell)))):
+                    if not (_index(i) and i in trucks and i not in parsed and _index(route)
+                            and (site is None or isinstance(site, str))
+                            and (cell is None or (isinstance(cell, list) and len(cell) == 2
+                                                  and all(type(c) is int and abs(c) <= 32767 for c in cell)))):
                         return None
                     parsed[i] = Decision(site, route, tuple(cell) if cell is not None else None)
-                if not all(isinstance(t, int) for t in trucks):
-                    return None
                 calls.append((tuple(trucks), parsed))
-        except (ValueError, TypeError, KeyError):
+        except (ValueError, TypeError, KeyError, OverflowError, RecursionError):
             return None
         return cls(actions.astype(np.int16), calls)
+
+
+def _index(value: Any) -> bool:
+    """Whether a trace's number is a whole number in 0..32767 (an action, a truck, a route)."""
+    return type(value) is int and 0 <= value <= 32767
 
 
 class Diverged(Exception):
@@ -127,37 +146,95 @@ class Replayer:
 
 @functools.lru_cache(maxsize=1)
 def source_digest() -> str:
-    """A digest of the source code a shift's course depends on (the simulator, the env, the mines and the
-    dispatchers): a trace of older code is never replayed by newer."""
+    """A digest of the code a shift's course depends on (the simulator, the env, the mines and the dispatchers,
+    and the versions of Python, numpy, which draws the shift's random numbers, and scipy, which solves
+    ``lp_dispatch``'s LP): a trace of other code is never replayed."""
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
-    for package in ("sim", "env", "mine", "dispatch"):
-        for path in sorted((root / package).rglob("*.py")):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
+    for path in [root / "_lru.py"] + [p for package in ("sim", "env", "mine", "dispatch")
+                                      for p in sorted((root / package).rglob("*.py"))]:
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    try:
+        scipy = importlib.metadata.version("scipy")
+    except importlib.metadata.PackageNotFoundError:
+        scipy = "none"
+    digest.update(f"python {sys.version} {platform.machine()} numpy {np.__version__} scipy {scipy}".encode())
     return digest.hexdigest()
 
 
-def _settings(dispatcher: Any) -> dict[str, Any]:
-    """A dispatcher's plain settings (its public attributes of plain types)."""
-    plain = (int, float, str, bool, type(None), tuple)
-    return {k: repr(v) for k, v in sorted(vars(dispatcher).items()) if not k.startswith("_") and isinstance(v, plain)}
+class _Unnamed(Exception):
+    """A dispatcher setting :func:`trace_name` cannot name."""
+
+
+def _plain(value: Any) -> Any:
+    """A setting as plain data (numbers, strings and containers of them, dataclasses by their fields)."""
+    if value is None or isinstance(value, bool | int | float | str | enum.Enum):
+        return repr(value)
+    if isinstance(value, tuple | list):
+        return [type(value).__name__, [_plain(v) for v in value]]
+    if isinstance(value, set | frozenset):
+        return ["set", sorted(repr(_plain(v)) for v in value)]
+    if isinstance(value, dict):
+        return ["dict", sorted((repr(_plain(k)), repr(_plain(v))) for k, v in value.items())]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return [_class_name(type(value)), [(f.name, _plain(getattr(value, f.name))) for f in dataclasses.fields(value)]]
+    raise _Unnamed(type(value).__name__)
+
+
+def _class_name(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+@functools.lru_cache(maxsize=64)
+def _module_digest(module: str) -> str:
+    """The digest of a module's source file outside the packages :func:`source_digest` covers ("" inside)."""
+    if module.split(".")[:2] in (["pitfleet", p] for p in ("sim", "env", "mine", "dispatch")):
+        return ""
+    try:
+        path = inspect.getsourcefile(sys.modules[module])
+        if path is None:
+            raise _Unnamed(module)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except (KeyError, TypeError, OSError) as err:
+        raise _Unnamed(module) from err
+
+
+def _dispatcher(dispatcher: Any) -> dict[str, Any] | None:
+    """What names a dispatcher: its class and that class's source file, its name, and its settings (the public
+    attributes of it and of its class, as plain data); None when a setting is not plain data (another
+    dispatcher it wraps, a policy, a generator): such a dispatcher's traces are not shared."""
+    cls = type(dispatcher)
+    settings: dict[str, Any] = {}
+    try:
+        for klass in reversed(cls.__mro__[:-1]):
+            settings.update({k: v for k, v in vars(klass).items() if not k.startswith("_")
+                             and not callable(v) and not isinstance(v, property | classmethod | staticmethod)})
+        settings.update({k: v for k, v in vars(dispatcher).items() if not k.startswith("_")})
+        return {"class": _class_name(cls), "code": _module_digest(cls.__module__),
+                "name": str(getattr(dispatcher, "name", cls.__name__)),
+                "settings": {k: _plain(v) for k, v in sorted(settings.items())}}
+    except (_Unnamed, TypeError):
+        return None
 
 
 def trace_name(env: Any, seed: int) -> str:
     """The name of the trace of shift ``seed`` on ``env`` (a ``MineDispatchEnv`` with a suggesting dispatcher):
-    a digest of its mine, its settings, its dispatcher's name and settings and the source code, and the seed."""
+    a digest of its mine, its settings, its dispatcher's class, name and settings and the source code, and the
+    seed. A dispatcher with a setting that is not plain data gets a name of its own while it is the env's: its
+    shifts replay in that env's later evaluations, never in another's."""
     from pitfleet.mine.files import dumps_mine
 
-    key = getattr(env, "_trace_key", None)
-    if key is None:
-        suggest = env.suggest
-        inner = getattr(suggest, "inner", suggest)
-        parts = {"mines": [dumps_mine(m) for m in env.mines], "config": asdict(env.config),
-                 "suggest": getattr(inner, "name", type(inner).__name__), "settings": _settings(inner),
-                 "source": source_digest()}
-        key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:24]
-        env._trace_key = key
+    suggest = env.suggest
+    inner = suggest.inner if isinstance(suggest, Recorder) else suggest
+    cached = getattr(env, "_trace_key", None)  # (dispatcher, mines' digest, unnamed token): the mines' text is slow
+    if cached is None or cached[0] is not inner:
+        mines = hashlib.sha256(json.dumps([dumps_mine(m) for m in env.mines]).encode()).hexdigest()
+        cached = env._trace_key = (inner, mines, f"unnamed-{uuid.uuid4().hex}")
+    named = _dispatcher(inner)  # every time: a setting changed in place names other traces
+    parts = {"mines": cached[1], "config": asdict(env.config), "suggest": named if named is not None else cached[2],
+             "source": source_digest()}
+    key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=repr).encode()).hexdigest()[:24]
     return f"{key}-{int(seed)}"
 
 
