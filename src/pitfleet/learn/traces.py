@@ -26,6 +26,7 @@ import json
 import platform
 import sys
 import uuid
+import weakref
 from collections.abc import Iterator, MutableMapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -218,6 +219,11 @@ def _dispatcher(dispatcher: Any) -> dict[str, Any] | None:
         return None
 
 
+_ENV_KEYS: weakref.WeakKeyDictionary[Any, tuple[Any, str, str]] = weakref.WeakKeyDictionary()
+"""per env (held weakly, so an env that goes frees its entry): its dispatcher when named, its mines' digest and
+the token that names the traces of a dispatcher with settings that are not plain data"""
+
+
 def trace_name(env: Any, seed: int) -> str:
     """The name of the trace of shift ``seed`` on ``env`` (a ``MineDispatchEnv`` with a suggesting dispatcher):
     a digest of its mine, its settings, its dispatcher's class, name and settings and the source code, and the
@@ -227,10 +233,10 @@ def trace_name(env: Any, seed: int) -> str:
 
     suggest = env.suggest
     inner = suggest.inner if isinstance(suggest, Recorder) else suggest
-    cached = getattr(env, "_trace_key", None)  # (dispatcher, mines' digest, unnamed token): the mines' text is slow
+    cached = _ENV_KEYS.get(env)  # (dispatcher, mines' digest, unnamed token): the mines' text is slow to make
     if cached is None or cached[0] is not inner:
         mines = hashlib.sha256(json.dumps([dumps_mine(m) for m in env.mines]).encode()).hexdigest()
-        cached = env._trace_key = (inner, mines, f"unnamed-{uuid.uuid4().hex}")
+        cached = _ENV_KEYS[env] = (inner, mines, f"unnamed-{uuid.uuid4().hex}")
     named = _dispatcher(inner)  # every time: a setting changed in place names other traces
     parts = {"mines": cached[1], "config": asdict(env.config), "suggest": named if named is not None else cached[2],
              "source": source_digest()}
