@@ -284,3 +284,48 @@ def test_ctrl_c_to_evaluate_alone_stops_it_and_keeps_the_rows(tmp_path):
         proc.wait(5)
         for worker in _alive(workers):
             worker.kill()
+
+
+def _suggestion_checkpoint(path: Path) -> Path:
+    """An untrained ``prior = "suggest"`` checkpoint on ``auction`` for simple at its preset fleet."""
+    import torch
+
+    from pitfleet.dispatch import make_dispatcher
+    from pitfleet.env import MineDispatchEnv
+    from pitfleet.learn import LearnConfig, Learner, save_checkpoint
+    from pitfleet.mine import preset
+
+    cfg = LearnConfig(prior="suggest", suggest="auction", prior_beta=1.0, hidden=16, site_head_width=8,
+                      mixer_embed=8, seed=3)
+    settings = cfg.env_config(decision_window_s=0.0)
+    env = MineDispatchEnv(preset("simple", 1), settings, suggest=make_dispatcher("auction"))
+    learner = Learner(cfg, env.spec, torch.device("cpu"))
+    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
+                  "wait_action": cfg.wait_action, "suggest": "auction", "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    return save_checkpoint({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+                            "spec": env.spec.to_dict()}, path)
+
+
+def test_evaluate_traces_replay_a_suggestion_checkpoint_with_the_same_rows(tmp_path, capsys, monkeypatch):
+    """``--traces DIR``: the first evaluation leaves a trace per shift, a second one replays them; the rows
+    (less the revision) equal those of an evaluation without traces. A file where the folder goes is refused."""
+    monkeypatch.chdir(tmp_path)
+    ckpt = str(_suggestion_checkpoint(tmp_path / "s.pt"))
+    base = ["evaluate", "--policy", f"auction,{ckpt}", "--mine", "simple", "--test-sets", "7", "--seeds", "0-1",
+            "--hours", "0.5", "--workers", "1"]
+    rows = {}
+    for name, extra in (("plain", []), ("first", ["--traces", "tr"]), ("again", ["--traces", "tr"])):
+        code, _, err = run_main([*base, *extra, "--json", f"{name}.jsonl"], capsys)
+        assert code == 0, err
+        rows[name] = [{k: v for k, v in json.loads(line).items() if k != "revision"}
+                      for line in Path(f"{name}.jsonl").read_text().splitlines()]
+        if name == "first":
+            assert len(list(Path("tr").glob("*.json"))) == 2  # the checkpoint's shifts; auction needs none
+            written = {p.name: p.stat().st_mtime_ns for p in Path("tr").glob("*.json")}
+    assert rows["plain"] == rows["first"] == rows["again"]
+    assert {p.name: p.stat().st_mtime_ns for p in Path("tr").glob("*.json")} == written  # replayed, not rewritten
+    Path("afile").write_text("x")
+    code, _, err = run_main([*base, "--traces", "afile"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--traces", "not a folder")

@@ -42,6 +42,10 @@ def add_commands(commands: Any) -> None:
                     help="rescale every fleet to N trucks keeping its mix of types")
     ev.add_argument("--workers", type=positive_int("--workers", maximum=MAX_WORKERS), default=None,
                     help=f"processes (default: every CPU, at most {MAX_WORKERS})")
+    ev.add_argument("--traces", default=None, metavar="DIR",
+                    help="a folder of shift traces (made if missing): a checkpoint that reads a dispatcher's "
+                         "suggestions replays each shift from it where its actions are the trace's, instead of "
+                         "asking the dispatcher again (same rows, less time; see docs/guide/learning.md)")
     ev.add_argument("--baseline", default=None, help="policy the paired differences are taken against "
                     "(default greedy, if listed)")
     ev.add_argument("--json", default=None, help="write one JSON line per (policy, mine, test set, seed), "
@@ -120,7 +124,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if shifts > MAX_SHIFTS:  # counted before the task list is built
         raise PitfleetError(f"--seeds: {shifts:,} shifts asked for (policies x mines x test sets x seeds), "
                             f"more than {MAX_SHIFTS:,}; use fewer seeds or test sets, or split the run")
-    tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks)
+    traces = None
+    if args.traces is not None:
+        folder = Path(args.traces)
+        if folder.exists() and not folder.is_dir():
+            raise PitfleetError(f"--traces: {args.traces} is not a folder; give a folder (it is made if missing)")
+        if not folder.parent.is_dir():
+            raise PitfleetError(f"--traces: the folder {folder.parent} does not exist; create it first")
+        traces = str(folder)
+    tasks = make_tasks(policies, mines, test_sets, seeds, args.hours, args.trucks, traces)
     workers = min(args.workers or min(default_workers(), MAX_WORKERS), len(tasks))
     console = tables.console()
     out = None

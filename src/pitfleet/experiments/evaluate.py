@@ -39,6 +39,9 @@ class EvalTask:
     seed: int
     hours: float
     trucks: int | None
+    traces: str | None = None
+    """a folder of shift traces a checkpoint that reads a dispatcher's suggestions replays from and adds to
+    (:mod:`pitfleet.learn.traces`); None plays every shift anew. It never changes a row."""
 
 
 EVAL_CACHE_SIZE = 64
@@ -72,7 +75,15 @@ def run_task(task: EvalTask) -> dict[str, Any]:
         policy = _CACHE[cache_key]
     else:
         policy = resolve_policy(task.policy)
-    return _shift_row(policy, task)
+    traces = None
+    if task.traces is not None and policy.learned is not None and policy.learned.suggest:
+        from pitfleet.learn.traces import TraceStore
+
+        store_key = ("traces", task.traces)
+        if store_key not in _CACHE:
+            _CACHE[store_key] = TraceStore(task.traces)
+        traces = _CACHE[store_key]
+    return _shift_row(policy, task, traces)
 
 
 def _shift_row(policy: ResolvedPolicy, task: EvalTask, traces: Any = None) -> dict[str, Any]:
@@ -226,8 +237,8 @@ def evaluate(tasks: Sequence[EvalTask], workers: int = 1,
 
 
 def make_tasks(policies: Iterable[str], mines: Iterable[str], test_sets: Iterable[int] | None,
-               seeds: Iterable[int], hours: float, trucks: int | None) -> list[EvalTask]:
-    """Every (mine, test set, seed, policy); test sets apply to presets only."""
+               seeds: Iterable[int], hours: float, trucks: int | None, traces: str | None = None) -> list[EvalTask]:
+    """Every (mine, test set, seed, policy); test sets apply to presets only (``traces``: see ``EvalTask``)."""
     from pitfleet.mine import DIFFICULTIES
 
     out = []
@@ -236,7 +247,7 @@ def make_tasks(policies: Iterable[str], mines: Iterable[str], test_sets: Iterabl
         for test_set in sets:
             for seed in seeds:
                 for policy in policies:
-                    out.append(EvalTask(policy, mine, test_set, seed, hours, trucks))
+                    out.append(EvalTask(policy, mine, test_set, seed, hours, trucks, traces))
     return out
 
 

@@ -256,6 +256,8 @@ class TraceStore(MutableMapping[str, ShiftTrace]):
     def __init__(self, folder: str | Path | None = None) -> None:
         self.folder = Path(folder) if folder is not None else None
         self._memory: dict[str, ShiftTrace] = {}
+        self.write_errors = 0
+        """writes and removals the folder refused (the traces stay in memory; nothing else changes)"""
 
     def _path(self, name: str) -> Path:
         assert self.folder is not None
@@ -288,13 +290,19 @@ class TraceStore(MutableMapping[str, ShiftTrace]):
     def __setitem__(self, name: str, trace: ShiftTrace) -> None:
         self._memory[name] = trace
         if self.folder is not None:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(self._path(name), trace.to_json(name))
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(self._path(name), trace.to_json(name))
+            except OSError:  # a cache: a folder it cannot write keeps the trace in memory, results unchanged
+                self.write_errors += 1
 
     def __delitem__(self, name: str) -> None:
         found = self._memory.pop(name, None) is not None
         if self.folder is not None and self._path(name).is_file():
-            self._path(name).unlink(missing_ok=True)
+            try:
+                self._path(name).unlink(missing_ok=True)
+            except OSError:
+                self.write_errors += 1
             found = True
         if not found:
             raise KeyError(name)
