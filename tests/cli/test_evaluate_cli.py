@@ -309,7 +309,8 @@ def _suggestion_checkpoint(path: Path) -> Path:
 
 def test_evaluate_traces_replay_a_suggestion_checkpoint_with_the_same_rows(tmp_path, capsys, monkeypatch):
     """``--traces DIR``: the first evaluation leaves a trace per shift, a second one replays them; the rows
-    (less the revision) equal those of an evaluation without traces. A file where the folder goes is refused."""
+    (less the revision) equal those of an evaluation without traces. A file where the folder or its parent goes
+    is refused."""
     monkeypatch.chdir(tmp_path)
     ckpt = str(_suggestion_checkpoint(tmp_path / "s.pt"))
     base = ["evaluate", "--policy", f"auction,{ckpt}", "--mine", "simple", "--test-sets", "7", "--seeds", "0-1",
@@ -329,3 +330,7 @@ def test_evaluate_traces_replay_a_suggestion_checkpoint_with_the_same_rows(tmp_p
     code, _, err = run_main([*base, "--traces", "afile"], capsys)
     assert code == 2
     assert_one_line_error(err, "--traces", "not a folder")
+    code, _, err = run_main([*base, "--traces", "afile/sub"], capsys)  # a file where its parent folder goes
+    assert code == 2
+    assert_one_line_error(err, "--traces", "afile is not a folder")
+    assert "does not exist" not in err

@@ -129,6 +129,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         folder = Path(args.traces)
         if folder.exists() and not folder.is_dir():
             raise PitfleetError(f"--traces: {args.traces} is not a folder; give a folder (it is made if missing)")
+        if folder.parent.exists() and not folder.parent.is_dir():
+            raise PitfleetError(f"--traces: {folder.parent} is not a folder; give a path inside a folder")
         if not folder.parent.is_dir():
             raise PitfleetError(f"--traces: the folder {folder.parent} does not exist; create it first")
         traces = str(folder)
