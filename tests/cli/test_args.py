@@ -57,6 +57,15 @@ def test_library_errors_name_settings_not_flags(tmp_path):
         pass
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "metrics.csv").write_text("step\n", encoding="utf-8")
+    # a run stopped before its first checkpoint (Ctrl-C early): neither message sends the user to the other
+    with pytest.raises(ConfigError, match=r"^run_dir: .* no checkpoints/last.pt to resume .*; use `force`"), \
+            open_run(tmp_path / "taken", resume=True, force=False):
+        pass
+    with pytest.raises(ConfigError, match=r"^run_dir: .* a run, stopped before its first checkpoint; use `force`"), \
+            open_run(tmp_path / "taken", resume=False, force=False):
+        pass
+    (tmp_path / "taken" / "checkpoints").mkdir()
+    (tmp_path / "taken" / "checkpoints" / "last.pt").write_bytes(b"x")
     with pytest.raises(ConfigError, match=r"^run_dir: .* use `resume` to continue it or `force`"), \
             open_run(tmp_path / "taken", resume=False, force=False):
         pass

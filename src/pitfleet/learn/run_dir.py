@@ -115,6 +115,9 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
         folder = RunFolder(path, lock, created, removed)
         if resume:
             if not folder.last.is_file():
+                if holds_run(path):  # a run stopped before its first checkpoint: nothing to continue
+                    raise ConfigError(f"run_dir: {path} has no checkpoints/last.pt to resume (its run stopped "
+                                      "before its first checkpoint); use `force` instead to start it again")
                 raise ConfigError(f"run_dir: {path} has no checkpoints/last.pt to resume; drop `resume`")
         elif holds_run(path):
             foreign = sorted(p.name for p in path.iterdir() if p.name not in (*RUN_FILES, LOCK_NAME))
@@ -123,6 +126,9 @@ def open_run(run_dir: str | Path, *, resume: bool, force: bool) -> Iterator[RunF
                 raise ConfigError(f"run_dir: {path} holds files that are not a pitfleet run "
                                   f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); give an empty "
                                   "or new folder")
+            if not force and not folder.last.is_file():
+                raise ConfigError(f"run_dir: {path} already holds a run, stopped before its first checkpoint; "
+                                  "use `force` to start it again")
             if not force:
                 raise ConfigError(f"run_dir: {path} already holds a run; use `resume` to continue it or `force` "
                                   "to replace it")
