@@ -34,7 +34,8 @@ import torch
 from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
-from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, save_checkpoint
+from pitfleet.learn import LearnConfig, LearnedPolicy, save_checkpoint
+from pitfleet.learn.checkpoint import untrained_checkpoint
 from pitfleet.mine import preset
 from pitfleet.mine.model import Mine
 from pitfleet.serve.app import ServiceConfig, create_app
@@ -67,16 +68,8 @@ def noisy_checkpoint(mine: Mine, path: Path, cfg: LearnConfig, noise_seed: int) 
     Returns:
         The written file.
     """
-    settings = cfg.env_config(decision_window_s=0.0)
-    env = MineDispatchEnv(mine, settings)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(noise_seed)
-        learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    data: dict[str, Any] = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}
+    data = untrained_checkpoint(cfg, MineDispatchEnv(mine, cfg.env_config(decision_window_s=0.0)),
+                                weights_seed=noise_seed)
     gen = torch.Generator().manual_seed(noise_seed)
     data["learner"]["agent"] = {k: v + NOISE_SCALE * torch.randn(v.shape, generator=gen) if v.is_floating_point()
                                 else v for k, v in data["learner"]["agent"].items()}

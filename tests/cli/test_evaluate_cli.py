@@ -288,23 +288,17 @@ def test_ctrl_c_to_evaluate_alone_stops_it_and_keeps_the_rows(tmp_path):
 
 def _suggestion_checkpoint(path: Path) -> Path:
     """An untrained ``prior = "suggest"`` checkpoint on ``auction`` for simple at its preset fleet."""
-    import torch
-
     from pitfleet.dispatch import make_dispatcher
     from pitfleet.env import MineDispatchEnv
-    from pitfleet.learn import LearnConfig, Learner, save_checkpoint
+    from pitfleet.learn import LearnConfig, save_checkpoint
+    from pitfleet.learn.checkpoint import untrained_checkpoint
     from pitfleet.mine import preset
 
     cfg = LearnConfig(prior="suggest", suggest="auction", prior_beta=1.0, hidden=16, site_head_width=8,
                       mixer_embed=8, seed=3)
-    settings = cfg.env_config(decision_window_s=0.0)
-    env = MineDispatchEnv(preset("simple", 1), settings, suggest=make_dispatcher("auction"))
-    learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": cfg.wait_action, "suggest": "auction", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    return save_checkpoint({"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}, path)
+    env = MineDispatchEnv(preset("simple", 1), cfg.env_config(decision_window_s=0.0),
+                          suggest=make_dispatcher("auction"))
+    return save_checkpoint(untrained_checkpoint(cfg, env), path)
 
 
 def test_evaluate_traces_replay_a_suggestion_checkpoint_with_the_same_rows(tmp_path, capsys, monkeypatch):

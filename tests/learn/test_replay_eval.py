@@ -9,6 +9,7 @@ import torch
 from pitfleet.dispatch import Auction, make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.learn import LearnConfig, Learner
+from pitfleet.learn.checkpoint import untrained_checkpoint
 from pitfleet.learn.runner import EpisodeResult, Runner
 from pitfleet.learn.traces import ShiftTrace, TraceStore, trace_name
 from pitfleet.mine import preset
@@ -177,14 +178,9 @@ def test_a_trace_store_folder_is_shared_by_runs_and_checkpoint_evaluations(tmp_p
     asked = sum(d.calls for d in others)
     other.evaluate(seeds, [None, None], store)
     assert other.replayed == 2 and sum(d.calls for d in others) == asked and len(built) == 2
-    settings = CFG.env_config(hours=HOURS)
-    env_config = {"decision_window_s": settings.decision_window_s, "hours": HOURS,
-                  "sensing_radius_cells": CFG.sensing_radius_cells, "wait_action": CFG.wait_action,
-                  "suggest": "auction", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
     probe = runner.env(0, None)
-    policy = LearnedPolicy({"config": CFG.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": probe.spec.to_dict()}, "untrained")
+    policy = LearnedPolicy({**untrained_checkpoint(CFG, probe, hours=HOURS), "learner": learner.state_dict()},
+                           "untrained")
     mine = preset("simple", 7)
     counting = Counting()
     env = policy.make_env(mine, HOURS, counting)
@@ -237,14 +233,7 @@ def test_a_checkpoint_that_leaves_a_trace_is_played_anew_in_run_episode(tmp_path
     from pitfleet.learn import LearnedPolicy
 
     runner, _, learner = runner_for(CFG)
-    probe = runner.env(0, None)
-    settings = CFG.env_config(hours=HOURS)
-    env_config = {"decision_window_s": settings.decision_window_s, "hours": HOURS,
-                  "sensing_radius_cells": CFG.sensing_radius_cells, "wait_action": CFG.wait_action,
-                  "suggest": "auction", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    data = {"config": CFG.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-            "spec": probe.spec.to_dict()}
+    data = {**untrained_checkpoint(CFG, runner.env(0, None), hours=HOURS), "learner": learner.state_dict()}
     mine, store = preset("simple", 7), TraceStore(tmp_path / "traces")
     prior = LearnedPolicy(data, "untrained")
     first = prior.run_episode(prior.make_env(mine, HOURS, make_dispatcher("auction")), 0, store)

@@ -14,7 +14,8 @@ from pitfleet.cli.main import main
 from pitfleet.dispatch import make_dispatcher
 from pitfleet.env import MineDispatchEnv
 from pitfleet.errors import PitfleetError
-from pitfleet.learn import LearnConfig, LearnedPolicy, Learner, save_checkpoint
+from pitfleet.learn import LearnConfig, LearnedPolicy, save_checkpoint
+from pitfleet.learn.checkpoint import untrained_checkpoint as untrained_data
 from pitfleet.mine import preset
 from pitfleet.mine.model import Mine
 from pitfleet.serve.app import ServiceConfig, create_app
@@ -36,16 +37,8 @@ PRIOR = LearnConfig(prior="sptf", hidden=16, site_head_width=8, mixer_embed=8, s
 def untrained_checkpoint(mine: Mine, path: Path, cfg: LearnConfig = PRIOR, noise_seed: int | None = None) -> Path:
     """A checkpoint written before any update (its greedy policy is the prior: ``sptf``), for ``mine``; with
     ``noise_seed``, seeded noise on every agent weight (a policy of its own, whose GRU state matters)."""
-    settings = cfg.env_config(decision_window_s=0.0)
-    env = MineDispatchEnv(mine, settings)
-    with torch.random.fork_rng(devices=[]):  # the initial weights from a seed of their own, not from whatever
-        torch.manual_seed(0 if noise_seed is None else noise_seed)  # the global generator holds in this worker
-        learner = Learner(cfg, env.spec, torch.device("cpu"))
-    env_config = {"decision_window_s": 0.0, "hours": 1.0, "sensing_radius_cells": cfg.sensing_radius_cells,
-                  "wait_action": cfg.wait_action, "suggest": "", "prior_features": settings.prior_features,
-                  "prior_scale_s": settings.prior_scale_s}
-    data: dict[str, Any] = {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
-                            "spec": env.spec.to_dict()}
+    env = MineDispatchEnv(mine, cfg.env_config(decision_window_s=0.0))
+    data = untrained_data(cfg, env, weights_seed=0 if noise_seed is None else noise_seed)
     if noise_seed is not None:
         gen = torch.Generator().manual_seed(noise_seed)
         data["learner"]["agent"] = {k: v + 0.5 * torch.randn(v.shape, generator=gen) if v.is_floating_point() else v

@@ -162,3 +162,32 @@ def upgrade_checkpoint(source: str | Path, target: str | Path) -> Path:
                               "retrain instead") from None
     load_checkpoint(target)  # the result loads safely
     return target
+
+
+def untrained_checkpoint(cfg: Any, env: Any, *, hours: float = 1.0, weights_seed: int = 0) -> dict[str, Any]:
+    """The checkpoint a run of ``cfg`` would write before any update, for ``env`` (a ``MineDispatchEnv``):
+    its greedy policy is the prior's (what tests and benchmarks compare a trained policy with).
+
+    Args:
+        cfg: the learner's settings (a ``LearnConfig``).
+        env: the env it acts in; its settings (decision window, prior features) and its suggesting dispatcher's
+            name go into the checkpoint's ``env_config``.
+        hours: the shift length the checkpoint records.
+        weights_seed: seeds the initial weights (in a generator of its own; torch's global one is untouched).
+
+    Returns:
+        A checkpoint dict, for :func:`save_checkpoint` or ``LearnedPolicy``.
+    """
+    from pitfleet.learn.learner import Learner
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(weights_seed)
+        learner = Learner(cfg, env.spec, torch.device("cpu"))
+    settings = env.config
+    suggest = getattr(env.suggest, "name", "") if env.suggest is not None else ""
+    env_config = {"decision_window_s": settings.decision_window_s, "hours": hours,
+                  "sensing_radius_cells": cfg.sensing_radius_cells, "wait_action": cfg.wait_action,
+                  "suggest": suggest, "prior_features": settings.prior_features,
+                  "prior_scale_s": settings.prior_scale_s}
+    return {"config": cfg.to_dict(), "learner": learner.state_dict(), "env_config": env_config,
+            "spec": env.spec.to_dict()}

@@ -163,7 +163,7 @@ class Runner:
              traces: MutableMapping[str, ShiftTrace] | None) -> list[EpisodeResult | None]:
         """``run``, and with ``traces`` ``evaluate``'s pass: None for a shift that left its trace."""
         envs = [self.env(i, t) for i, t in enumerate(test_sets)]
-        keys = _trace_names(envs, seeds)
+        keys = _trace_names(envs, seeds) if traces is not None else [""] * len(envs)
         suggesters = [env.suggest for env in envs]
         replaying: dict[int, ShiftTrace] = {}
         recorders: dict[int, Recorder] = {}
