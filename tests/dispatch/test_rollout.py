@@ -57,6 +57,7 @@ def test_a_failing_lookahead_falls_back_to_sptf():
 @pytest.mark.parametrize(("kwargs", "field"), [
     ({"horizon_min": 0}, "horizon_min"), ({"horizon_min": 1e9}, "horizon_min"), ({"forks": 0}, "forks"),
     ({"forks": 1000}, "forks"), ({"top_k": 0}, "top_k"), ({"queue_penalty": -1.0}, "queue_penalty"),
+    ({"base": "lp_dispatch"}, "base"),
 ])
 def test_settings_out_of_range_are_refused(kwargs, field):
     with pytest.raises(ConfigError, match=field):
@@ -68,3 +69,24 @@ def test_simulate_with_the_rollout_policy(capsys):
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "policy rollout" in out
+
+
+def test_rollout_auction_looks_ahead_over_auction():
+    rollout = make_dispatcher("rollout_auction")
+    assert isinstance(rollout, Rollout) and rollout.name == "rollout_auction" and rollout.base == "auction"
+    _engine, view = queue_at_a()
+    # auction's own choice is the candidate to beat, whatever sptf ranks first
+    auction = make_dispatcher("auction").decide(view, [0])[0]
+    assert rollout.options(view, 0, auction.site)[0] == auction.site
+
+
+def test_rollout_auction_with_one_candidate_is_auction_over_a_whole_shift():
+    mine = two_shovel_mine(5)
+    config = SimConfig(hours=1.0, seed=3)
+    alone = simulate(mine, Rollout(base="auction", top_k=1), config)
+    auction = simulate(mine, make_dispatcher("auction"), config)
+    assert alone.tons_delivered > 0
+    assert alone.to_json() == auction.to_json().replace('"policy": "auction"', '"policy": "rollout_auction"')
+    # with its two candidates it is a different dispatcher on the same shift (same seed, reproducible)
+    looked = simulate(mine, Rollout(base="auction"), config)
+    assert looked.to_json() == simulate(mine, Rollout(base="auction"), config).to_json()

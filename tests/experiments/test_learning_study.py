@@ -52,10 +52,11 @@ def test_full_budget_is_the_issues_22_runs() -> None:
     assert cfg.eval_hours == 8.0 and cfg.threads == 1 and cfg.max_minutes == 15.0
     assert plan.budget.report_sets == (7, 8, 9, 10, 11, 12) and plan.budget.report_seeds == tuple(range(10))
     # rollout decides within the real-time budget at these fleets, so the bar's best heuristic may be it
-    assert "rollout" in plan.heuristics and "random" in plan.heuristics and "sptf" in plan.heuristics
-    assert "rollout" not in plan_study("small").heuristics  # costly; the shorter budgets leave it out
+    assert {"rollout", "rollout_auction", "random", "sptf"} <= set(plan.heuristics)
+    small = plan_study("small").heuristics  # costly; the shorter budgets leave the rollouts out
+    assert "rollout" not in small and "rollout_auction" not in small and "auction" in small
     assert plan.estimate()[0]["est_s"] > plan_study("full", heuristics=[
-        n for n in plan.heuristics if n != "rollout"]).estimate()[0]["est_s"] * 5  # and the estimate knows it
+        n for n in plan.heuristics if "rollout" not in n]).estimate()[0]["est_s"] * 5  # and the estimate knows it
 
 
 def test_screen_budget_and_subsets() -> None:

@@ -1,15 +1,19 @@
-"""Rollout dispatcher: one step of lookahead over ``sptf`` on re-seeded forks of the running shift.
+"""Rollout dispatchers: one step of lookahead over a base rule on re-seeded forks of the running shift.
 
-For each truck that must decide, each candidate site (``candidates``, fastest route; the ``top_k`` best by
-``sptf``'s score when set) is tried on ``forks`` copies of the shift (``SimView.fork`` with a seed: every random
-stream re-seeded and the breakdowns and closures that have not started redrawn, so the forks do not know the
-real future). Each copy sends the truck there, lets ``sptf`` decide every other decision, and runs for
-``horizon_min`` simulated minutes. The seeds are drawn from the dispatcher's own generator (``reset``) once per
-decision round and shared by all candidates and trucks of the round (common random numbers), so candidates
-are compared on the same futures and a seeded shift is reproducible.
+The base rule (``base``) is ``sptf`` (``rollout``) or ``auction`` (``rollout_auction``): it makes every decision
+inside the forks, and its own choice for the deciding truck is the candidate to beat.
 
-Score of a fork at its horizon H (tonnes; the candidate with the highest mean over forks wins, but ``sptf``'s
-own first choice gets ``margin`` payloads added, so the lookahead overrules the base rule only on clear
+For each truck that must decide, each candidate site (``candidates``, fastest route; the base's choice first,
+then the best by ``sptf``'s score, ``top_k`` in all when set) is tried on ``forks`` copies of the shift
+(``SimView.fork`` with a seed: every random stream re-seeded and the breakdowns and closures that have not
+started redrawn, so the forks do not know the real future). Each copy sends the truck there, lets the base
+decide every other decision, and runs for ``horizon_min`` simulated minutes. The seeds are drawn from the
+dispatcher's own generator (``reset``) once per decision round and shared by all candidates and trucks of the
+round (common random numbers), so candidates are compared on the same futures and a seeded shift is
+reproducible.
+
+Score of a fork at its horizon H (tonnes; the candidate with the highest mean over forks wins, but the base's
+own choice gets ``margin`` payloads added, so the lookahead overrules the base rule only on clear
 evidence: with 2 forks and no margin, fork noise made it lose 4-8% of sptf's tons on moderate; remaining ties
 go to the better ``sptf`` score):
 
@@ -22,9 +26,9 @@ go to the better ``sptf`` score):
     - queue_penalty x mean payload x truck-hours waited (site queues and traffic) between now and H.
 
 Trucks deciding together are decided one after another: a later truck's forks carry the earlier trucks'
-choices, and the trucks not decided yet take ``sptf``'s choice. The work of one round is bounded by
+choices, and the trucks not decided yet take the base's choice. The work of one round is bounded by
 trucks x candidates x forks forks of at most ``horizon_min`` each. If a fork fails (an illegal decision, say),
-the truck takes ``sptf``'s choice and ``fallbacks`` counts it.
+the truck takes the base's choice and ``fallbacks`` counts it.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from pitfleet.dispatch.heuristics import SPTF, candidates, expected_wait_s
+from pitfleet.dispatch.heuristics import SPTF, Auction, candidates, expected_wait_s
 from pitfleet.errors import ConfigError
 from pitfleet.sim.state import WAIT, Decision, TruckState
 from pitfleet.sim.view import ShiftFork, SimView, TruckInfo
@@ -46,19 +50,27 @@ MAX_FORKS = 16
 
 _LOADED = (TruckState.TRAVEL_LOADED, TruckState.QUEUE_DUMP, TruckState.DUMP)
 
+BASES: dict[str, tuple[str, type[SPTF] | type[Auction]]] = {"sptf": ("rollout", SPTF),
+                                                             "auction": ("rollout_auction", Auction)}
+"""the base rules a rollout can look ahead over: base name -> (the dispatcher's registered name, its class)"""
+LOOKAHEAD_DISPATCHERS = tuple(name for name, _cls in BASES.values())
+"""the registered names of the rollout dispatchers (they take seconds per shift where a rule takes a fraction)"""
+
 
 class Rollout:
-    """Choose each truck's site by simulating every candidate ahead under ``sptf`` (see the module docstring).
+    """Choose each truck's site by simulating every candidate ahead under a base rule (see the module docstring).
 
     The defaults (10 minutes, 2 forks, the 2 best sites by ``sptf``) are the measured setting that decides
     within the real-time budget (p99 <= 50 ms) at 6, 10 and 16 trucks on a quiet machine (docs/results/rollout.md).
 
     Args:
+        base: the rule the forks follow and the lookahead must beat: ``"sptf"`` (the dispatcher is named
+            ``rollout``) or ``"auction"`` (``rollout_auction``).
         horizon_min: how far each fork is simulated, simulated minutes (default 10).
         forks: re-seeded forks per candidate (their mean score decides; default 2).
         top_k: try only the ``top_k`` candidates that ``sptf`` ranks best (``None``: all; default 2).
         queue_penalty: payloads of the fleet's mean truck lost per truck-hour waited within the horizon.
-        margin: another candidate replaces ``sptf``'s first choice only if its mean score is higher by more than
+        margin: another candidate replaces the base's choice only if its mean score is higher by more than
             this many payloads of the fleet's mean truck (the forks' noise otherwise overrules the base rule).
 
     Raises:
@@ -68,7 +80,9 @@ class Rollout:
     name = "rollout"
 
     def __init__(self, horizon_min: float = 10.0, forks: int = 2, top_k: int | None = 2,
-                 queue_penalty: float = 1.0, margin: float = 1.0) -> None:
+                 queue_penalty: float = 1.0, margin: float = 1.0, base: str = "sptf") -> None:
+        if base not in BASES:
+            raise ConfigError(f"base: must be one of {', '.join(BASES)}, got {base!r}")
         if not 0 < horizon_min <= MAX_HORIZON_MIN:
             raise ConfigError(f"horizon_min: must be in (0, {MAX_HORIZON_MIN:g}] minutes, got {horizon_min:g}")
         if not 1 <= forks <= MAX_FORKS:
@@ -84,7 +98,10 @@ class Rollout:
         self.forks = forks
         self.top_k = top_k
         self.queue_penalty = queue_penalty
-        self._base = SPTF()
+        self.base = base
+        self.name, base_cls = BASES[base]
+        self._ranker = SPTF()
+        self._base: SPTF | Auction = base_cls()
         self._rng = np.random.default_rng(0)
         self.fallbacks = 0
         """trucks that took ``sptf``'s choice because a fork failed"""
@@ -102,7 +119,7 @@ class Rollout:
         seeds = [int(s) for s in self._rng.integers(0, 2**63 - 1, size=self.forks)]
         out: dict[int, Decision] = {}
         for index in trucks:
-            options = self.options(view, index)
+            options = self.options(view, index, None if self.base == "sptf" else base[index].site)
             if len(options) < 2:
                 out[index] = base[index]
                 continue
@@ -114,11 +131,13 @@ class Rollout:
                 out[index] = base[index]
         return out
 
-    def options(self, view: SimView, index: int) -> list[str]:
-        """The candidate sites this truck's rollout tries, best ``sptf`` score first (unreachable or broken
-        ones left out)."""
-        scored = [(self._base.score(view, index, s), s) for s in candidates(view, index)]
+    def options(self, view: SimView, index: int, first: str | None = None) -> list[str]:
+        """The candidate sites this truck's rollout tries (at most ``top_k``), best ``sptf`` score first
+        (unreachable or broken ones left out); ``first``, the base's own choice, goes first when given."""
+        scored = [(self._ranker.score(view, index, s), s) for s in candidates(view, index)]
         ranked = [s for score, s in sorted(scored, key=lambda pair: pair[0]) if math.isfinite(score)]
+        if first is not None:
+            ranked = [first, *(s for s in ranked if s != first)]
         return ranked if self.top_k is None else ranked[: self.top_k]
 
     def _best(self, view: SimView, index: int, options: list[str], decided: dict[int, Decision],
@@ -126,17 +145,17 @@ class Rollout:
         fleet = view.mine.fleet_types()
         margin = self.margin * sum(t.payload_t for t in fleet) / len(fleet)
         best, best_score = options[0], -math.inf
-        for site in options:  # sptf's order: a tie keeps the better sptf score
+        for site in options:  # the base's choice first, then sptf's order: a tie keeps the earlier
             score = sum(self.value(view, index, site, decided, seed) for seed in seeds) / len(seeds)
             if site == options[0]:
-                score += margin  # sptf's own choice, to be beaten by more than the margin
+                score += margin  # the base's own choice, to be beaten by more than the margin
             if score > best_score:
                 best, best_score = site, score
         return best
 
     def value(self, view: SimView, index: int, site: str, decided: dict[int, Decision], seed: int) -> float:
         """The score (tonnes) of sending truck ``index`` to ``site`` on the fork re-seeded with ``seed``, the
-        other trucks taking their ``decided`` decisions (``sptf``'s where none is given)."""
+        other trucks taking their ``decided`` decisions (the base's where none is given)."""
         fork = view.fork(seed=seed, horizon_s=self.horizon_s)
         decisions = {**decided, index: Decision(site, 0)}
         pending = fork.pending()

@@ -36,9 +36,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pitfleet.dispatch.rollout import LOOKAHEAD_DISPATCHERS
 from pitfleet.errors import ConfigError, PitfleetError
 from pitfleet.experiments.stats import mean_ci
-from pitfleet.experiments.suites import EST_ROLLOUT_S_PER_TRUCK_HOUR
+from pitfleet.experiments.suites import dispatcher_s_per_truck_hour
 
 if TYPE_CHECKING:
     from pitfleet.learn.config import LearnConfig
@@ -60,11 +61,11 @@ PROTOCOL_KEYS = ("seed", "steps", "max_minutes", "eval_test_sets", "eval_seeds",
 TRACES = "traces"
 """each cell's folder of shift traces (``pitfleet.learn.traces``): the runs' evaluations and the report grid's
 evaluation of their checkpoints share them, so a suggesting dispatcher's answers are asked once per shift"""
-DEFAULT_EXCLUDED = ("rollout",)
-"""dispatchers left out of the default heuristics of every budget but ``full``: ``rollout`` takes seconds per
-shift (far more than the other heuristics) and counts as a heuristic where it decides within the real-time
-budget (p99 <= 50 ms per decision), which it does at 6, 10 and 16 trucks on a quiet machine
-(docs/results/rollout.md); the ``full`` budget, the bar's, includes it; name it in ``heuristics`` elsewhere"""
+DEFAULT_EXCLUDED = LOOKAHEAD_DISPATCHERS
+"""dispatchers left out of the default heuristics of every budget but ``full``: the rollouts (``rollout``,
+``rollout_auction``) take seconds per shift (far more than the other heuristics) and count as heuristics where
+they decide within the real-time budget (p99 <= 50 ms per decision; docs/results/rollout.md); the ``full``
+budget, the bar's, includes them; name them in ``heuristics`` elsewhere"""
 
 # Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
 # 10 trucks in about 0.5 s, a heuristic in about 0.2 s (0.55 s at 16 trucks on the loaded 2-core machine);
@@ -252,7 +253,7 @@ class StudyPlan:
         select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
         items = []
         for cell in self.cells:
-            per = sum(EST_ROLLOUT_S_PER_TRUCK_HOUR if n == "rollout" else EST_HEURISTIC_S_PER_TRUCK_HOUR
+            per = sum(dispatcher_s_per_truck_hour(n) if n in LOOKAHEAD_DISPATCHERS else EST_HEURISTIC_S_PER_TRUCK_HOUR
                       for n in self.heuristics)
             heur = per * (select + report) * cell.trucks * b.hours
             items.append({"item": f"{cell.name} heuristics", "shifts": len(self.heuristics) * (select + report),

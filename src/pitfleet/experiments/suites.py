@@ -80,6 +80,9 @@ trucks, 45 s at 50, 108-168 s at 100, for about 1,000-1,500 steps)"""
 EST_ROLLOUT_S_PER_TRUCK_HOUR = 0.16
 """the rollout dispatcher (10:2:2): 60 shifts of 8 hours at 10 trucks took 6 min 20 s at 2 workers on 2026-12-24
 (`pitfleet evaluate --policy rollout --workers 2`), 12.7 s a shift; the learning study's estimate uses it too"""
+EST_ROLLOUT_AUCTION_S_PER_TRUCK_HOUR = 0.2
+"""the rollout_auction dispatcher (10:2:2 over auction): about 25 s per 8-hour shift at 16 trucks (scratch runs on
+the loaded 2 cores, 2026-12-24); replaced by the measured figure once its rows are committed"""
 EST_CELL_OVERHEAD_S = 0.5
 """a learning-study cell's own start on top of the study's estimate"""
 EST_FINAL_CELL_S = 4.5
@@ -242,15 +245,21 @@ class Cell:
 
 
 def dispatchers(budget: Budget) -> list[str]:
-    """The dispatchers of the comparison suites at a budget: every dispatcher, ``rollout`` only if it allows."""
-    from pitfleet.dispatch import dispatcher_names
+    """The dispatchers of the comparison suites at a budget: every dispatcher, the rollouts only if it allows."""
+    from pitfleet.dispatch import LOOKAHEAD_DISPATCHERS, dispatcher_names
 
-    return [n for n in dispatcher_names() if budget.rollout or n != "rollout"]
+    return [n for n in dispatcher_names() if budget.rollout or n not in LOOKAHEAD_DISPATCHERS]
+
+
+def dispatcher_s_per_truck_hour(policy: str) -> float:
+    """The estimated seconds of one core a dispatcher's shift takes per truck per shift-hour (see the EST_ figures)."""
+    return {"rollout": EST_ROLLOUT_S_PER_TRUCK_HOUR,
+            "rollout_auction": EST_ROLLOUT_AUCTION_S_PER_TRUCK_HOUR}.get(policy, EST_HEURISTIC_S_PER_TRUCK_HOUR)
 
 
 def _shift_cost(policy: str, trucks: int, hours: float, fault_scale: float = 1.0, resized: bool = False) -> float:
     """A dispatcher shift: its set-up (more when the cell sets the fleet size), its truck-hours (more with faults)."""
-    per = EST_ROLLOUT_S_PER_TRUCK_HOUR if policy == "rollout" else EST_HEURISTIC_S_PER_TRUCK_HOUR
+    per = dispatcher_s_per_truck_hour(policy)
     faults = 1.0 + EST_FAULT_COST_PER_SCALE * max(0.0, fault_scale - 1.0)
     return EST_SHIFT_OVERHEAD_S + (EST_FLEET_SET_S if resized else 0.0) + per * trucks * hours * faults
 
