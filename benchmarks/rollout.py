@@ -3,11 +3,13 @@
 Cells: moderate test sets 7-8 x seeds 0-1 with 10 trucks and difficult test sets 7-8 x seeds 0-1 with 16
 trucks, 2-hour shifts (common random numbers: both dispatchers face the same shift seed). Each setting is
 ``horizon_min:forks:top_k[:margin]`` (top_k ``all`` = every candidate; margin in payloads, default the
-dispatcher's). Prints one JSON row per setting and cell, then a
-summary row per setting and fleet size: mean paired difference in tons (%), and the time of one ``decide``
-call (mean, p95, p99 over every call of those shifts, ms; one call decides every truck free at that moment).
+dispatcher's); ``--base auction`` looks ahead over ``auction`` (the ``rollout_auction`` dispatcher) instead of
+``sptf``, and the rows then also hold ``auction``'s tons on the same shift. Prints one JSON row per setting
+and cell, then a summary row per setting and fleet size: mean paired difference in tons against ``sptf`` (%), and
+the time of one ``decide`` call (mean, p95, p99 over every call of those shifts, ms; one call decides every
+truck free at that moment).
 
-    python benchmarks/rollout.py [--settings 30:2:3,15:2:2] [--cells moderate:7:0:10,...] [--hours 2]
+    python benchmarks/rollout.py [--settings 30:2:3,15:2:2] [--cells moderate:7:0:10,...] [--hours 2] [--base auction]
 """
 
 from __future__ import annotations
@@ -64,16 +66,19 @@ def main() -> None:
     parser.add_argument("--settings", default="30:2:3", help="horizon_min:forks:top_k, comma separated")
     parser.add_argument("--cells", default=DEFAULT_CELLS, help="difficulty:test_set:seed:trucks, comma separated")
     parser.add_argument("--hours", type=float, default=2.0)
+    parser.add_argument("--base", choices=("sptf", "auction"), default="sptf", help="the rule looked ahead over")
     args = parser.parse_args()
     revision = git_revision()
     for text in args.settings.split(","):
-        kwargs = setting(text)
+        kwargs = {**setting(text), "base": args.base}
         by_fleet: dict[int, tuple[list[float], list[float], int]] = {}
         for cell in args.cells.split(","):
             difficulty, test_set, seed, trucks = cell.split(":")
             mine = preset(difficulty, int(test_set)).with_fleet_size(int(trucks))
             config = SimConfig(hours=args.hours, seed=int(seed))
             base = simulate(mine, make_dispatcher("sptf"), config).tons_delivered
+            extra = ({"auction_t": round(simulate(mine, make_dispatcher("auction"), config).tons_delivered, 1)}
+                     if args.base == "auction" else {})
             dispatcher = Timed(Rollout(**kwargs))
             start = time.perf_counter()
             tons = simulate(mine, dispatcher, config).tons_delivered
@@ -83,11 +88,13 @@ def main() -> None:
             diffs.append(diff)
             times.extend(dispatcher.times_s)
             by_fleet[int(trucks)] = (diffs, times, free + dispatcher.trucks)
-            emit({"bench": "rollout", "revision": revision, "setting": text, "cell": cell, "hours": args.hours,
-                  "sptf_t": round(base, 1), "rollout_t": round(tons, 1), "diff_pct": round(diff, 2),
+            emit({"bench": "rollout", "revision": revision, "setting": text, "base": args.base, "cell": cell,
+                  "hours": args.hours, "sptf_t": round(base, 1), **extra, "rollout_t": round(tons, 1),
+                  "diff_pct": round(diff, 2),
                   "wall_s": round(wall, 1), "fallbacks": dispatcher.inner.fallbacks, **stats_ms(dispatcher.times_s)})
         for trucks, (diffs, times, free) in by_fleet.items():
-            emit({"bench": "rollout_summary", "revision": revision, "setting": text, "trucks": trucks,
+            emit({"bench": "rollout_summary", "revision": revision, "setting": text, "base": args.base,
+                  "trucks": trucks,
                   "cells": len(diffs), "mean_diff_pct": round(float(np.mean(diffs)), 2),
                   "trucks_per_call": round(free / len(times), 2), **stats_ms(times)})
 
