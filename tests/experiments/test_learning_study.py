@@ -236,7 +236,7 @@ def test_resume_skips_finished_items(tiny_study: Path) -> None:
 def test_the_dry_run_with_resume_counts_only_what_is_left(tiny_study: Path, tmp_path: Path) -> None:
     import shutil
 
-    from pitfleet.experiments.learning import describe_plan, items_left
+    from pitfleet.experiments.learning import describe_plan, heuristic_s_per_truck_hour, items_left
 
     plan = plan_study("tiny", seeds=[0, 1])
     assert set(items_left(plan, tiny_study).values()) == {0.0}
@@ -250,6 +250,14 @@ def test_the_dry_run_with_resume_counts_only_what_is_left(tiny_study: Path, tmp_
     assert left["simple-3 heuristics"] == left["simple-3 qmix_plain-seed0"] == 0.0
     assert 0 < left["simple-3 qmix_plain-seed1"] < plan.estimate()[2]["est_s"]  # the evaluation only
     assert describe_plan(plan, 1, root=out).count("  done") == 2
+    select = out / "simple-3" / "heuristics-select.jsonl"
+    kept = [line for line in select.read_text().splitlines(keepends=True) if '"policy": "sptf"' not in line]
+    select.write_text("".join(kept))  # one heuristic's selection rows lost: only they are left to run
+    part = items_left(plan, out)["simple-3 heuristics"]
+    b = plan.budget
+    shifts = len(b.select_sets) * len(b.select_seeds)
+    assert part == pytest.approx(shifts * heuristic_s_per_truck_hour("sptf") * 3 * b.hours)
+    assert 0 < part < plan.estimate()[0]["est_s"]
     with pytest.raises(PitfleetError, match=r"--resume: .* another heuristics"):
         items_left(plan_study("tiny", seeds=[0, 1], heuristics=["sptf"]), out)
     with pytest.raises(PitfleetError, match=r"^DIR: .* holds no study"):

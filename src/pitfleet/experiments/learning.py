@@ -67,6 +67,12 @@ DEFAULT_EXCLUDED = LOOKAHEAD_DISPATCHERS
 they decide within the real-time budget (p99 <= 50 ms per decision; docs/results/rollout.md); the ``full``
 budget, the bar's, includes them; name them in ``heuristics`` elsewhere"""
 
+def heuristic_s_per_truck_hour(name: str) -> float:
+    """A heuristic's estimated seconds of one core per truck per shift-hour in the study (the rollouts' measured
+    figures, :data:`EST_HEURISTIC_S_PER_TRUCK_HOUR` for the others)."""
+    return dispatcher_s_per_truck_hour(name) if name in LOOKAHEAD_DISPATCHERS else EST_HEURISTIC_S_PER_TRUCK_HOUR
+
+
 # Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
 # 10 trucks in about 0.5 s, a heuristic in about 0.2 s (0.55 s at 16 trucks on the loaded 2-core machine);
 # training makes about 100 env steps/s at 10 trucks.
@@ -253,8 +259,7 @@ class StudyPlan:
         select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
         items = []
         for cell in self.cells:
-            per = sum(dispatcher_s_per_truck_hour(n) if n in LOOKAHEAD_DISPATCHERS else EST_HEURISTIC_S_PER_TRUCK_HOUR
-                      for n in self.heuristics)
+            per = sum(heuristic_s_per_truck_hour(n) for n in self.heuristics)
             heur = per * (select + report) * cell.trucks * b.hours
             items.append({"item": f"{cell.name} heuristics", "shifts": len(self.heuristics) * (select + report),
                           "est_s": heur})
@@ -1120,16 +1125,20 @@ def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
                             "see the whole plan")
     check_study(plan, folder, True)
     b = plan.budget
-    select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
+    report = len(b.report_sets) * len(b.report_seeds)
     left: dict[str, float] = {}
     for item in plan.estimate():
         left[item["item"]] = float(item["est_s"])
-    for cell in plan.cells:
-        held = [len({(r.get("policy"), r.get("test_set"), r.get("seed")) for r in _read_rows(path)})
-                if path.is_file() else 0
-                for path in (folder / cell.name / f"heuristics-{g}.jsonl" for g in ("select", "report"))]
-        if held[0] >= len(plan.heuristics) * select and held[1] >= len(plan.heuristics) * report:
-            left[f"{cell.name} heuristics"] = 0.0
+    for cell in plan.cells:  # the shifts each heuristic still lacks, at that heuristic's cost
+        cost = 0.0
+        for grid, sets, seeds in (("select", b.select_sets, b.select_seeds), ("report", b.report_sets, b.report_seeds)):
+            path = folder / cell.name / f"heuristics-{grid}.jsonl"
+            held = {(r.get("policy"), r.get("test_set"), r.get("seed")) for r in _read_rows(path)} if path.is_file() \
+                else set()
+            for name in plan.heuristics:
+                missing = sum((name, t, s) not in held for t in sets for s in seeds)
+                cost += missing * heuristic_s_per_truck_hour(name) * cell.trucks * b.hours
+        left[f"{cell.name} heuristics"] = cost
     for run in plan.runs:
         name, run_dir = f"{run.cell.name} {run.folder}", folder / run.cell.name / run.folder
         rows = folder / run.cell.name / f"{run.folder}.jsonl"
