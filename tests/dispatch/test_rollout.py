@@ -90,3 +90,15 @@ def test_rollout_auction_with_one_candidate_is_auction_over_a_whole_shift():
     # with its two candidates it is a different dispatcher on the same shift (same seed, reproducible)
     looked = simulate(mine, Rollout(base="auction"), config)
     assert looked.to_json() == simulate(mine, Rollout(base="auction"), config).to_json()
+
+
+def test_rollout_auction_keeps_auctions_choice_unless_a_candidate_beats_it_by_the_margin():
+    # with both candidates forked and a margin no fork can beat, every decision is auction's own: the margin
+    # goes to auction's choice, not to sptf's best (on this shift the two rules differ)
+    mine = two_shovel_mine(5)
+    config = SimConfig(hours=1.0, seed=3)
+    auction = simulate(mine, make_dispatcher("auction"), config)
+    assert auction.to_json() != simulate(mine, make_dispatcher("sptf"), config).to_json().replace(
+        '"policy": "sptf"', '"policy": "auction"')
+    held = simulate(mine, Rollout(base="auction", margin=1e9), config)
+    assert held.to_json() == auction.to_json().replace('"policy": "auction"', '"policy": "rollout_auction"')
