@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pitfleet.dispatch import dispatcher_names, make_dispatcher, solve_flow, upper_bound_tons
+from pitfleet.dispatch import LOOKAHEAD_DISPATCHERS, dispatcher_names, make_dispatcher, solve_flow, upper_bound_tons
 from pitfleet.errors import ConfigError
 from pitfleet.mine import CATALOGUE, DumpPoint, FleetEntry, LoadingPoint, Mine, preset
 from pitfleet.sim import Decision, Engine, SimConfig, SimView, simulate
@@ -139,8 +139,8 @@ def test_lp_dispatch_sends_loaded_trucks_in_the_planned_proportion():
     assert share == pytest.approx(0.75, abs=0.08)  # the plan: 30 of 40 trips/h to D
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "rollout" else n
-                                  for n in dispatcher_names()])  # rollout simulates ahead: minutes a shift
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in LOOKAHEAD_DISPATCHERS else n
+                                  for n in dispatcher_names()])  # the rollouts simulate ahead at every decision
 def test_every_dispatcher_runs_a_shift_deterministically(name):
     mine = preset("difficult", 6)
     a = simulate(mine, make_dispatcher(name), SimConfig(hours=2, seed=3))
