@@ -210,7 +210,22 @@ def test_a_trace_of_another_mine_or_dispatcher_setting_is_not_used(tmp_path):
                                          suggest=make_dispatcher("auction")), 0))
     names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout()), 0))
     names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout(horizon_min=5.0)), 0))
-    assert len(names) == 6
+    names.add(trace_name(MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout(base="auction")), 0))
+    assert len(names) == 7
+
+
+def test_a_lookaheads_failed_forks_do_not_rename_its_traces():
+    """``fallbacks`` and ``last_error`` are a shift's state, not settings: a rollout whose fork failed on one
+    shift names the next shift's trace as a fresh one does."""
+    from pitfleet.dispatch import Rollout
+
+    mine = preset("simple", 7)
+    used = Rollout()
+    used._fallbacks, used._last_error = 3, "ValueError: no fork today"
+    assert used.fallbacks == 3
+    fresh_env = MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=Rollout())
+    used_env = MineDispatchEnv(mine, CFG.env_config(hours=HOURS), suggest=used)
+    assert trace_name(used_env, 0) == trace_name(fresh_env, 0)
 
 
 def test_a_corrupt_or_foreign_trace_file_reads_as_missing_and_the_shift_is_played(tmp_path):

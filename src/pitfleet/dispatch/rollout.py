@@ -60,15 +60,17 @@ LOOKAHEAD_DISPATCHERS = tuple(name for name, _cls in BASES.values())
 class Rollout:
     """Choose each truck's site by simulating every candidate ahead under a base rule (see the module docstring).
 
-    The defaults (10 minutes, 2 forks, the 2 best sites by ``sptf``) are the measured setting that decides
-    within the real-time budget (p99 <= 50 ms) at 6, 10 and 16 trucks on a quiet machine (docs/results/rollout.md).
+    The defaults (10 minutes, 2 forks, 2 candidates: the base's choice and the best other site by ``sptf``'s
+    score, which for base ``sptf`` are its two best) are the measured setting that decides within the real-time
+    budget (p99 <= 50 ms) at 6, 10 and 16 trucks on a quiet machine (docs/results/rollout.md).
 
     Args:
         base: the rule the forks follow and the lookahead must beat: ``"sptf"`` (the dispatcher is named
             ``rollout``) or ``"auction"`` (``rollout_auction``).
         horizon_min: how far each fork is simulated, simulated minutes (default 10).
         forks: re-seeded forks per candidate (their mean score decides; default 2).
-        top_k: try only the ``top_k`` candidates that ``sptf`` ranks best (``None``: all; default 2).
+        top_k: try at most ``top_k`` candidates: the base's choice first, then the sites ``sptf`` ranks best
+            (``None``: all; default 2).
         queue_penalty: payloads of the fleet's mean truck lost per truck-hour waited within the horizon.
         margin: another candidate replaces the base's choice only if its mean score is higher by more than
             this many payloads of the fleet's mean truck (the forks' noise otherwise overrules the base rule).
@@ -103,15 +105,25 @@ class Rollout:
         self._ranker = SPTF()
         self._base: SPTF | Auction = base_cls()
         self._rng = np.random.default_rng(0)
-        self.fallbacks = 0
-        """trucks that took ``sptf``'s choice because a fork failed"""
-        self.last_error: str | None = None
+        self._fallbacks = 0
+        self._last_error: str | None = None
+
+    @property
+    def fallbacks(self) -> int:
+        """Trucks of this shift that took the base's choice because a fork failed (shift state, not a setting:
+        it does not enter the name of a trace)."""
+        return self._fallbacks
+
+    @property
+    def last_error(self) -> str | None:
+        """The last failed fork's error of this shift, if any."""
+        return self._last_error
 
     def reset(self, rng: np.random.Generator) -> None:
         """Take the shift's policy generator (the forks' seeds come from it)."""
         self._rng = rng
-        self.fallbacks = 0
-        self.last_error = None
+        self._fallbacks = 0
+        self._last_error = None
 
     def decide(self, view: SimView, trucks: Sequence[int]) -> dict[int, Decision]:
         """One site per truck (fastest route), trucks in turn, each seeing the earlier ones' choices."""
@@ -126,8 +138,8 @@ class Rollout:
             try:
                 out[index] = Decision(self._best(view, index, options, {**base, **out}, seeds), 0)
             except Exception as error:
-                self.fallbacks += 1
-                self.last_error = f"{type(error).__name__}: {error}"
+                self._fallbacks += 1
+                self._last_error = f"{type(error).__name__}: {error}"
                 out[index] = base[index]
         return out
 
