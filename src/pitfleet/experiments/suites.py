@@ -80,9 +80,10 @@ trucks, 45 s at 50, 108-168 s at 100, for about 1,000-1,500 steps)"""
 EST_ROLLOUT_S_PER_TRUCK_HOUR = 0.16
 """the rollout dispatcher (10:2:2): 60 shifts of 8 hours at 10 trucks took 6 min 20 s at 2 workers on 2026-12-24
 (`pitfleet evaluate --policy rollout --workers 2`), 12.7 s a shift; the learning study's estimate uses it too"""
-EST_ROLLOUT_AUCTION_S_PER_TRUCK_HOUR = 0.2
-"""the rollout_auction dispatcher (10:2:2 over auction): about 25 s per 8-hour shift at 16 trucks (scratch runs on
-the loaded 2 cores, 2026-12-24); replaced by the measured figure once its rows are committed"""
+EST_ROLLOUT_AUCTION_S_PER_TRUCK_HOUR = 0.15
+"""the rollout_auction dispatcher (10:2:2 over auction): difficult-16's selection grid, 60 shifts of 8 hours at 16
+trucks, took 9 min at 2 workers on 2026-12-24 (`pitfleet evaluate --policy rollout_auction --workers 2`; rows in
+docs/results/data/rollout-auction-select-difficult16-2026-12-24.jsonl), 18 s a shift"""
 EST_CELL_OVERHEAD_S = 0.5
 """a learning-study cell's own start on top of the study's estimate"""
 EST_FINAL_CELL_S = 4.5
