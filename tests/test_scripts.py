@@ -121,3 +121,20 @@ def test_head_ablation_refuses_bad_input_before_it_evaluates_anything(tmp_path):
         assert not rows.exists() or rows.read_text() == "", args
     assert "site head" in _ablation(str(no_site), "--json", str(rows)).stderr
     assert not (tmp_path / "none").exists()
+
+
+def test_oracle_pick_takes_the_best_policy_of_each_shift(tmp_path):
+    rows = []
+    for seed, (a, b, c) in enumerate(((100.0, 110.0, 90.0), (100.0, 95.0, 120.0), (100.0, 90.0, 80.0))):
+        rows += [{"policy": p, "mine": "difficult", "test_set": 7, "seed": seed, "tons_delivered": t}
+                 for p, t in (("base", a), ("x", b), ("y", c))]
+    (tmp_path / "rows.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    out = subprocess.run([sys.executable, str(SCRIPTS / "oracle_pick.py"), str(tmp_path / "rows.jsonl"),
+                          "--baseline", "base", "--policies", "base,x,y", "--policies", "x"],
+                         capture_output=True, text=True, check=True).stdout
+    both, only_x = (json.loads(line) for line in out.splitlines())
+    assert both["shifts"] == 3 and both["diff_t"] == 10.0 and both["picks"] == {"x": 1, "y": 1, "base": 1}
+    assert only_x["diff_t"] == -1.7 and only_x["picks"] == {"x": 3}
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "oracle_pick.py"), str(tmp_path / "rows.jsonl"),
+                          "--baseline", "base", "--policies", "z"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--policies" in bad.stderr and "Traceback" not in bad.stderr
