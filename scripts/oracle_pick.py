@@ -13,10 +13,12 @@ often each policy is the pick).
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import sys
 from collections import Counter
 
+from pitfleet._io import git_revision
 from pitfleet.experiments.stats import mean_ci
 
 
@@ -56,8 +58,9 @@ def main() -> None:
     except (OSError, ValueError, KeyError, TypeError) as error:  # a missing file, a line that is not a row
         print(f"oracle_pick: {error}", file=sys.stderr)
         raise SystemExit(2) from None
+    stamp = {"revision": git_revision(), "date": datetime.datetime.now(datetime.UTC).date().isoformat()}
     for row in out:
-        print(json.dumps(row))
+        print(json.dumps({**row, **stamp}))
 
 
 if __name__ == "__main__":
