@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pitfleet.dispatch import dispatcher_names, make_dispatcher, upper_bound_tons
+from pitfleet.dispatch import LOOKAHEAD_DISPATCHERS, dispatcher_names, make_dispatcher, upper_bound_tons
 from pitfleet.errors import ConfigError, MineError
 from pitfleet.mine import Router, dumps_mine, load_mine, loads_mine, preset
 from pitfleet.sim import SimConfig, simulate
@@ -225,7 +225,7 @@ def test_grid_only_features_say_they_need_a_grid():
         Router(mine).cell_times_to((0, 0), mine.truck_types[0], False)
 
 
-@pytest.mark.parametrize("policy", [p for p in dispatcher_names() if p != "rollout"])
+@pytest.mark.parametrize("policy", [p for p in dispatcher_names() if p not in LOOKAHEAD_DISPATCHERS])
 def test_every_dispatcher_runs_on_a_graph_mine(policy):
     mine = loads_mine(GRAPH)
     result = simulate(mine, make_dispatcher(policy), SimConfig(hours=1.0, seed=1))
@@ -233,9 +233,10 @@ def test_every_dispatcher_runs_on_a_graph_mine(policy):
 
 
 @pytest.mark.slow
-def test_rollout_runs_on_a_graph_mine():
+@pytest.mark.parametrize("policy", LOOKAHEAD_DISPATCHERS)
+def test_the_lookaheads_run_on_a_graph_mine(policy):
     mine = loads_mine(GRAPH)
-    assert simulate(mine, make_dispatcher("rollout"), SimConfig(hours=0.5, seed=1)).tons_delivered > 0
+    assert simulate(mine, make_dispatcher(policy), SimConfig(hours=0.5, seed=1)).tons_delivered > 0
 
 
 @pytest.mark.parametrize("policy", ["greedy", "sptf", "lp_dispatch", "random"])
