@@ -20,7 +20,6 @@ register("rollout_auction", lambda: Rollout(base="auction"))
 
 __all__ = [
     "LOOKAHEAD_DISPATCHERS", "MTCT", "SPTF", "AdaptiveRouting", "Auction", "Dispatcher", "Fixed", "FlowPlan",
-    "GreedyDispatcher",
-    "LPDispatcher", "RandomDispatcher", "Rollout", "ShortestQueue", "dispatcher_names", "make_dispatcher", "register",
-    "solve_flow", "upper_bound_tons",
+    "GreedyDispatcher", "LPDispatcher", "RandomDispatcher", "Rollout", "ShortestQueue", "dispatcher_names",
+    "make_dispatcher", "register", "solve_flow", "upper_bound_tons",
 ]

@@ -131,6 +131,7 @@ class Rollout:
         seeds = [int(s) for s in self._rng.integers(0, 2**63 - 1, size=self.forks)]
         out: dict[int, Decision] = {}
         for index in trucks:
+            # over sptf the candidates stay sptf's own ranking, as rollout's committed rows were made
             options = self.options(view, index, None if self.base == "sptf" else base[index].site)
             if len(options) < 2:
                 out[index] = base[index]

@@ -67,11 +67,6 @@ DEFAULT_EXCLUDED = LOOKAHEAD_DISPATCHERS
 they decide within the real-time budget (p99 <= 50 ms per decision; docs/results/rollout.md); the ``full``
 budget, the bar's, includes them; name them in ``heuristics`` elsewhere"""
 
-def heuristic_s_per_truck_hour(name: str) -> float:
-    """A heuristic's estimated seconds of one core per truck per shift-hour in the study (the rollouts' measured
-    figures, :data:`EST_HEURISTIC_S_PER_TRUCK_HOUR` for the others)."""
-    return dispatcher_s_per_truck_hour(name) if name in LOOKAHEAD_DISPATCHERS else EST_HEURISTIC_S_PER_TRUCK_HOUR
-
 
 # Rough costs for the dry run's estimate (docs/results/benchmarks.md): a trained policy runs an 8-hour shift at
 # 10 trucks in about 0.5 s, a heuristic in about 0.2 s (0.55 s at 16 trucks on the loaded 2-core machine);
@@ -79,6 +74,12 @@ def heuristic_s_per_truck_hour(name: str) -> float:
 EST_LEARNED_S_PER_TRUCK_HOUR = 0.01
 EST_HEURISTIC_S_PER_TRUCK_HOUR = 0.003
 EST_TRAIN_STEPS_PER_S = 100.0
+
+
+def heuristic_s_per_truck_hour(name: str) -> float:
+    """A heuristic's estimated seconds of one core per truck per shift-hour in the study (the rollouts' measured
+    figures, :data:`EST_HEURISTIC_S_PER_TRUCK_HOUR` for the others)."""
+    return dispatcher_s_per_truck_hour(name) if name in LOOKAHEAD_DISPATCHERS else EST_HEURISTIC_S_PER_TRUCK_HOUR
 
 _CELL = re.compile(r"([a-z]+)-([0-9]+)", re.ASCII)
 _NAME = re.compile(r"[A-Za-z0-9_.+]{1,64}", re.ASCII)
