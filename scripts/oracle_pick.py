@@ -52,7 +52,19 @@ def main() -> None:
     try:
         for path in args.rows:
             with open(path, encoding="utf-8") as f:
-                rows += [json.loads(line) for line in f if line.strip()]
+                for number, line in enumerate(f, 1):
+                    if not line.strip():
+                        continue
+                    try:
+                        row = json.loads(line)
+                    except ValueError:
+                        raise ValueError(f"{path} line {number}: not JSON; give rows of pitfleet evaluate --json")
+                    lacking = [k for k in ("policy", "mine", "test_set", "seed", "tons_delivered")
+                               if not isinstance(row, dict) or k not in row]
+                    if lacking:
+                        raise ValueError(f"{path} line {number}: lacks {lacking[0]}; give rows of pitfleet "
+                                         "evaluate --json")
+                    rows.append(row)
         out = [oracle_rows(rows, args.baseline, [p.strip() for p in text.split(",") if p.strip()])
                for text in args.policies]
     except (OSError, ValueError, KeyError, TypeError) as error:  # a missing file, a line that is not a row

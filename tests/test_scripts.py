@@ -138,3 +138,7 @@ def test_oracle_pick_takes_the_best_policy_of_each_shift(tmp_path):
     bad = subprocess.run([sys.executable, str(SCRIPTS / "oracle_pick.py"), str(tmp_path / "rows.jsonl"),
                           "--baseline", "base", "--policies", "z"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--policies" in bad.stderr and "Traceback" not in bad.stderr
+    (tmp_path / "broken.jsonl").write_text('{"policy": "base"}\n')
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "oracle_pick.py"), str(tmp_path / "broken.jsonl"),
+                          "--baseline", "base", "--policies", "x"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "line 1: lacks mine" in bad.stderr and "Traceback" not in bad.stderr
