@@ -58,7 +58,8 @@ def main() -> None:
                     try:
                         row = json.loads(line)
                     except ValueError:
-                        raise ValueError(f"{path} line {number}: not JSON; give rows of pitfleet evaluate --json") from None
+                        raise ValueError(f"{path} line {number}: not JSON; give rows of pitfleet evaluate "
+                                         "--json") from None
                     lacking = [k for k in ("policy", "mine", "test_set", "seed", "tons_delivered")
                                if not isinstance(row, dict) or k not in row]
                     if lacking:
