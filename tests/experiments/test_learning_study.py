@@ -24,6 +24,9 @@ from pitfleet.experiments.learning import (
     run_study,
     study_report,
 )
+from pitfleet.experiments.suites import BUDGETS as REPRODUCE_BUDGETS
+from pitfleet.experiments.suites import learn_config
+from pitfleet.learn.config import LearnConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "learning_study.py"
@@ -57,6 +60,26 @@ def test_full_budget_is_the_issues_22_runs() -> None:
     assert "rollout" not in small and "rollout_auction" not in small and "auction" in small
     assert plan.estimate()[0]["est_s"] > plan_study("full", heuristics=[
         n for n in plan.heuristics if "rollout" not in n]).estimate()[0]["est_s"] * 5  # and the estimate knows it
+
+
+def test_default_prior_candidates_follow_the_budgets_heuristics() -> None:
+    """The default recipe lists both lookaheads among its prior candidates; a budget that leaves them out of its
+    heuristics leaves them out of the candidates too, and a recipe that names its candidates keeps them."""
+    assert {"rollout", "rollout_auction"} <= set(LearnConfig().prior_candidates)
+    full = plan_study("full")
+    assert full.config(full.runs[0]).prior_candidates == LearnConfig().prior_candidates
+    small = plan_study("small")
+    assert small.config(small.runs[0]).prior_candidates == ("sptf", "auction", "lp_dispatch")
+    named = plan_study("small", recipes=["mine"], extra_recipes={
+        "mine": Recipe("mine", {"algo": "qmix", "prior_candidates": ["rollout", "sptf"]}, "")})
+    assert named.config(named.runs[0]).prior_candidates == ("rollout", "sptf")
+    # the reproduce training suite's learners start from the fast heuristics at every budget (its runs are long)
+    for budget in ("small", "full"):
+        cfg = learn_config({"algo": "qmix", "seed": 0}, REPRODUCE_BUDGETS[budget], 100)
+        assert cfg.prior_candidates == ("sptf", "auction", "lp_dispatch")
+    cfg = learn_config({"algo": "qmix", "seed": 0, "settings": {"prior_candidates": ["rollout"]}},
+                       REPRODUCE_BUDGETS["full"], 100)
+    assert cfg.prior_candidates == ("rollout",)
 
 
 def test_screen_budget_and_subsets() -> None:

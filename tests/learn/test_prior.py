@@ -540,3 +540,20 @@ def test_a_served_suggestion_prior_answers_each_request_as_its_dispatcher_does()
     expected = simulate(mine, _PerRequest(make_dispatcher("auction")), SimConfig(hours=1.0, seed=3))
     assert served.tons_delivered == expected.tons_delivered
     assert served.to_dict() | {"policy": ""} == expected.to_dict() | {"policy": ""}
+
+
+def test_prior_selection_shows_progress_and_names_its_grid(capsys, monkeypatch):
+    """The lookaheads take seconds a shift, so the selection says what it runs and shows a progress line."""
+    from pitfleet.learn.train import select_prior
+
+    monkeypatch.setenv("PITFLEET_PROGRESS_INTERVAL_S", "1")
+    cfg = replace(TINY, prior_candidates=("sptf", "auction"), eval_hours=0.1, eval_seeds=(0, 1))
+    lines: list[str] = []
+    chosen_cfg, maker = select_prior(cfg, {7: preset("simple", 7)}, make_dispatcher, None, lines.append,
+                                     progress=True)
+    assert lines[0] == ("choosing the prior: 2 dispatchers x 2 shifts of 0.1 h before training "
+                        "(a lookahead takes seconds a shift)")
+    assert lines[1].startswith("prior selection on the evaluation grid: sptf ")
+    err = capsys.readouterr().err
+    assert "4/4" in err and "prior selection" in err
+    assert maker is make_dispatcher and chosen_cfg.prior in ("sptf", "suggest")

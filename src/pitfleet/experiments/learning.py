@@ -30,7 +30,7 @@ import math
 import re
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -292,6 +292,9 @@ def _run_config(plan: StudyPlan, recipe: Recipe, seed: int) -> LearnConfig:
                           f"budget's grids); remove it from the recipe")
     base = config_from_dict(dict(b.overrides), source=f"budget {b.name}")
     cfg = config_from_dict(dict(recipe.settings), base, source=f"recipe {recipe.name}")
+    if "prior_candidates" not in recipe.settings and "prior_candidates" not in b.overrides:
+        # a budget that leaves a dispatcher out of its heuristics leaves it out of the default candidates too
+        cfg = replace(cfg, prior_candidates=tuple(n for n in cfg.prior_candidates if n not in b.excluded))
     return config_from_dict({"seed": seed, "steps": plan.steps or MAX_STEPS, "max_minutes": plan.minutes,
                              "eval_test_sets": list(b.select_sets), "eval_seeds": list(b.select_seeds),
                              "eval_hours": b.hours, "threads": 1, "device": "cpu"}, cfg,

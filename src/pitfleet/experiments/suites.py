@@ -553,7 +553,18 @@ def learn_config(params: Mapping[str, Any], b: Budget, steps: int) -> Any:
               # the run's own evaluation only picks best.pt, which the suite does not use: one shift
               "eval_test_sets": list(b.train_eval_sets[:1]), "eval_seeds": list(b.train_eval_seeds[:1]),
               "eval_hours": b.hours, "threads": 1, "device": "cpu"}
-    return config_from_dict(values, source=f"reproduce budget {b.name}")
+    cfg = config_from_dict(values, source=f"reproduce budget {b.name}")
+    if "prior_candidates" not in values:
+        # The training suite's learners start from the heuristics that decide in microseconds: a lookahead prior
+        # (the default recipe's choice on moderate and difficult) makes every training step and every decision
+        # of the final checkpoints' 8-hour shifts cost a lookahead, hours per run at the full budget. The
+        # learning suite's study is where the default recipe, lookaheads included, is measured.
+        from dataclasses import replace
+
+        from pitfleet.dispatch import LOOKAHEAD_DISPATCHERS
+
+        cfg = replace(cfg, prior_candidates=tuple(n for n in cfg.prior_candidates if n not in LOOKAHEAD_DISPATCHERS))
+    return cfg
 
 
 def _train_cell(cell: Mapping[str, Any], params: Mapping[str, Any], b: Budget, out: Path) -> dict[str, Any]:

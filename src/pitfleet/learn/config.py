@@ -201,7 +201,9 @@ class LearnConfig:
             (``eval_test_sets`` x ``eval_seeds``, ``eval_hours``) and the one of most tons becomes the prior:
             ``sptf`` as ``prior = "sptf"``, any other as ``prior = "suggest"`` with ``suggest`` set to it. So a
             run starts from the best of these heuristics on its own mine (``lp_dispatch`` leads on some mines,
-            ``auction`` or ``sptf`` on others). Empty: ``prior`` and ``suggest`` as given. Ignored with
+            ``auction``, ``sptf`` or the lookaheads ``rollout`` and ``rollout_auction`` on others; a lookahead
+            prior makes training steps and the checkpoint's decisions as slow as that lookahead). Empty:
+            ``prior`` and ``suggest`` as given. Ignored with
             ``prior = "none"``; the caller passes the dispatchers (``train(..., make_dispatcher=...)``; without
             them ``prior`` is kept, with a log line). A resumed run keeps the prior it chose.
         prior_teacher_fraction: the share of decision steps the teacher labels (the rest keep the prior's
@@ -294,7 +296,7 @@ class LearnConfig:
     prior_teacher_fraction: float = 1.0
     prior_gate: float = 0.0
     gate_candidates: tuple[float, ...] = (0.25, 1.0, 4.0)
-    prior_candidates: tuple[str, ...] = ("sptf", "auction", "lp_dispatch")
+    prior_candidates: tuple[str, ...] = ("sptf", "auction", "lp_dispatch", "rollout", "rollout_auction")
     gmm_k: int = 3
     gmm_covariance: str = "full"
     gmm_reg: float = 1e-4

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import functools
@@ -110,7 +111,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
         if cfg.prior != "none" and cfg.prior_candidates:
             _check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
             cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say,
-                                       prior_levels)
+                                       prior_levels, progress=progress)
             if cfg.prior == "suggest" and chosen is not None:
                 make_suggester = functools.partial(chosen, cfg.suggest)
         return _train(cfg, mines, run, train_sets=train_sets, eval_mines=eval_mines, resume=resume,
@@ -128,7 +129,7 @@ def _check_memory_first(cfg: LearnConfig, mine: Mine) -> None:
 
 def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
                  make_dispatcher: Callable[[str], Dispatcher] | None, last: Path | None,
-                 say: Callable[[str], None], levels: Mapping[str, float] | None = None,
+                 say: Callable[[str], None], levels: Mapping[str, float] | None = None, *, progress: bool = False,
                  ) -> tuple[LearnConfig, Callable[[str], Dispatcher] | None]:
     """The config with the prior of most tons among ``cfg.prior_candidates`` on the evaluation grid (each
     dispatcher's own shifts, ``simulate``: what the untrained prior policy delivers), and the factory to make
@@ -138,6 +139,7 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
     keep the earlier candidate. A resumed run (``last``, its last.pt) keeps the prior it chose, with no
     evaluation. Without ``make_dispatcher`` the config is returned as it is (and a line says so). ``levels``
     (each candidate's mean tons on that grid, from the caller) replaces the shifts when it covers every one.
+    With ``progress`` the shifts show a progress bar (the lookaheads take seconds a shift).
     """
     if last is not None and last.is_file():
         saved = load_checkpoint(last).get("config", {})
@@ -159,13 +161,22 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
     tons: dict[str, float] = {}
     known = dict(levels or {})
     given = all(name in known for name in cfg.prior_candidates)
-    for name in cfg.prior_candidates:
-        if given:
-            tons[name] = float(known[name])
-            continue
-        shifts = [simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed)).tons_delivered
-                  for mine in eval_mines.values() for seed in cfg.eval_seeds]
-        tons[name] = float(np.mean(shifts))
+    if given:
+        tons = {name: float(known[name]) for name in cfg.prior_candidates}
+    else:
+        grid = [(mine, seed) for mine in eval_mines.values() for seed in cfg.eval_seeds]
+        say(f"choosing the prior: {len(cfg.prior_candidates)} dispatchers x {len(grid)} shifts of "
+            f"{cfg.eval_hours:g} h before training (a lookahead takes seconds a shift)")
+        with contextlib.nullcontext() if not progress else _progress_bar("shifts") as bar:
+            job = bar.add_task("prior selection", total=len(grid) * len(cfg.prior_candidates)) if bar else None
+            for name in cfg.prior_candidates:
+                shifts = []
+                for mine, seed in grid:
+                    result = simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed))
+                    shifts.append(result.tons_delivered)
+                    if bar is not None and job is not None:
+                        bar.update(job, advance=1, description=f"prior selection: {name}")
+                tons[name] = float(np.mean(shifts))
     chosen = max(cfg.prior_candidates, key=lambda n: tons[n])  # the first of equal tons
     where = " (levels given)" if given else ""
     say(f"prior selection on the evaluation grid{where}: " + ", ".join(f"{n} {t:,.0f} t" for n, t in tons.items())
@@ -580,6 +591,12 @@ def _tensorboard(path: Path):
     except ImportError:  # tensorboard missing: metrics.csv still has everything
         return None
     return SummaryWriter(str(path))
+
+
+def _progress_bar(label: str):
+    from pitfleet.progress import progress_bar
+
+    return progress_bar(label, transient=True)
 
 
 def _progress(enabled: bool):
