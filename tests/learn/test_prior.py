@@ -557,3 +557,60 @@ def test_prior_selection_shows_progress_and_names_its_grid(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "4/4" in err and "prior selection" in err
     assert maker is make_dispatcher and chosen_cfg.prior in ("sptf", "suggest")
+
+
+def test_a_resume_with_other_prior_candidates_is_refused_before_any_selection_shift(tmp_path):
+    """The resume check refuses changed candidates; the refusal comes before the selection simulates a shift
+    (with a lookahead among them that is minutes of shifts for nothing)."""
+    from pitfleet.learn.checkpoint import CheckpointError
+    from pitfleet.learn.train import select_prior
+
+    mines = {1: preset("simple", 1)}
+    cfg = replace(TINY, prior_candidates=("sptf",), gate_candidates=())
+    train(cfg, mines, tmp_path / "r", progress=False, log=lambda _: None, train_sets=[1], stop_after_rounds=1,
+          make_dispatcher=make_dispatcher)
+    asked: list[str] = []
+
+    def counting(name: str):
+        asked.append(name)
+        return make_dispatcher(name)
+
+    last = tmp_path / "r" / "checkpoints" / "last.pt"
+    with pytest.raises(CheckpointError, match=r"prior_candidates differ .*was \['sptf'\]"):
+        select_prior(replace(cfg, prior_candidates=("sptf", "rollout")), mines, counting, last, lambda _: None)
+    assert asked == []
+    kept, _ = select_prior(cfg, mines, counting, last, lambda _: None)  # the same candidates: kept, no shift
+    assert kept.prior == load_checkpoint(last)["config"]["prior"] and asked == []
+
+
+def test_the_selection_bar_names_each_candidate_before_its_shifts(monkeypatch):
+    """While a candidate's first shift runs (a lookahead's take seconds) the bar names that candidate, not the
+    one before it; the count reaches every shift."""
+    import contextlib
+    import importlib
+
+    train_module = importlib.import_module("pitfleet.learn.train")  # the module (the package exports train())
+
+    seen: list[tuple[str, int]] = []
+
+    class Bar:
+        done = 0
+        description = ""
+
+        def add_task(self, description, total):
+            self.description = description
+            return 0
+
+        def update(self, job, advance=0, description=None):
+            if description is not None:
+                self.description = description
+            self.done += advance
+            seen.append((self.description, self.done))
+
+    monkeypatch.setattr(train_module, "_progress_bar", lambda label: contextlib.nullcontext(Bar()))
+    cfg = replace(TINY, prior_candidates=("sptf", "auction"), eval_hours=0.1, eval_seeds=(0, 1))
+    levels = train_module.prior_levels(cfg, {7: preset("simple", 7)}, make_dispatcher, lambda _: None,
+                                       progress=True)
+    assert list(levels) == ["sptf", "auction"]
+    assert ("prior selection: auction", 2) in seen  # named when sptf's 2 shifts are done, before auction's run
+    assert ("prior selection: sptf", 3) not in seen and seen[-1] == ("prior selection: auction", 4)

@@ -143,40 +143,25 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
     """
     if last is not None and last.is_file():
         saved = load_checkpoint(last).get("config", {})
-        if list(saved.get("prior_candidates", [])) == list(cfg.prior_candidates):
-            kept = replace(cfg, prior=str(saved.get("prior", cfg.prior)), suggest=str(saved.get("suggest", "")))
-            return kept, make_dispatcher
+        was = list(saved.get("prior_candidates", []))
+        if was != list(cfg.prior_candidates):
+            # the resume check refuses other candidates anyway: refuse before the selection's shifts (minutes
+            # with a lookahead), not after them
+            raise CheckpointError(f"resume: prior_candidates differ from the run's config.toml (prior_candidates "
+                                  f"was {was!r}); resume with the run's settings (only steps, max_minutes, "
+                                  "device, threads and gate_candidates may change)")
+        kept = replace(cfg, prior=str(saved.get("prior", cfg.prior)), suggest=str(saved.get("suggest", "")))
+        return kept, make_dispatcher
     if make_dispatcher is None:
         say(f"prior_candidates: no dispatchers passed to train(); keeping prior = {cfg.prior!r}")
         return cfg, None
-    from pitfleet.sim.shift import simulate
-    from pitfleet.sim.state import SimConfig
-
-    for name in cfg.prior_candidates:
-        try:
-            make_dispatcher(name)  # an unknown name fails here, before any shift
-        except PitfleetError:
-            raise ConfigError(f"prior_candidates: {name!r} is not a dispatcher; list names of pitfleet.dispatch "
-                              "(e.g. sptf, auction, lp_dispatch)") from None
-    tons: dict[str, float] = {}
+    _check_candidates(cfg, make_dispatcher)
     known = dict(levels or {})
     given = all(name in known for name in cfg.prior_candidates)
     if given:
         tons = {name: float(known[name]) for name in cfg.prior_candidates}
     else:
-        grid = [(mine, seed) for mine in eval_mines.values() for seed in cfg.eval_seeds]
-        say(f"choosing the prior: {len(cfg.prior_candidates)} dispatchers x {len(grid)} shifts of "
-            f"{cfg.eval_hours:g} h before training (a lookahead takes seconds a shift)")
-        with contextlib.nullcontext() if not progress else _progress_bar("shifts") as bar:
-            job = bar.add_task("prior selection", total=len(grid) * len(cfg.prior_candidates)) if bar else None
-            for name in cfg.prior_candidates:
-                shifts = []
-                for mine, seed in grid:
-                    result = simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed))
-                    shifts.append(result.tons_delivered)
-                    if bar is not None and job is not None:
-                        bar.update(job, advance=1, description=f"prior selection: {name}")
-                tons[name] = float(np.mean(shifts))
+        tons = prior_levels(cfg, eval_mines, make_dispatcher, say, progress=progress)
     chosen = max(cfg.prior_candidates, key=lambda n: tons[n])  # the first of equal tons
     where = " (levels given)" if given else ""
     say(f"prior selection on the evaluation grid{where}: " + ", ".join(f"{n} {t:,.0f} t" for n, t in tons.items())
@@ -184,6 +169,58 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
     if chosen == "sptf":
         return replace(cfg, prior="sptf"), make_dispatcher
     return replace(cfg, prior="suggest", suggest=chosen), make_dispatcher
+
+
+def _check_candidates(cfg: LearnConfig, make_dispatcher: Callable[[str], Dispatcher]) -> None:
+    """An unknown name of ``cfg.prior_candidates`` is one :class:`ConfigError`, before any shift."""
+    for name in cfg.prior_candidates:
+        try:
+            make_dispatcher(name)
+        except PitfleetError:
+            raise ConfigError(f"prior_candidates: {name!r} is not a dispatcher; list names of pitfleet.dispatch "
+                              "(e.g. sptf, auction, lp_dispatch)") from None
+
+
+def prior_levels(cfg: LearnConfig, eval_mines: dict[int | None, Mine], make_dispatcher: Callable[[str], Dispatcher],
+                 say: Callable[[str], None], *, progress: bool = False) -> dict[str, float]:
+    """Each of ``cfg.prior_candidates``' mean tons over its own shifts on the evaluation grid (``eval_mines`` x
+    ``cfg.eval_seeds``, ``cfg.eval_hours``): what :func:`select_prior` compares, and what a caller that trains
+    several runs on one grid computes once and passes to each as ``prior_levels``.
+
+    Args:
+        cfg: the candidates and the grid's seeds and shift length.
+        eval_mines: the evaluation mines by test set.
+        make_dispatcher: makes a new dispatcher by name.
+        say: receives the line naming what runs.
+        progress: show a progress bar over the shifts (a lookahead takes seconds a shift).
+
+    Returns:
+        Mean tons by candidate name, in the candidates' order.
+
+    Raises:
+        ConfigError: a candidate is not a dispatcher (before any shift runs).
+    """
+    from pitfleet.sim.shift import simulate
+    from pitfleet.sim.state import SimConfig
+
+    _check_candidates(cfg, make_dispatcher)
+    grid = [(mine, seed) for mine in eval_mines.values() for seed in cfg.eval_seeds]
+    say(f"choosing the prior: {len(cfg.prior_candidates)} dispatchers x {len(grid)} shifts of "
+        f"{cfg.eval_hours:g} h before training (a lookahead takes seconds a shift)")
+    tons: dict[str, float] = {}
+    with contextlib.nullcontext() if not progress else _progress_bar("shifts") as bar:
+        job = bar.add_task("prior selection", total=len(grid) * len(cfg.prior_candidates)) if bar else None
+        for name in cfg.prior_candidates:
+            if bar is not None and job is not None:  # named before its shifts run, not after the first
+                bar.update(job, description=f"prior selection: {name}")
+            shifts = []
+            for mine, seed in grid:
+                result = simulate(mine, make_dispatcher(name), SimConfig(hours=cfg.eval_hours, seed=seed))
+                shifts.append(result.tons_delivered)
+                if bar is not None and job is not None:
+                    bar.update(job, advance=1)
+            tons[name] = float(np.mean(shifts))
+    return tons
 
 
 def _train(cfg: LearnConfig, mines: dict[int | None, Mine], run: RunFolder, *, train_sets: Sequence[int | None],
@@ -607,4 +644,5 @@ def _progress(enabled: bool):
     return progress_bar("steps")
 
 
-__all__ = ["METRICS", "RUN_FILES", "TrainResult", "epsilon_at", "resolve_device", "train"]
+__all__ = ["METRICS", "RUN_FILES", "TrainResult", "epsilon_at", "prior_levels", "resolve_device", "select_prior",
+           "train"]
