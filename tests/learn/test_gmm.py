@@ -308,3 +308,21 @@ def test_frozen_agent_acting_path_equals_the_training_path(mode: str) -> None:
         assert torch.allclose(agent(inputs, h)[0], q_fast)
         agent.thaw()
         assert not torch.allclose(agent(inputs, h)[0], q_fast, atol=1e-3)
+
+
+def test_a_sweep_runs_the_prior_selections_shifts_once_for_all_its_runs(tmp_path, capsys) -> None:
+    """Every run of a sweep chooses among the same candidates on the same grid: the shifts run once (with the
+    default candidates' lookaheads they are minutes), each run is given their tons and makes the same choice."""
+    from pitfleet.experiments import gmm_sweep
+    from pitfleet.learn import LearnConfig
+    from pitfleet.learn.checkpoint import load_checkpoint
+
+    base = LearnConfig(**{**TINY_GMM, "steps": 60, "eval_every": 10**6, "gmm_fit_after": 40, "eval_test_sets": (7,),
+                          "eval_hours": 0.2, "prior_candidates": ("sptf", "auction"), "gate_candidates": ()})
+    gmm_sweep("simple", [2, 3], [0], tmp_path / "sw", base=base, trucks=3)
+    out = capsys.readouterr().out
+    assert out.count("choosing the prior: 2 dispatchers x 1 shifts") == 1, out
+    assert out.count("prior selection on the evaluation grid (levels given): sptf ") == 2, out
+    chosen = {load_checkpoint(tmp_path / "sw" / f"k{k}-seed0" / "checkpoints" / "last.pt")["config"]["prior"]
+              for k in (2, 3)}
+    assert len(chosen) == 1

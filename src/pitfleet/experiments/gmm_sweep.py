@@ -103,6 +103,7 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
     from pitfleet.learn.config import config_from_dict
     from pitfleet.learn.plot import plot_runs, read_metrics
     from pitfleet.learn.run_dir import holds_run
+    from pitfleet.learn.train import check_memory_first, prior_levels
     from pitfleet.mine import DIFFICULTIES, TRAIN_TEST_SETS
 
     base = base or LearnConfig()
@@ -135,6 +136,10 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             configs.append((SweepRun(k, seed, out / f"k{k}-seed{seed}"), config_from_dict(values, base,
                                                                                            source="gmm sweep")))
     out.mkdir(exist_ok=True)
+    # Every run of the sweep chooses its prior among the same candidates on the same evaluation grid (only
+    # gmm_k, seed and the budget differ): the candidates' shifts run once, for the first run that chooses, and
+    # the others are given their tons (with the default candidates' lookaheads, minutes per selection).
+    levels: dict[str, float] | None = None
     for run, cfg in configs:
         if resume and run_finished(run.run_dir, cfg):
             if on_run:
@@ -143,9 +148,13 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
         again = resume and (run.run_dir / "checkpoints" / "last.pt").is_file()
         if on_run:
             on_run(run, "resuming" if again else "training into")
+        if levels is None and not again and cfg.prior != "none" and cfg.prior_candidates:
+            check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
+            levels = prior_levels(cfg, eval_mines, make_dispatcher, print, progress=True)
         # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
         train(cfg, mines, run.run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=True,
-              mine_spec=mine_spec, resume=again, force=resume and not again, make_dispatcher=make_dispatcher)
+              mine_spec=mine_spec, resume=again, force=resume and not again, make_dispatcher=make_dispatcher,
+              prior_levels=levels)
     runs = [run for run, _ in configs]
     plot = plot_runs([run.run_dir for run in runs], out / "sweep.png")
     rows = []

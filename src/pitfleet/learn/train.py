@@ -109,7 +109,7 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
     say = log or print
     with open_run(run_dir, resume=resume, force=force) as run:
         if cfg.prior != "none" and cfg.prior_candidates:
-            _check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
+            check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
             cfg, chosen = select_prior(cfg, eval_mines or mines, make_dispatcher, run.last if resume else None, say,
                                        prior_levels, progress=progress)
             if cfg.prior == "suggest" and chosen is not None:
@@ -119,9 +119,17 @@ def train(cfg: LearnConfig, mines: dict[int | None, Mine], run_dir: str | Path, 
                       make_suggester=make_suggester, make_teacher=make_teacher, trace_dir=trace_dir, log=log)
 
 
-def _check_memory_first(cfg: LearnConfig, mine: Mine) -> None:
+def check_memory_first(cfg: LearnConfig, mine: Mine) -> None:
     """The training-memory check of ``_Training`` on the networks of ``cfg`` as given (the chosen prior adds
-    at most the suggestion features), before :func:`select_prior` simulates anything."""
+    at most the suggestion features), before :func:`select_prior` or :func:`prior_levels` simulates anything.
+
+    Args:
+        cfg: the run's settings.
+        mine: a training mine of the run.
+
+    Raises:
+        ConfigError: the run would not fit the memory (one line naming the setting to lower).
+    """
     probe = MineDispatchEnv(mine, cfg.env_config(hours=cfg.hours, episode_limit=cfg.episode_limit or None))
     check_training_memory(cfg, probe.n_agents, probe.obs_size, probe.state_size, probe.n_actions,
                           cfg.episode_limit or None, resolve_device(cfg.device))
