@@ -70,6 +70,16 @@ def test_default_prior_candidates_follow_the_budgets_heuristics() -> None:
     assert full.config(full.runs[0]).prior_candidates == LearnConfig().prior_candidates
     small = plan_study("small")
     assert small.config(small.runs[0]).prior_candidates == ("sptf", "auction", "lp_dispatch")
+    # a lookahead the study's --heuristics leave out is no candidate either: without its rows every run would
+    # simulate it on the whole selection grid (120 lookahead shifts of 8 hours at full) before training
+    fast = plan_study("full", heuristics=["sptf", "auction", "lp_dispatch"])
+    assert fast.config(fast.runs[0]).prior_candidates == ("sptf", "auction", "lp_dispatch")
+    one = plan_study("full", heuristics=["sptf", "auction", "lp_dispatch", "rollout"])
+    assert one.config(one.runs[0]).prior_candidates == ("sptf", "auction", "lp_dispatch", "rollout")
+    # a budget that leaves the lookaheads out keeps them out, whatever --heuristics add (a study begun with the
+    # earlier default resumes with the same candidates)
+    more = plan_study("small", heuristics=["sptf", "auction", "lp_dispatch", "rollout"])
+    assert more.config(more.runs[0]).prior_candidates == ("sptf", "auction", "lp_dispatch")
     named = plan_study("small", recipes=["mine"], extra_recipes={
         "mine": Recipe("mine", {"algo": "qmix", "prior_candidates": ["rollout", "sptf"]}, "")})
     assert named.config(named.runs[0]).prior_candidates == ("rollout", "sptf")

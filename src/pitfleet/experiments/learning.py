@@ -293,8 +293,13 @@ def _run_config(plan: StudyPlan, recipe: Recipe, seed: int) -> LearnConfig:
     base = config_from_dict(dict(b.overrides), source=f"budget {b.name}")
     cfg = config_from_dict(dict(recipe.settings), base, source=f"recipe {recipe.name}")
     if "prior_candidates" not in recipe.settings and "prior_candidates" not in b.overrides:
-        # a budget that leaves a dispatcher out of its heuristics leaves it out of the default candidates too
-        cfg = replace(cfg, prior_candidates=tuple(n for n in cfg.prior_candidates if n not in b.excluded))
+        # A lookahead the budget leaves out of its heuristics, or the study's --heuristics leave out, is left out
+        # of the default candidates too: a candidate without the cell's heuristic rows is simulated by every run
+        # on the whole selection grid (a lookahead: seconds a shift, most of a run's budget), and its prior makes
+        # every training step and decision cost a lookahead.
+        cfg = replace(cfg, prior_candidates=tuple(
+            n for n in cfg.prior_candidates
+            if n not in LOOKAHEAD_DISPATCHERS or (n not in b.excluded and n in plan.heuristics)))
     return config_from_dict({"seed": seed, "steps": plan.steps or MAX_STEPS, "max_minutes": plan.minutes,
                              "eval_test_sets": list(b.select_sets), "eval_seeds": list(b.select_seeds),
                              "eval_hours": b.hours, "threads": 1, "device": "cpu"}, cfg,
