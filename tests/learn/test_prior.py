@@ -556,7 +556,12 @@ def test_prior_selection_shows_progress_and_names_its_grid(capsys, monkeypatch):
     assert lines[1].startswith("prior selection on the evaluation grid: sptf ")
     err = capsys.readouterr().err
     assert "4/4" in err and "prior selection" in err
-    assert maker is make_dispatcher and chosen_cfg.prior in ("sptf", "suggest")
+    tons = {n: np.mean([simulate(preset("simple", 7), make_dispatcher(n), SimConfig(hours=0.1, seed=s)).tons_delivered
+                        for s in (0, 1)]) for n in ("sptf", "auction")}
+    best = "auction" if tons["auction"] > tons["sptf"] else "sptf"
+    assert lines[1].endswith(f"the prior is {best}")
+    assert maker is make_dispatcher
+    assert (chosen_cfg.prior, chosen_cfg.suggest) == (("sptf", "") if best == "sptf" else ("suggest", "auction"))
 
 
 def test_a_resume_with_other_prior_candidates_is_refused_before_any_selection_shift(tmp_path):

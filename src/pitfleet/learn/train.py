@@ -145,7 +145,9 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
 
     ``sptf`` becomes ``prior = "sptf"``, any other name ``prior = "suggest"`` with ``suggest`` set to it; ties
     keep the earlier candidate. A resumed run (``last``, its last.pt) keeps the prior it chose, with no
-    evaluation. Without ``make_dispatcher`` the config is returned as it is (and a line says so). ``levels``
+    evaluation; one whose candidates differ from its checkpoint's is refused (``CheckpointError``, as the resume
+    check would refuse it) before any shift. Without ``make_dispatcher`` the config is returned as it is (and a
+    line says so). ``levels``
     (each candidate's mean tons on that grid, from the caller) replaces the shifts when it covers every one.
     With ``progress`` the shifts show a progress bar (the lookaheads take seconds a shift).
     """
