@@ -83,6 +83,10 @@ def test_default_prior_candidates_follow_the_budgets_heuristics() -> None:
     named = plan_study("small", recipes=["mine"], extra_recipes={
         "mine": Recipe("mine", {"algo": "qmix", "prior_candidates": ["rollout", "sptf"]}, "")})
     assert named.config(named.runs[0]).prior_candidates == ("rollout", "sptf")
+    # the estimate knows that a cell's first run with a lookahead prior asks it on both grids
+    items = {item["item"]: item["est_s"] for item in full.estimate()}
+    first, later = items["difficult-16 qmix-seed0"], items["difficult-16 qmix-seed1"]
+    assert first - later > 120 * 16 * 8 * 0.1 and later == items["difficult-16 gmm_qmix-seed0"]
     # the reproduce training suite's learners start from the fast heuristics at every budget (its runs are long)
     for budget in ("small", "full"):
         cfg = learn_config({"algo": "qmix", "seed": 0}, REPRODUCE_BUDGETS[budget], 100)

@@ -264,6 +264,7 @@ class StudyPlan:
             heur = per * (select + report) * cell.trucks * b.hours
             items.append({"item": f"{cell.name} heuristics", "shifts": len(self.heuristics) * (select + report),
                           "est_s": heur})
+        paid: set[str] = set()
         for run in self.runs:
             shift_s = EST_LEARNED_S_PER_TRUCK_HOUR * run.cell.trucks * b.hours
             cfg = self.config(run)
@@ -273,8 +274,16 @@ class StudyPlan:
                     train_s = min(train_s, self._steps_s(cfg, select, shift_s))
             else:
                 train_s = self._steps_s(cfg, select, shift_s)
+            lookaheads = [n for n in cfg.prior_candidates if n in LOOKAHEAD_DISPATCHERS]
+            first_s = 0.0
+            if lookaheads and run.cell.name not in paid:
+                # a lookahead prior: the cell's first run asks it on the selection grid and on the report grid
+                # (later runs replay the traces it leaves)
+                paid.add(run.cell.name)
+                per = max(map(heuristic_s_per_truck_hour, lookaheads))
+                first_s = (select + report) * per * run.cell.trucks * b.hours
             items.append({"item": f"{run.cell.name} {run.folder}", "shifts": 2 * report,
-                          "est_s": train_s + 2 * report * shift_s})
+                          "est_s": train_s + 2 * report * shift_s + first_s})
         return items
 
     def _steps_s(self, cfg: LearnConfig, select: int, shift_s: float) -> float:
