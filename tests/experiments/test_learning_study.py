@@ -19,6 +19,7 @@ from pitfleet.experiments.learning import (
     BUDGETS,
     RECIPES,
     Recipe,
+    describe_plan,
     load_recipes,
     plan_study,
     run_study,
@@ -585,3 +586,18 @@ def test_resuming_a_study_of_older_default_heuristics_names_the_flag_that_contin
     (tmp_path / "study.json").write_text(json.dumps({**protocol, "budget": "small"}), encoding="utf-8")
     with pytest.raises(PitfleetError, match=r"another budget .*pass --budget small, or give another folder$"):
         check_study(plan, tmp_path, True)
+
+
+def test_runs_start_after_their_cells_heuristics(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """With several workers a cell's heuristics run first, on every worker, so a run's prior selection reads
+    their selection rows instead of simulating each candidate itself."""
+    recipe = Recipe("p", {"algo": "qmix", "prior": "sptf", "prior_candidates": ["sptf", "auction"]}, "")
+    plan = plan_study("tiny", recipes=["p"], seeds=[0], extra_recipes={"p": recipe})
+    lines: list[str] = []
+    results = run_study(plan, tmp_path / "s", workers=2, log=lines.append)
+    assert [r["item"] for r in results] == ["simple-3 heuristics", "simple-3 p-seed0"]
+    assert [r["status"] for r in results] == ["ran", "ran"]
+    out = capfd.readouterr().out
+    (said,) = [line for line in out.splitlines() if "prior selection" in line]
+    assert "(levels given)" in said and "choosing the prior" not in out
+    assert "--workers 2" in describe_plan(plan, 2)

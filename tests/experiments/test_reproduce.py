@@ -560,6 +560,9 @@ def test_the_learning_suite_is_the_study_at_each_budget(capsys: pytest.CaptureFi
     assert {c.params["cell"] for c in full} == {"simple-6", "moderate-10", "difficult-16"}
     assert sum(c.params["item"] == "run" and c.params["cell"] == "difficult-16" for c in full) == 10
     assert all(c.params["study"] == "full" and c.est_s > 15 * 60 for c in full if c.params["item"] == "run")
+    # a run starts after its cell's heuristics (its prior selection reads their selection rows)
+    assert all(c.after == (f"{c.params['cell']}/heuristics",) for c in full if c.params["item"] == "run")
+    assert all(c.after == () for c in full if c.params["item"] == "heuristics")
     small = plan("small", ["learning"])
     assert small.est_s() < 20 * 60 and plan("smoke", ["learning"]).est_s() < 60  # the guide's cost bounds
     from pitfleet.cli.main import main

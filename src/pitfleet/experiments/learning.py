@@ -477,7 +477,13 @@ def run_study(plan: StudyPlan, out: str | Path, *, workers: int = 2, resume: boo
             for job in jobs:
                 finished(job, run_job(job))
         else:
-            run_in_processes(run_job, jobs, workers, finished, release=[root / LOCK_NAME], window=workers)
+            # Each cell's heuristics first, on every worker: a run's prior selection reads the cell's selection
+            # rows, and a run started beside them would simulate every candidate itself (a lookahead: seconds a
+            # shift, half an hour of a 15-minute run's core).
+            for job in (job for job in jobs if job[0] == "heuristics"):
+                finished(job, run_job(job, workers))
+            run_in_processes(run_job, [job for job in jobs if job[0] == "run"], workers, finished,
+                             release=[root / LOCK_NAME], window=workers)
     return results
 
 
@@ -585,12 +591,13 @@ def _job_name(job: tuple[Any, ...]) -> str:
     return f"{job[3].cell.name} {job[3].folder}"
 
 
-def run_job(job: tuple[Any, ...]) -> dict[str, Any]:
-    """One item of a study (in a worker process): a cell's heuristics, or one run trained and evaluated."""
+def run_job(job: tuple[Any, ...], workers: int = 1) -> dict[str, Any]:
+    """One item of a study: a cell's heuristics (their shifts in ``workers`` processes), or one run trained and
+    evaluated (in a worker process)."""
     start = time.perf_counter()
     kind, root, plan = job[0], Path(job[1]), job[2]
     if kind == "heuristics":
-        status = _heuristics(root, plan, job[3])
+        status = _heuristics(root, plan, job[3], workers)
     else:
         status = _train_and_evaluate(root, plan, job[3], resumed=job[4])
     return {"item": _job_name(job), "status": status, "wall_s": time.perf_counter() - start}
@@ -612,7 +619,7 @@ def _revision() -> str:
     return git_revision()
 
 
-def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
+def _heuristics(root: Path, plan: StudyPlan, cell: Cell, workers: int = 1) -> str:
     from pitfleet.experiments.evaluate import EVAL_KEY, evaluate, evaluation_grid, make_tasks
     from pitfleet.experiments.rows import RowFile
 
@@ -626,7 +633,7 @@ def _heuristics(root: Path, plan: StudyPlan, cell: Cell) -> str:
         with RowFile(path, EVAL_KEY, grid, resume=True, what=f"study rows {cell.name}",
                      extra={"cell": cell.name, "grid_name": grid_name, "revision": _revision()}) as rows:
             ran += len(tasks) - len(rows.rows)
-            evaluate(tasks, 1, out=rows)
+            evaluate(tasks, workers, out=rows)
     return "ran" if ran else "kept"
 
 
@@ -1199,7 +1206,10 @@ def describe_plan(plan: StudyPlan, workers: int = 2, root: str | Path | None = N
         done = "  done" if left is not None and item["est_s"] == 0 else ""
         lines.append(f"  {item['item']:<40} {item['shifts']:>6} shifts  ~{item['est_s'] / 60:7.1f} min{done}")
     total = sum(i["est_s"] for i in items)
-    wall = makespan([i["est_s"] for i in items], workers)
+    # as run_study runs them: each cell's heuristics on every worker, then the runs
+    heuristics = [i["est_s"] for i in items[:len(plan.cells)]]
+    wall = (sum(heuristics) / workers if workers > 1 else sum(heuristics)) + makespan(
+        [i["est_s"] for i in items[len(plan.cells):]], workers)
     what = "left " if left is not None else ""
     lines.append(f"total {what}~{total / 3600:.2f} core-hours, ~{wall / 3600:.2f} h of wall time at "
                  f"--workers {workers} (rough: see EST_* in pitfleet.experiments.learning)")

@@ -402,12 +402,17 @@ def _study_cells(b: Budget) -> list[Cell]:
     study = plan_study(b.learning_study)
     cells = []
     for item, cost in zip(study_items(study), study.estimate(), strict=True):
+        after: tuple[str, ...] = ()
         if isinstance(item, StudyRun):
             params = {"kind": "study", "study": study.budget.name, "item": "run", "cell": item.cell.name,
                       "recipe": item.recipe, "seed": item.seed}
+            # the run's prior selection reads its cell's selection rows (without them it simulates every
+            # candidate itself)
+            after = (item_name(item.cell),)
         else:
             params = {"kind": "study", "study": study.budget.name, "item": "heuristics", "cell": item.name}
-        cells.append(Cell("learning", item_name(item), params, EST_CELL_OVERHEAD_S + float(cost["est_s"])))
+        cells.append(Cell("learning", item_name(item), params, EST_CELL_OVERHEAD_S + float(cost["est_s"]),
+                          after=after))
     return cells
 
 
