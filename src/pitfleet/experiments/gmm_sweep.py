@@ -98,11 +98,12 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             of the sweep already holds a run (nothing is trained);
             a setting of a run is invalid (before any run trains).
     """
+    from pitfleet._io import ExclusiveLock
     from pitfleet.dispatch import make_dispatcher
     from pitfleet.learn import LearnConfig, train
     from pitfleet.learn.config import config_from_dict
     from pitfleet.learn.plot import plot_runs, read_metrics
-    from pitfleet.learn.run_dir import holds_run
+    from pitfleet.learn.run_dir import LOCK_NAME, holds_run
     from pitfleet.learn.train import check_memory_first, prior_levels
     from pitfleet.mine import DIFFICULTIES, TRAIN_TEST_SETS
 
@@ -150,6 +151,9 @@ def gmm_sweep(mine_spec: str, ks: Sequence[int], seeds: Sequence[int], out: str 
             on_run(run, "resuming" if again else "training into")
         if levels is None and not again and cfg.prior != "none" and cfg.prior_candidates:
             check_memory_first(cfg, mines[train_sets[0]])  # a fleet too big is refused before any shift runs
+            if run.run_dir.is_dir():  # a folder another process writes is refused before the shifts, as train() would
+                with ExclusiveLock(run.run_dir / LOCK_NAME, f"run folder {run.run_dir}"):
+                    pass
             levels = prior_levels(cfg, eval_mines, make_dispatcher, print, progress=True)
         # a folder that holds a run without checkpoints (stopped before its first evaluation) starts again
         train(cfg, mines, run.run_dir, train_sets=train_sets, eval_mines=eval_mines, progress=True,
