@@ -601,3 +601,18 @@ def test_runs_start_after_their_cells_heuristics(tmp_path: Path, capfd: pytest.C
     (said,) = [line for line in out.splitlines() if "prior selection" in line]
     assert "(levels given)" in said and "choosing the prior" not in out
     assert "--workers 2" in describe_plan(plan, 2)
+
+
+def test_the_estimate_reads_a_study_folders_selection_rows_for_the_lookahead_charge() -> None:
+    """A cell whose selection rows choose a fast prior (simple-6: lp_dispatch) charges no lookahead to its first
+    run; one whose rows choose a lookahead (moderate-10: rollout_auction) still does."""
+    data = ROOT / "docs" / "results" / "data"
+    simple = plan_study("full", cells=["simple-6"], seeds=[0])
+    blind = {i["item"]: i["est_s"] for i in simple.estimate()}
+    seen = {i["item"]: i["est_s"] for i in simple.estimate(data / "study-simple6-default-check-2026-12-24")}
+    assert seen["simple-6 qmix-seed0"] < blind["simple-6 qmix-seed0"] - 60 * 6 * 8 * 0.1
+    assert seen["simple-6 qmix-seed0"] == seen["simple-6 gmm_qmix-seed0"] == blind["simple-6 gmm_qmix-seed0"]
+    moderate = plan_study("full", cells=["moderate-10"], seeds=[0])
+    blind = {i["item"]: i["est_s"] for i in moderate.estimate()}
+    seen = {i["item"]: i["est_s"] for i in moderate.estimate(data / "study-moderate10-rollout-auction-2026-12-24")}
+    assert seen == blind

@@ -254,8 +254,12 @@ class StudyPlan:
         """The LearnConfig of a run (budget overrides, then the recipe, then the protocol)."""
         return _run_config(self, self.recipes[run.recipe], run.seed)
 
-    def estimate(self) -> list[dict[str, Any]]:
-        """Rough cost of each item (seconds of one core), the heuristics of each cell first; see the EST_ constants."""
+    def estimate(self, root: Path | None = None) -> list[dict[str, Any]]:
+        """Rough cost of each item (seconds of one core), the heuristics of each cell first; see the EST_ constants.
+
+        With ``root`` (a study folder), a cell whose selection rows are there and choose a prior that is no
+        lookahead costs no lookahead for its first run.
+        """
         b = self.budget
         select, report = len(b.select_sets) * len(b.select_seeds), len(b.report_sets) * len(b.report_seeds)
         items = []
@@ -275,6 +279,12 @@ class StudyPlan:
             else:
                 train_s = self._steps_s(cfg, select, shift_s)
             lookaheads = [n for n in cfg.prior_candidates if n in LOOKAHEAD_DISPATCHERS]
+            if lookaheads and root is not None and run.cell.name not in paid:
+                levels = _select_levels(root, self, run) or {}
+                if all(n in levels for n in cfg.prior_candidates):
+                    chosen = max(cfg.prior_candidates, key=lambda n: levels[n])  # as select_prior chooses
+                    if chosen not in LOOKAHEAD_DISPATCHERS:
+                        lookaheads = []
             first_s = 0.0
             if lookaheads and run.cell.name not in paid:
                 # a lookahead prior: the cell's first run asks it on the selection grid and on the report grid
@@ -1152,7 +1162,7 @@ def items_left(plan: StudyPlan, root: str | Path) -> dict[str, float]:
     b = plan.budget
     report = len(b.report_sets) * len(b.report_seeds)
     left: dict[str, float] = {}
-    for item in plan.estimate():
+    for item in plan.estimate(folder):
         left[item["item"]] = float(item["est_s"])
     for cell in plan.cells:  # the shifts each heuristic still lacks, at that heuristic's cost
         cost = 0.0
