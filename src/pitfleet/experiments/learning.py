@@ -1218,8 +1218,7 @@ def describe_plan(plan: StudyPlan, workers: int = 2, root: str | Path | None = N
     total = sum(i["est_s"] for i in items)
     # as run_study runs them: each cell's heuristics on every worker, then the runs
     heuristics = [i["est_s"] for i in items[:len(plan.cells)]]
-    wall = (sum(heuristics) / workers if workers > 1 else sum(heuristics)) + makespan(
-        [i["est_s"] for i in items[len(plan.cells):]], workers)
+    wall = sum(heuristics) / workers + makespan([i["est_s"] for i in items[len(plan.cells):]], workers)
     what = "left " if left is not None else ""
     lines.append(f"total {what}~{total / 3600:.2f} core-hours, ~{wall / 3600:.2f} h of wall time at "
                  f"--workers {workers} (rough: see EST_* in pitfleet.experiments.learning)")

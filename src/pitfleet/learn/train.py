@@ -165,10 +165,10 @@ def select_prior(cfg: LearnConfig, eval_mines: dict[int | None, Mine],
     if make_dispatcher is None:
         say(f"prior_candidates: no dispatchers passed to train(); keeping prior = {cfg.prior!r}")
         return cfg, None
-    _check_candidates(cfg, make_dispatcher)
     known = dict(levels or {})
     given = all(name in known for name in cfg.prior_candidates)
     if given:
+        _check_candidates(cfg, make_dispatcher)  # prior_levels checks them otherwise
         tons = {name: float(known[name]) for name in cfg.prior_candidates}
     else:
         tons = prior_levels(cfg, eval_mines, make_dispatcher, say, progress=progress)
