@@ -1,4 +1,4 @@
-"""Lookaheads deeper than ``rollout_auction``, over the real-time budget: is there a better policy to distil?
+"""Lookaheads deeper than ``rollout_auction`` (most over the real-time budget): is there a better policy to distil?
 
 ``rollout_auction`` (10 minutes, 2 forks, 2 candidates over ``auction``) is the best dispatcher that decides
 within the service's budget on difficult at 16 trucks. A learned dispatcher could beat it by distilling a
