@@ -69,6 +69,9 @@ def use_json(parser: argparse.ArgumentParser, value: str | None) -> None:
         parser.error(f"--json: {value} is a folder; give a rows file, e.g. --json rows.jsonl")
     if not path.parent.is_dir():
         parser.error(f"--json: the folder of {value} does not exist; create it or give another file")
+    if path.exists() and not path.is_file():
+        parser.error(f"--json: {value} is not a regular file (a device or a pipe would be replaced or hang); "
+                     "give a rows file")
     SINK.path = path
 
 

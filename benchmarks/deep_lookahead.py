@@ -12,8 +12,10 @@ mine, test set and shift seed) and prints, per shift, their tons against ``rollo
 
 Each shift is run with :func:`pitfleet.experiments.evaluate.evaluate_policy`, as ``pitfleet evaluate`` runs it,
 so ``--baseline-rows`` (``pitfleet evaluate --json`` rows of ``rollout_auction`` on the same shifts) can stand
-in for running the baseline again. Prints one JSON row per setting and shift, then one summary row per setting
-(the mean paired difference in %, its 95% t-interval over shifts, and the median wall time of a shift).
+in for running the baseline again. Cells are preset shifts (difficulty, test set, seed, trucks), each listed
+once. Progress is counted in shifts: one nested 8-hour shift at 16 trucks shows none for some 20-30 minutes.
+Prints one JSON row per setting and shift, then one summary row per setting (the mean paired difference in %,
+its 95% t-interval over shifts, and the median wall time of a shift).
 
     python benchmarks/deep_lookahead.py --settings 20:4:2,nested --cells difficult:1:10:16,... [--hours 8] \
         [--baseline-rows rows.jsonl]
@@ -24,10 +26,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -36,10 +39,18 @@ from pitfleet.dispatch import Rollout
 from pitfleet.errors import PitfleetError
 from pitfleet.experiments.evaluate import evaluate_policy
 from pitfleet.experiments.stats import mean_ci
+from pitfleet.mine.limits import MAX_TRUCKS
+from pitfleet.mine.presets import DIFFICULTIES, N_TEST_SETS
 from pitfleet.progress import progress_bar
 
 MAX_CELLS = 120
-"""most shifts one invocation runs (a nested shift of 8 hours at 16 trucks takes the better part of an hour)"""
+"""most shifts one invocation runs (a nested shift of 8 hours at 16 trucks takes some 20-30 minutes)"""
+MAX_SETTINGS = 12
+"""most planners one invocation runs"""
+MAX_SEED = 2**32 - 1
+"""largest shift seed"""
+MAX_ROWS_BYTES = 64 * 2**20
+"""largest ``--baseline-rows`` or existing ``--json`` file read"""
 
 
 class NestedRollout(Rollout):
@@ -56,14 +67,20 @@ class NestedRollout(Rollout):
         self._base.reset(np.random.default_rng(int(rng.integers(0, 2**63 - 1))))  # type: ignore[attr-defined]
 
 
+_NUMBER = re.compile(r"[0-9]+(\.[0-9]+)?")
+"""a plain decimal number (no sign, exponent or other digits than 0-9)"""
+
+
 def make(setting: str) -> Rollout:
     """The planner of one ``--settings`` entry (``nested``, or ``H:F:K[:margin]`` over ``auction``)."""
     if setting == "nested":
         return NestedRollout()
     parts = setting.split(":")
-    if len(parts) not in (3, 4):
-        raise ValueError(f"--settings: {setting!r} is not H:F:K[:margin] or nested")
+    if len(parts) not in (3, 4) or not all(_NUMBER.fullmatch(p) for p in parts if p != "all"):
+        raise ValueError(f"--settings: {setting!r} is not H:F:K[:margin] (numbers, K may be all) or nested")
     horizon, forks, top_k, *margin = parts
+    if not (forks.isascii() and forks.isdigit()) or not (top_k == "all" or (top_k.isascii() and top_k.isdigit())):
+        raise ValueError(f"--settings: {setting!r}: forks and top_k are whole numbers (top_k may be all)")
     kwargs = {"horizon_min": float(horizon), "forks": int(forks), "top_k": None if top_k == "all" else int(top_k),
               "base": "auction"}
     return Rollout(**kwargs, **({"margin": float(margin[0])} if margin else {}))  # type: ignore[arg-type]
@@ -79,39 +96,109 @@ def shift_tons(planner: Rollout, cell: tuple[str, int, int, int], hours: float) 
 
 
 def parse_cells(text: str) -> list[tuple[str, int, int, int]]:
-    """``difficulty:test_set:seed:trucks`` entries, comma separated."""
-    cells = []
+    """``difficulty:test_set:seed:trucks`` entries, comma separated, each a preset shift (checked here, before
+    any shift runs)."""
+    cells: list[tuple[str, int, int, int]] = []
     for entry in text.split(","):
         parts = entry.split(":")
-        if len(parts) != 4 or not all(p.isdigit() for p in parts[1:]):
+        if len(parts) != 4 or not all(p.isascii() and p.isdigit() for p in parts[1:]):
             raise ValueError(f"--cells: {entry!r} is not difficulty:test_set:seed:trucks")
-        cells.append((parts[0], int(parts[1]), int(parts[2]), int(parts[3])))
-    if not 1 <= len(cells) <= MAX_CELLS:
+        mine, test_set, seed, trucks = parts[0], int(parts[1]), int(parts[2]), int(parts[3])
+        if mine not in DIFFICULTIES:
+            raise ValueError(f"--cells: {entry!r}: the difficulty must be one of {', '.join(DIFFICULTIES)}")
+        if not 1 <= test_set <= N_TEST_SETS:
+            raise ValueError(f"--cells: {entry!r}: the test set must be 1..{N_TEST_SETS}")
+        if seed > MAX_SEED:
+            raise ValueError(f"--cells: {entry!r}: the seed must be 0..{MAX_SEED}")
+        if not 1 <= trucks <= MAX_TRUCKS:
+            raise ValueError(f"--cells: {entry!r}: the trucks must be 1..{MAX_TRUCKS}")
+        cell = (mine, test_set, seed, trucks)
+        if cell in cells:
+            raise ValueError(f"--cells: {entry!r} is listed twice; list each shift once (a repeat is not a new shift)")
+        cells.append(cell)
+    if len(cells) > MAX_CELLS:
         raise ValueError(f"--cells: give 1 to {MAX_CELLS} shifts, got {len(cells)}")
     return cells
 
 
+def parse_settings(text: str) -> dict[str, Rollout]:
+    """The ``--settings`` entries, each once, at most :data:`MAX_SETTINGS`."""
+    entries = text.split(",")
+    if len(entries) > MAX_SETTINGS:
+        raise ValueError(f"--settings: give 1 to {MAX_SETTINGS} settings, got {len(entries)}")
+    planners: dict[str, Rollout] = {}
+    for entry in entries:
+        if entry in planners:
+            raise ValueError(f"--settings: {entry!r} is listed twice; list each setting once")
+        planners[entry] = make(entry)
+    return planners
+
+
+def _regular_file(path: str, option: str) -> Path:
+    """``path`` if it is a regular file of at most :data:`MAX_ROWS_BYTES` (a FIFO or a device would hang or fill
+    memory)."""
+    file = Path(path)
+    if not file.is_file():
+        raise ValueError(f"{option}: {path} is not a file; give a JSON-lines rows file")
+    if file.stat().st_size > MAX_ROWS_BYTES:
+        raise ValueError(f"{option}: {path} is larger than {MAX_ROWS_BYTES // 2**20} MiB; give the rows of these "
+                         "shifts only")
+    return file
+
+
 def baseline_rows(path: str | None, hours: float) -> dict[tuple, float]:
-    """``rollout_auction``'s tons per (difficulty, test set, seed, trucks) from ``pitfleet evaluate --json`` rows."""
+    """``rollout_auction``'s tons per (difficulty, test set, seed, trucks) from ``pitfleet evaluate --json`` rows of
+    ``hours``-hour preset shifts (rows of other policies, lengths or mine files are left out)."""
     if path is None:
         return {}
-    out = {}
-    for number, line in enumerate(Path(path).read_text().splitlines(), 1):
+    file = _regular_file(path, "--baseline-rows")
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"--baseline-rows: cannot read {path} ({type(error).__name__}); give a UTF-8 "
+                         "JSON-lines file") from None
+    out: dict[tuple, float] = {}
+    for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
+        where = f"--baseline-rows: {path} line {number}"
         try:
             row = json.loads(line)
-            if row["policy"] == "rollout_auction" and float(row["hours"]) == hours:
-                out[(row["mine"], int(row["test_set"]), int(row["seed"]), int(row["trucks"]))] = \
-                    float(row["tons_delivered"])
-        except (ValueError, KeyError, TypeError) as error:
-            raise ValueError(f"--baseline-rows: line {number} is not a row of pitfleet evaluate --json "
-                             f"({error})") from None
+        except (ValueError, RecursionError):
+            raise ValueError(f"{where} is not JSON; give pitfleet evaluate --json rows") from None
+        if not isinstance(row, dict):
+            raise ValueError(f"{where} is not a JSON object; give pitfleet evaluate --json rows")
+        if row.get("policy") != "rollout_auction" or row.get("mine") not in DIFFICULTIES:
+            continue
+        fields = {name: row.get(name) for name in ("test_set", "seed", "trucks")}
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in fields.values()):
+            raise ValueError(f"{where}: test_set, seed and trucks must be whole numbers")
+        row_hours, tons = row.get("hours"), row.get("tons_delivered")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (row_hours, tons)):
+            raise ValueError(f"{where}: hours and tons_delivered must be numbers")
+        assert isinstance(tons, (int, float))  # for the type checker: checked just above
+        if not (math.isfinite(tons) and tons > 0):
+            raise ValueError(f"{where}: tons_delivered must be a finite number above 0, got {tons!r}")
+        if row_hours != hours:
+            continue
+        key = (row["mine"], fields["test_set"], fields["seed"], fields["trucks"])
+        if key in out and out[key] != float(tons):
+            raise ValueError(f"{where}: a second rollout_auction row of shift {key} with other tons "
+                             f"({tons} against {out[key]}); keep one row per shift")
+        out[key] = float(tons)
     return out
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (``error: ...``) and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = _OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--settings", default="20:4:2", help="H:F:K[:margin] or nested, comma separated")
     parser.add_argument("--cells", required=True, help="difficulty:test_set:seed:trucks, comma separated")
     parser.add_argument("--hours", type=float, default=8.0)
@@ -120,11 +207,13 @@ def main() -> None:
     args = parser.parse_args()
     use_json(parser, args.json)
     try:
-        cells = parse_cells(args.cells)
-        planners = {text: make(text) for text in args.settings.split(",")}
-        known = baseline_rows(args.baseline_rows, args.hours)
         if not 0 < args.hours <= 24:
             raise ValueError(f"--hours: must be in (0, 24], got {args.hours:g}")
+        cells = parse_cells(args.cells)
+        planners = parse_settings(args.settings)
+        known = baseline_rows(args.baseline_rows, args.hours)
+        if args.json is not None and Path(args.json).exists():
+            _regular_file(args.json, "--json")
     except (ValueError, OSError, PitfleetError) as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)

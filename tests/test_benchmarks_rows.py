@@ -51,6 +51,7 @@ def test_emit_without_json_writes_no_file(common, tmp_path, capsys, monkeypatch)
 @pytest.mark.parametrize(("args", "says"), [
     (["benchmarks/routing.py", "--json", "docs"], "--json: docs is a folder"),
     (["benchmarks/routing.py", "--json", "no/such/dir/rows.jsonl"], "does not exist"),
+    (["benchmarks/routing.py", "--json", "/dev/null"], "--json: /dev/null is not a regular file"),
     (["benchmarks/run_all.py", "--only", "routing,nope"], "--only: 'nope' is not a benchmark of the page"),
     (["benchmarks/run_all.py", "--date", "../up"], "--date: '../up' is not a file-name date"),
     (["benchmarks/serve_checkpoint_gap.py", "--agents", "gru,lstm"], "--agents: 'lstm' is not an agent network"),
