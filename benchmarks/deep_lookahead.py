@@ -18,7 +18,7 @@ Prints one JSON row per setting and shift, then one summary row per setting (the
 its 95% t-interval over shifts, and the median wall time of a shift).
 
     python benchmarks/deep_lookahead.py --settings 20:4:2,nested --cells difficult:1:10:16,... [--hours 8] \
-        [--baseline-rows rows.jsonl]
+        [--baseline-rows rows.jsonl] [--rows evaluate-rows.jsonl] [--json rows.jsonl]
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from _common import add_json_option, emit, git_revision, use_json
+from _common import add_json_option, append_rows, emit, git_revision, use_json
 from pitfleet.dispatch import Rollout
 from pitfleet.errors import PitfleetError
 from pitfleet.experiments.evaluate import evaluate_policy
@@ -86,13 +86,23 @@ def make(setting: str) -> Rollout:
     return Rollout(**kwargs, **({"margin": float(margin[0])} if margin else {}))  # type: ignore[arg-type]
 
 
-def shift_tons(planner: Rollout, cell: tuple[str, int, int, int], hours: float) -> tuple[float, float]:
-    """Tons of one shift and its wall seconds."""
+def label(setting: str) -> str:
+    """The policy name of a setting's ``--rows`` rows (``rollout_auction`` for the baseline)."""
+    return "rollout_over_rollout_auction" if setting == "nested" else f"lookahead {setting}"
+
+
+def shift_tons(planner: Rollout, cell: tuple[str, int, int, int], hours: float, rows: Path | None = None,
+               name: str = "", revision: str = "") -> tuple[float, float]:
+    """Tons of one shift and its wall seconds; with ``rows``, its ``pitfleet evaluate`` row (policy ``name``,
+    with ``wall_s`` and ``revision``) is appended there."""
     mine, test_set, seed, trucks = cell
     start = time.perf_counter()
     row = evaluate_policy(planner, mines=[mine], test_sets=[test_set], seeds=[seed], hours=hours, trucks=trucks,
                           name=planner.name)[0]
-    return float(row["tons_delivered"]), time.perf_counter() - start
+    wall = time.perf_counter() - start
+    if rows is not None:
+        append_rows(rows, [{**row, "policy": name, "wall_s": round(wall, 1), "revision": revision}])
+    return float(row["tons_delivered"]), wall
 
 
 def parse_cells(text: str) -> list[tuple[str, int, int, int]]:
@@ -203,17 +213,25 @@ def main() -> None:
     parser.add_argument("--cells", required=True, help="difficulty:test_set:seed:trucks, comma separated")
     parser.add_argument("--hours", type=float, default=8.0)
     parser.add_argument("--baseline-rows", help="pitfleet evaluate --json rows of rollout_auction on these shifts")
+    parser.add_argument("--rows", help="also append each shift's pitfleet evaluate row here (policies rollout_auction, "
+                        "'lookahead H:F:K', rollout_over_rollout_auction), for pitfleet report's paired tables")
     add_json_option(parser)
     args = parser.parse_args()
     use_json(parser, args.json)
+    rows = None
+    if args.rows is not None:
+        rows = Path(args.rows)
+        if rows.is_dir() or not rows.parent.is_dir() or (rows.exists() and not rows.is_file()):
+            parser.error(f"--rows: {args.rows} is not a file in an existing folder; give a rows file")
     try:
         if not 0 < args.hours <= 24:
             raise ValueError(f"--hours: must be in (0, 24], got {args.hours:g}")
         cells = parse_cells(args.cells)
         planners = parse_settings(args.settings)
         known = baseline_rows(args.baseline_rows, args.hours)
-        if args.json is not None and Path(args.json).exists():
-            _regular_file(args.json, "--json")
+        for option, value in (("--json", args.json), ("--rows", args.rows)):
+            if value is not None and Path(value).exists():
+                _regular_file(value, option)
     except (ValueError, OSError, PitfleetError) as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
@@ -224,19 +242,21 @@ def main() -> None:
         baseline = dict(known)
         for cell in missing:
             bar.update(task, description=f"rollout_auction {':'.join(map(str, cell))}")
-            baseline[cell] = shift_tons(Rollout(base="auction"), cell, args.hours)[0]
+            baseline[cell] = shift_tons(Rollout(base="auction"), cell, args.hours, rows, "rollout_auction",
+                                        revision)[0]
             bar.update(task, advance=1)
         for text, planner in planners.items():
-            run_setting(bar, task, text, planner, cells, baseline, args.hours, revision)
+            run_setting(bar, task, text, planner, cells, baseline, args.hours, revision, rows)
 
 
 def run_setting(bar: Any, task: Any, text: str, planner: Rollout, cells: list[tuple[str, int, int, int]],
-                baseline: dict[tuple, float], hours: float, revision: str) -> None:
-    """Run one planner on every shift; emit its rows and its summary row."""
+                baseline: dict[tuple, float], hours: float, revision: str, rows: Path | None = None) -> None:
+    """Run one planner on every shift; emit its rows and its summary row (and append its evaluate rows to
+    ``rows``)."""
     diffs, walls = [], []
     for cell in cells:
         bar.update(task, description=f"{text} {':'.join(map(str, cell))}")
-        tons, wall = shift_tons(planner, cell, hours)
+        tons, wall = shift_tons(planner, cell, hours, rows, label(text), revision)
         bar.update(task, advance=1)
         diff = 100.0 * (tons / baseline[cell] - 1.0)
         diffs.append(diff)

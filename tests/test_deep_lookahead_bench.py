@@ -69,6 +69,17 @@ def test_baseline_rows_stand_in_for_the_baseline_and_pair_by_shift(tmp_path):
     assert json.loads(given.splitlines()[-1])["ci95_pct"] is None  # one shift: no interval, not NaN
 
 
+def test_rows_are_evaluate_rows_named_by_setting(tmp_path):
+    out = tmp_path / "evaluate.jsonl"
+    _run("--settings", "10:2:2,nested", "--cells", "simple:1:10:6", "--hours", "0.25", "--rows", str(out),
+         check=True)
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["policy"] for r in rows] == ["rollout_auction", "lookahead 10:2:2", "rollout_over_rollout_auction"]
+    assert all(r["test_set"] == 1 and r["seed"] == 10 and r["hours"] == 0.25 and r["trucks"] == 6 for r in rows)
+    assert all(r["wall_s"] >= 0 and r["revision"] for r in rows)
+    assert rows[0]["tons_delivered"] == rows[1]["tons_delivered"]  # 10:2:2 is rollout_auction's own setting
+
+
 def _row(**changes):
     base = {"policy": "rollout_auction", "mine": "simple", "test_set": 1, "seed": 10, "hours": 0.25, "trucks": 6,
             "tons_delivered": 1000.0}
@@ -114,6 +125,8 @@ def test_a_bad_baseline_row_is_one_line_naming_it(lines, says, tmp_path):
     (["--cells", "simple:1:10:6", "--baseline-rows", "no/such.jsonl"], "--baseline-rows: no/such.jsonl is not a file"),
     (["--cells", "simple:1:10:6", "--baseline-rows", "docs"], "--baseline-rows: docs is not a file"),
     (["--cells", "simple:1:10:6", "--json", "docs"], "--json: docs is a folder"),
+    (["--cells", "simple:1:10:6", "--rows", "docs"], "--rows: docs is not a file in an existing folder"),
+    (["--cells", "simple:1:10:6", "--rows", "/dev/null"], "--rows: /dev/null is not a file"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, says):
     done = _run(*args)
