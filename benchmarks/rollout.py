@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from _common import emit, git_revision
+from _common import add_json_option, emit, git_revision, use_json
 from pitfleet.dispatch import Rollout, make_dispatcher
 from pitfleet.mine import preset
 from pitfleet.sim import Decision, SimConfig, SimView, simulate
@@ -67,7 +67,9 @@ def main() -> None:
     parser.add_argument("--cells", default=DEFAULT_CELLS, help="difficulty:test_set:seed:trucks, comma separated")
     parser.add_argument("--hours", type=float, default=2.0)
     parser.add_argument("--base", choices=("sptf", "auction"), default="sptf", help="the rule looked ahead over")
+    add_json_option(parser)
     args = parser.parse_args()
+    use_json(parser, args.json)
     revision = git_revision()
     for text in args.settings.split(","):
         kwargs = {**setting(text), "base": args.base}
