@@ -16,7 +16,7 @@ from pitfleet._io import atomic_write_bytes, git_revision
 ROOT = Path(__file__).resolve().parents[1]
 
 __all__ = ["ROOT", "SINK", "RowSink", "add_json_option", "append_rows", "emit", "git_revision", "median_time",
-           "use_json"]
+           "rows_file", "use_json"]
 
 
 def median_time(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
@@ -61,18 +61,30 @@ def use_json(parser: argparse.ArgumentParser, value: str | None) -> None:
         parser: the script's parser (for its error line).
         value: the parsed ``--json`` value.
     """
-    if value is None:
-        SINK.path = None
-        return
+    SINK.path = None if value is None else rows_file(parser, "--json", value)
+
+
+def rows_file(parser: argparse.ArgumentParser, option: str, value: str) -> Path:
+    """The path of a rows file a script appends to, checked: not a folder, in an existing folder, and a regular
+    file if it exists (an atomic write would replace a device, a pipe would hang); else a usage error.
+
+    Args:
+        parser: the script's parser (for its error line).
+        option: the flag named in the error (``--json``).
+        value: the flag's value.
+
+    Returns:
+        The path.
+    """
     path = Path(value)
     if path.is_dir() or value.endswith(("/", os.sep)):
-        parser.error(f"--json: {value} is a folder; give a rows file, e.g. --json rows.jsonl")
+        parser.error(f"{option}: {value} is a folder; give a rows file, e.g. {option} rows.jsonl")
     if not path.parent.is_dir():
-        parser.error(f"--json: the folder of {value} does not exist; create it or give another file")
+        parser.error(f"{option}: the folder of {value} does not exist; create it or give another file")
     if path.exists() and not path.is_file():
-        parser.error(f"--json: {value} is not a regular file (a device or a pipe would be replaced or hang); "
+        parser.error(f"{option}: {value} is not a regular file (a device or a pipe would be replaced or hang); "
                      "give a rows file")
-    SINK.path = path
+    return path
 
 
 def emit(row: dict) -> dict:

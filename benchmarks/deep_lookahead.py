@@ -23,18 +23,17 @@ its 95% t-interval over shifts, and the median wall time of a shift).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import re
-import sys
 import time
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
-from _common import add_json_option, append_rows, emit, git_revision, use_json
+from _common import add_json_option, append_rows, emit, git_revision, rows_file, use_json
+from pitfleet.cli.args import Parser
 from pitfleet.dispatch import Rollout
 from pitfleet.errors import PitfleetError
 from pitfleet.experiments.evaluate import evaluate_policy
@@ -50,7 +49,7 @@ MAX_SETTINGS = 12
 MAX_SEED = 2**32 - 1
 """largest shift seed"""
 MAX_ROWS_BYTES = 64 * 2**20
-"""largest ``--baseline-rows`` or existing ``--json`` file read"""
+"""largest ``--baseline-rows`` file read"""
 
 
 class NestedRollout(Rollout):
@@ -145,8 +144,8 @@ def parse_settings(text: str) -> dict[str, Rollout]:
 
 
 def _regular_file(path: str, option: str) -> Path:
-    """``path`` if it is a regular file of at most :data:`MAX_ROWS_BYTES` (a FIFO or a device would hang or fill
-    memory)."""
+    """``path`` if it is a regular file of at most :data:`MAX_ROWS_BYTES`, to read whole (a FIFO or a device
+    would hang or fill memory)."""
     file = Path(path)
     if not file.is_file():
         raise ValueError(f"{option}: {path} is not a file; give a JSON-lines rows file")
@@ -199,16 +198,8 @@ def baseline_rows(path: str | None, hours: float) -> dict[tuple, float]:
     return out
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """An argument parser whose usage errors are one line (``error: ...``) and exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def main() -> None:
-    parser = _OneLineParser(description=__doc__.splitlines()[0])
+    parser = Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--settings", default="20:4:2", help="H:F:K[:margin] or nested, comma separated")
     parser.add_argument("--cells", required=True, help="difficulty:test_set:seed:trucks, comma separated")
     parser.add_argument("--hours", type=float, default=8.0)
@@ -218,23 +209,15 @@ def main() -> None:
     add_json_option(parser)
     args = parser.parse_args()
     use_json(parser, args.json)
-    rows = None
-    if args.rows is not None:
-        rows = Path(args.rows)
-        if rows.is_dir() or not rows.parent.is_dir() or (rows.exists() and not rows.is_file()):
-            parser.error(f"--rows: {args.rows} is not a file in an existing folder; give a rows file")
+    rows = None if args.rows is None else rows_file(parser, "--rows", args.rows)
     try:
         if not 0 < args.hours <= 24:
             raise ValueError(f"--hours: must be in (0, 24], got {args.hours:g}")
         cells = parse_cells(args.cells)
         planners = parse_settings(args.settings)
         known = baseline_rows(args.baseline_rows, args.hours)
-        for option, value in (("--json", args.json), ("--rows", args.rows)):
-            if value is not None and Path(value).exists():
-                _regular_file(value, option)
     except (ValueError, OSError, PitfleetError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
+        parser.error(str(error))
     revision = git_revision()
     missing = [cell for cell in cells if cell not in known]
     with progress_bar("shifts") as bar:

@@ -125,8 +125,8 @@ def test_a_bad_baseline_row_is_one_line_naming_it(lines, says, tmp_path):
     (["--cells", "simple:1:10:6", "--baseline-rows", "no/such.jsonl"], "--baseline-rows: no/such.jsonl is not a file"),
     (["--cells", "simple:1:10:6", "--baseline-rows", "docs"], "--baseline-rows: docs is not a file"),
     (["--cells", "simple:1:10:6", "--json", "docs"], "--json: docs is a folder"),
-    (["--cells", "simple:1:10:6", "--rows", "docs"], "--rows: docs is not a file in an existing folder"),
-    (["--cells", "simple:1:10:6", "--rows", "/dev/null"], "--rows: /dev/null is not a file"),
+    (["--cells", "simple:1:10:6", "--rows", "docs"], "--rows: docs is a folder"),
+    (["--cells", "simple:1:10:6", "--rows", "/dev/null"], "--rows: /dev/null is not a regular file"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, says):
     done = _run(*args)
